@@ -1,0 +1,48 @@
+"""pe_env: multi-agent pursuit-evasion surveillance games as PettingZoo environments."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from pe_env.batched import BatchedPursuitEvasion
+from pe_env.config import SCENARIOS, PEConfig, make_config
+from pe_env.env import PursuitEvasionEnv
+from pe_env.privileged import PrivilegedInfo
+
+__all__ = [
+    "SCENARIOS",
+    "BatchedPursuitEvasion",
+    "PEConfig",
+    "PrivilegedInfo",
+    "PursuitEvasionEnv",
+    "env",
+    "make_config",
+    "parallel_env",
+]
+__version__ = "0.1.0"
+
+GYM_ID = "pe_env/PursuitEvasion-v0"
+
+
+def parallel_env(scenario: str = "paper", render_mode: str | None = None, **overrides: Any) -> PursuitEvasionEnv:
+    """The game as a PettingZoo ParallelEnv; see ``PursuitEvasionEnv`` for the spec sheet.
+
+    Args:
+        scenario: a name in ``SCENARIOS``.
+        render_mode: None or "rgb_array".
+        **overrides: ``PEConfig`` fields; unknown keys raise TypeError, bad values ValueError.
+    """
+    return PursuitEvasionEnv(make_config(scenario, **overrides), render_mode=render_mode)
+
+
+def env(scenario: str = "paper", render_mode: str | None = None, **overrides: Any):
+    """The game in PettingZoo's AEC form (``parallel_to_aec`` of ``parallel_env``)."""
+    return parallel_to_aec(parallel_env(scenario, render_mode=render_mode, **overrides))
+
+
+if GYM_ID not in gymnasium.registry:
+    gymnasium.register(id=GYM_ID, entry_point="pe_env.gym_wrapper:JointPursuitEvasionEnv",
+                       max_episode_steps=None)

@@ -1,0 +1,126 @@
+"""Pure, batch-first encoding of the agents' observations and the global state, with their bounds."""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import numpy as np
+
+from pe_env.config import PEConfig
+
+__all__ = ["Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "state_slots"]
+
+# float32 rounding of a difference can overshoot an exact bound by an ulp.
+_SLACK = 1e-5
+
+
+class Slot(NamedTuple):
+    """One named block of an observation or state vector."""
+
+    name: str
+    size: int
+    low: float
+    high: float
+    unit: str
+    meaning: str
+
+
+def observation_slots(cfg: PEConfig) -> list[Slot]:
+    """The per-agent observation layout, in order (the env docstring's table)."""
+    n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
+    arena = cfg.arena_half
+    tb, vb = cfg.target_bound + arena, cfg.target_speed_bound
+    ob = cfg.observer_path_radius + arena
+    return [
+        Slot("own_position", 2, -arena, arena, "km", "x_i"),
+        Slot("time_left", 1, 0.0, cfg.horizon, "h", "tf − t"),
+        Slot("target_rel_pos", 2 * m, -tb, tb, "km", "ξ_j − x_i, j = 1..M"),
+        Slot("target_vel", 2 * m, -vb, vb, "km/h", "dξ_j/dt, j = 1..M"),
+        Slot("agent_rel_pos", 2 * (n - 1), -2 * arena, 2 * arena, "km", "x_k − x_i, k ≠ i in index order"),
+        Slot("observer_rel_pos", 2 * p, -ob, ob, "km", "s_k − x_i, k = 1..P"),
+        Slot("boresight", 2 * p, -1.0, 1.0, "1", "b_k, k = 1..P"),
+    ]
+
+
+def state_slots(cfg: PEConfig) -> list[Slot]:
+    """The global state layout, in order."""
+    n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
+    s = cfg.observer_path_radius
+    return [
+        Slot("time", 1, min(cfg.t0, cfg.tf), max(cfg.t0, cfg.tf), "h", "t"),
+        Slot("agent_pos", 2 * n, -cfg.arena_half, cfg.arena_half, "km", "x_i"),
+        Slot("target_pos", 2 * m, -cfg.target_bound, cfg.target_bound, "km", "ξ_j"),
+        Slot("target_vel", 2 * m, -cfg.target_speed_bound, cfg.target_speed_bound, "km/h", "dξ_j/dt"),
+        Slot("observer_pos", 2 * p, -s, s, "km", "s_k"),
+        Slot("boresight", 2 * p, -1.0, 1.0, "1", "b_k"),
+    ]
+
+
+def slot_bounds(slots: list[Slot]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenated float32 (low, high) vectors of a layout, with an ulp-scale slack."""
+    low = np.concatenate([np.full(sl.size, sl.low - _SLACK * max(1.0, abs(sl.low))) for sl in slots])
+    high = np.concatenate([np.full(sl.size, sl.high + _SLACK * max(1.0, abs(sl.high))) for sl in slots])
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+@functools.cache
+def _others(n: int) -> np.ndarray:
+    """(N, N−1) indices: row i lists every agent but i, in order."""
+    idx = np.arange(n - 1)[None, :]
+    return idx + (idx >= np.arange(n)[:, None])
+
+
+def _fill(out: np.ndarray, slots: list[Slot], values: list[np.ndarray]) -> np.ndarray:
+    """Write each value (broadcast over out's leading axes, flattened per slot) into its slot."""
+    lead = out.shape[:-1]
+    start = 0
+    for slot, val in zip(slots, values):
+        out[..., start:start + slot.size] = val.reshape(val.shape[: len(lead)] + (-1,))
+        start += slot.size
+    return out
+
+
+def encode_observations(
+    cfg: PEConfig, t: np.ndarray, x: np.ndarray, xi: np.ndarray, xi_dot: np.ndarray, s: np.ndarray,
+    bk: np.ndarray,
+) -> np.ndarray:
+    """Egocentric observation of every agent, laid out as ``observation_slots``.
+
+    Args:
+        cfg: the game.
+        t: (...) time in h.
+        x: (..., N, 2) agents in km.
+        xi, xi_dot: (..., M, 2) targets' positions (km) and velocities (km/h).
+        s, bk: (..., P, 2) observers' positions (km) and boresights.
+
+    Returns:
+        (..., N, D) float32 observations.
+    """
+    slots = _obs_slots(cfg)
+    out = np.empty(x.shape[:-1] + (sum(sl.size for sl in slots),), dtype=np.float32)
+    own = x[..., :, None, :]  # (..., N, 1, 2)
+    return _fill(out, slots, [
+        x,
+        (cfg.tf - np.asarray(t, dtype=float))[..., None, None],
+        xi[..., None, :, :] - own,
+        xi_dot[..., None, :, :],
+        x[..., _others(cfg.n_agents), :] - own,
+        s[..., None, :, :] - own,
+        bk[..., None, :, :],
+    ])
+
+
+def encode_state(
+    cfg: PEConfig, t: np.ndarray, x: np.ndarray, xi: np.ndarray, xi_dot: np.ndarray, s: np.ndarray,
+    bk: np.ndarray,
+) -> np.ndarray:
+    """Global state laid out as ``state_slots``; arguments as ``encode_observations``; (..., S) float32."""
+    slots = state_slots(cfg)
+    out = np.empty(x.shape[:-2] + (sum(sl.size for sl in slots),), dtype=np.float32)
+    return _fill(out, slots, [np.asarray(t, dtype=float)[..., None], x, xi, xi_dot, s, bk])
+
+
+@functools.cache
+def _obs_slots(cfg: PEConfig) -> list[Slot]:
+    return observation_slots(cfg)
