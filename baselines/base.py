@@ -1,0 +1,51 @@
+"""The policy interface every baseline, oracle and learned policy implements."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from pe_env.privileged import PrivilegedInfo
+
+__all__ = ["Policy"]
+
+
+class Policy(ABC):
+    """A team policy: reset with the env's privileged information, then act on observations.
+
+    Subclasses set ``name`` and implement ``act``. Planners override ``reset`` (to plan) and, for
+    the free-start problem, ``initial_positions``.
+    """
+
+    name: str = "policy"
+
+    def initial_positions(self, info: PrivilegedInfo) -> np.ndarray | None:
+        """Where the agents should start, for the free-start problem; None to keep the env's draw.
+
+        Args:
+            info: the episode's privileged information (targets drawn, start not yet chosen).
+
+        Returns:
+            (N, 2) positions in km inside the arena, or None.
+        """
+        return None
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        """Start an episode whose laws and start positions are ``info``; ``seed`` seeds any randomness."""
+
+    @abstractmethod
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        """Actions for every agent.
+
+        Args:
+            obs: (N, D) float32 observations in agent order.
+            t: current time in h.
+
+        Returns:
+            (N, 2) actions in [-1, 1].
+        """
+
+    def solve_info(self) -> dict[str, float]:
+        """Diagnostics of the last reset (e.g. planning time, predicted J); empty by default."""
+        return {}

@@ -1,0 +1,125 @@
+"""Run a policy through the ParallelEnv and record the episode."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from baselines.base import Policy
+from pe_env.config import PEConfig
+from pe_env.env import PursuitEvasionEnv
+
+__all__ = ["EpisodeRecord", "run_episode", "write_metrics"]
+
+
+@dataclass
+class EpisodeRecord:
+    """One executed episode.
+
+    Arrays: t (T+1,) h; agent_pos (T+1, N, 2) km; actions (T, N, 2) executed velocities in km/h;
+    rewards (T,) team rewards; target_a/b/c (M, 2); observer_pos, boresight (T+1, P, 2);
+    parts: per-step cost parts (T,) arrays from the env's infos.
+    """
+
+    seed: int
+    config: PEConfig
+    t: np.ndarray
+    agent_pos: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    target_a: np.ndarray
+    target_b: np.ndarray
+    target_c: np.ndarray
+    observer_pos: np.ndarray
+    boresight: np.ndarray
+    parts: dict[str, np.ndarray]
+    solve_info: dict[str, float] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, float]:
+        """seed, J_hard, J_smooth (α = config.alpha), energy E, m̄, n̄ (hard), plus solve diagnostics."""
+        h = self.config.horizon
+        p = self.parts
+        out = {
+            "seed": int(self.seed),
+            "J_hard": float(p["cost_hard"].sum()),
+            "J_smooth": float(p["cost_smooth"].sum()),
+            "energy": float(p["energy"].sum()),
+            "m_bar": float(p["missed_hard"].sum() / h),
+            "n_bar": float(p["detect_hard"].sum() / h),
+            "return": float(self.rewards.sum()),
+        }
+        return {**out, **self.solve_info}
+
+    def save_npz(self, path: str | Path) -> None:
+        """Write the episode in the documented ``episode_<seed>.npz`` format."""
+        np.savez_compressed(
+            path, t=self.t, agent_pos=self.agent_pos, actions=self.actions, rewards=self.rewards,
+            target_a=self.target_a, target_b=self.target_b, target_c=self.target_c,
+            observer_pos=self.observer_pos, boresight=self.boresight, config=np.array(self.config.to_json()),
+        )
+
+
+def run_episode(
+    cfg: PEConfig, policy: Policy, seed: int, free_start: bool = False, render: bool = False
+) -> tuple[EpisodeRecord, list[np.ndarray]]:
+    """Play one episode of ``policy`` on a fresh env seeded with ``seed``.
+
+    Args:
+        cfg: the game.
+        policy: the team policy.
+        seed: the env's reset seed (it draws targets and, for fixed start, positions).
+        free_start: let the policy choose the initial positions (the paper's problem); the env is
+            reset again with those positions and the same targets.
+        render: also return the env's rgb_array frames, one per state.
+
+    Returns:
+        (the record, the frames (empty unless render)).
+    """
+    env = PursuitEvasionEnv(cfg, render_mode="rgb_array" if render else None)
+    obs, _ = env.reset(seed=seed)
+    info = env.privileged
+    t_start = time.perf_counter()
+    if free_start:
+        x0 = policy.initial_positions(info)
+        if x0 is None:
+            raise ValueError(f"policy {policy.name!r} does not choose start positions; drop --free-start")
+        obs, _ = env.reset(options={"initial_positions": x0, "target_a": info.target_a,
+                                    "target_b": info.target_b, "target_c": info.target_c})
+        info = env.privileged
+    policy.reset(info, seed=seed)
+    solve_time = time.perf_counter() - t_start
+    agents = env.possible_agents
+    pos, acts, rews, frames = [env.positions], [], [], []
+    parts: dict[str, list[float]] = {}
+    if render:
+        frames.append(env.render())
+    while env.agents:
+        action = policy.act(np.stack([obs[a] for a in agents]), env.t)
+        obs, rew, _, _, infos = env.step(dict(zip(agents, action)))
+        pos.append(env.positions)
+        acts.append((pos[-1] - pos[-2]) / cfg.dt)
+        rews.append(rew[agents[0]])
+        for k, v in infos[agents[0]].items():
+            parts.setdefault(k, []).append(v)
+        if render:
+            frames.append(env.render())
+    env.close()
+    t = info.step_times()
+    record = EpisodeRecord(
+        seed=seed, config=cfg, t=t, agent_pos=np.stack(pos), actions=np.stack(acts),
+        rewards=np.asarray(rews), target_a=info.target_a, target_b=info.target_b, target_c=info.target_c,
+        observer_pos=info.observer_positions(t), boresight=np.array(info.boresights(t)),
+        parts={k: np.asarray(v) for k, v in parts.items()},
+        solve_info={"solve_time": solve_time, **policy.solve_info()},
+    )
+    return record, frames
+
+
+def write_metrics(records: list[EpisodeRecord], path: str | Path, extra: dict | None = None) -> None:
+    """Write ``metrics.json``: {"episodes": [per-episode metrics], **extra}."""
+    payload = {**(extra or {}), "episodes": [r.metrics() for r in records]}
+    Path(path).write_text(json.dumps(payload, indent=2))
