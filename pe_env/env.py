@@ -43,10 +43,8 @@ def reset_options(
     Returns:
         (initial positions (N, 2), a, b, c each (M, 2)).
     """
-    options = dict(options or {})
-    unknown = sorted(set(options) - set(_OPTION_KEYS))
-    if unknown:
-        raise ValueError(f"unknown reset option(s) {unknown}; accepted: {list(_OPTION_KEYS)}")
+    # Other keys are ignored: PettingZoo's parallel_api_test resets with options={"options": 1}.
+    options = {k: v for k, v in (options or {}).items() if k in _OPTION_KEYS}
     given = [k in options for k in _OPTION_KEYS[1:]]
     if any(given) and not all(given):
         raise ValueError("reset options target_a, target_b, target_c must be given together")
@@ -118,7 +116,8 @@ class PursuitEvasionEnv(ParallelEnv):
     quadratics that stay inside W (``"random"``). Agents: uniform in the arena from the env's
     generator (``initial_positions="uniform"``), the origin, or given positions.
     ``reset(seed, options)`` accepts options ``initial_positions`` (N, 2) and
-    ``target_a``/``target_b``/``target_c`` (M, 2, all three together).
+    ``target_a``/``target_b``/``target_c`` (M, 2, all three together); invalid values raise
+    ValueError, other keys are ignored (PettingZoo's API test passes arbitrary options).
 
     ## Episode end
     No termination. Every agent is truncated together at t = tf (after T = (tf − t0)/dt steps,
@@ -206,6 +205,9 @@ class PursuitEvasionEnv(ParallelEnv):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         if actions.keys() != set(self.agents):
             raise ValueError(f"actions must have exactly the keys {self.agents}; got {sorted(actions)}")
+        shapes = {a: np.shape(actions[a]) for a in self.agents}
+        if any(sh != (2,) for sh in shapes.values()):
+            raise ValueError(f"actions must each have shape (2,); got shapes {shapes}")
         act = check_actions(np.array([actions[a] for a in self.agents], dtype=float), self.config.n_agents)
         k = self._k
         self._x, _, parts = advance(self.config, self._x, act, *(arr[k] for arr in self._quad_world))

@@ -1,0 +1,213 @@
+"""Stable-Baselines3 ``VecEnv`` over ``pe_env.BatchedPursuitEvasion`` with parameter sharing.
+
+Every (env copy, agent) pair is one SB3 slot: slot ``i * N + j`` is agent j of copy i, so one policy
+is trained on all agents' experience. No SuperSuit: its SB3 path fails with ``PPO(..., seed=0)``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from pe_env.batched import BatchedPursuitEvasion
+from pe_env.config import PEConfig
+
+__all__ = ["PEVecEnv", "add_agent_ids"]
+
+
+def add_agent_ids(obs: np.ndarray) -> np.ndarray:
+    """Append each agent's one-hot index to its observation.
+
+    A shared policy sees only egocentric, permutation-free inputs; the index lets the agents of one
+    team split the work (which target each one follows) without separate networks.
+
+    Args:
+        obs: (..., N, D) float32 observations.
+
+    Returns:
+        (..., N, D + N) float32.
+    """
+    n = obs.shape[-2]
+    ids = np.broadcast_to(np.eye(n, dtype=np.float32), obs.shape[:-2] + (n, n))
+    return np.concatenate([obs, ids], axis=-1)
+
+
+class PEVecEnv(VecEnv):
+    """B copies × N agents of the game as B·N SB3 slots sharing one policy.
+
+    Observation of a slot: the agent's (D,) observation (plus its one-hot index if ``agent_ids``);
+    action: its (2,) action in [-1, 1]; reward: the team reward of its copy (−∫L dt over the step).
+    All copies share one horizon, so every slot is done together after ``config.n_steps`` steps; the
+    episode ends by the time limit, so infos carry ``terminal_observation`` and
+    ``TimeLimit.truncated = True`` (SB3 bootstraps from the terminal value), plus an ``episode``
+    record (return ``r``, length ``l``, wall time ``t``) and the episode's hard and smooth J.
+    The copies are then reset automatically. ``seed(s)`` seeds copy i with s + i at the next reset.
+
+    Args:
+        config: the game.
+        num_copies: B, the number of game copies.
+        agent_ids: append the agent's one-hot index to its observation.
+        render_mode: None or "rgb_array" (renders copy 0).
+    """
+
+    def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True,
+                 render_mode: str | None = None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
+        self.config = config
+        self.batched = BatchedPursuitEvasion(config, num_copies)
+        self.num_copies = self.batched.num_envs
+        self.n_agents = config.n_agents
+        self.agent_ids = bool(agent_ids)
+        self.render_mode = render_mode
+        low, high = self.batched.obs_low, self.batched.obs_high
+        if self.agent_ids:
+            low = np.concatenate([low, np.zeros(self.n_agents, np.float32)])
+            high = np.concatenate([high, np.ones(self.n_agents, np.float32)])
+        obs_space = gym.spaces.Box(low, high, dtype=np.float32)
+        act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._seed: int | None = None
+        self._actions: np.ndarray | None = None
+        self._renderer = None
+        super().__init__(self.num_copies * self.n_agents, obs_space, act_space)
+        self._episode_start = time.perf_counter()
+        self._ret = np.zeros(self.num_copies)
+        self._j_hard = np.zeros(self.num_copies)
+        self._j_smooth = np.zeros(self.num_copies)
+
+    def _slots(self, obs: np.ndarray) -> np.ndarray:
+        """(B, N, D) → (B·N, D') slot observations."""
+        if self.agent_ids:
+            obs = add_agent_ids(obs)
+        return obs.reshape(self.num_envs, -1)
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed copy i with ``seed + i`` at the next reset; returns the seed of every slot's copy."""
+        if seed is None:
+            seed = int(np.random.default_rng().integers(0, 2**31 - 1))
+        self._seed = int(seed)
+        return [self._seed + i for i in range(self.num_copies) for _ in range(self.n_agents)]
+
+    def reset(self) -> VecEnvObs:
+        """Reset every copy (with the pending seed, if any) and return (B·N, D') observations."""
+        obs = self.batched.reset(seed=self._seed)
+        seeds = [None] * self.num_copies if self._seed is None else [self._seed + i for i in range(self.num_copies)]
+        self._seed = None
+        self._reset_stats()
+        self.reset_infos = [{"t": self.config.t0, "copy_seed": seeds[k // self.n_agents]}
+                            for k in range(self.num_envs)]
+        if self._renderer is not None:
+            self._renderer.reset()
+        return self._slots(obs)
+
+    def _reset_stats(self) -> None:
+        self._ret[:] = 0.0
+        self._j_hard[:] = 0.0
+        self._j_smooth[:] = 0.0
+        self._episode_start = time.perf_counter()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        act = np.asarray(actions, dtype=float)
+        if act.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {act.shape}")
+        self._actions = act.reshape(self.num_copies, self.n_agents, 2)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        obs, reward, truncated, info = self.batched.step(self._actions)
+        self._actions = None
+        self._ret += reward
+        self._j_hard += info["cost_hard"]
+        self._j_smooth += info["cost_smooth"]
+        n = self.n_agents
+        rewards = np.repeat(reward, n).astype(np.float32)
+        dones = np.full(self.num_envs, truncated, dtype=bool)
+        t = float(self.batched.t[0])
+        infos: list[dict[str, Any]] = [{"t": t, "cost_hard": float(c)} for c in np.repeat(info["cost_hard"], n)]
+        slot_obs = self._slots(obs)
+        if truncated:
+            length = self.config.n_steps
+            wall = time.perf_counter() - self._episode_start
+            for k, inf in enumerate(infos):
+                c = k // n
+                inf["terminal_observation"] = slot_obs[k]
+                inf["TimeLimit.truncated"] = True
+                inf["episode"] = {"r": float(self._ret[c]), "l": length, "t": wall}
+                inf["J_hard"] = float(self._j_hard[c])
+                inf["J_smooth"] = float(self._j_smooth[c])
+            slot_obs = self.reset()
+        return slot_obs, rewards, dones, infos
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """An rgb_array frame of copy 0 (uint8 (H, W, 3)); None without a render_mode."""
+        mode = mode or self.render_mode
+        if mode is None:
+            return None
+        if mode != "rgb_array":
+            raise ValueError(f"mode={mode!r} is invalid; accepted: 'rgb_array'")
+        if self._renderer is None:
+            from pe_env.render import Renderer
+
+            self._renderer = Renderer(self.config)
+        return self._renderer.draw(float(self.batched.t[0]), self.batched.positions[0], self.batched.privileged(0))
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One frame per slot; the slots of one copy show the same scene, only copy 0 is drawn."""
+        frame = self.render("rgb_array")
+        return [frame if k < self.n_agents else None for k in range(self.num_envs)]
+
+    # Every slot views the one shared batched env, so attributes and methods are resolved once on it
+    # (or on this VecEnv) and the answer is repeated per requested slot.
+    def _target(self, name: str) -> Any:
+        if hasattr(self.batched, name):
+            return self.batched
+        if name in self.__dict__ or hasattr(type(self), name):
+            return self
+        raise AttributeError(f"neither PEVecEnv nor BatchedPursuitEvasion has attribute {name!r}")
+
+    def _all(self, indices: VecEnvIndices) -> list[int]:
+        idx = list(self._get_indices(indices))
+        for i in idx:
+            if not 0 <= i < self.num_envs:
+                raise ValueError(f"indices must lie in [0, {self.num_envs}), got {i}")
+        return idx
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self._target(attr_name), attr_name)
+        return [value for _ in self._all(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        idx = self._all(indices)
+        if sorted(idx) != list(range(self.num_envs)):
+            raise ValueError("set_attr: all slots share one batched env; indices must be None (every slot)")
+        target = self.batched if hasattr(self.batched, attr_name) else self
+        setattr(target, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        """Call the shared env's method once and return its result for each requested slot."""
+        idx = self._all(indices)
+        result = getattr(self._target(method_name), method_name)(*method_args, **method_kwargs)
+        return [result for _ in idx]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        """No slot is a Gymnasium env, so none is wrapped."""
+        return [False for _ in self._all(indices)]
+
+    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, (int, np.integer)):
+            return [int(indices)]
+        return [int(i) for i in indices]
