@@ -31,7 +31,7 @@ class Policy(ABC):
         """
         return None
 
-    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:  # noqa: B027 (optional hook)
         """Start an episode whose laws and start positions are ``info``; ``seed`` seeds any randomness."""
 
     @abstractmethod

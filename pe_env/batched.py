@@ -8,7 +8,14 @@ from typing import Any
 import numpy as np
 
 from pe_env.config import PEConfig
-from pe_env.core import advance, exogenous, quadrature_times, target_velocities
+from pe_env.core import (
+    advance,
+    boresights,
+    observer_positions,
+    quadrature_times,
+    target_positions,
+    target_velocities,
+)
 from pe_env.env import check_actions, reset_options, step_info
 from pe_env.observation import encode_observations, encode_state, observation_slots, slot_bounds
 from pe_env.privileged import PrivilegedInfo
@@ -23,17 +30,23 @@ class BatchedPursuitEvasion:
     i reproduces ``PursuitEvasionEnv.reset(seed=s + i)`` step for step. Every copy has the same
     horizon, so all copies truncate together after ``config.n_steps`` steps.
 
-    Attributes:
+    Args:
         config: the game.
         num_envs: B.
+        smooth_infos: also integrate the smooth-indicator parts for the infos when the reward uses
+            the hard indicator (as the ParallelEnv always does). False skips them (about half the cost
+            of a step); the infos then hold the energy and hard parts only.
+
+    Attributes:
         obs_low, obs_high: (D,) float32 per-agent observation bounds (as the ParallelEnv's Box).
     """
 
-    def __init__(self, config: PEConfig, num_envs: int) -> None:
+    def __init__(self, config: PEConfig, num_envs: int, smooth_infos: bool = True) -> None:
         if not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 1_000_000:
             raise ValueError(f"num_envs={num_envs!r} is invalid; accepted: an integer in [1, 1e6]")
         self.config = config
         self.num_envs = int(num_envs)
+        self.smooth_infos = bool(smooth_infos) or config.indicator == "smooth"
         self.obs_low, self.obs_high = slot_bounds(observation_slots(config))
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._k = 0
@@ -43,6 +56,15 @@ class BatchedPursuitEvasion:
     def t(self) -> np.ndarray:
         """(B,) current times in h."""
         return np.full(self.num_envs, self.config.t0 + self._k * self.config.dt)
+
+    def _now(self) -> np.float64:
+        return np.float64(self.config.t0 + self._k * self.config.dt)
+
+    def _world(self, t: np.float64) -> tuple[np.ndarray, ...]:
+        """(ξ (B, M, 2), dξ/dt (B, M, 2), s (P, 2), b (P, 2)) at the common time t."""
+        a, b = self._a, self._b
+        return (target_positions(a, b, self._c, t), target_velocities(a, b, t), observer_positions(self.config, t),
+                boresights(self.config, t))
 
     @property
     def positions(self) -> np.ndarray:
@@ -82,15 +104,11 @@ class BatchedPursuitEvasion:
 
     def observe(self) -> np.ndarray:
         """(B, N, D) float32 observations of the current state."""
-        t = self.t
-        xi, s, bk = exogenous(self.config, t, self._a, self._b, self._c)
-        return encode_observations(self.config, t, self._x, xi, target_velocities(self._a, self._b, t), s, bk)
+        return encode_observations(self.config, self.t, self._x, *self._world(self._now()))
 
     def state(self) -> np.ndarray:
         """(B, S) float32 global states."""
-        t = self.t
-        xi, s, bk = exogenous(self.config, t, self._a, self._b, self._c)
-        return encode_state(self.config, t, self._x, xi, target_velocities(self._a, self._b, t), s, bk)
+        return encode_state(self.config, self.t, self._x, *self._world(self._now()))
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, dict[str, np.ndarray]]:
         """Advance every copy by one control step.
@@ -107,8 +125,11 @@ class BatchedPursuitEvasion:
         act = check_actions(actions, self.config.n_agents)
         if act.shape[0] != self.num_envs:
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.config.n_agents}, 2), got {act.shape}")
-        world = exogenous(self.config, quadrature_times(self.config, self.t), self._a, self._b, self._c)
-        self._x, _, parts = advance(self.config, self._x, act, *world)
+        tq = quadrature_times(self.config, self._now())  # (Q,), shared by every copy
+        cfg, ex = self.config, (slice(None), None)
+        world = (target_positions(self._a[ex], self._b[ex], self._c[ex], tq), observer_positions(cfg, tq),
+                 boresights(cfg, tq))
+        self._x, _, parts = advance(cfg, self._x, act, *world, smooth=self.smooth_infos)
         self._k += 1
         info = step_info(self.config, parts)
         reward = -info["cost_hard" if self.config.indicator == "hard" else "cost_smooth"]

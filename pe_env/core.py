@@ -119,6 +119,27 @@ def sigmoid_grad(z: np.ndarray, alpha: float) -> np.ndarray:
     return 0.25 * alpha * (1.0 - th * th)
 
 
+# Above this many batch elements, pairwise differences are formed in batch-last memory order.
+_BATCH_LAST_MIN = 256
+
+
+def _pairwise_diff(u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """All differences u_i − w_j: (..., N) and (..., K) → (..., N, K).
+
+    Coordinates are passed separately because numpy reductions over a trailing axis of size 2 are
+    slow. For large batches the result is laid out batch-last in memory (a transposed view): the
+    inner loops of this subtraction and of the later products and reductions over N and K then
+    run over the whole batch instead of over N or K elements. The values are identical.
+    """
+    lead = np.broadcast_shapes(u.shape[:-1], w.shape[:-1])
+    size = math.prod(lead)
+    if size < _BATCH_LAST_MIN or u.dtype == object or w.dtype == object:
+        return u[..., :, None] - w[..., None, :]
+    ut = np.ascontiguousarray(np.broadcast_to(u, lead + u.shape[-1:]).reshape(size, -1).T)
+    wt = np.ascontiguousarray(np.broadcast_to(w, lead + w.shape[-1:]).reshape(size, -1).T)
+    return (ut[:, None, :] - wt[None, :, :]).transpose(2, 0, 1).reshape(lead + (u.shape[-1], w.shape[-1]))
+
+
 def coverage_margins(x: np.ndarray, xi: np.ndarray, r: float) -> np.ndarray:
     """Coverage margins z_ij = ||x_i − ξ_j||² − r², the argument of H in eq. (22).
 
@@ -132,8 +153,9 @@ def coverage_margins(x: np.ndarray, xi: np.ndarray, r: float) -> np.ndarray:
     Returns:
         (..., N, M) margins in km².
     """
-    d = x[..., :, None, :] - xi[..., None, :, :]
-    return (d * d).sum(-1) - r * r
+    dx = _pairwise_diff(x[..., 0], xi[..., 0])
+    dy = _pairwise_diff(x[..., 1], xi[..., 1])
+    return dx * dx + dy * dy - r * r
 
 
 def sector_margins(
@@ -154,9 +176,10 @@ def sector_margins(
     Returns:
         (g_range (..., N, P) in km², g_angle (..., N, P) in km).
     """
-    d = x[..., :, None, :] - s[..., None, :, :]
-    rho2 = (d * d).sum(-1)
-    g_angle = (b[..., None, :, :] * d).sum(-1) - np.sqrt(rho2) * math.cos(0.5 * beta)
+    dx = _pairwise_diff(x[..., 0], s[..., 0])
+    dy = _pairwise_diff(x[..., 1], s[..., 1])
+    rho2 = dx * dx + dy * dy
+    g_angle = b[..., None, :, 0] * dx + b[..., None, :, 1] * dy - np.sqrt(rho2) * math.cos(0.5 * beta)
     return R * R - rho2, g_angle
 
 
@@ -264,7 +287,7 @@ def apply_action(cfg: PEConfig, x: np.ndarray, action: np.ndarray) -> tuple[np.n
     Returns:
         (new positions (..., N, 2) km, executed velocities (..., N, 2) km/h).
     """
-    norm = np.sqrt((action * action).sum(-1, keepdims=True))
+    norm = np.sqrt(action[..., :1] ** 2 + action[..., 1:] ** 2)
     v_cmd = cfg.max_speed * action / np.maximum(norm, 1.0)
     h = cfg.arena_half
     x_new = np.clip(x + v_cmd * cfg.dt, -h, h)
@@ -275,14 +298,14 @@ class StepParts(NamedTuple):
     """Integrals of the Lagrangian's parts over one or more steps, each (...) shaped.
 
     energy: κ Σ_i ∫||ẋ_i||² dt, eqs. (7)–(9). missed_*, detect_*: ∫ m dt and ∫ n dt in h, with the
-    hard (2), (4) or smooth (29), (30) counts.
+    hard (2), (4) or smooth (29), (30) counts (the smooth ones None when not integrated).
     """
 
     energy: np.ndarray
     missed_hard: np.ndarray
     detect_hard: np.ndarray
-    missed_smooth: np.ndarray
-    detect_smooth: np.ndarray
+    missed_smooth: np.ndarray | None
+    detect_smooth: np.ndarray | None
 
 
 def quadrature_times(cfg: PEConfig, t: np.ndarray) -> np.ndarray:
@@ -320,7 +343,7 @@ def exogenous(
 
 def step_integrals(
     cfg: PEConfig, x: np.ndarray, v: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray,
-    alpha: float | None = None,
+    alpha: float | None = None, smooth: bool = True,
 ) -> StepParts:
     """Integrate the Lagrangian's parts over one step for agents moving x + v (τ − t).
 
@@ -334,6 +357,8 @@ def step_integrals(
         xi_q: (..., Q, M, 2) targets at the step's quadrature times, km.
         s_q, b_q: (..., Q, P, 2) observers (km) and boresights there.
         alpha: sigmoid steepness for the smooth parts; defaults to cfg.alpha.
+        smooth: also integrate the smooth counts (they cost about half the step); if False the
+            smooth fields are None.
 
     Returns:
         StepParts with (...) shaped integrals.
@@ -346,11 +371,11 @@ def step_integrals(
     alpha = cfg.alpha if alpha is None else alpha
     w = cfg.dt / q
     return StepParts(
-        energy=cfg.power_coeff * cfg.dt * (v * v).sum((-2, -1)),
+        energy=cfg.power_coeff * cfg.dt * (v[..., 0] ** 2 + v[..., 1] ** 2).sum(-1),
         missed_hard=w * missed_hard(z).sum(-1),
         detect_hard=w * detections_hard(g1, g2).sum(-1),
-        missed_smooth=w * missed_smooth(z, alpha).sum(-1),
-        detect_smooth=w * detections_smooth(g1, g2, alpha).sum(-1),
+        missed_smooth=w * missed_smooth(z, alpha).sum(-1) if smooth else None,
+        detect_smooth=w * detections_smooth(g1, g2, alpha).sum(-1) if smooth else None,
     )
 
 
@@ -382,7 +407,8 @@ def trajectory_parts(
 
 
 def advance(
-    cfg: PEConfig, x: np.ndarray, action: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray
+    cfg: PEConfig, x: np.ndarray, action: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray,
+    smooth: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, StepParts]:
     """One control step of the game: move the agents (``apply_action``) and integrate the cost.
 
@@ -391,15 +417,17 @@ def advance(
         x: (..., N, 2) positions, km.
         action: (..., N, 2) actions in [-1, 1].
         xi_q, s_q, b_q: the world at the step's quadrature times (see ``step_integrals``).
+        smooth: also integrate the smooth counts (see ``step_integrals``).
 
     Returns:
         (new positions (..., N, 2), executed velocities (..., N, 2), the step's StepParts).
     """
     x_new, v = apply_action(cfg, x, action)
-    return x_new, v, step_integrals(cfg, x, v, xi_q, s_q, b_q)
+    return x_new, v, step_integrals(cfg, x, v, xi_q, s_q, b_q, smooth=smooth)
 
 
-def step_costs(cfg: PEConfig, parts: StepParts) -> tuple[np.ndarray, np.ndarray]:
-    """(∫L dt with hard counts, ∫L dt with smooth counts) of StepParts, eq. (12)."""
-    return (running_cost(cfg, parts.energy, parts.missed_hard, parts.detect_hard),
-            running_cost(cfg, parts.energy, parts.missed_smooth, parts.detect_smooth))
+def step_costs(cfg: PEConfig, parts: StepParts) -> tuple[np.ndarray, np.ndarray | None]:
+    """(∫L dt with hard counts, ∫L dt with smooth counts or None if not integrated), eq. (12)."""
+    smooth = None if parts.missed_smooth is None else running_cost(
+        cfg, parts.energy, parts.missed_smooth, parts.detect_smooth)
+    return running_cost(cfg, parts.energy, parts.missed_hard, parts.detect_hard), smooth

@@ -62,9 +62,10 @@ def reset_options(
 
 
 def step_info(cfg: PEConfig, parts: StepParts) -> dict[str, np.ndarray]:
-    """The per-step cost breakdown reported in ``infos``, for both indicators."""
+    """The per-step cost breakdown reported in ``infos`` (the smooth entries only when integrated)."""
     cost_hard, cost_smooth = step_costs(cfg, parts)
-    return {**parts._asdict(), "cost_hard": cost_hard, "cost_smooth": cost_smooth}
+    info = {**parts._asdict(), "cost_hard": cost_hard, "cost_smooth": cost_smooth}
+    return {k: v for k, v in info.items() if v is not None}
 
 
 class PursuitEvasionEnv(ParallelEnv):

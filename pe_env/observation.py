@@ -72,11 +72,10 @@ def _others(n: int) -> np.ndarray:
 
 
 def _fill(out: np.ndarray, slots: list[Slot], values: list[np.ndarray]) -> np.ndarray:
-    """Write each value (broadcast over out's leading axes, flattened per slot) into its slot."""
-    lead = out.shape[:-1]
+    """Write each (..., K, 2) value, flattened to (..., 2K) and broadcast over out's leading axes, into its slot."""
     start = 0
     for slot, val in zip(slots, values):
-        out[..., start:start + slot.size] = val.reshape(val.shape[: len(lead)] + (-1,))
+        out[..., start:start + slot.size] = val.reshape(val.shape[:-2] + (-1,))
         start += slot.size
     return out
 
@@ -101,8 +100,8 @@ def encode_observations(
     out = np.empty(x.shape[:-1] + (sum(sl.size for sl in slots),), dtype=np.float32)
     own = x[..., :, None, :]  # (..., N, 1, 2)
     return _fill(out, slots, [
-        x,
-        (cfg.tf - np.asarray(t, dtype=float))[..., None, None],
+        x[..., None, :],
+        (cfg.tf - np.asarray(t, dtype=float))[..., None, None, None],
         xi[..., None, :, :] - own,
         xi_dot[..., None, :, :],
         x[..., _others(cfg.n_agents), :] - own,
@@ -118,7 +117,7 @@ def encode_state(
     """Global state laid out as ``state_slots``; arguments as ``encode_observations``; (..., S) float32."""
     slots = state_slots(cfg)
     out = np.empty(x.shape[:-2] + (sum(sl.size for sl in slots),), dtype=np.float32)
-    return _fill(out, slots, [np.asarray(t, dtype=float)[..., None], x, xi, xi_dot, s, bk])
+    return _fill(out, slots, [np.asarray(t, dtype=float)[..., None, None], x, xi, xi_dot, s, bk])
 
 
 @functools.cache

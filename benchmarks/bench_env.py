@@ -1,0 +1,117 @@
+"""Env-steps per second with random actions: our ParallelEnv and batched env vs MPE2's simple_tag_v3.
+
+Run: ``python benchmarks/bench_env.py [--seconds 3] [--rounds 3]``. Every measurement runs in this one
+process, interleaved over rounds; the best round of each is reported (the machine is shared and noisy).
+Peak memory of the B = 1024 batched env is measured with tracemalloc (numpy reports its buffers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+import tracemalloc
+from collections.abc import Callable
+
+import numpy as np
+
+import pe_env
+
+
+def _rate(step: Callable[[], int], seconds: float) -> float:
+    """Env-steps per second of repeated ``step()`` calls (each returns the env-steps it made)."""
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        n += step()
+    return n / (time.perf_counter() - t0)
+
+
+def parallel_stepper(scenario: str) -> Callable[[], int]:
+    env = pe_env.parallel_env(scenario)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+
+    def step() -> int:
+        if not env.agents:
+            env.reset()
+        acts = rng.uniform(-1, 1, size=(len(env.agents), 2)).astype(np.float32)
+        env.step(dict(zip(env.agents, acts)))
+        return 1
+
+    return step
+
+
+def batched_stepper(scenario: str, num_envs: int, smooth_infos: bool = True) -> Callable[[], int]:
+    cfg = pe_env.make_config(scenario)
+    env = pe_env.BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    state = {"done": False}
+
+    def step() -> int:
+        if state["done"]:
+            env.reset()
+        acts = rng.uniform(-1, 1, size=(num_envs, cfg.n_agents, 2))
+        state["done"] = env.step(acts)[2]
+        return num_envs
+
+    return step
+
+
+def mpe_stepper() -> Callable[[], int]:
+    from mpe2 import simple_tag_v3
+
+    env = simple_tag_v3.parallel_env(num_good=1, num_adversaries=3, num_obstacles=2, continuous_actions=True)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+
+    def step() -> int:
+        if not env.agents:
+            env.reset()
+        env.step({a: rng.uniform(0, 1, size=env.action_space(a).shape).astype(np.float32) for a in env.agents})
+        return 1
+
+    return step
+
+
+def batched_peak_mb(scenario: str, num_envs: int, steps: int = 50) -> float:
+    """Peak traced memory (MB) of building, resetting and stepping the batched env."""
+    tracemalloc.start()
+    step = batched_stepper(scenario, num_envs)
+    for _ in range(steps):
+        step()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=3.0, help="seconds per measurement")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the best is kept")
+    args = parser.parse_args()
+    cases = {
+        "MPE2 simple_tag_v3 (peer)": mpe_stepper(),
+        "pe_env ParallelEnv, paper": parallel_stepper("paper"),
+        "pe_env batched B=1, paper": batched_stepper("paper", 1),
+        "pe_env batched B=64, paper": batched_stepper("paper", 64),
+        "pe_env batched B=1024, paper": batched_stepper("paper", 1024),
+        "  same, smooth_infos=False": batched_stepper("paper", 1024, smooth_infos=False),
+    }
+    best = dict.fromkeys(cases, 0.0)
+    for _ in range(args.rounds):
+        for name, step in cases.items():
+            best[name] = max(best[name], _rate(step, args.seconds))
+    peer = best["MPE2 simple_tag_v3 (peer)"]
+    peak = batched_peak_mb("paper", 1024)
+    print(f"{'case (random actions)':<32} {'env-steps/s':>14} {'× MPE2':>8}")
+    for name, rate in best.items():
+        print(f"{name:<32} {rate:>14,.0f} {rate / peer:>8.1f}")
+    print(f"\nbatched B=1024 peak traced memory: {peak:.1f} MB; "
+          f"process max RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+    print(f"targets: ParallelEnv >= 4x MPE2 ({best['pe_env ParallelEnv, paper'] / peer:.1f}x), "
+          f"batched B=1024 >= 100x ({best['pe_env batched B=1024, paper'] / peer:.1f}x), peak < 500 MB")
+
+
+if __name__ == "__main__":
+    main()
