@@ -13,6 +13,7 @@ __all__ = ["POLICIES", "make_policy"]
 POLICIES: dict[str, str] = {
     "stationary": "baselines.simple:StationaryPolicy",
     "random": "baselines.simple:RandomPolicy",
+    "ppo": "baselines.ppo:PPOPolicy",
 }
 
 

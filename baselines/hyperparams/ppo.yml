@@ -1,0 +1,52 @@
+# PPO hyperparameters keyed by scenario (rl-baselines3-zoo style); read by train.py.
+# n_envs: game copies B (shared mode trains B·N slots); n_timesteps: SB3 timesteps (slot-steps).
+# learning_rate "lin_X": linear decay from X to 0. normalize: VecNormalize arguments (obs and reward).
+# agent_ids: shared mode appends each agent's one-hot index to its observation.
+random:
+  n_envs: 32
+  n_timesteps: 4.0e+7
+  policy: MlpPolicy
+  agent_ids: true
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 360
+  batch_size: 4608
+  n_epochs: 5
+  gamma: 0.995
+  gae_lambda: 0.95
+  learning_rate: lin_3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, activation_fn: tanh, log_std_init: -0.5}
+paper:
+  n_envs: 32
+  n_timesteps: 4.0e+7
+  policy: MlpPolicy
+  agent_ids: true
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 360
+  batch_size: 4608
+  n_epochs: 5
+  gamma: 0.995
+  gae_lambda: 0.95
+  learning_rate: lin_3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, activation_fn: tanh, log_std_init: -0.5}
+small:
+  n_envs: 16
+  n_timesteps: 2.0e+5
+  policy: MlpPolicy
+  agent_ids: true
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 60
+  batch_size: 480
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 1.0e-3
+  ent_coef: 0.0
+  policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, log_std_init: -0.5}

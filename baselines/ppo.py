@@ -1,0 +1,147 @@
+"""The ``ppo`` policy: a PPO model trained by ``train.py``, loaded from its run directory."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from baselines.base import Policy
+from baselines.sb3_vec_env import add_agent_ids
+from pe_env.batched import BatchedPursuitEvasion
+from pe_env.config import PEConfig
+from pe_env.privileged import PrivilegedInfo
+
+__all__ = ["MODES", "PPOPolicy", "TeamActor", "batched_hard_j", "load_run", "shipped_model_dir"]
+
+MODES = ("shared", "centralised")
+
+
+def shipped_model_dir(scenario: str) -> Path:
+    """Run directory of the model shipped with the package for ``scenario`` (``baselines/models/<scenario>``)."""
+    return Path(__file__).resolve().parent / "models" / scenario
+
+
+class TeamActor:
+    """Maps a batch of teams' raw observations to the model's deterministic actions.
+
+    Args:
+        model: an SB3 algorithm (or anything with ``predict(obs, deterministic=True)``).
+        normalize: the run's observation normaliser (``VecNormalize.normalize_obs``), or None.
+        mode: "shared" (one slot per agent) or "centralised" (one slot per team, joint obs/action).
+        agent_ids: shared mode appended the one-hot agent index to each observation.
+    """
+
+    def __init__(self, model, normalize: Callable[[np.ndarray], np.ndarray] | None, mode: str,
+                 agent_ids: bool) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode={mode!r} is invalid; accepted: {MODES}")
+        self.model, self.normalize, self.mode, self.agent_ids = model, normalize, mode, agent_ids
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
+        b, n, _ = obs.shape
+        x = (add_agent_ids(obs) if self.agent_ids else obs).reshape(b * n, -1) if self.mode == "shared" \
+            else obs.reshape(b, -1)
+        if self.normalize is not None:
+            x = self.normalize(x)
+        act, _ = self.model.predict(x, deterministic=True)
+        return np.clip(act.reshape(b, n, 2), -1.0, 1.0)
+
+
+def batched_hard_j(actor: Callable[[np.ndarray], np.ndarray], cfg: PEConfig, seed: int, episodes: int) -> np.ndarray:
+    """Hard J of ``actor`` on seeds seed .. seed+episodes−1 (fixed start), all episodes in one batch.
+
+    Copy i of the batched env reproduces ``PursuitEvasionEnv.reset(seed=seed + i)``, so these are the
+    episodes ``evaluate.py --seed seed --episodes episodes`` plays.
+
+    Returns:
+        (episodes,) hard J, eq. (10).
+    """
+    env = BatchedPursuitEvasion(cfg, episodes)
+    obs = env.reset(seed=seed)
+    j = np.zeros(episodes)
+    for _ in range(cfg.n_steps):
+        obs, _, _, info = env.step(actor(obs))
+        j += info["cost_hard"]
+    return j
+
+
+def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> tuple[TeamActor, PEConfig, dict]:
+    """Load a ``train.py`` run: model, observation normalisation statistics, config and arguments.
+
+    Args:
+        run_dir: the run directory.
+        which: "best" (best_model.zip + best_vecnormalize.pkl, chosen on the evaluation seeds) or
+            "final" (model.zip + vecnormalize.pkl).
+        device: torch device.
+
+    Returns:
+        (the actor, the run's config, the run's args dict).
+    """
+    from stable_baselines3 import PPO
+
+    run = Path(run_dir)
+    names = {"best": ("best_model.zip", "best_vecnormalize.pkl"), "final": ("model.zip", "vecnormalize.pkl")}
+    if which not in names:
+        raise ValueError(f"which={which!r} is invalid; accepted: {sorted(names)}")
+    model_file, norm_file = (run / f for f in names[which])
+    if not model_file.is_file():
+        raise ValueError(f"model={str(run)!r} is not a train.py run directory: {model_file.name} is missing")
+    args = json.loads((run / "args.json").read_text())
+    cfg = PEConfig(**json.loads((run / "config.json").read_text()))
+    model = PPO.load(model_file, device=device)
+    normalize = None
+    if norm_file.is_file():
+        with norm_file.open("rb") as f:
+            normalize = pickle.load(f).normalize_obs
+    return TeamActor(model, normalize, args["mode"], args.get("agent_ids", False)), cfg, args
+
+
+class PPOPolicy(Policy):
+    """A trained PPO team policy, deterministic actions.
+
+    Args:
+        model: a run directory written by ``train.py``; None loads the model shipped for the
+            episode's scenario (``baselines/models/<scenario>``) at the first ``reset``.
+        which: "best" or "final" checkpoint of the run (see ``load_run``).
+    """
+
+    name = "ppo"
+
+    def __init__(self, model: str | None = None, which: str = "best") -> None:
+        self._run, self._which = model, which
+        self._actor: TeamActor | None = None
+        self._cfg: PEConfig | None = None
+        if model is not None:
+            self._load(Path(model))
+
+    def _load(self, run: Path) -> None:
+        self._actor, self._cfg, _ = load_run(run, self._which)
+        self._run = str(run)
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        cfg = info.config
+        if self._actor is None:
+            run = shipped_model_dir(cfg.name)
+            if not run.is_dir():
+                raise ValueError(f"no shipped ppo model for scenario {cfg.name!r}; pass model=RUN_DIR "
+                                 f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
+            self._load(run)
+        trained = self._cfg
+        shape = (trained.n_agents, trained.n_targets, trained.n_observers)
+        if shape != (cfg.n_agents, cfg.n_targets, cfg.n_observers):
+            raise ValueError(f"the model in {self._run} was trained with (N, M, P) = {shape}; "
+                             f"this game has {(cfg.n_agents, cfg.n_targets, cfg.n_observers)}")
+        if trained.to_dict() | {"name": cfg.name} != cfg.to_dict():
+            warnings.warn(f"the game differs from the one {self._run} was trained on ({trained.name!r})",
+                          stacklevel=2)
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        if self._actor is None:
+            raise RuntimeError("act() called before reset()")
+        return self._actor(np.asarray(obs, dtype=np.float32)[None])[0]

@@ -1,0 +1,283 @@
+"""``train.py``: PPO (Stable-Baselines3) on pe_env in the rl-baselines3-zoo style.
+
+Seeds: training copy i starts from seed S + i (S = ``--seed``, i < number of copies) and continues its
+own generator; the periodic evaluation plays the fixed seeds ``EVAL_SEED`` .. ``EVAL_SEED + E − 1``
+(E = ``--eval-episodes``), and reported scores use held-out seeds from ``TEST_SEED`` up, so training,
+model selection and testing never share an episode.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from baselines.cli import parse_args
+from baselines.ppo import MODES, TeamActor, batched_hard_j
+from pe_env.config import SCENARIOS, PEConfig, make_config
+
+__all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "main", "train"]
+
+EVAL_SEED = 10_000
+TEST_SEED = 20_000
+DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
+_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids")
+
+
+@dataclass
+class TrainArgs:
+    """Train PPO on a pe_env scenario and write a run directory (model, stats, config, evaluations, curve)."""
+
+    scenario: str = field(default="random", metadata={"help": "scenario name", "choices": sorted(SCENARIOS)})
+    mode: str = field(default="shared", metadata={
+        "help": "shared: one policy for every agent (one SB3 slot per agent); centralised: one policy for "
+                "the team (joint observation and action, Gymnasium wrapper)", "choices": list(MODES)})
+    total_timesteps: int | None = field(default=None, metadata={
+        "help": "SB3 timesteps (slot-steps: agent-steps in shared mode, team-steps in centralised); "
+                "default n_timesteps of the hyperparameter file"})
+    n_envs: int | None = field(default=None, metadata={
+        "help": "number of game copies B (shared mode trains B·N slots); default from the hyperparameter file"})
+    seed: int = field(default=0, metadata={"help": "training seed S: copy i starts from seed S + i"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+    hyperparams: str | None = field(default=None, metadata={
+        "help": "YAML file of hyperparameters keyed by scenario; default baselines/hyperparams/ppo.yml"})
+    out: str | None = field(default=None, metadata={
+        "help": "run directory; default runs/ppo_<scenario>_<mode>_seed<S>"})
+    eval_freq: int = field(default=1_000_000, metadata={"help": "evaluate every this many timesteps (0: never)"})
+    eval_episodes: int = field(default=20, metadata={"help": f"evaluation episodes (seeds {EVAL_SEED} upward)"})
+    checkpoint_freq: int = field(default=5_000_000, metadata={"help": "checkpoint every this many timesteps"})
+    config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
+    references: str = field(default="greedy,oracle", metadata={
+        "help": "comma-separated policies whose mean J on the evaluation seeds is drawn on the curve ('' for none)"})
+    progress_bar: bool = field(default=True, metadata={"help": "show SB3's progress bar"})
+    verbose: int = field(default=0, metadata={"help": "SB3 verbosity"})
+
+
+def load_hyperparams(path: str | Path | None, scenario: str) -> dict[str, Any]:
+    """The hyperparameter block of ``scenario`` from a zoo-style YAML file."""
+    file = Path(path) if path else DEFAULT_HYPERPARAMS
+    table = yaml.safe_load(file.read_text())
+    if scenario not in table:
+        raise ValueError(f"scenario={scenario!r} has no entry in {file}; accepted: {sorted(table)}")
+    return dict(table[scenario])
+
+
+def _schedule(value: Any) -> Any:
+    """A float, or "lin_X": linear decay from X to 0 over training (the zoo's notation)."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return float(value)
+
+
+def _policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
+    import torch
+
+    kwargs = dict(raw or {})
+    if "activation_fn" in kwargs:
+        acts = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU, "elu": torch.nn.ELU}
+        name = kwargs["activation_fn"]
+        if name not in acts:
+            raise ValueError(f"activation_fn={name!r} is invalid; accepted: {sorted(acts)}")
+        kwargs["activation_fn"] = acts[name]
+    return kwargs
+
+
+def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, agent_ids: bool, norm: dict[str, Any],
+                   gamma: float):
+    """The training VecEnv (B copies, seeds S + i), wrapped in VecNormalize."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if mode == "shared":
+        from baselines.sb3_vec_env import PEVecEnv
+
+        venv = PEVecEnv(cfg, n_envs, agent_ids=agent_ids)
+    else:
+        from stable_baselines3.common.env_util import make_vec_env
+
+        from pe_env import GYM_ID
+
+        overrides = {k: v for k, v in cfg.to_dict().items() if k != "name"}
+        venv = make_vec_env(GYM_ID, n_envs=n_envs, seed=seed, env_kwargs={"scenario": cfg.name, **overrides})
+    venv.seed(seed)
+    return VecNormalize(venv, gamma=gamma, **norm)
+
+
+def build_model(args: TrainArgs, run_dir: Path | None = None):
+    """(PPO model, its VecNormalize env, the config, the resolved hyperparameters) for ``args``."""
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    if args.mode not in MODES:
+        raise ValueError(f"mode={args.mode!r} is invalid; accepted: {MODES}")
+    hp = load_hyperparams(args.hyperparams, args.scenario)
+    n_envs = int(args.n_envs or hp["n_envs"])
+    if n_envs < 1 or not 0 <= args.seed <= EVAL_SEED - n_envs:
+        raise ValueError(f"seed={args.seed}, n_envs={n_envs} is invalid; accepted: n_envs >= 1 and "
+                         f"0 <= seed <= {EVAL_SEED} − n_envs (training seeds stay below the evaluation seeds)")
+    overrides = json.loads(args.config) if args.config else {}
+    cfg = make_config(args.scenario, **overrides)
+    agent_ids = bool(hp.get("agent_ids", True))
+    ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
+    gamma = float(ppo_kw.get("gamma", 0.99))
+    env = make_train_env(cfg, args.mode, n_envs, args.seed, agent_ids, dict(hp.get("normalize", {})), gamma)
+    for key in ("learning_rate", "clip_range"):
+        if key in ppo_kw:
+            ppo_kw[key] = _schedule(ppo_kw[key])
+    ppo_kw["policy_kwargs"] = _policy_kwargs(ppo_kw.get("policy_kwargs"))
+    model = PPO(hp.get("policy", "MlpPolicy"), env, seed=args.seed, device=args.device, verbose=args.verbose,
+                tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
+    resolved = {**hp, "n_envs": n_envs, "agent_ids": agent_ids}
+    return model, env, cfg, resolved
+
+
+def _eval_callback(cfg: PEConfig, args: TrainArgs, agent_ids: bool, run_dir: Path, env):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class HardJEval(BaseCallback):
+        """Every ``eval_freq`` timesteps: hard J on the evaluation seeds; keep the best model."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.history: list[dict[str, Any]] = []
+            self._next = 0
+
+        def evaluate(self) -> None:
+            actor = TeamActor(self.model, env.normalize_obs, args.mode, agent_ids)
+            j = batched_hard_j(actor, cfg, EVAL_SEED, args.eval_episodes)
+            rec = {"timesteps": int(self.num_timesteps), "wall_s": time.perf_counter() - self._t0,
+                   "J_mean": float(j.mean()), "J_std": float(j.std()), "J": j.tolist()}
+            self.history.append(rec)
+            self.logger.record("eval/J_hard_mean", rec["J_mean"])
+            if rec["J_mean"] <= min(h["J_mean"] for h in self.history):
+                self.model.save(run_dir / "best_model.zip")
+                env.save(run_dir / "best_vecnormalize.pkl")
+            (run_dir / "evaluations.json").write_text(json.dumps({"eval_seed": EVAL_SEED, "history": self.history}))
+
+        def _on_training_start(self) -> None:
+            self._t0 = time.perf_counter()
+            if args.eval_freq > 0:
+                self.evaluate()
+                self._next = self.num_timesteps + args.eval_freq
+
+        def _on_step(self) -> bool:
+            if args.eval_freq > 0 and self.num_timesteps >= self._next:
+                self.evaluate()
+                self._next += args.eval_freq
+            return True
+
+        def _on_training_end(self) -> None:
+            if not self.history or self.history[-1]["timesteps"] != self.num_timesteps:
+                self.evaluate()
+
+    return HardJEval()
+
+
+def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str, dict[str, Any]]:
+    """Mean hard J of registered reference policies on the evaluation seeds; a note for missing ones."""
+    from baselines.registry import POLICIES, make_policy
+    from baselines.rollout import run_episode
+
+    out: dict[str, dict[str, Any]] = {}
+    for name in names:
+        if name not in POLICIES:
+            out[name] = {"note": f"policy {name!r} is not registered; line skipped"}
+            continue
+        try:
+            policy = make_policy(name)
+        except ImportError as err:
+            out[name] = {"note": f"policy {name!r} could not be loaded ({err}); line skipped"}
+            continue
+        j = [run_episode(cfg, policy, EVAL_SEED + k)[0].metrics()["J_hard"] for k in range(episodes)]
+        out[name] = {"J_mean": float(np.mean(j)), "J": j}
+    return out
+
+
+def plot_curve(history: list[dict[str, Any]], refs: dict[str, dict[str, Any]], path: Path, title: str) -> None:
+    """Evaluation hard J against timesteps (mean ± std) with the reference policies as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ts = np.array([h["timesteps"] for h in history], dtype=float)
+    mean = np.array([h["J_mean"] for h in history])
+    std = np.array([h["J_std"] for h in history])
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    ax.plot(ts, mean, "o-", ms=3, label="PPO (deterministic)")
+    ax.fill_between(ts, mean - std, mean + std, alpha=0.2)
+    notes = []
+    for (name, ref), color in zip(refs.items(), ("tab:red", "tab:green", "tab:purple", "tab:brown")):
+        if "J_mean" in ref:
+            ax.axhline(ref["J_mean"], color=color, ls="--", label=f"{name} ({ref['J_mean']:.1f})")
+        else:
+            notes.append(ref["note"])
+    ax.set_xlabel("timesteps (agent-steps)" if "shared" in title else "timesteps")
+    ax.set_ylabel("hard J on evaluation seeds (lower is better)")
+    ax.set_title(title, fontsize=9)
+    if notes:
+        ax.text(0.01, 0.01, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="bottom")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def train(args: TrainArgs) -> Path:
+    """Train, evaluate and write the run directory; returns its path.
+
+    The run directory holds config.json, args.json, hyperparams.json, model.zip, vecnormalize.pkl,
+    best_model.zip, best_vecnormalize.pkl, evaluations.json, checkpoints/, tb/ (TensorBoard) and
+    training_curve.png.
+    """
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+
+    run_dir = Path(args.out or f"runs/ppo_{args.scenario}_{args.mode}_seed{args.seed}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    model, env, cfg, hp = build_model(args, run_dir)
+    total = int(float(args.total_timesteps or hp["n_timesteps"]))
+    (run_dir / "config.json").write_text(cfg.to_json())
+    (run_dir / "args.json").write_text(json.dumps({**asdict(args), "total_timesteps": total,
+                                                   "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"]}, indent=2))
+    (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
+    evaluator = _eval_callback(cfg, args, hp["agent_ids"], run_dir, env)
+    ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
+                              save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=total, callback=CallbackList([evaluator, ckpt]), progress_bar=args.progress_bar,
+                tb_log_name="ppo")
+    train_s = time.perf_counter() - t0
+    model.save(run_dir / "model.zip")
+    env.save(run_dir / "vecnormalize.pkl")
+    if not (run_dir / "best_model.zip").exists():
+        model.save(run_dir / "best_model.zip")
+        env.save(run_dir / "best_vecnormalize.pkl")
+    names = [n for n in args.references.split(",") if n]
+    refs = reference_scores(cfg, names, args.eval_episodes) if evaluator.history else {}
+    (run_dir / "evaluations.json").write_text(json.dumps({
+        "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
+        "references": refs}, indent=2))
+    if evaluator.history:
+        plot_curve(evaluator.history, refs, run_dir / "training_curve.png",
+                   f"PPO ({args.mode}) on '{args.scenario}', {args.eval_episodes} evaluation seeds from {EVAL_SEED}")
+    env.close()
+    return run_dir
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``train.py``."""
+    args = parse_args(TrainArgs, argv)
+    run_dir = train(args)
+    hist = json.loads((run_dir / "evaluations.json").read_text())
+    last = hist["history"][-1] if hist["history"] else None
+    msg = f"run directory: {run_dir} ({hist['train_seconds']:.0f} s of training)"
+    if last:
+        best = min(h["J_mean"] for h in hist["history"])
+        msg += f"; final eval J_hard {last['J_mean']:.2f}, best {best:.2f}"
+    print(msg)

@@ -1,0 +1,182 @@
+"""PPO: the SB3 VecEnv bridge, train.py end to end, loading runs, determinism and a learning check."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+import torch  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
+
+import pe_env  # noqa: E402
+from baselines.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
+from baselines.rollout import run_episode  # noqa: E402
+from baselines.sb3_vec_env import PEVecEnv  # noqa: E402
+from baselines.simple import RandomPolicy, StationaryPolicy  # noqa: E402
+from baselines.training import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = pe_env.make_config("small")
+TINY_PPO = {"n_steps": 8, "batch_size": 32, "n_epochs": 2}
+
+torch.set_num_threads(1)
+
+
+def _python(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          check=False)
+
+
+def test_vec_env_matches_batched_env_and_ends_episodes():
+    venv = PEVecEnv(SMALL, 3)
+    ref = pe_env.BatchedPursuitEvasion(SMALL, 3)
+    n, d = SMALL.n_agents, ref.obs_low.shape[0]
+    assert venv.num_envs == 3 * n
+    assert venv.observation_space.shape == (d + n,)
+    venv.seed(7)
+    obs = venv.reset()
+    ref_obs = ref.reset(seed=7)
+    assert obs.shape == (3 * n, d + n) and obs.dtype == np.float32
+    np.testing.assert_array_equal(obs[:, :d], ref_obs.reshape(3 * n, d))
+    np.testing.assert_array_equal(obs[:, d:], np.tile(np.eye(n, dtype=np.float32), (3, 1)))
+    assert [i["copy_seed"] for i in venv.reset_infos] == [7, 7, 8, 8, 9, 9]
+    rng = np.random.default_rng(0)
+    for k in range(SMALL.n_steps):
+        act = rng.uniform(-1, 1, size=(3 * n, 2)).astype(np.float32)
+        obs, rew, dones, infos = venv.step(act)
+        ref_obs, ref_rew, trunc, _ = ref.step(act.reshape(3, n, 2))
+        np.testing.assert_allclose(rew, np.repeat(ref_rew, n).astype(np.float32))
+        last = k == SMALL.n_steps - 1
+        assert dones.all() == last and dones.any() == last and trunc == last
+        if not last:
+            assert "terminal_observation" not in infos[0]
+            np.testing.assert_array_equal(obs[:, :d], ref_obs.reshape(3 * n, d))
+    for k, info in enumerate(infos):
+        np.testing.assert_array_equal(info["terminal_observation"][:d], ref_obs.reshape(3 * n, d)[k])
+        assert info["TimeLimit.truncated"] is True
+        assert info["episode"]["l"] == SMALL.n_steps
+    # Auto-reset: the returned observations start a new episode with the whole horizon left.
+    t_left = obs[:, 2]
+    np.testing.assert_allclose(t_left, SMALL.horizon, rtol=1e-6)
+    assert not np.allclose(obs[:, :d], ref_obs.reshape(3 * n, d))
+
+
+def test_vec_env_sb3_api():
+    venv = PEVecEnv(SMALL, 2, render_mode="rgb_array")
+    venv.reset()
+    assert venv.get_attr("config") == [SMALL] * venv.num_envs
+    assert venv.get_attr("num_envs", indices=[0, 3]) == [2, 2]
+    assert venv.env_is_wrapped(object) == [False] * venv.num_envs
+    assert venv.env_method("observe", indices=1)[0].shape == (2, SMALL.n_agents, venv.batched.obs_low.shape[0])
+    venv.set_attr("agent_ids", False)
+    assert venv.agent_ids is False
+    with pytest.raises(ValueError, match="indices"):
+        venv.set_attr("agent_ids", True, indices=[0])
+    frame = venv.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    with pytest.raises(ValueError, match="actions"):
+        venv.step(np.zeros((3, 2), np.float32))
+    venv.close()
+
+
+def _first_rollout(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    model = PPO("MlpPolicy", PEVecEnv(SMALL, 2), seed=seed, device="cpu", **TINY_PPO)
+    model.learn(3 * TINY_PPO["n_steps"] * model.env.num_envs)
+    buf = model.rollout_buffer
+    return buf.observations.copy(), buf.actions.copy(), buf.rewards.copy(), [
+        p.detach().clone().numpy() for p in model.policy.parameters()]
+
+
+def test_same_seed_gives_identical_training_and_other_seed_differs():
+    a, b, c = _first_rollout(0), _first_rollout(0), _first_rollout(1)
+    for x, y in zip(a[:3], b[:3]):
+        np.testing.assert_array_equal(x, y)
+    for x, y in zip(a[3], b[3]):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[1], c[1])
+
+
+def test_train_py_end_to_end_and_evaluate_loads_the_run(tmp_path):
+    run = tmp_path / "run"
+    res = _python("train.py", "--scenario", "small", "--total-timesteps", "2000", "--n-envs", "4",
+                  "--eval-freq", "1000", "--eval-episodes", "3", "--checkpoint-freq", "1000",
+                  "--references", "stationary,nonexistent", "--out", str(run), "--no-progress-bar")
+    assert res.returncode == 0, res.stderr
+    for name in ("config.json", "args.json", "hyperparams.json", "model.zip", "vecnormalize.pkl", "best_model.zip",
+                 "best_vecnormalize.pkl", "evaluations.json", "training_curve.png"):
+        assert (run / name).is_file(), name
+    assert list((run / "checkpoints").glob("ppo_*_steps.zip"))
+    assert list((run / "tb").iterdir())
+    assert pe_env.PEConfig(**json.loads((run / "config.json").read_text())) == SMALL
+    ev = json.loads((run / "evaluations.json").read_text())
+    assert [h["timesteps"] for h in ev["history"]][0] == 0 and len(ev["history"]) >= 2
+    assert ev["references"]["stationary"]["J_mean"] > 0 and "note" in ev["references"]["nonexistent"]
+    res = _python("evaluate.py", "--policy", "ppo", "--model", str(run), "--scenario", "small",
+                  "--episodes", "3", "--seed", str(EVAL_SEED))
+    assert res.returncode == 0, res.stderr
+    assert "policy=ppo" in res.stdout and "mean" in res.stdout
+    # evaluate.py replays the evaluation seeds with the best model: the same hard J as training recorded.
+    best = min(ev["history"], key=lambda h: h["J_mean"])
+    mean_line = next(line for line in res.stdout.splitlines() if line.strip().startswith("mean"))
+    assert float(mean_line.split()[1]) == pytest.approx(best["J_mean"], abs=1e-3)
+
+
+def test_centralised_mode_trains(tmp_path):
+    args = TrainArgs(scenario="small", mode="centralised", total_timesteps=256, n_envs=2, eval_freq=0,
+                     references="", out=str(tmp_path / "c"), progress_bar=False)
+    run = train(args)
+    actor, cfg, saved = load_run(run, "final")
+    assert saved["mode"] == "centralised" and cfg == SMALL
+    obs = pe_env.BatchedPursuitEvasion(SMALL, 3).reset(seed=0)
+    act = actor(obs)
+    assert act.shape == (3, SMALL.n_agents, 2) and np.all(np.abs(act) <= 1)
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path):
+    args = TrainArgs(scenario="small", total_timesteps=1000, n_envs=2, progress_bar=False)
+    model, env, _, hp = build_model(args)
+    model.learn(1000)
+    (tmp_path / "config.json").write_text(SMALL.to_json())
+    (tmp_path / "args.json").write_text(json.dumps({"mode": "shared", "agent_ids": hp["agent_ids"]}))
+    model.save(tmp_path / "model.zip")
+    env.save(tmp_path / "vecnormalize.pkl")
+    live = TeamActor(model, env.normalize_obs, "shared", hp["agent_ids"])
+    loaded, cfg, _ = load_run(tmp_path, "final")
+    obs = pe_env.BatchedPursuitEvasion(SMALL, 5).reset(seed=3)
+    np.testing.assert_array_equal(live(obs), loaded(obs))
+    assert np.abs(live(obs)).max() > 0
+    with pytest.raises(ValueError, match="best_model.zip"):
+        load_run(tmp_path, "best")
+
+
+def test_learning_beats_random_and_stationary_on_small(tmp_path):
+    args = TrainArgs(scenario="small", total_timesteps=80_000, eval_freq=0, references="",
+                     out=str(tmp_path / "learn"), progress_bar=False)
+    run = train(args)
+    actor, cfg, _ = load_run(run, "final")
+    episodes = 20
+    j_ppo = batched_hard_j(actor, cfg, EVAL_SEED, episodes).mean()
+    j_ref = {}
+    for policy in (RandomPolicy(), StationaryPolicy()):
+        j_ref[policy.name] = np.mean([run_episode(cfg, policy, EVAL_SEED + k)[0].metrics()["J_hard"]
+                                      for k in range(episodes)])
+    assert j_ppo < j_ref["random"] and j_ppo < j_ref["stationary"], (j_ppo, j_ref)
+
+
+def test_ppo_policy_errors():
+    with pytest.raises(ValueError, match="not a train.py run"):
+        PPOPolicy(model=str(ROOT))
+    policy = PPOPolicy()
+    env = pe_env.parallel_env("large")
+    env.reset(seed=0)
+    if not shipped_model_dir("large").is_dir():
+        with pytest.raises(ValueError, match="no shipped ppo model"):
+            policy.reset(env.privileged)
+    with pytest.raises(ValueError, match="mode"):
+        TeamActor(None, None, "decentral", True)
