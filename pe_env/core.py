@@ -119,7 +119,7 @@ def sigmoid_grad(z: np.ndarray, alpha: float) -> np.ndarray:
     return 0.25 * alpha * (1.0 - th * th)
 
 
-# Above this many batch elements, pairwise differences are formed in batch-last memory order.
+# Above this many elements, pairwise differences are formed in batch-last memory order.
 _BATCH_LAST_MIN = 256
 
 
@@ -131,10 +131,10 @@ def _pairwise_diff(u: np.ndarray, w: np.ndarray) -> np.ndarray:
     inner loops of this subtraction and of the later products and reductions over N and K then
     run over the whole batch instead of over N or K elements. The values are identical.
     """
+    if max(u.size, w.size) < _BATCH_LAST_MIN or u.dtype == object or w.dtype == object:
+        return u[..., :, None] - w[..., None, :]
     lead = np.broadcast_shapes(u.shape[:-1], w.shape[:-1])
     size = math.prod(lead)
-    if size < _BATCH_LAST_MIN or u.dtype == object or w.dtype == object:
-        return u[..., :, None] - w[..., None, :]
     ut = np.ascontiguousarray(np.broadcast_to(u, lead + u.shape[-1:]).reshape(size, -1).T)
     wt = np.ascontiguousarray(np.broadcast_to(w, lead + w.shape[-1:]).reshape(size, -1).T)
     return (ut[:, None, :] - wt[None, :, :]).transpose(2, 0, 1).reshape(lead + (u.shape[-1], w.shape[-1]))
@@ -185,7 +185,7 @@ def sector_margins(
 
 def missed_hard(z: np.ndarray) -> np.ndarray:
     """Missed targets m = Σ_j Π_i [1 − 1_{S_i}(ξ_j)], eqs. (1)–(2); z: (..., N, M) margins → (...)."""
-    return np.all(z > 0, axis=-2).sum(-1).astype(float)
+    return (z > 0).all(axis=-2).sum(-1, dtype=float)
 
 
 def missed_smooth(z: np.ndarray, alpha: float) -> np.ndarray:
@@ -195,7 +195,7 @@ def missed_smooth(z: np.ndarray, alpha: float) -> np.ndarray:
 
 def detections_hard(g_range: np.ndarray, g_angle: np.ndarray) -> np.ndarray:
     """Detections n = Σ_i Σ_k 1_{K_k}(x_i), eqs. (3)–(4); margins (..., N, P) → (...)."""
-    return ((g_range >= 0) & (g_angle >= 0)).sum((-2, -1)).astype(float)
+    return ((g_range >= 0) & (g_angle >= 0)).sum((-2, -1), dtype=float)
 
 
 def detections_smooth(g_range: np.ndarray, g_angle: np.ndarray, alpha: float) -> np.ndarray:
@@ -290,7 +290,7 @@ def apply_action(cfg: PEConfig, x: np.ndarray, action: np.ndarray) -> tuple[np.n
     norm = np.sqrt(action[..., :1] ** 2 + action[..., 1:] ** 2)
     v_cmd = cfg.max_speed * action / np.maximum(norm, 1.0)
     h = cfg.arena_half
-    x_new = np.clip(x + v_cmd * cfg.dt, -h, h)
+    x_new = np.minimum(np.maximum(x + v_cmd * cfg.dt, -h), h)
     return x_new, (x_new - x) / cfg.dt
 
 

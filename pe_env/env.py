@@ -26,10 +26,11 @@ def check_actions(actions: np.ndarray, n_agents: int) -> np.ndarray:
     arr = np.asarray(actions, dtype=float)
     if arr.shape[-2:] != (n_agents, 2):
         raise ValueError(f"actions must have shape (..., {n_agents}, 2), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"actions must be finite; got NaN or inf in {arr.tolist()}")
-    if np.any(np.abs(arr) > 1.0 + 1e-6):
-        raise ValueError(f"actions must lie in [-1, 1]; got max |a| = {np.abs(arr).max():.6g}")
+    largest = np.abs(arr).max()
+    if not largest <= 1.0 + 1e-6:  # also catches NaN
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"actions must be finite; got NaN or inf in {arr.tolist()}")
+        raise ValueError(f"actions must lie in [-1, 1]; got max |a| = {largest:.6g}")
     return arr
 
 
