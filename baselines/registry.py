@@ -14,6 +14,8 @@ POLICIES: dict[str, str] = {
     "stationary": "baselines.simple:StationaryPolicy",
     "random": "baselines.simple:RandomPolicy",
     "ppo": "baselines.ppo:PPOPolicy",
+    "greedy": "baselines.heuristics:GreedyPolicy",
+    "greedy-avoid": "baselines.heuristics:GreedyAvoidPolicy",
 }
 
 

@@ -1,0 +1,301 @@
+"""Heuristic baselines: Hungarian pursuit (``greedy``) and pursuit that steers out of the beams (``greedy-avoid``).
+
+Both read the agents' own positions from the observation and the targets' and observers' laws from the
+env's privileged information (eqs. 33–35), and command a velocity held over one control step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from baselines.base import Policy
+from pe_env.config import PEConfig
+from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
+from pe_env.observation import observation_slots
+from pe_env.privileged import PrivilegedInfo
+
+__all__ = ["GreedyAvoidPolicy", "GreedyPolicy", "assign_targets", "pursuit_velocities"]
+
+
+def _own_position_slice(cfg: PEConfig) -> slice:
+    start = 0
+    for slot in observation_slots(cfg):
+        if slot.name == "own_position":
+            return slice(start, start + slot.size)
+        start += slot.size
+    raise ValueError("the observation layout has no own_position slot")
+
+
+def assign_targets(
+    dist: np.ndarray, r: float, current: np.ndarray | None = None, hysteresis: float = 0.0
+) -> np.ndarray:
+    """Agent → target assignment by the Hungarian method, with hysteresis against the current one.
+
+    Each target gets at most one primary agent (minimum total distance; with N < M some targets get
+    none). Agents left over (N > M) help too: a second Hungarian round sends them to the nearest
+    targets, preferring targets whose primary agent does not yet have them within ``r``.
+
+    Args:
+        dist: (N, M) agent–target distances in km.
+        r: agent FOV radius in km (decides which targets count as covered).
+        current: (N,) previous assignment (target index per agent), or None.
+        hysteresis: km of total-distance gain a new primary assignment must bring to replace ``current``.
+
+    Returns:
+        (N,) target index per agent.
+    """
+    n, m = dist.shape
+    rows, cols = linear_sum_assignment(dist)
+    if current is not None and len(np.unique(current[rows])) == len(rows):
+        # Keep the current pairing of the primary agents unless switching saves more than the margin.
+        if dist[rows, current[rows]].sum() <= dist[rows, cols].sum() + hysteresis:
+            cols = current[rows]
+    out = np.empty(n, dtype=int)
+    out[rows] = cols
+    free = np.setdiff1d(np.arange(n), rows)
+    # Extra agents: cover gaps first (a target whose primary agent is outside r costs less to help).
+    primary_gap = np.full(m, np.inf)
+    primary_gap[cols] = dist[rows, cols]
+    uncovered_bonus = np.where(primary_gap > r, 0.0, 2.0 * float(dist.max(initial=0.0)) + r)
+    while free.size:
+        # Each round lets every target take one more helper; the loop runs ceil((N − M) / M) times.
+        cost = dist[free] + uncovered_bonus[None, :]
+        f_rows, f_cols = linear_sum_assignment(cost)
+        out[free[f_rows]] = f_cols
+        free = np.delete(free, f_rows)
+    return out
+
+
+def pursuit_velocities(
+    cfg: PEConfig, x: np.ndarray, t: float, a: np.ndarray, b: np.ndarray, c: np.ndarray, hold: float,
+    iterations: int = 6,
+) -> np.ndarray:
+    """Velocities that pursue one target per agent within the speed limit, without overshooting.
+
+    Far from its target an agent heads at full speed for the intercept point ξ(t + T), with T the
+    fixed point of T = ||ξ(t + T) − x|| / v_max (a few iterations). Once the target's end-of-step
+    position is within ``hold`` km the agent copies the target's displacement over the step (exact for
+    the quadratic law, eq. 33), which keeps their offset fixed; in between it stops ``hold`` km short.
+
+    Args:
+        cfg: the game.
+        x: (N, 2) agents in km.
+        t: current time in h.
+        a, b, c: (N, 2) coefficients of each agent's target, eq. (33).
+        hold: distance in km at which pursuit turns into velocity matching; in (0, r].
+        iterations: fixed-point iterations of the intercept time.
+
+    Returns:
+        (N, 2) velocities in km/h with norm <= max_speed.
+    """
+    vmax, dt = cfg.max_speed, cfg.dt
+    xi_now = target_positions(a, b, c, t)
+    xi_next = target_positions(a, b, c, t + dt)
+    gap = xi_next - x
+    gap_norm = np.linalg.norm(gap, axis=-1, keepdims=True)
+    t_hit = np.full(x.shape[0], dt)
+    for _ in range(iterations):
+        aim = target_positions(a[:, None], b[:, None], c[:, None], t + t_hit)[:, 0]
+        t_hit = np.clip(np.linalg.norm(aim - x, axis=-1) / vmax, dt, max(cfg.tf - t, dt))
+    aim = target_positions(a[:, None], b[:, None], c[:, None], t + t_hit)[:, 0]
+    heading = aim - x
+    heading = heading / np.maximum(np.linalg.norm(heading, axis=-1, keepdims=True), 1e-12)
+    # Stop `hold` short of the end-of-step target position when that is reachable within this step.
+    short = np.maximum(gap_norm - hold, 0.0) / dt
+    approach = np.where(short < vmax, gap / np.maximum(gap_norm, 1e-12) * short, vmax * heading)
+    match = (xi_next - xi_now) / dt
+    v = np.where(gap_norm <= hold, match, approach)
+    speed = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, vmax / np.maximum(speed, 1e-12))
+
+
+class GreedyPolicy(Policy):
+    """Hungarian agent-to-target assignment, re-solved every step, and pursuit within the speed limit.
+
+    Assignment cost: distance from each agent to each target's position ``lead`` h ahead. A new
+    assignment replaces the current one only when it shortens the total distance by more than
+    ``hysteresis`` km, so agents do not chatter between targets that cross.
+    """
+
+    name = "greedy"
+
+    def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8) -> None:
+        """Args: lead (h) >= 0; hysteresis (km) >= 0; hold: matching radius as a fraction of r, in (0, 1]."""
+        if not lead >= 0:
+            raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
+        if not hysteresis >= 0:
+            raise ValueError(f"hysteresis={hysteresis!r} is invalid; accepted: a number >= 0 km")
+        if not 0 < hold <= 1:
+            raise ValueError(f"hold={hold!r} is invalid; accepted: (0, 1] (fraction of r)")
+        self.lead, self.hysteresis, self.hold = lead, hysteresis, hold
+        self._info: PrivilegedInfo | None = None
+        self._assignment: np.ndarray | None = None
+        self._switches = 0
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        self._info = info
+        self._pos = _own_position_slice(info.config)
+        self._assignment = None
+        self._switches = 0
+
+    def _greedy(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(agents' positions (N, 2) km, greedy velocities (N, 2) km/h); updates the assignment."""
+        if self._info is None:
+            raise ValueError("reset(info) must be called before act()")
+        info, cfg = self._info, self._info.config
+        x = obs[:, self._pos].astype(float)
+        xi = info.target_positions(min(t + self.lead, cfg.tf))
+        dist = np.linalg.norm(x[:, None, :] - xi[None, :, :], axis=-1)
+        new = assign_targets(dist, cfg.agent_range, self._assignment, self.hysteresis)
+        if self._assignment is not None:
+            self._switches += int(np.count_nonzero(new != self._assignment))
+        self._assignment = new
+        j = new
+        v = pursuit_velocities(cfg, x, t, info.target_a[j], info.target_b[j], info.target_c[j],
+                               self.hold * cfg.agent_range)
+        return x, v
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        _, v = self._greedy(obs, t)
+        return np.clip(v / self._info.config.max_speed, -1.0, 1.0).astype(np.float32)
+
+    def solve_info(self) -> dict[str, float]:
+        return {"reassignments": float(self._switches)}
+
+
+class GreedyAvoidPolicy(GreedyPolicy):
+    """Greedy pursuit that picks, per agent, the candidate path with the lowest look-ahead cost.
+
+    Candidates over a look-ahead of H steps (default half a boresight turn, π/ω = 2.5 min at
+    ω = 24π rad/h; the beam sweeps every point once per turn and takes about 25 s to pass):
+    the greedy velocity held; standing still; a polar grid of headings × speeds held (drifting lets
+    a target cross the agent's disc for less energy than riding on it); and riding with the target
+    (its displacement every step, eq. 33) while the agent–target offset moves in a straight line,
+    over the first half of the look-ahead, from where it is to a polar grid of offsets inside the
+    disc (steering out of a beam or out of an observer's range with the target kept covered).
+    Paths that would exceed the speed limit are dropped. Each path is scored with the env's own step
+    integrals and running cost (eqs. 7–12, hard counts) for that agent alone: its energy, whether its
+    assigned target is missed, and its detections by every observer's predicted beam (eqs. 3–4,
+    34–35). A path that ends with the target still out of reach adds the cost of closing the
+    remaining gap d at full speed (missed time τ = d / v_max, capped by the time left, and energy
+    κ v_max² τ, through the same running cost), so far agents keep pursuing. The first step of the
+    best path is the action; the choice is made again every step.
+
+    At the paper's weights a beam passage costs w_n · 25 s ≈ 0.7 while leaving an observer's range
+    usually takes a detour worth more energy than that, so the policy mostly trades energy against
+    coverage and dodges only where the exit is short (measured in the README).
+    """
+
+    name = "greedy-avoid"
+
+    def __init__(self, headings: int = 16, speeds: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0),
+                 offsets: tuple[float, ...] = (0.45, 0.9), offset_headings: int = 12,
+                 lookahead: float | None = None, lookahead_points: int = 2, **greedy: float) -> None:
+        """Candidate grids and look-ahead.
+
+        Args:
+            headings: headings of the velocity grid, an integer >= 1.
+            speeds: speeds of the velocity grid as fractions of max_speed, each in (0, 1].
+            offsets: radii of the offset grid as fractions of r, each in (0, 1] (the centre is always in).
+            offset_headings: headings of the offset grid, an integer >= 1.
+            lookahead: look-ahead in h (> 0), or None for half a boresight turn π/ω. Longer ones were
+                measured no better on the random scenario: a held path is a poor forecast of a
+                re-planned one.
+            lookahead_points: quadrature points per step in the look-ahead, an integer >= 1 (2 at a
+                10 s step samples every 5 s, five times per 25 s beam passage).
+            **greedy: GreedyPolicy's lead, hysteresis, hold.
+        """
+        super().__init__(**greedy)
+        for name, value in (("headings", headings), ("offset_headings", offset_headings),
+                            ("lookahead_points", lookahead_points)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}={value!r} is invalid; accepted: an integer >= 1")
+        if not speeds or not all(0 < s <= 1 for s in speeds):
+            raise ValueError(f"speeds={speeds!r} is invalid; accepted: fractions of max_speed in (0, 1]")
+        if not all(0 < o <= 1 for o in offsets):
+            raise ValueError(f"offsets={offsets!r} is invalid; accepted: fractions of r in (0, 1]")
+        if lookahead is not None and not lookahead > 0:
+            raise ValueError(f"lookahead={lookahead!r} is invalid; accepted: a number > 0 h, or None")
+        self._vel_grid = _polar_grid(speeds, headings)  # (G, 2), fractions of max_speed
+        self._off_grid = np.concatenate([np.zeros((1, 2)), _polar_grid(offsets, offset_headings)])  # (K, 2)
+        self.lookahead, self.lookahead_points = lookahead, lookahead_points
+        self._picked_greedy = 0
+        self._decisions = 0
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        super().reset(info, seed)
+        cfg = info.config
+        self._cfg_ahead = dataclasses.replace(cfg, quadrature_points=self.lookahead_points)
+        half_turn = math.pi / abs(cfg.boresight_rate) if cfg.boresight_rate else cfg.horizon
+        self._steps = max(1, math.ceil((self.lookahead or half_turn) / cfg.dt - 1e-9))
+        self._picked_greedy = 0
+        self._decisions = 0
+
+    def candidate_paths(self, x: np.ndarray, v_greedy: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        """Candidate positions at the look-ahead's step boundaries.
+
+        Args:
+            x: (N, 2) agents in km.
+            v_greedy: (N, 2) greedy velocities in km/h.
+            xi: (N, H+1, 2) each agent's target at the look-ahead's step boundaries, km.
+
+        Returns:
+            (N, C, H+1, 2) paths in km, clipped to the arena; candidate 0 is the greedy velocity.
+        """
+        cfg = self._info.config
+        n, h = x.shape[0], xi.shape[1] - 1
+        tau = cfg.dt * np.arange(h + 1)
+        vel = np.concatenate([v_greedy[:, None], np.zeros((n, 1, 2)),
+                              np.broadcast_to(cfg.max_speed * self._vel_grid, (n,) + self._vel_grid.shape)], axis=1)
+        held = x[:, None, None] + vel[:, :, None] * tau[:, None]  # (N, G+2, H+1, 2)
+        o0 = x - xi[:, 0]  # (N, 2) current offset from the target
+        goal = np.concatenate([o0[:, None], np.broadcast_to(cfg.agent_range * self._off_grid,
+                                                            (n,) + self._off_grid.shape)], axis=1)  # (N, K+1, 2)
+        ramp = np.minimum(1.0, np.arange(h + 1) / max(1, h // 2))[:, None]  # (H+1, 1)
+        riding = xi[:, None] + o0[:, None, None] + (goal - o0[:, None])[:, :, None] * ramp  # (N, K+1, H+1, 2)
+        half = cfg.arena_half
+        return np.clip(np.concatenate([held, riding], axis=1), -half, half)
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        x, v_g = self._greedy(obs, t)
+        info = self._info
+        cfg = info.config
+        j = self._assignment
+        a, b, c = info.target_a[j][:, None], info.target_b[j][:, None], info.target_c[j][:, None]  # (N, 1, 2)
+        h = max(1, min(self._steps, round((cfg.tf - t) / cfg.dt)))
+        xi = target_positions(a[:, None], b[:, None], c[:, None], t + cfg.dt * np.arange(h + 1))[:, :, 0]  # (N, H+1, 2)
+        xs = self.candidate_paths(x, v_g, xi)  # (N, C, H+1, 2)
+        vs = (xs[:, :, 1:] - xs[:, :, :-1]) / cfg.dt  # (N, C, H, 2)
+        ahead = self._cfg_ahead
+        tq = np.broadcast_to(quadrature_times(ahead, t + cfg.dt * np.arange(h)),
+                             (x.shape[0], h, ahead.quadrature_points))
+        xi_q, s_q, b_q = exogenous(ahead, tq, a, b, c)  # (N, H, Q, 1, 2), (N, H, Q, P, 2)
+        parts = step_integrals(ahead, xs[:, :, :-1, None], vs[:, :, :, None], xi_q[:, None], s_q[:, None],
+                               b_q[:, None])  # (N, C, H)
+        # Time to close the gap at full speed, capped by the time the game has left after the look-ahead.
+        gap = np.maximum(np.linalg.norm(xs[:, :, -1] - xi[:, None, -1], axis=-1) - cfg.agent_range, 0.0)
+        t_close = np.minimum(gap / cfg.max_speed, max(cfg.tf - t - cfg.dt * h, 0.0))
+        score = running_cost(cfg, parts.energy.sum(-1) + cfg.power_coeff * cfg.max_speed ** 2 * t_close,
+                             parts.missed_hard.sum(-1) + t_close, parts.detect_hard.sum(-1))
+        too_fast = (np.linalg.norm(vs, axis=-1) > cfg.max_speed * (1 + 1e-9)).any(-1)
+        score = np.where(too_fast, np.inf, score)
+        best = np.argmin(score, axis=1)
+        rows = np.arange(len(best))
+        self._picked_greedy += int(np.count_nonzero(score[:, 0] <= score[rows, best]))
+        self._decisions += len(best)
+        return np.clip(vs[rows, best, 0] / cfg.max_speed, -1.0, 1.0).astype(np.float32)
+
+    def solve_info(self) -> dict[str, float]:
+        share = self._picked_greedy / self._decisions if self._decisions else 0.0
+        return {**super().solve_info(), "greedy_share": share}
+
+
+def _polar_grid(radii: tuple[float, ...], headings: int) -> np.ndarray:
+    """(len(radii) · headings, 2) points at the given radii and evenly spaced headings."""
+    ang = 2 * math.pi * np.arange(headings) / headings
+    unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    return (np.asarray(radii, dtype=float)[:, None, None] * unit[None]).reshape(-1, 2)
