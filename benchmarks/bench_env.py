@@ -2,6 +2,8 @@
 
 Run: ``python benchmarks/bench_env.py [--seconds 3] [--rounds 3]``. Every measurement runs in this one
 process, interleaved over rounds; the best round of each is reported (the machine is shared and noisy).
+Rates are per CPU second of this process (numpy runs single-threaded here: OPENBLAS/OMP threads are
+not used by elementwise ufuncs).
 Peak memory of the B = 1024 batched env is measured with tracemalloc (numpy reports its buffers).
 """
 
@@ -19,11 +21,15 @@ import pe_env
 
 
 def _rate(step: Callable[[], int], seconds: float) -> float:
-    """Env-steps per second of repeated ``step()`` calls (each returns the env-steps it made)."""
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    """Env-steps per CPU second of repeated ``step()`` calls (each returns the env-steps it made).
+
+    CPU time of this process, not wall time: other jobs on the shared machine then distort the
+    ratios less. Everything here is single-threaded.
+    """
+    n, t0 = 0, time.process_time()
+    while time.process_time() - t0 < seconds:
         n += step()
-    return n / (time.perf_counter() - t0)
+    return n / (time.process_time() - t0)
 
 
 def parallel_stepper(scenario: str) -> Callable[[], int]:

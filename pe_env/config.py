@@ -8,6 +8,7 @@ positions and target model). Lengths are in km, times in h, speeds in km/h.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -187,17 +188,25 @@ class PEConfig:
     def _coeff_keys() -> tuple[str, str, str]:
         return ("target_a", "target_b", "target_c")
 
-    @property
+    @functools.cached_property
     def n_steps(self) -> int:
         """Number of control steps T = (tf − t0) / dt."""
         return int(round((self.tf - self.t0) / self.dt))
 
-    @property
+    @functools.cached_property
+    def quadrature_offsets(self) -> np.ndarray:
+        """(Q,) midpoints of a step's quadrature sub-intervals, in h after the step's start."""
+        q = self.quadrature_points
+        offsets = (np.arange(q) + 0.5) * (self.dt / q)
+        offsets.flags.writeable = False
+        return offsets
+
+    @functools.cached_property
     def horizon(self) -> float:
         """Game duration tf − t0 in h."""
         return self.tf - self.t0
 
-    @property
+    @functools.cached_property
     def arena_half(self) -> float:
         """Half side of the agents' arena in km."""
         return 0.5 * float(self.arena_size)

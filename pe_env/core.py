@@ -183,24 +183,28 @@ def sector_margins(
     return R * R - rho2, g_angle
 
 
+# The ufunc's own reduce: ndarray.sum adds a Python wrapper that costs more than the work at env sizes.
+_sum = np.add.reduce
+
+
 def missed_hard(z: np.ndarray) -> np.ndarray:
     """Missed targets m = Σ_j Π_i [1 − 1_{S_i}(ξ_j)], eqs. (1)–(2); z: (..., N, M) margins → (...)."""
-    return (z > 0).all(axis=-2).sum(-1, dtype=float)
+    return _sum(np.logical_and.reduce(z > 0, axis=-2), -1, dtype=float)
 
 
 def missed_smooth(z: np.ndarray, alpha: float) -> np.ndarray:
     """Smooth missed targets m = Σ_j Π_i h(z_ij), eq. (29); (..., N, M) → (...)."""
-    return np.prod(sigmoid(z, alpha), axis=-2).sum(-1)
+    return _sum(np.multiply.reduce(sigmoid(z, alpha), axis=-2), -1)
 
 
 def detections_hard(g_range: np.ndarray, g_angle: np.ndarray) -> np.ndarray:
     """Detections n = Σ_i Σ_k 1_{K_k}(x_i), eqs. (3)–(4); margins (..., N, P) → (...)."""
-    return ((g_range >= 0) & (g_angle >= 0)).sum((-2, -1), dtype=float)
+    return _sum((g_range >= 0) & (g_angle >= 0), (-2, -1), dtype=float)
 
 
 def detections_smooth(g_range: np.ndarray, g_angle: np.ndarray, alpha: float) -> np.ndarray:
     """Smooth detections n = Σ_k Σ_i h(g_range) h(g_angle), eq. (30); (..., N, P) → (...)."""
-    return (sigmoid(g_range, alpha) * sigmoid(g_angle, alpha)).sum(-1).sum(-1)
+    return _sum(sigmoid(g_range, alpha) * sigmoid(g_angle, alpha), (-2, -1))
 
 
 def counts(
@@ -318,8 +322,7 @@ def quadrature_times(cfg: PEConfig, t: np.ndarray) -> np.ndarray:
     Returns:
         (..., Q) times in h.
     """
-    q = cfg.quadrature_points
-    return np.asarray(t, dtype=float)[..., None] + (np.arange(q) + 0.5) * (cfg.dt / q)
+    return np.asarray(t, dtype=float)[..., None] + cfg.quadrature_offsets
 
 
 def exogenous(
@@ -364,18 +367,17 @@ def step_integrals(
         StepParts with (...) shaped integrals.
     """
     q = cfg.quadrature_points
-    offsets = (np.arange(q) + 0.5) * (cfg.dt / q)
-    xq = x[..., None, :, :] + v[..., None, :, :] * offsets[:, None, None]
+    xq = x[..., None, :, :] + v[..., None, :, :] * cfg.quadrature_offsets[:, None, None]
     z = coverage_margins(xq, xi_q, cfg.agent_range)
     g1, g2 = sector_margins(xq, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
     alpha = cfg.alpha if alpha is None else alpha
     w = cfg.dt / q
     return StepParts(
-        energy=cfg.power_coeff * cfg.dt * (v[..., 0] ** 2 + v[..., 1] ** 2).sum(-1),
-        missed_hard=w * missed_hard(z).sum(-1),
-        detect_hard=w * detections_hard(g1, g2).sum(-1),
-        missed_smooth=w * missed_smooth(z, alpha).sum(-1) if smooth else None,
-        detect_smooth=w * detections_smooth(g1, g2, alpha).sum(-1) if smooth else None,
+        energy=cfg.power_coeff * cfg.dt * _sum(v[..., 0] ** 2 + v[..., 1] ** 2, -1),
+        missed_hard=w * _sum(missed_hard(z), -1),
+        detect_hard=w * _sum(detections_hard(g1, g2), -1),
+        missed_smooth=w * _sum(missed_smooth(z, alpha), -1) if smooth else None,
+        detect_smooth=w * _sum(detections_smooth(g1, g2, alpha), -1) if smooth else None,
     )
 
 

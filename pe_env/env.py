@@ -97,13 +97,14 @@ class PursuitEvasionEnv(ParallelEnv):
     | own_position      | 2        | x_i                              | km   | ±a/2 (arena)          |
     | time_left         | 1        | tf − t                           | h    | [0, tf − t0]          |
     | target_rel_pos    | 2M       | ξ_j − x_i, j = 1..M              | km   | ±(target_bound + a/2) |
-    | target_vel        | 2M       | dξ_j/dt                          | km/h | ±target_speed_bound   |
     | agent_rel_pos     | 2(N−1)   | x_k − x_i, k ≠ i in index order  | km   | ±a                    |
     | observer_rel_pos  | 2P       | s_k − x_i                        | km   | ±(S + a/2)            |
+    | target_vel        | 2M       | dξ_j/dt                          | km/h | ±target_speed_bound   |
     | boresight         | 2P       | b_k                              | 1    | ±1                    |
 
     Pairs are laid out (x, y). ``state()`` returns the global state: t, every x_i, ξ_j, dξ_j/dt,
-    s_k and b_k (``state_space``). The exact bounds are in ``pe_env.observation``.
+    s_k and b_k (``state_space``). The exact bounds are in ``pe_env.observation``
+    (``observation_slots(config)``; ``slot_slice(slots, name)`` finds a slot).
 
     ## Reward
     Every agent receives the team reward −∫ L dt over the step, eq. (12):
@@ -207,10 +208,14 @@ class PursuitEvasionEnv(ParallelEnv):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         if actions.keys() != set(self.agents):
             raise ValueError(f"actions must have exactly the keys {self.agents}; got {sorted(actions)}")
-        shapes = {a: np.shape(actions[a]) for a in self.agents}
-        if any(sh != (2,) for sh in shapes.values()):
+        try:
+            act = np.array([actions[a] for a in self.agents], dtype=float)
+        except ValueError:  # ragged shapes
+            act = None
+        if act is None or act.shape != (len(self.agents), 2):
+            shapes = {a: np.shape(actions[a]) for a in self.agents}
             raise ValueError(f"actions must each have shape (2,); got shapes {shapes}")
-        act = check_actions(np.array([actions[a] for a in self.agents], dtype=float), self.config.n_agents)
+        act = check_actions(act, self.config.n_agents)
         k = self._k
         self._x, _, parts = advance(self.config, self._x, act, *(arr[k] for arr in self._quad_world))
         self._k += 1

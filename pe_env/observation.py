@@ -9,7 +9,9 @@ import numpy as np
 
 from pe_env.config import PEConfig
 
-__all__ = ["Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "state_slots"]
+__all__ = [
+    "Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "slot_slice", "state_slots",
+]
 
 # float32 rounding of a difference can overshoot an exact bound by an ulp.
 _SLACK = 1e-5
@@ -36,11 +38,21 @@ def observation_slots(cfg: PEConfig) -> list[Slot]:
         Slot("own_position", 2, -arena, arena, "km", "x_i"),
         Slot("time_left", 1, 0.0, cfg.horizon, "h", "tf − t"),
         Slot("target_rel_pos", 2 * m, -tb, tb, "km", "ξ_j − x_i, j = 1..M"),
-        Slot("target_vel", 2 * m, -vb, vb, "km/h", "dξ_j/dt, j = 1..M"),
         Slot("agent_rel_pos", 2 * (n - 1), -2 * arena, 2 * arena, "km", "x_k − x_i, k ≠ i in index order"),
         Slot("observer_rel_pos", 2 * p, -ob, ob, "km", "s_k − x_i, k = 1..P"),
+        Slot("target_vel", 2 * m, -vb, vb, "km/h", "dξ_j/dt, j = 1..M"),
         Slot("boresight", 2 * p, -1.0, 1.0, "1", "b_k, k = 1..P"),
     ]
+
+
+def slot_slice(slots: list[Slot], name: str) -> slice:
+    """Where the slot called ``name`` sits in the vector laid out as ``slots``."""
+    start = 0
+    for slot in slots:
+        if slot.name == name:
+            return slice(start, start + slot.size)
+        start += slot.size
+    raise ValueError(f"slot={name!r} is invalid; accepted: {[sl.name for sl in slots]}")
 
 
 def state_slots(cfg: PEConfig) -> list[Slot]:
@@ -65,19 +77,12 @@ def slot_bounds(slots: list[Slot]) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.cache
-def _others(n: int) -> np.ndarray:
-    """(N, N−1) indices: row i lists every agent but i, in order."""
+def _relative_index(n: int, m: int, p: int) -> np.ndarray:
+    """(N, M + N−1 + P) rows into [ξ_1..ξ_M, x_1..x_N, s_1..s_P]: agent i's targets, others, observers."""
     idx = np.arange(n - 1)[None, :]
-    return idx + (idx >= np.arange(n)[:, None])
-
-
-def _fill(out: np.ndarray, slots: list[Slot], values: list[np.ndarray]) -> np.ndarray:
-    """Write each (..., K, 2) value, flattened to (..., 2K) and broadcast over out's leading axes, into its slot."""
-    start = 0
-    for slot, val in zip(slots, values):
-        out[..., start:start + slot.size] = val.reshape(val.shape[:-2] + (-1,))
-        start += slot.size
-    return out
+    others = idx + (idx >= np.arange(n)[:, None])
+    targets, observers = np.arange(m), m + n + np.arange(p)
+    return np.concatenate([np.broadcast_to(targets, (n, m)), m + others, np.broadcast_to(observers, (n, p))], axis=1)
 
 
 def encode_observations(
@@ -91,23 +96,35 @@ def encode_observations(
         t: (...) time in h.
         x: (..., N, 2) agents in km.
         xi, xi_dot: (..., M, 2) targets' positions (km) and velocities (km/h).
-        s, bk: (..., P, 2) observers' positions (km) and boresights.
+        s, bk: (..., P, 2) observers' positions (km) and boresights; leading axes may be absent.
 
     Returns:
         (..., N, D) float32 observations.
     """
-    slots = _obs_slots(cfg)
-    out = np.empty(x.shape[:-1] + (sum(sl.size for sl in slots),), dtype=np.float32)
-    own = x[..., :, None, :]  # (..., N, 1, 2)
-    return _fill(out, slots, [
-        x[..., None, :],
-        (cfg.tf - np.asarray(t, dtype=float))[..., None, None, None],
-        xi[..., None, :, :] - own,
-        xi_dot[..., None, :, :],
-        x[..., _others(cfg.n_agents), :] - own,
-        s[..., None, :, :] - own,
-        bk[..., None, :, :],
-    ])
+    n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
+    lead = x.shape[:-2]
+    if s.shape[:-2] != lead:  # the batched env shares one observer array between copies
+        s = np.broadcast_to(s, lead + (p, 2))
+    world = np.concatenate([xi, x, s], axis=-2)
+    # One gather and one subtraction give every relative position (targets, other agents, observers).
+    rel = world[..., _relative_index(n, m, p), :] - x[..., :, None, :]
+    k = 3 + rel.shape[-2] * 2
+    out = np.empty(lead + (n, k + 2 * (m + p)), dtype=np.float32)
+    out[..., :2] = x
+    out[..., 2] = (cfg.tf - np.asarray(t, dtype=float))[..., None]
+    out[..., 3:k] = rel.reshape(lead + (n, -1))
+    out[..., k:k + 2 * m] = xi_dot.reshape(lead + (1, 2 * m))
+    out[..., k + 2 * m:] = bk.reshape(bk.shape[:-2] + (1, 2 * p))
+    return out
+
+
+def _fill(out: np.ndarray, slots: list[Slot], values: list[np.ndarray]) -> np.ndarray:
+    """Write each (..., K, 2) value, flattened to (..., 2K) and broadcast over out's leading axes, into its slot."""
+    start = 0
+    for slot, val in zip(slots, values):
+        out[..., start:start + slot.size] = val.reshape(val.shape[:-2] + (-1,))
+        start += slot.size
+    return out
 
 
 def encode_state(
@@ -118,8 +135,3 @@ def encode_state(
     slots = state_slots(cfg)
     out = np.empty(x.shape[:-2] + (sum(sl.size for sl in slots),), dtype=np.float32)
     return _fill(out, slots, [np.asarray(t, dtype=float)[..., None, None], x, xi, xi_dot, s, bk])
-
-
-@functools.cache
-def _obs_slots(cfg: PEConfig) -> list[Slot]:
-    return observation_slots(cfg)
