@@ -125,10 +125,11 @@ class BatchedPursuitEvasion:
         act = check_actions(actions, self.config.n_agents)
         if act.shape[0] != self.num_envs:
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.config.n_agents}, 2), got {act.shape}")
-        tq = quadrature_times(self.config, self._now())  # (Q,), shared by every copy
-        cfg, ex = self.config, (slice(None), None)
-        world = (target_positions(self._a[ex], self._b[ex], self._c[ex], tq), observer_positions(cfg, tq),
-                 boresights(cfg, tq))
+        cfg = self.config
+        tq = quadrature_times(cfg, self._now())  # (Q,), shared by every copy
+        # Targets at (Q, B): the inner loop of the broadcast runs over the batch; then viewed as (B, Q).
+        xi_q = target_positions(self._a, self._b, self._c, tq[:, None]).transpose(1, 0, 2, 3)
+        world = (xi_q, observer_positions(cfg, tq), boresights(cfg, tq))
         self._x, _, parts = advance(cfg, self._x, act, *world, smooth=self.smooth_infos)
         self._k += 1
         info = step_info(self.config, parts)
