@@ -72,7 +72,7 @@ def assign_targets(
 
 def pursuit_velocities(
     cfg: PEConfig, x: np.ndarray, t: float, a: np.ndarray, b: np.ndarray, c: np.ndarray, hold: float,
-    iterations: int = 6,
+    leash: bool = False, iterations: int = 6,
 ) -> np.ndarray:
     """Velocities that pursue one target per agent within the speed limit, without overshooting.
 
@@ -80,6 +80,8 @@ def pursuit_velocities(
     fixed point of T = ||ξ(t + T) − x|| / v_max (a few iterations). Once the target's end-of-step
     position is within ``hold`` km the agent copies the target's displacement over the step (exact for
     the quadratic law, eq. 33), which keeps their offset fixed; in between it stops ``hold`` km short.
+    With ``leash`` the agent stands still instead while the target is within ``hold`` and, beyond,
+    only closes back to ``hold``: it follows like a dog on a leash and lets the target cross its disc.
 
     Args:
         cfg: the game.
@@ -87,6 +89,7 @@ def pursuit_velocities(
         t: current time in h.
         a, b, c: (N, 2) coefficients of each agent's target, eq. (33).
         hold: distance in km at which pursuit turns into velocity matching; in (0, r].
+        leash: stand still inside ``hold`` instead of matching the target's velocity.
         iterations: fixed-point iterations of the intercept time.
 
     Returns:
@@ -108,7 +111,7 @@ def pursuit_velocities(
     short = np.maximum(gap_norm - hold, 0.0) / dt
     approach = np.where(short < vmax, gap / np.maximum(gap_norm, 1e-12) * short, vmax * heading)
     match = (xi_next - xi_now) / dt
-    v = np.where(gap_norm <= hold, match, approach)
+    v = np.where(gap_norm <= hold, 0.0 if leash else match, approach)
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
     return v * np.minimum(1.0, vmax / np.maximum(speed, 1e-12))
 
@@ -123,15 +126,24 @@ class GreedyPolicy(Policy):
 
     name = "greedy"
 
-    def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8) -> None:
-        """Args: lead (h) >= 0; hysteresis (km) >= 0; hold: matching radius as a fraction of r, in (0, 1]."""
+    def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8,
+                 leash: bool = False) -> None:
+        """Pursuit settings.
+
+        Args:
+            lead: look-ahead of the assignment's target positions in h, >= 0.
+            hysteresis: total-distance gain (km, >= 0) a new assignment needs to replace the current one.
+            hold: radius, as a fraction of r in (0, 1], inside which the agent stops closing in.
+            leash: inside ``hold``, stand still rather than match the target's velocity (see
+                ``pursuit_velocities``; measured in the README, not the default).
+        """
         if not lead >= 0:
             raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
         if not hysteresis >= 0:
             raise ValueError(f"hysteresis={hysteresis!r} is invalid; accepted: a number >= 0 km")
         if not 0 < hold <= 1:
             raise ValueError(f"hold={hold!r} is invalid; accepted: (0, 1] (fraction of r)")
-        self.lead, self.hysteresis, self.hold = lead, hysteresis, hold
+        self.lead, self.hysteresis, self.hold, self.leash = lead, hysteresis, hold, bool(leash)
         self._info: PrivilegedInfo | None = None
         self._assignment: np.ndarray | None = None
         self._switches = 0
@@ -156,7 +168,7 @@ class GreedyPolicy(Policy):
         self._assignment = new
         j = new
         v = pursuit_velocities(cfg, x, t, info.target_a[j], info.target_b[j], info.target_c[j],
-                               self.hold * cfg.agent_range)
+                               self.hold * cfg.agent_range, self.leash)
         return x, v
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
@@ -207,7 +219,7 @@ class GreedyAvoidPolicy(GreedyPolicy):
                 re-planned one.
             lookahead_points: quadrature points per step in the look-ahead, an integer >= 1 (2 at a
                 10 s step samples every 5 s, five times per 25 s beam passage).
-            **greedy: GreedyPolicy's lead, hysteresis, hold.
+            **greedy: GreedyPolicy's lead, hysteresis, hold, leash.
         """
         super().__init__(**greedy)
         for name, value in (("headings", headings), ("offset_headings", offset_headings),

@@ -84,6 +84,12 @@ def test_pursuit_matches_target_when_within_reach_and_runs_at_full_speed_when_fa
     np.testing.assert_allclose(v[0], (xi_next[0] - xi[0]) / cfg.dt, rtol=1e-12)  # offset kept exactly
     assert np.linalg.norm(v[1]) == pytest.approx(cfg.max_speed)
     assert v[1, 0] < 0  # towards the target
+    # On a leash: still while the target is inside `hold`, closing back to exactly `hold` beyond it.
+    v = pursuit_velocities(cfg, x, t, a, b, c, hold=0.8, leash=True)
+    np.testing.assert_array_equal(v[0], 0.0)
+    x_out = xi_next[0] + [0.82, 0.0]  # 0.02 km beyond: reachable within one step
+    v = pursuit_velocities(cfg, x_out[None], t, a[:1], b[:1], c[:1], hold=0.8, leash=True)
+    assert np.linalg.norm(x_out + v[0] * cfg.dt - xi_next[0]) == pytest.approx(0.8)
 
 
 def test_greedy_avoid_steps_out_of_range_of_a_fixed_beam():
