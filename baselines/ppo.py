@@ -62,7 +62,7 @@ def batched_hard_j(actor: Callable[[np.ndarray], np.ndarray], cfg: PEConfig, see
     Returns:
         (episodes,) hard J, eq. (10).
     """
-    env = BatchedPursuitEvasion(cfg, episodes)
+    env = BatchedPursuitEvasion(cfg, episodes, smooth_infos=False)
     obs = env.reset(seed=seed)
     j = np.zeros(episodes)
     for _ in range(cfg.n_steps):

@@ -45,7 +45,8 @@ class PEVecEnv(VecEnv):
     All copies share one horizon, so every slot is done together after ``config.n_steps`` steps; the
     episode ends by the time limit, so infos carry ``terminal_observation`` and
     ``TimeLimit.truncated = True`` (SB3 bootstraps from the terminal value), plus an ``episode``
-    record (return ``r``, length ``l``, wall time ``t``) and the episode's hard and smooth J.
+    record (return ``r``, length ``l``, wall time ``t``) and the episode's hard J (and smooth J if
+    ``smooth_infos``).
     The copies are then reset automatically. ``seed(s)`` seeds copy i with s + i at the next reset.
 
     Args:
@@ -53,14 +54,16 @@ class PEVecEnv(VecEnv):
         num_copies: B, the number of game copies.
         agent_ids: append the agent's one-hot index to its observation.
         render_mode: None or "rgb_array" (renders copy 0).
+        smooth_infos: also integrate the smooth-indicator parts (for ``J_smooth`` in the episode-end
+            infos); off by default since it doubles the cost of a step and the reward does not use it.
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, smooth_infos: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
         self.config = config
-        self.batched = BatchedPursuitEvasion(config, num_copies)
+        self.batched = BatchedPursuitEvasion(config, num_copies, smooth_infos=smooth_infos)
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
         self.agent_ids = bool(agent_ids)
@@ -124,7 +127,8 @@ class PEVecEnv(VecEnv):
         self._actions = None
         self._ret += reward
         self._j_hard += info["cost_hard"]
-        self._j_smooth += info["cost_smooth"]
+        if "cost_smooth" in info:
+            self._j_smooth += info["cost_smooth"]
         n = self.n_agents
         rewards = np.repeat(reward, n).astype(np.float32)
         dones = np.full(self.num_envs, truncated, dtype=bool)
@@ -140,7 +144,8 @@ class PEVecEnv(VecEnv):
                 inf["TimeLimit.truncated"] = True
                 inf["episode"] = {"r": float(self._ret[c]), "l": length, "t": wall}
                 inf["J_hard"] = float(self._j_hard[c])
-                inf["J_smooth"] = float(self._j_smooth[c])
+                if self.batched.smooth_infos:
+                    inf["J_smooth"] = float(self._j_smooth[c])
             slot_obs = self.reset()
         return slot_obs, rewards, dones, infos
 

@@ -9,6 +9,7 @@ model selection and testing never share an episode.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,13 +19,15 @@ import numpy as np
 import yaml
 
 from baselines.cli import parse_args
-from baselines.ppo import MODES, TeamActor, batched_hard_j
+from baselines.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
 from pe_env.config import SCENARIOS, PEConfig, make_config
 
 __all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "main", "train"]
 
 EVAL_SEED = 10_000
 TEST_SEED = 20_000
+SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
+                 "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids")
 
@@ -54,6 +57,8 @@ class TrainArgs:
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
     references: str = field(default="greedy,oracle", metadata={
         "help": "comma-separated policies whose mean J on the evaluation seeds is drawn on the curve ('' for none)"})
+    ship: bool = field(default=False, metadata={
+        "help": "copy the run's model files to baselines/models/<scenario> (the packaged model)"})
     progress_bar: bool = field(default=True, metadata={"help": "show SB3's progress bar"})
     verbose: int = field(default=0, metadata={"help": "SB3 verbosity"})
 
@@ -267,7 +272,17 @@ def train(args: TrainArgs) -> Path:
         plot_curve(evaluator.history, refs, run_dir / "training_curve.png",
                    f"PPO ({args.mode}) on '{args.scenario}', {args.eval_episodes} evaluation seeds from {EVAL_SEED}")
     env.close()
+    if args.ship:
+        ship(run_dir, shipped_model_dir(args.scenario))
     return run_dir
+
+
+def ship(run_dir: Path, dest: Path) -> None:
+    """Copy a run's small files (best model, its statistics, config, args, evaluations, curve) to ``dest``."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in SHIPPED_FILES:
+        if (run_dir / name).is_file():
+            shutil.copy2(run_dir / name, dest / name)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -4,21 +4,21 @@
 # agent_ids: shared mode appends each agent's one-hot index to its observation.
 random:
   n_envs: 32
-  n_timesteps: 4.0e+7
+  n_timesteps: 2.4e+7
   policy: MlpPolicy
   agent_ids: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 360
-  batch_size: 4608
+  n_steps: 180
+  batch_size: 3840
   n_epochs: 5
   gamma: 0.995
   gae_lambda: 0.95
-  learning_rate: lin_3.0e-4
+  learning_rate: lin_5.0e-4
   clip_range: 0.2
-  ent_coef: 0.0
+  ent_coef: 0.003
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, activation_fn: tanh, log_std_init: -0.5}
+  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
 paper:
   n_envs: 32
   n_timesteps: 4.0e+7
@@ -35,7 +35,7 @@ paper:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, activation_fn: tanh, log_std_init: -0.5}
+  policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, activation_fn: tanh, log_std_init: -1.5}
 small:
   n_envs: 16
   n_timesteps: 2.0e+5
@@ -49,4 +49,4 @@ small:
   gae_lambda: 0.95
   learning_rate: 1.0e-3
   ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, log_std_init: -0.5}
+  policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, log_std_init: -1.5}

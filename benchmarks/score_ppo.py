@@ -1,0 +1,69 @@
+"""Normalised score of a PPO run on held-out seeds: (J_greedy − J) / (J_greedy − J_oracle), hard J, per episode.
+
+Run: ``python benchmarks/score_ppo.py --scenario random [--model RUN_DIR] [--episodes 50] [--seed 20000]
+[--oracle-metrics DIR/metrics.json]``. Without ``--model`` the shipped model of the scenario is scored.
+Every policy plays the same fixed-start episodes through ``baselines.rollout.run_episode`` (what
+``evaluate.py`` runs). The oracle is slow, so its per-episode J can be read from the ``metrics.json``
+that ``evaluate.py --policy oracle --scenario S --episodes K --seed 20000 --out DIR`` writes; 0 is
+greedy, 1 is the oracle. Seeds from 20 000 are held out: training uses seeds below 10 000 and model
+selection 10 000 upward.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+from tqdm import tqdm
+
+from baselines.registry import make_policy
+from baselines.rollout import run_episode
+from baselines.training import TEST_SEED
+from pe_env.config import make_config
+
+
+def hard_j(policy_name: str, scenario: str, seeds: list[int], **kwargs) -> np.ndarray:
+    """(K,) hard J of a registered policy on ``seeds`` (fixed start)."""
+    cfg = make_config(scenario)
+    policy = make_policy(policy_name, **kwargs)
+    return np.array([run_episode(cfg, policy, s)[0].metrics()["J_hard"] for s in tqdm(seeds, desc=policy_name)])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="random")
+    parser.add_argument("--model", default=None, help="run directory (default: the shipped model)")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=TEST_SEED, help="first held-out seed")
+    parser.add_argument("--baseline", default="greedy", help="the policy that scores 0")
+    parser.add_argument("--oracle", default="oracle", help="the policy that scores 1")
+    parser.add_argument("--oracle-metrics", default=None, help="metrics.json of evaluate.py for the oracle")
+    a = parser.parse_args()
+    seeds = list(range(a.seed, a.seed + a.episodes))
+    j = {"ppo": hard_j("ppo", a.scenario, seeds, **({"model": a.model} if a.model else {})),
+         a.baseline: hard_j(a.baseline, a.scenario, seeds)}
+    if a.oracle_metrics:
+        rows = {r["seed"]: r["J_hard"] for r in json.load(open(a.oracle_metrics))["episodes"]}
+        missing = sorted(set(seeds) - set(rows))
+        if missing:
+            raise ValueError(f"--oracle-metrics lacks seeds {missing[:5]}...; rerun evaluate.py on these seeds")
+        j[a.oracle] = np.array([rows[s] for s in seeds])
+    else:
+        j[a.oracle] = hard_j(a.oracle, a.scenario, seeds)
+    gap = j[a.baseline] - j[a.oracle]
+    ok = gap > 1e-9
+    score = (j[a.baseline][ok] - j["ppo"][ok]) / gap[ok]
+    print(f"scenario={a.scenario} (fixed start), seeds {seeds[0]}..{seeds[-1]}, model={a.model or 'shipped'}")
+    print(f"{'policy':<14} {'mean J_hard':>12} {'std':>8}")
+    for name, v in j.items():
+        print(f"{name:<14} {v.mean():>12.2f} {v.std(ddof=1):>8.2f}")
+    print(f"normalised score (0 = {a.baseline}, 1 = {a.oracle}) over {ok.sum()} episodes with J_{a.baseline} > "
+          f"J_{a.oracle}: mean {score.mean():.3f}, median {np.median(score):.3f}, beats {a.baseline} in "
+          f"{np.mean(j['ppo'] < j[a.baseline]):.0%} of episodes")
+    if (~ok).any():
+        print(f"skipped {int((~ok).sum())} episode(s) where the {a.oracle} did not beat {a.baseline}")
+
+
+if __name__ == "__main__":
+    main()
