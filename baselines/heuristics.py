@@ -127,7 +127,7 @@ class GreedyPolicy(Policy):
     name = "greedy"
 
     def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8,
-                 leash: bool = False) -> None:
+                 leash: bool = True) -> None:
         """Pursuit settings.
 
         Args:
@@ -135,7 +135,8 @@ class GreedyPolicy(Policy):
             hysteresis: total-distance gain (km, >= 0) a new assignment needs to replace the current one.
             hold: radius, as a fraction of r in (0, 1], inside which the agent stops closing in.
             leash: inside ``hold``, stand still rather than match the target's velocity (see
-                ``pursuit_velocities``; measured in the README, not the default).
+                ``pursuit_velocities``). Measured better on the random and paper scenarios: riding
+                on a target costs κ||ξ̇||² all the time, the leash only when the target pulls.
         """
         if not lead >= 0:
             raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
