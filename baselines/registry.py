@@ -13,6 +13,8 @@ __all__ = ["POLICIES", "make_policy"]
 POLICIES: dict[str, str] = {
     "stationary": "baselines.simple:StationaryPolicy",
     "random": "baselines.simple:RandomPolicy",
+    "oracle": "baselines.oracle:OraclePolicy",
+    "oracle-paper": "baselines.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.ppo:PPOPolicy",
     "greedy": "baselines.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.heuristics:GreedyAvoidPolicy",

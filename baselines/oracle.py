@@ -1,0 +1,483 @@
+"""The default oracle: direct transcription of the variational problem, solved with CasADi + IPOPT.
+
+The decision variables are the agents' positions at the env's step boundaries, xs (T+1, N, 2); the
+velocity over step k is (xs[k+1] − xs[k]) / dt, exactly what the env executes. The cost is the env's
+own step cost, built from the ``pe_env.core`` functions evaluated on CasADi symbols: the exact energy
+of a constant-velocity step (7)–(9) plus the midpoint quadrature of the smooth counts (29), (30) at the
+env's ``quadrature_times``, weighted as in (10)–(12). Targets, observers and boresights at the
+quadrature times are numbers (``core.exogenous``). Constraints: ||v||² <= max_speed² on every step and
+every agent, positions inside the arena.
+
+Stationarity of this NLP is the discrete Euler–Lagrange equation: with J_d = Σ_k L_d(x_k, x_{k+1}),
+∂J_d/∂x_k = D2 L_d(x_{k−1}, x_k) + D1 L_d(x_k, x_{k+1}) = 0 at interior nodes (the discretisation
+of (13)–(17)) and D1 L_d(x_0, x_1) = 0, D2 L_d(x_{T−1}, x_T) = 0 at the ends (the natural boundary
+conditions (15)–(16), (19); the first drops out when x_0 is fixed). Active speed or arena constraints
+add their multipliers (KKT). ``solve_info()["el_residual"]`` is the infinity norm of the gradient of
+the NLP's Lagrangian over the free variables at the returned solution.
+
+Continuation on α (e.g. 1 → 3 → 10 → 30 → 100) drives the smooth surrogate towards the hard
+indicators (1)–(4); each stage is warm-started from the previous one. Several starts are solved
+(targets assigned by the Hungarian method and pursued, random assignments, the greedy heuristic,
+optionally the paper's IVP solution); every stage's solution of every start, and each start itself, is
+executed with ``core.apply_action`` and scored with ``core.trajectory_parts`` + ``core.step_costs``;
+the plan kept is the one with the lowest executed hard J. If IPOPT fails on a stage (or raises), that
+stage is skipped, the best feasible candidate so far is kept and ``solve_info()["solver_status"]``
+says so; a plan is never returned without its executed score.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linear_sum_assignment
+from tqdm import tqdm
+
+from baselines.base import Policy
+from pe_env import core
+from pe_env.config import PEConfig
+from pe_env.privileged import PrivilegedInfo
+
+__all__ = ["OraclePolicy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions", "score_plan"]
+
+_MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
+
+
+# --- executing and scoring a plan with the env's own functions ---------------------------------
+
+
+def plan_actions(cfg: PEConfig, xs: np.ndarray) -> np.ndarray:
+    """Actions that make the env move through the planned positions.
+
+    Args:
+        cfg: the game.
+        xs: (..., T+1, N, 2) planned positions at the step boundaries, km.
+
+    Returns:
+        (..., T, N, 2) actions (planned velocity / max_speed); the env projects them onto the unit disc.
+    """
+    return (xs[..., 1:, :, :] - xs[..., :-1, :, :]) / (cfg.dt * cfg.max_speed)
+
+
+def execute_plan(cfg: PEConfig, xs: np.ndarray) -> np.ndarray:
+    """The positions the env actually visits when fed ``plan_actions(cfg, xs)`` from xs[0].
+
+    Uses ``core.apply_action`` (speed disc and arena clipping), so a plan that violates either limit
+    is replaced by what would really happen.
+
+    Args:
+        cfg: the game.
+        xs: (..., T+1, N, 2) planned positions, km.
+
+    Returns:
+        (..., T+1, N, 2) executed positions, km.
+    """
+    act = plan_actions(cfg, xs)
+    out = [xs[..., 0, :, :]]
+    for k in range(act.shape[-3]):
+        out.append(core.apply_action(cfg, out[-1], np.clip(act[..., k, :, :], -1.0, 1.0))[0])
+    return np.stack(out, axis=-3)
+
+
+def score_plan(cfg: PEConfig, xs: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[float, float]:
+    """(J hard, J smooth at cfg.alpha) of positions xs (T+1, N, 2), with the env's cost functions."""
+    cost_hard, cost_smooth = core.step_costs(cfg, core.trajectory_parts(cfg, xs, a, b, c))
+    return float(cost_hard.sum()), float(cost_smooth.sum())
+
+
+def pursuit_plan(cfg: PEConfig, x0: np.ndarray, targets: np.ndarray, a: np.ndarray, b: np.ndarray,
+                 c: np.ndarray) -> np.ndarray:
+    """Agents start at x0 (N, 2) and each chases target ``targets[i]`` at full speed, then rides it.
+
+    Rolled out with ``core.apply_action``, so the result (T+1, N, 2) is feasible.
+    """
+    tk = cfg.t0 + cfg.dt * np.arange(cfg.n_steps + 1)
+    xi = core.target_positions(a, b, c, tk)[:, targets]  # (T+1, N, 2)
+    xs = [np.asarray(x0, dtype=float)]
+    for k in range(cfg.n_steps):
+        xs.append(core.apply_action(cfg, xs[-1], (xi[k + 1] - xs[-1]) / (cfg.dt * cfg.max_speed))[0])
+    return np.stack(xs)
+
+
+def assign_targets(cfg: PEConfig, x0: np.ndarray, xi0: np.ndarray) -> np.ndarray:
+    """Hungarian assignment of agents x0 (N, 2) to targets xi0 (M, 2) by distance; (N,) target indices.
+
+    With N > M the targets are repeated, so every agent gets one.
+    """
+    reps = -(-cfg.n_agents // cfg.n_targets)
+    cand = np.tile(np.arange(cfg.n_targets), reps)
+    dist = np.linalg.norm(x0[:, None, :] - xi0[cand][None, :, :], axis=-1)
+    rows, cols = linear_sum_assignment(dist)
+    return cand[cols[np.argsort(rows)]]
+
+
+class PlannedPolicy(Policy):
+    """A policy that replays a plan xs (T+1, N, 2): action = planned velocity / max_speed of the current step."""
+
+    def __init__(self) -> None:
+        self._xs: np.ndarray | None = None
+        self._cfg: PEConfig | None = None
+        self._info: dict[str, Any] = {}
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        if self._xs is None or self._cfg is None:
+            raise RuntimeError(f"{self.name}: act() called before reset()")
+        k = int(round((t - self._cfg.t0) / self._cfg.dt))
+        if not 0 <= k < self._cfg.n_steps:
+            raise ValueError(f"t={t} h is outside the planned horizon [{self._cfg.t0}, {self._cfg.tf}) h")
+        act = plan_actions(self._cfg, self._xs[k:k + 2])[0]
+        return np.clip(act, -1.0, 1.0).astype(np.float32)
+
+    def solve_info(self) -> dict[str, Any]:
+        return dict(self._info)
+
+    @property
+    def plan(self) -> np.ndarray | None:
+        """The last plan (T+1, N, 2) in km, or None before the first reset."""
+        return None if self._xs is None else self._xs.copy()
+
+
+# --- the NLP -----------------------------------------------------------------------------------
+
+
+def _symbols(name: str, shape: tuple[int, ...]) -> tuple[ca.SX, np.ndarray]:
+    """A CasADi SX column and the same symbols as a numpy object array of ``shape``."""
+    col = ca.SX.sym(name, int(np.prod(shape)))
+    return col, np.array([col[i] for i in range(col.numel())], dtype=object).reshape(shape)
+
+
+class Transcription:
+    """The direct-transcription NLP of one game config (the world enters as a parameter).
+
+    Variables: vec of X (2N, T+1), X[:, k] = xs[k].ravel(), i.e. x = xs.ravel(). Parameters:
+    p = [α, vec(W)] with W (nw, T) the world at each step's quadrature times (targets, observers,
+    boresights). The Hessian of the Lagrangian is exact and assembled from the mapped (4N)² per-step
+    Hessians plus the speed constraints' constant ones.
+    """
+
+    def __init__(self, cfg: PEConfig, ipopt_options: dict[str, Any] | None = None, threads: int = 1,
+                 max_iter: int = 150, stage_iter: int = 60) -> None:
+        N, M, P, Q, T = cfg.n_agents, cfg.n_targets, cfg.n_observers, cfg.quadrature_points, cfg.n_steps
+        if N > _MAX_AGENTS:
+            raise ValueError(f"n_agents={N} is too large for the oracle; accepted: 1..{_MAX_AGENTS}")
+        self.cfg = cfg
+        # One step, built from the env's functions on symbols.
+        z_col, z = _symbols("z", (2, N, 2))
+        w_col, _ = _symbols("w", (Q * (M + 2 * P) * 2,))
+        al = ca.SX.sym("alpha")
+        alpha = np.array([al], dtype=object)  # a (1,) object array broadcasts where a bare SX would not
+        xi_q = np.array([w_col[i] for i in range(Q * M * 2)], dtype=object).reshape(Q, M, 2)
+        s_q = np.array([w_col[Q * M * 2 + i] for i in range(Q * P * 2)], dtype=object).reshape(Q, P, 2)
+        b_q = np.array([w_col[Q * (M + P) * 2 + i] for i in range(Q * P * 2)], dtype=object).reshape(Q, P, 2)
+        x_k, v = z[0], (z[1] - z[0]) / cfg.dt
+        tau = core.quadrature_times(cfg, 0.0)  # offsets of the quadrature points inside a step, h
+        x_q = x_k[None] + v[None] * tau[:, None, None]
+        zc = core.coverage_margins(x_q, xi_q, cfg.agent_range)
+        g1, g2 = core.sector_margins(x_q, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
+        w_q = cfg.dt / Q
+        missed = w_q * core.missed_smooth(zc, alpha).sum()  # ∫ m dt, eq. (29), midpoint rule
+        detect = w_q * core.detections_smooth(g1, g2, alpha).sum()  # ∫ n dt, eq. (30)
+        energy = cfg.power_coeff * cfg.dt * (v * v).sum()  # eqs. (7)–(9), exact for a constant velocity
+        cost = core.running_cost(cfg, energy, missed, detect)  # eqs. (10)–(12)
+        step = ca.Function("step", [z_col, w_col, al], [cost])
+        hess_step, _ = ca.hessian(cost, z_col)
+        step_h = ca.Function("step_h", [z_col, w_col, al], [ca.densify(hess_step)])
+
+        mode = ("thread", threads) if threads > 1 else ("serial",)
+        n, nw, ng = 2 * N * (T + 1), w_col.numel(), N * T
+        xv, pv = ca.MX.sym("x", n), ca.MX.sym("p", 1 + nw * T)
+        X = ca.reshape(xv, 2 * N, T + 1)
+        Zk = ca.vertcat(X[:, :-1], X[:, 1:])
+        Wk = ca.reshape(pv[1:], nw, T)
+        f = ca.sum2(step.map(T, *mode)(Zk, Wk, pv[0]))
+        V2 = ((X[:, 1:] - X[:, :-1]) / cfg.dt) ** 2
+        g = ca.vec(V2[0::2, :] + V2[1::2, :])  # index k N + i: agent i's squared speed on step k
+        self.n, self.ng, self.nw = n, ng, nw
+        self._grad_f = ca.Function("grad_f", [xv, pv], [ca.gradient(f, xv)])
+        self._jac_g = ca.Function("jac_g", [xv, pv], [ca.jacobian(g, xv)])
+
+        # Exact Hessian of the Lagrangian, upper triangle, assembled by one constant sparse map.
+        B = 4 * N
+        a_idx, b_idx = np.triu_indices(B)
+        k_idx = np.repeat(np.arange(T), a_idx.size)
+        rows, cols = 2 * N * k_idx + np.tile(a_idx, T), 2 * N * k_idx + np.tile(b_idx, T)
+        src = (k_idx * B + np.tile(b_idx, T)) * B + np.tile(a_idx, T)  # vec index in the (B, B T) map output
+        kk, ii, cc = np.meshgrid(np.arange(T), np.arange(N), np.arange(2), indexing="ij")
+        kk, ii, cc = kk.ravel(), ii.ravel(), cc.ravel()
+        r0 = 2 * N * kk + 2 * ii + cc  # coordinate at step start; r0 + 2N at step end
+        lam = kk * N + ii
+        coef = 2.0 / cfg.dt**2
+        c_rows = np.concatenate([r0, r0 + 2 * N, r0])
+        c_cols = np.concatenate([r0, r0 + 2 * N, r0 + 2 * N])
+        c_val = np.concatenate([np.full(r0.size, coef), np.full(r0.size, coef), np.full(r0.size, -coef)])
+        c_src = np.concatenate([lam, lam, lam])
+        key = np.concatenate([cols, c_cols]) * n + np.concatenate([rows, c_rows])
+        uniq, inv = np.unique(key, return_inverse=True)  # sorted by (col, row): CasADi's CSC order
+        u_rows, u_cols = (uniq % n).astype(int), (uniq // n).astype(int)
+        S_f = sp.csc_matrix((np.ones(src.size), (inv[:src.size], src)), shape=(uniq.size, B * B * T))
+        S_g = sp.csc_matrix((c_val, (inv[src.size:], c_src)), shape=(uniq.size, ng))
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+        Hblocks = step_h.map(T, *mode)(Zk, Wk, pv[0])
+        nz = lam_f * ca.mtimes(ca.DM(S_f), ca.vec(Hblocks)) + ca.mtimes(ca.DM(S_g), lam_g)
+        hess_sp = ca.Sparsity.triplet(n, n, u_rows.tolist(), u_cols.tolist())
+        hess_lag = ca.Function("nlp_hess_l", [xv, pv, lam_f, lam_g], [ca.MX(hess_sp, nz)])
+
+        base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0,
+                "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "hess_lag": hess_lag, "error_on_fail": False}
+        base.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+        nlp = {"x": xv, "p": pv, "f": f, "g": g}
+        self.cold = ca.nlpsol("oracle_cold", "ipopt", nlp, {"ipopt.max_iter": max_iter, **base})
+        warm = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4, "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.warm_start_slack_bound_push": 1e-9}
+        self.warm = ca.nlpsol("oracle_warm", "ipopt", nlp, {"ipopt.max_iter": stage_iter, **base, **warm})
+
+    def world(self, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """vec(W): targets, observers, boresights at every step's quadrature times (``core.exogenous``)."""
+        cfg, T = self.cfg, self.cfg.n_steps
+        tq = core.quadrature_times(cfg, cfg.t0 + cfg.dt * np.arange(T))
+        xi_q, s_q, b_q = core.exogenous(cfg, tq, a, b, c)
+        return np.concatenate([xi_q.reshape(T, -1), s_q.reshape(T, -1), b_q.reshape(T, -1)], axis=1).ravel()
+
+    def el_residual(self, x: np.ndarray, p: np.ndarray, lam_g: np.ndarray, free: np.ndarray) -> float:
+        """Infinity norm over the free variables of ∇f + J_gᵀ λ_g + λ_x, the discrete EL residual.
+
+        λ_x is recovered from the bound activity: at a variable on an arena bound its multiplier
+        takes whatever sign the bound allows, elsewhere it is zero.
+        """
+        grad = np.asarray(self._grad_f(x, p)).ravel() + np.asarray(self._jac_g(x, p).T @ lam_g).ravel()
+        h = self.cfg.arena_half
+        at_lo, at_hi = x <= -h + 1e-7, x >= h - 1e-7
+        # A bound multiplier can absorb a push outwards only: grad > 0 at the lower, < 0 at the upper bound.
+        grad = np.where(at_lo & (grad > 0), 0.0, grad)
+        grad = np.where(at_hi & (grad < 0), 0.0, grad)
+        return float(np.abs(grad[free]).max()) if free.any() else 0.0
+
+
+# --- the policy --------------------------------------------------------------------------------
+
+
+@dataclass
+class _Candidate:
+    xs: np.ndarray
+    j_hard: float
+    j_smooth: float
+    label: str
+
+
+@dataclass
+class _Run:
+    best: _Candidate | None = None
+    stage1_smooth: float = np.inf
+    statuses: list[str] = field(default_factory=list)
+    iterations: int = 0
+    el_residual: float = np.nan
+
+    def offer(self, cand: _Candidate) -> bool:
+        if self.best is None or cand.j_hard < self.best.j_hard:
+            self.best = cand
+            return True
+        return False
+
+
+class OraclePolicy(PlannedPolicy):
+    """Direct-transcription oracle (see the module docstring): plans with IPOPT, then replays the plan.
+
+    Args:
+        alphas: the continuation schedule of sigmoid steepness, increasing, each > 0.
+        starts: start kinds among "assign" (Hungarian assignment, pursue and ride), "random"
+            (``n_random`` random assignments; free start: from random positions), "greedy" (the greedy
+            heuristic's executed trajectory; skipped with a note if ``baselines.heuristics`` is missing),
+            "paper" (the paper's IVP method, ``OraclePaperPolicy``).
+        n_random: number of "random" starts.
+        max_iter: IPOPT iteration limit of the first stage.
+        stage_iter: IPOPT iteration limit of each continuation stage.
+        ipopt_options: extra IPOPT options (without the "ipopt." prefix).
+        progress: show a tqdm bar over starts × stages.
+        threads: CasADi threads evaluating the per-step cost and Hessian maps.
+        seed: default seed of the random starts (``reset``'s seed wins when given).
+    """
+
+    name = "oracle"
+    _START_KINDS = ("assign", "random", "greedy", "paper")
+
+    def __init__(self, alphas: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
+                 starts: tuple[str, ...] = ("assign", "greedy", "random"), n_random: int = 1,
+                 max_iter: int = 150, stage_iter: int = 60, ipopt_options: dict[str, Any] | None = None,
+                 progress: bool = True, threads: int = 2, seed: int = 0) -> None:
+        super().__init__()
+        alphas = tuple(float(a) for a in alphas)
+        if not alphas or any(not np.isfinite(a) or a <= 0 for a in alphas) or list(alphas) != sorted(alphas):
+            raise ValueError(f"alphas={alphas!r} is invalid; accepted: a non-empty increasing sequence of numbers > 0")
+        bad = [s for s in starts if s not in self._START_KINDS]
+        if not starts or bad:
+            raise ValueError(f"starts={starts!r} is invalid; accepted: a non-empty subset of {self._START_KINDS}")
+        for key, val, lo in (("n_random", n_random, 0), ("max_iter", max_iter, 1), ("stage_iter", stage_iter, 1),
+                             ("threads", threads, 1)):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
+                raise ValueError(f"{key}={val!r} is invalid; accepted: an integer >= {lo}")
+        self.alphas, self.starts, self.n_random = alphas, tuple(starts), int(n_random)
+        self.max_iter, self.stage_iter = int(max_iter), int(stage_iter)
+        self.ipopt_options, self.progress, self.seed = dict(ipopt_options or {}), progress, seed
+        self.threads = int(threads)
+        self._nlp: Transcription | None = None
+        self._free_plan: tuple[tuple[bytes, ...], np.ndarray, dict[str, Any]] | None = None
+
+    # -- Policy interface
+
+    def initial_positions(self, info: PrivilegedInfo) -> np.ndarray:
+        xs, meta = self._solve(info, fixed_start=None, seed=self.seed)
+        self._free_plan = (self._key(info), xs, meta)
+        return xs[0].copy()
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        cached = self._free_plan
+        self._cfg = info.config
+        if cached is not None and cached[0] == self._key(info) and np.allclose(cached[1][0], info.initial_positions):
+            self._xs, self._info = cached[1], cached[2]
+        else:
+            self._xs, self._info = self._solve(info, fixed_start=info.initial_positions,
+                                               seed=self.seed if seed is None else seed)
+        self._free_plan = None
+
+    # -- planning
+
+    @staticmethod
+    def _key(info: PrivilegedInfo) -> tuple[bytes, ...]:
+        return tuple(np.asarray(v, dtype=float).tobytes() for v in (info.target_a, info.target_b, info.target_c))
+
+    def transcription(self, cfg: PEConfig) -> Transcription:
+        """The (cached) NLP of ``cfg``; built once per config."""
+        if self._nlp is None or self._nlp.cfg != cfg:
+            self._nlp = Transcription(cfg, self.ipopt_options, self.threads, self.max_iter, self.stage_iter)
+        return self._nlp
+
+    def _start_plans(self, info: PrivilegedInfo, fixed_start: np.ndarray | None,
+                     rng: np.random.Generator) -> tuple[list[tuple[str, np.ndarray]], list[str]]:
+        cfg = info.config
+        a, b, c = info.target_a, info.target_b, info.target_c
+        h = cfg.arena_half
+        xi0 = core.target_positions(a, b, c, np.asarray(cfg.t0))
+        plans, notes = [], []
+        for kind in self.starts:
+            if kind == "assign":
+                on_targets = np.clip(xi0[np.arange(cfg.n_agents) % cfg.n_targets], -h, h)
+                x0 = fixed_start if fixed_start is not None else on_targets
+                plans.append(("assign", pursuit_plan(cfg, x0, assign_targets(cfg, x0, xi0), a, b, c)))
+            elif kind == "random":
+                for r in range(self.n_random):
+                    x0 = fixed_start if fixed_start is not None else rng.uniform(-h, h, size=(cfg.n_agents, 2))
+                    targets = rng.permutation(np.tile(np.arange(cfg.n_targets), -(-cfg.n_agents // cfg.n_targets)))
+                    plans.append((f"random{r}", pursuit_plan(cfg, x0, targets[:cfg.n_agents], a, b, c)))
+            elif kind == "greedy":
+                xs = _greedy_plan(info, fixed_start)
+                if xs is None:
+                    notes.append("greedy start skipped: baselines.heuristics is not available")
+                else:
+                    plans.append(("greedy", xs))
+            else:
+                from baselines.oracle_paper import OraclePaperPolicy
+
+                paper = OraclePaperPolicy(n_starts=4, max_iter=15, progress=False, seed=int(rng.integers(1 << 31)))
+                xs, _ = paper.solve(info, fixed_start=fixed_start)
+                plans.append(("paper", xs))
+        return plans, notes
+
+    def _solve(self, info: PrivilegedInfo, fixed_start: np.ndarray | None, seed: int) -> tuple[np.ndarray, dict]:
+        t_start = time.perf_counter()
+        cfg = info.config
+        a, b, c = info.target_a, info.target_b, info.target_c
+        nlp = self.transcription(cfg)
+        rng = np.random.default_rng(seed)
+        plans, notes = self._start_plans(info, fixed_start, rng)
+        h, n = cfg.arena_half, nlp.n
+        lbx, ubx = np.full(n, -h), np.full(n, h)
+        free = np.ones(n, dtype=bool)
+        if fixed_start is not None:
+            lbx[:2 * cfg.n_agents] = ubx[:2 * cfg.n_agents] = np.asarray(fixed_start, dtype=float).ravel()
+            free[:2 * cfg.n_agents] = False
+        ubg = cfg.max_speed**2 * (1.0 - 1e-6)  # a hair inside the disc: the env never has to project
+        world = nlp.world(a, b, c)
+        run = _Run()
+        bar = tqdm(total=len(plans) * len(self.alphas), desc="oracle starts×stages", disable=not self.progress,
+                   leave=False)
+        for label, xs0 in plans:
+            run.offer(_Candidate(xs0, *score_plan(cfg, xs0, a, b, c), label=f"{label}/start"))
+            x, lam_x, lam_g = np.clip(xs0.ravel(), -h, h), None, None
+            if fixed_start is not None:
+                x[:2 * cfg.n_agents] = lbx[:2 * cfg.n_agents]
+            for stage, alpha in enumerate(self.alphas):
+                bar.update(1)
+                solver = nlp.cold if lam_x is None else nlp.warm
+                kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
+                try:
+                    sol = solver(x0=x, p=np.concatenate([[alpha], world]), lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=ubg,
+                                 **kwargs)
+                    stats = solver.stats()
+                except RuntimeError as err:  # IPOPT or CasADi raised: keep what we have, say so
+                    run.statuses.append(f"{label}@{alpha:g}:error:{str(err).splitlines()[0][:60]}")
+                    break
+                status = stats.get("return_status", "unknown")
+                run.iterations += int(stats.get("iter_count", 0))
+                run.statuses.append(f"{label}@{alpha:g}:{status}")
+                xn = np.asarray(sol["x"]).ravel()
+                if not np.all(np.isfinite(xn)):
+                    break
+                x, lam_x, lam_g = xn, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
+                xs = execute_plan(cfg, x.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
+                jh, js = score_plan(cfg, xs, a, b, c)
+                if stage == 0:
+                    run.stage1_smooth = min(run.stage1_smooth, js)
+                if run.offer(_Candidate(xs, jh, js, label=f"{label}@{alpha:g}")):
+                    run.el_residual = nlp.el_residual(x, np.concatenate([[alpha], world]), lam_g, free)
+        bar.close()
+        best = run.best
+        ok = sum(s.endswith(("Solve_Succeeded", "Solved_To_Acceptable_Level")) for s in run.statuses)
+        failed = [s for s in run.statuses if not s.endswith(("Solve_Succeeded", "Solved_To_Acceptable_Level",
+                                                           "Maximum_Iterations_Exceeded"))]
+        if best.label.endswith("/start"):
+            status = "fallback: no IPOPT stage improved on the starts; the best executed start is replayed"
+        elif failed:
+            status = f"partial: {len(failed)} stage(s) failed, best feasible solution kept"
+        else:
+            status = "ok" if ok == len(run.statuses) else "ok (some stages stopped at their iteration limit)"
+        meta = {
+            "J_hard_planned": best.j_hard, "J_smooth_planned": best.j_smooth,
+            "J_smooth_stage1": run.stage1_smooth, "el_residual": run.el_residual,
+            "ipopt_iterations": run.iterations, "n_starts": len(plans), "best": best.label,
+            "solver_status": status, "stage_statuses": ";".join(run.statuses), "notes": ";".join(notes),
+            "oracle_time": time.perf_counter() - t_start,
+        }
+        return best.xs, meta
+
+
+def _greedy_plan(info: PrivilegedInfo, fixed_start: np.ndarray | None) -> np.ndarray | None:
+    """The greedy heuristic's executed positions (T+1, N, 2) on this episode, or None if it is not installed."""
+    try:
+        from baselines.registry import make_policy
+
+        greedy = make_policy("greedy")
+    except (ImportError, ValueError):
+        return None
+    from pe_env.env import PursuitEvasionEnv
+
+    cfg = info.config
+    env = PursuitEvasionEnv(cfg)
+    options = {"target_a": info.target_a, "target_b": info.target_b, "target_c": info.target_c}
+    if fixed_start is not None:
+        options["initial_positions"] = fixed_start
+    else:
+        xi0 = core.target_positions(info.target_a, info.target_b, info.target_c, np.asarray(cfg.t0))
+        options["initial_positions"] = np.clip(xi0[np.arange(cfg.n_agents) % cfg.n_targets],
+                                               -cfg.arena_half, cfg.arena_half)
+    obs, _ = env.reset(seed=0, options=options)
+    greedy.reset(env.privileged, seed=0)
+    xs = [env.positions]
+    while env.agents:
+        act = greedy.act(np.stack([obs[k] for k in env.possible_agents]), env.t)
+        obs, *_ = env.step(dict(zip(env.possible_agents, act)))
+        xs.append(env.positions)
+    return np.stack(xs)
