@@ -44,6 +44,9 @@ from pe_env.privileged import PrivilegedInfo
 
 __all__ = ["OraclePolicy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions", "score_plan"]
 
+_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+# A stage stopped at its iteration limit still gives a usable (scored) iterate for the next stage.
+_USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded",)
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 
 
@@ -424,8 +427,8 @@ class OraclePolicy(PlannedPolicy):
                 run.iterations += int(stats.get("iter_count", 0))
                 run.statuses.append(f"{label}@{alpha:g}:{status}")
                 xn = np.asarray(sol["x"]).ravel()
-                if not np.all(np.isfinite(xn)):
-                    break
+                if status not in _USABLE or not np.all(np.isfinite(xn)):
+                    break  # a failed stage ends this start; its earlier candidates stand
                 x, lam_x, lam_g = xn, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
                 xs = execute_plan(cfg, x.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
                 jh, js = score_plan(cfg, xs, a, b, c)
@@ -435,9 +438,8 @@ class OraclePolicy(PlannedPolicy):
                     run.el_residual = nlp.el_residual(x, np.concatenate([[alpha], world]), lam_g, free)
         bar.close()
         best = run.best
-        ok = sum(s.endswith(("Solve_Succeeded", "Solved_To_Acceptable_Level")) for s in run.statuses)
-        failed = [s for s in run.statuses if not s.endswith(("Solve_Succeeded", "Solved_To_Acceptable_Level",
-                                                           "Maximum_Iterations_Exceeded"))]
+        ok = sum(s.endswith(_CONVERGED) for s in run.statuses)
+        failed = [s for s in run.statuses if not s.endswith(_USABLE)]
         if best.label.endswith("/start"):
             status = "fallback: no IPOPT stage improved on the starts; the best executed start is replayed"
         elif failed:

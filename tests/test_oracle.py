@@ -1,0 +1,143 @@
+"""The two oracles on the small scenario: plans execute as predicted, stationarity, eq. (17), ordering, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from baselines.oracle import OraclePolicy, Transcription, execute_plan, score_plan
+from baselines.oracle_paper import OraclePaperPolicy, el_acceleration, integrate_el
+from baselines.registry import POLICIES, make_policy
+from baselines.rollout import run_episode
+from pe_env import core, make_config
+from pe_env.env import PursuitEvasionEnv
+
+CFG = make_config("small")
+FAST = {"alphas": (1.0, 10.0, 100.0), "starts": ("assign", "random"), "n_random": 1, "max_iter": 60,
+        "stage_iter": 40, "progress": False, "threads": 1}
+
+
+def _info(cfg, seed):
+    env = PursuitEvasionEnv(cfg)
+    env.reset(seed=seed)
+    return env.privileged
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    return OraclePolicy(**FAST)
+
+
+def test_registered():
+    assert POLICIES["oracle"] == "baselines.oracle:OraclePolicy"
+    assert POLICIES["oracle-paper"] == "baselines.oracle_paper:OraclePaperPolicy"
+
+
+@pytest.mark.parametrize("free_start", [False, True])
+def test_oracle_executes_its_plan(oracle, free_start):
+    rec, _ = run_episode(CFG, oracle, seed=5, free_start=free_start)
+    m = rec.metrics()
+    assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-2)
+    assert m["J_smooth"] == pytest.approx(m["J_smooth_planned"], rel=1e-2)
+    assert np.allclose(rec.agent_pos, oracle.plan, atol=1e-6)
+    speeds = np.linalg.norm(rec.actions, axis=-1)
+    assert speeds.max() <= CFG.max_speed * (1 + 1e-9)
+    assert m["solver_status"].startswith("ok")
+    # Stationarity: the discrete EL equations (with natural BCs) hold at the kept stage's solution.
+    assert m["el_residual"] < 1e-3
+    if not free_start:
+        assert np.allclose(rec.agent_pos[0], _info(CFG, 5).initial_positions)
+
+
+def test_oracle_beats_greedy_beats_stationary(oracle):
+    if "greedy" not in POLICIES:
+        pytest.skip("greedy is not registered (baselines.heuristics missing)")
+    try:
+        greedy = make_policy("greedy")
+    except ImportError as err:
+        pytest.skip(f"greedy is not importable: {err}")
+    stationary = make_policy("stationary")
+    for seed in (0, 1, 2):
+        j = {name: run_episode(CFG, pol, seed)[0].metrics()["J_hard"]
+             for name, pol in (("oracle", oracle), ("greedy", greedy), ("stationary", stationary))}
+        assert j["oracle"] <= j["greedy"] + 1e-9 <= j["stationary"] + 2e-9, (seed, j)
+
+
+def test_el_acceleration_is_eq17():
+    """(17): ẍ = [w_m ∇m + w_n ∇n] / (2 κ w_E (tf − t0)), gradients checked by central differences of the counts."""
+    info = _info(CFG, 1)
+    a, b, c = info.target_a, info.target_b, info.target_c
+    x = np.random.default_rng(0).uniform(-1.5, 1.5, size=(CFG.n_agents, 2))
+    t, eps = 0.1, 1e-6
+    fd = np.zeros_like(x)
+    for i in range(CFG.n_agents):
+        for d in range(2):
+            e = np.zeros_like(x)
+            e[i, d] = eps
+            up = core.running_cost(CFG, 0.0, *core.counts(CFG, x + e, t, a, b, c, smooth=True))
+            dn = core.running_cost(CFG, 0.0, *core.counts(CFG, x - e, t, a, b, c, smooth=True))
+            fd[i, d] = (up - dn) / (2 * eps)  # ∂[(w_m m + w_n n) / (tf − t0)] / ∂x
+    expected = fd / (2 * CFG.power_coeff * CFG.w_energy)  # fd already carries the 1 / (tf − t0)
+    assert np.allclose(el_acceleration(CFG, x, t, a, b, c), expected, rtol=1e-5, atol=1e-6)
+
+
+def test_oracle_paper_trajectory_satisfies_eq17():
+    pol = OraclePaperPolicy(n_starts=2, max_iter=3, progress=False, seed=0)
+    info = _info(CFG, 2)
+    xs, meta = pol.solve(info, fixed_start=None)
+    x0, v0, path = pol.ivp
+    assert np.allclose(v0, 0.0) and np.allclose(x0, path[0])  # from rest, eqs. (20)–(21)
+    a, b, c = info.target_a, info.target_b, info.target_c
+    N = CFG.n_agents
+
+    def rhs(t, y):
+        return np.concatenate([y[2 * N:], el_acceleration(CFG, y[:2 * N].reshape(N, 2), t, a, b, c).ravel()])
+
+    tk = info.step_times()
+    ref = solve_ivp(rhs, (tk[0], tk[-1]), np.concatenate([x0.ravel(), v0.ravel()]), method="DOP853",
+                    t_eval=tk, rtol=1e-11, atol=1e-12)
+    assert ref.success
+    assert np.abs(ref.y[:2 * N].T.reshape(-1, N, 2) - path).max() < 1e-5
+    # The executed plan is the IVP tracked through the env's motion law, scored by the env's functions.
+    assert meta["J_hard_planned"] == pytest.approx(score_plan(CFG, xs, a, b, c)[0])
+    rec, _ = run_episode(CFG, OraclePaperPolicy(n_starts=2, max_iter=3, progress=False), seed=2)
+    assert rec.metrics()["J_hard"] == pytest.approx(rec.metrics()["J_hard_planned"], rel=1e-2)
+
+
+def test_fixed_start_unknowns_are_velocities():
+    info = _info(CFG, 4)
+    pol = OraclePaperPolicy(n_starts=1, max_iter=2, progress=False)
+    xs, _ = pol.solve(info, fixed_start=info.initial_positions)
+    assert np.allclose(xs[0], info.initial_positions) and np.allclose(pol.ivp[0], info.initial_positions)
+    x2, _ = integrate_el(CFG, pol.ivp[0], pol.ivp[1], info.target_a, info.target_b, info.target_c)
+    assert np.allclose(x2, pol.ivp[2])
+
+
+def test_execute_plan_enforces_the_env_limits():
+    xs = np.zeros((CFG.n_steps + 1, CFG.n_agents, 2))
+    xs[1:] = 5.0  # a jump far too fast and outside the arena
+    ex = execute_plan(CFG, xs)
+    step = np.linalg.norm(np.diff(ex, axis=0), axis=-1) / CFG.dt
+    assert step.max() <= CFG.max_speed * (1 + 1e-9) and np.abs(ex).max() <= CFG.arena_half
+
+
+def test_bad_input_and_solver_failure():
+    with pytest.raises(ValueError, match="alphas"):
+        OraclePolicy(alphas=(10.0, 1.0))
+    with pytest.raises(ValueError, match="starts"):
+        OraclePolicy(starts=("nope",))
+    with pytest.raises(ValueError, match="n_random"):
+        OraclePolicy(n_random=-1)
+    with pytest.raises(ValueError, match="objective"):
+        OraclePaperPolicy(objective="median")
+    with pytest.raises(ValueError, match="n_agents"):
+        Transcription(make_config("small", n_agents=65))
+    with pytest.raises(RuntimeError, match="before reset"):
+        OraclePolicy().act(np.zeros((2, 3), np.float32), 0.0)
+    # A forced IPOPT failure (no CPU time at all): the documented fallback replays the best executed start.
+    pol = OraclePolicy(**{**FAST, "ipopt_options": {"max_cpu_time": 1e-9}})
+    rec, _ = run_episode(CFG, pol, seed=6)
+    m = rec.metrics()
+    assert m["solver_status"].startswith("fallback") and m["best"].endswith("/start")
+    assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)  # actions travel as float32
