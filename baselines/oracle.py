@@ -45,8 +45,8 @@ from pe_env.privileged import PrivilegedInfo
 __all__ = ["OraclePolicy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions", "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-# A stage stopped at its iteration limit still gives a usable (scored) iterate for the next stage.
-_USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded",)
+# A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
+_USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 
 
@@ -163,7 +163,7 @@ class Transcription:
     """
 
     def __init__(self, cfg: PEConfig, ipopt_options: dict[str, Any] | None = None, threads: int = 1,
-                 max_iter: int = 150, stage_iter: int = 60) -> None:
+                 max_iter: int = 150, stage_iter: int = 150) -> None:
         N, M, P, Q, T = cfg.n_agents, cfg.n_targets, cfg.n_observers, cfg.quadrature_points, cfg.n_steps
         if N > _MAX_AGENTS:
             raise ValueError(f"n_agents={N} is too large for the oracle; accepted: 1..{_MAX_AGENTS}")
@@ -231,12 +231,12 @@ class Transcription:
 
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0,
                 "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "hess_lag": hess_lag, "error_on_fail": False}
-        base.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+        user = {f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()}
         nlp = {"x": xv, "p": pv, "f": f, "g": g}
-        self.cold = ca.nlpsol("oracle_cold", "ipopt", nlp, {"ipopt.max_iter": max_iter, **base})
+        self.cold = ca.nlpsol("oracle_cold", "ipopt", nlp, {"ipopt.max_iter": max_iter, **base, **user})
         warm = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4, "ipopt.warm_start_bound_push": 1e-9,
                 "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.warm_start_slack_bound_push": 1e-9}
-        self.warm = ca.nlpsol("oracle_warm", "ipopt", nlp, {"ipopt.max_iter": stage_iter, **base, **warm})
+        self.warm = ca.nlpsol("oracle_warm", "ipopt", nlp, {"ipopt.max_iter": stage_iter, **base, **warm, **user})
 
     def world(self, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
         """vec(W): targets, observers, boresights at every step's quadrature times (``core.exogenous``)."""
@@ -309,7 +309,7 @@ class OraclePolicy(PlannedPolicy):
 
     def __init__(self, alphas: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
                  starts: tuple[str, ...] = ("assign", "greedy", "random"), n_random: int = 1,
-                 max_iter: int = 150, stage_iter: int = 60, ipopt_options: dict[str, Any] | None = None,
+                 max_iter: int = 150, stage_iter: int = 150, ipopt_options: dict[str, Any] | None = None,
                  progress: bool = True, threads: int = 2, seed: int = 0) -> None:
         super().__init__()
         alphas = tuple(float(a) for a in alphas)
