@@ -296,6 +296,8 @@ class OraclePolicy(PlannedPolicy):
             heuristic's executed trajectory; skipped with a note if ``baselines.heuristics`` is missing),
             "paper" (the paper's IVP method, ``OraclePaperPolicy``).
         n_random: number of "random" starts.
+        n_continue: how many starts, those with the lowest first-stage objective, go through the rest
+            of the continuation (every start's first-stage solution is a candidate).
         max_iter: IPOPT iteration limit of the first stage.
         stage_iter: IPOPT iteration limit of each continuation stage.
         ipopt_options: extra IPOPT options (without the "ipopt." prefix).
@@ -309,8 +311,9 @@ class OraclePolicy(PlannedPolicy):
 
     def __init__(self, alphas: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
                  starts: tuple[str, ...] = ("assign", "greedy", "random"), n_random: int = 1,
-                 max_iter: int = 150, stage_iter: int = 150, ipopt_options: dict[str, Any] | None = None,
-                 progress: bool = True, threads: int = 2, seed: int = 0) -> None:
+                 n_continue: int = 1, max_iter: int = 150, stage_iter: int = 150,
+                 ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
+                 seed: int = 0) -> None:
         super().__init__()
         alphas = tuple(float(a) for a in alphas)
         if not alphas or any(not np.isfinite(a) or a <= 0 for a in alphas) or list(alphas) != sorted(alphas):
@@ -318,12 +321,13 @@ class OraclePolicy(PlannedPolicy):
         bad = [s for s in starts if s not in self._START_KINDS]
         if not starts or bad:
             raise ValueError(f"starts={starts!r} is invalid; accepted: a non-empty subset of {self._START_KINDS}")
-        for key, val, lo in (("n_random", n_random, 0), ("max_iter", max_iter, 1), ("stage_iter", stage_iter, 1),
+        for key, val, lo in (("n_random", n_random, 0), ("n_continue", n_continue, 1), ("max_iter", max_iter, 1),
+                             ("stage_iter", stage_iter, 1),
                              ("threads", threads, 1)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{key}={val!r} is invalid; accepted: an integer >= {lo}")
         self.alphas, self.starts, self.n_random = alphas, tuple(starts), int(n_random)
-        self.max_iter, self.stage_iter = int(max_iter), int(stage_iter)
+        self.max_iter, self.stage_iter, self.n_continue = int(max_iter), int(stage_iter), int(n_continue)
         self.ipopt_options, self.progress, self.seed = dict(ipopt_options or {}), progress, seed
         self.threads = int(threads)
         self._nlp: Transcription | None = None
@@ -405,37 +409,54 @@ class OraclePolicy(PlannedPolicy):
         ubg = cfg.max_speed**2 * (1.0 - 1e-6)  # a hair inside the disc: the env never has to project
         world = nlp.world(a, b, c)
         run = _Run()
-        bar = tqdm(total=len(plans) * len(self.alphas), desc="oracle starts×stages", disable=not self.progress,
-                   leave=False)
+        n_cont = min(self.n_continue, len(plans))
+        bar = tqdm(total=len(plans) + n_cont * (len(self.alphas) - 1), desc="oracle stages",
+                   disable=not self.progress, leave=False)
+
+        def stage(label: str, k: int, state: tuple) -> tuple | None:
+            """One IPOPT solve at alphas[k] from ``state`` = (x, lam_x, lam_g); None when it failed."""
+            bar.update(1)
+            alpha, (x, lam_x, lam_g) = self.alphas[k], state
+            solver = nlp.cold if lam_x is None else nlp.warm
+            kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
+            p = np.concatenate([[alpha], world])
+            try:
+                sol = solver(x0=x, p=p, lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=ubg, **kwargs)
+                stats = solver.stats()
+            except RuntimeError as err:  # IPOPT or CasADi raised: keep what we have, say so
+                run.statuses.append(f"{label}@{alpha:g}:error:{str(err).splitlines()[0][:60]}")
+                return None
+            status = stats.get("return_status", "unknown")
+            run.iterations += int(stats.get("iter_count", 0))
+            run.statuses.append(f"{label}@{alpha:g}:{status}")
+            xn = np.asarray(sol["x"]).ravel()
+            if status not in _USABLE or not np.all(np.isfinite(xn)):
+                return None  # a failed stage ends this start; its earlier candidates stand
+            lam_g = np.asarray(sol["lam_g"]).ravel()
+            xs = execute_plan(cfg, xn.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
+            jh, js = score_plan(cfg, xs, a, b, c)
+            if k == 0:
+                run.stage1_smooth = min(run.stage1_smooth, js)
+            if run.offer(_Candidate(xs, jh, js, label=f"{label}@{alpha:g}")):
+                run.el_residual = nlp.el_residual(xn, p, lam_g, free)
+            return xn, np.asarray(sol["lam_x"]).ravel(), lam_g, float(sol["f"])
+
+        # Phase 1: the first stage from every start. Phase 2: continuation from the best surrogate optima.
+        firsts = []
         for label, xs0 in plans:
             run.offer(_Candidate(xs0, *score_plan(cfg, xs0, a, b, c), label=f"{label}/start"))
-            x, lam_x, lam_g = np.clip(xs0.ravel(), -h, h), None, None
+            x = np.clip(xs0.ravel(), -h, h)
             if fixed_start is not None:
                 x[:2 * cfg.n_agents] = lbx[:2 * cfg.n_agents]
-            for stage, alpha in enumerate(self.alphas):
-                bar.update(1)
-                solver = nlp.cold if lam_x is None else nlp.warm
-                kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
-                try:
-                    sol = solver(x0=x, p=np.concatenate([[alpha], world]), lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=ubg,
-                                 **kwargs)
-                    stats = solver.stats()
-                except RuntimeError as err:  # IPOPT or CasADi raised: keep what we have, say so
-                    run.statuses.append(f"{label}@{alpha:g}:error:{str(err).splitlines()[0][:60]}")
+            out = stage(label, 0, (x, None, None))
+            if out is not None:
+                firsts.append((out[3], label, out[:3]))
+        for _, label, state in sorted(firsts, key=lambda r: r[0])[:n_cont]:
+            for k in range(1, len(self.alphas)):
+                out = stage(label, k, state)
+                if out is None:
                     break
-                status = stats.get("return_status", "unknown")
-                run.iterations += int(stats.get("iter_count", 0))
-                run.statuses.append(f"{label}@{alpha:g}:{status}")
-                xn = np.asarray(sol["x"]).ravel()
-                if status not in _USABLE or not np.all(np.isfinite(xn)):
-                    break  # a failed stage ends this start; its earlier candidates stand
-                x, lam_x, lam_g = xn, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
-                xs = execute_plan(cfg, x.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
-                jh, js = score_plan(cfg, xs, a, b, c)
-                if stage == 0:
-                    run.stage1_smooth = min(run.stage1_smooth, js)
-                if run.offer(_Candidate(xs, jh, js, label=f"{label}@{alpha:g}")):
-                    run.el_residual = nlp.el_residual(x, np.concatenate([[alpha], world]), lam_g, free)
+                state = out[:3]
         bar.close()
         best = run.best
         ok = sum(s.endswith(_CONVERGED) for s in run.statuses)
