@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.base import Policy
-from baselines.sb3_vec_env import add_agent_ids
+from baselines.sb3_vec_env import SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
@@ -33,20 +33,23 @@ class TeamActor:
         model: an SB3 algorithm (or anything with ``predict(obs, deterministic=True)``).
         normalize: the run's observation normaliser (``VecNormalize.normalize_obs``), or None.
         mode: "shared" (one slot per agent) or "centralised" (one slot per team, joint obs/action).
-        agent_ids: shared mode appended the one-hot agent index to each observation.
+        features: shared mode's map from observations (B, N, D) to slot inputs (B, N, D'), as the
+            training VecEnv's ``SlotFeatures``; None for the raw observations.
     """
 
     def __init__(self, model, normalize: Callable[[np.ndarray], np.ndarray] | None, mode: str,
-                 agent_ids: bool) -> None:
+                 features: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is invalid; accepted: {MODES}")
-        self.model, self.normalize, self.mode, self.agent_ids = model, normalize, mode, agent_ids
+        self.model, self.normalize, self.mode, self.features = model, normalize, mode, features
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
-        x = (add_agent_ids(obs) if self.agent_ids else obs).reshape(b * n, -1) if self.mode == "shared" \
-            else obs.reshape(b, -1)
+        if self.mode == "shared":
+            x = (self.features(obs) if self.features else obs).reshape(b * n, -1)
+        else:
+            x = obs.reshape(b, -1)
         if self.normalize is not None:
             x = self.normalize(x)
         act, _ = self.model.predict(x, deterministic=True)
@@ -99,7 +102,8 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     if norm_file.is_file():
         with norm_file.open("rb") as f:
             normalize = pickle.load(f).normalize_obs
-    return TeamActor(model, normalize, args["mode"], args.get("agent_ids", False)), cfg, args
+    features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False))
+    return TeamActor(model, normalize, args["mode"], features), cfg, args
 
 
 class PPOPolicy(Policy):

@@ -16,8 +16,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
+from pe_env.observation import observation_slots
 
-__all__ = ["PEVecEnv", "add_agent_ids"]
+__all__ = ["PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets"]
 
 
 def add_agent_ids(obs: np.ndarray) -> np.ndarray:
@@ -37,10 +38,64 @@ def add_agent_ids(obs: np.ndarray) -> np.ndarray:
     return np.concatenate([obs, ids], axis=-1)
 
 
+def sort_targets(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
+    """Reorder each agent's target blocks (relative position and velocity together) nearest first.
+
+    The raw layout lists targets by index; sorted, "the nearest target" is always the first block,
+    which a shared policy learns far faster than picking the right block out of M. Nothing is lost:
+    the blocks are permuted, not dropped.
+
+    Args:
+        cfg: the game (for the layout, ``pe_env.observation.observation_slots``).
+        obs: (..., N, D) float32 observations.
+
+    Returns:
+        (..., N, D) float32, a copy.
+    """
+    starts = dict(zip([sl.name for sl in observation_slots(cfg)],
+                      np.cumsum([0] + [sl.size for sl in observation_slots(cfg)])))
+    m = cfg.n_targets
+    p0, v0 = starts["target_rel_pos"], starts["target_vel"]
+    rel = obs[..., p0:p0 + 2 * m].reshape(obs.shape[:-1] + (m, 2))
+    vel = obs[..., v0:v0 + 2 * m].reshape(obs.shape[:-1] + (m, 2))
+    order = np.argsort(np.einsum("...mk,...mk->...m", rel, rel), axis=-1, kind="stable")[..., None]
+    out = obs.copy()
+    out[..., p0:p0 + 2 * m] = np.take_along_axis(rel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    out[..., v0:v0 + 2 * m] = np.take_along_axis(vel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    return out
+
+
+class SlotFeatures:
+    """The policy input of every agent built from the env's observations (shared mode).
+
+    Args:
+        cfg: the game.
+        agent_ids: append the one-hot agent index (``add_agent_ids``).
+        sort_targets: list the targets nearest first (``sort_targets``).
+    """
+
+    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool = False) -> None:
+        self.cfg, self.agent_ids, self.sort_targets = cfg, bool(agent_ids), bool(sort_targets)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """(..., N, D) observations → (..., N, D') float32 policy inputs."""
+        if self.sort_targets:
+            obs = sort_targets(self.cfg, obs)
+        return add_agent_ids(obs) if self.agent_ids else obs
+
+    def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(D',) bounds of the inputs given the observation bounds (D,); sorting keeps them."""
+        if not self.agent_ids:
+            return low, high
+        n = self.cfg.n_agents
+        return (np.concatenate([low, np.zeros(n, np.float32)]), np.concatenate([high, np.ones(n, np.float32)]))
+
+
 class PEVecEnv(VecEnv):
     """B copies × N agents of the game as B·N SB3 slots sharing one policy.
 
-    Observation of a slot: the agent's (D,) observation (plus its one-hot index if ``agent_ids``);
+    Observation of a slot: the agent's (D,) observation (targets nearest first if ``sort_targets``,
+    plus its one-hot index if ``agent_ids``; see ``SlotFeatures``);
     action: its (2,) action in [-1, 1]; reward: the team reward of its copy (−∫L dt over the step).
     All copies share one horizon, so every slot is done together after ``config.n_steps`` steps; the
     episode ends by the time limit, so infos carry ``terminal_observation`` and
@@ -53,12 +108,13 @@ class PEVecEnv(VecEnv):
         config: the game.
         num_copies: B, the number of game copies.
         agent_ids: append the agent's one-hot index to its observation.
+        sort_targets: list each agent's targets nearest first.
         render_mode: None or "rgb_array" (renders copy 0).
         smooth_infos: also integrate the smooth-indicator parts (for ``J_smooth`` in the episode-end
             infos); off by default since it doubles the cost of a step and the reward does not use it.
     """
 
-    def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True,
+    def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool = False,
                  render_mode: str | None = None, smooth_infos: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
@@ -66,12 +122,9 @@ class PEVecEnv(VecEnv):
         self.batched = BatchedPursuitEvasion(config, num_copies, smooth_infos=smooth_infos)
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
-        self.agent_ids = bool(agent_ids)
+        self.features = SlotFeatures(config, agent_ids, sort_targets)
         self.render_mode = render_mode
-        low, high = self.batched.obs_low, self.batched.obs_high
-        if self.agent_ids:
-            low = np.concatenate([low, np.zeros(self.n_agents, np.float32)])
-            high = np.concatenate([high, np.ones(self.n_agents, np.float32)])
+        low, high = self.features.bounds(self.batched.obs_low, self.batched.obs_high)
         obs_space = gym.spaces.Box(low, high, dtype=np.float32)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._seed: int | None = None
@@ -85,9 +138,7 @@ class PEVecEnv(VecEnv):
 
     def _slots(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, D) → (B·N, D') slot observations."""
-        if self.agent_ids:
-            obs = add_agent_ids(obs)
-        return obs.reshape(self.num_envs, -1)
+        return self.features(obs).reshape(self.num_envs, -1)
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed copy i with ``seed + i`` at the next reset; returns the seed of every slot's copy."""

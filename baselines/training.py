@@ -20,16 +20,17 @@ import yaml
 
 from baselines.cli import parse_args
 from baselines.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
+from baselines.sb3_vec_env import SlotFeatures
 from pe_env.config import SCENARIOS, PEConfig, make_config
 
-__all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "main", "train"]
+__all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "train"]
 
 EVAL_SEED = 10_000
 TEST_SEED = 20_000
 SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
                  "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
-_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids")
+_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets")
 
 
 @dataclass
@@ -93,15 +94,15 @@ def _policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
     return kwargs
 
 
-def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, agent_ids: bool, norm: dict[str, Any],
-                   gamma: float):
+def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: SlotFeatures,
+                   norm: dict[str, Any], gamma: float):
     """The training VecEnv (B copies, seeds S + i), wrapped in VecNormalize."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     if mode == "shared":
         from baselines.sb3_vec_env import PEVecEnv
 
-        venv = PEVecEnv(cfg, n_envs, agent_ids=agent_ids)
+        venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets)
     else:
         from stable_baselines3.common.env_util import make_vec_env
 
@@ -128,21 +129,21 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
                          f"0 <= seed <= {EVAL_SEED} − n_envs (training seeds stay below the evaluation seeds)")
     overrides = json.loads(args.config) if args.config else {}
     cfg = make_config(args.scenario, **overrides)
-    agent_ids = bool(hp.get("agent_ids", True))
+    features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), bool(hp.get("sort_targets", False)))
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
     gamma = float(ppo_kw.get("gamma", 0.99))
-    env = make_train_env(cfg, args.mode, n_envs, args.seed, agent_ids, dict(hp.get("normalize", {})), gamma)
+    env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma)
     for key in ("learning_rate", "clip_range"):
         if key in ppo_kw:
             ppo_kw[key] = _schedule(ppo_kw[key])
     ppo_kw["policy_kwargs"] = _policy_kwargs(ppo_kw.get("policy_kwargs"))
     model = PPO(hp.get("policy", "MlpPolicy"), env, seed=args.seed, device=args.device, verbose=args.verbose,
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
-    resolved = {**hp, "n_envs": n_envs, "agent_ids": agent_ids}
+    resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets}
     return model, env, cfg, resolved
 
 
-def _eval_callback(cfg: PEConfig, args: TrainArgs, agent_ids: bool, run_dir: Path, env):
+def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_dir: Path, env):
     from stable_baselines3.common.callbacks import BaseCallback
 
     class HardJEval(BaseCallback):
@@ -154,7 +155,7 @@ def _eval_callback(cfg: PEConfig, args: TrainArgs, agent_ids: bool, run_dir: Pat
             self._next = 0
 
         def evaluate(self) -> None:
-            actor = TeamActor(self.model, env.normalize_obs, args.mode, agent_ids)
+            actor = TeamActor(self.model, env.normalize_obs, args.mode, features)
             j = batched_hard_j(actor, cfg, EVAL_SEED, args.eval_episodes)
             rec = {"timesteps": int(self.num_timesteps), "wall_s": time.perf_counter() - self._t0,
                    "J_mean": float(j.mean()), "J_std": float(j.std()), "J": j.tolist()}
@@ -249,9 +250,10 @@ def train(args: TrainArgs) -> Path:
     total = int(float(args.total_timesteps or hp["n_timesteps"]))
     (run_dir / "config.json").write_text(cfg.to_json())
     (run_dir / "args.json").write_text(json.dumps({**asdict(args), "total_timesteps": total,
-                                                   "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"]}, indent=2))
+                                                   "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
+                                                   "sort_targets": hp["sort_targets"]}, indent=2))
     (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
-    evaluator = _eval_callback(cfg, args, hp["agent_ids"], run_dir, env)
+    evaluator = _eval_callback(cfg, args, SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"]), run_dir, env)
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
     t0 = time.perf_counter()
@@ -263,18 +265,33 @@ def train(args: TrainArgs) -> Path:
     if not (run_dir / "best_model.zip").exists():
         model.save(run_dir / "best_model.zip")
         env.save(run_dir / "best_vecnormalize.pkl")
-    names = [n for n in args.references.split(",") if n]
-    refs = reference_scores(cfg, names, args.eval_episodes) if evaluator.history else {}
     (run_dir / "evaluations.json").write_text(json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
-        "references": refs}, indent=2))
-    if evaluator.history:
-        plot_curve(evaluator.history, refs, run_dir / "training_curve.png",
-                   f"PPO ({args.mode}) on '{args.scenario}', {args.eval_episodes} evaluation seeds from {EVAL_SEED}")
+        "references": {}}, indent=2))
+    finish_run(run_dir, [n for n in args.references.split(",") if n])
     env.close()
     if args.ship:
         ship(run_dir, shipped_model_dir(args.scenario))
     return run_dir
+
+
+def finish_run(run_dir: str | Path, references: list[str]) -> None:
+    """Score the reference policies on the run's evaluation seeds and draw ``training_curve.png``.
+
+    Safe to call again on a finished run (e.g. once the oracle is registered): the scores go into
+    evaluations.json under "references" and the figure is redrawn.
+    """
+    run_dir = Path(run_dir)
+    ev = json.loads((run_dir / "evaluations.json").read_text())
+    args = json.loads((run_dir / "args.json").read_text())
+    if not ev["history"]:
+        return
+    cfg = PEConfig(**json.loads((run_dir / "config.json").read_text()))
+    ev["references"] = reference_scores(cfg, references, args["eval_episodes"])
+    (run_dir / "evaluations.json").write_text(json.dumps(ev, indent=2))
+    plot_curve(ev["history"], ev["references"], run_dir / "training_curve.png",
+               f"PPO ({args['mode']}) on '{args['scenario']}', {args['eval_episodes']} evaluation seeds from "
+               f"{EVAL_SEED}")
 
 
 def ship(run_dir: Path, dest: Path) -> None:

@@ -17,9 +17,10 @@ from stable_baselines3 import PPO  # noqa: E402
 import pe_env  # noqa: E402
 from baselines.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
 from baselines.rollout import run_episode  # noqa: E402
-from baselines.sb3_vec_env import PEVecEnv  # noqa: E402
+from baselines.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets  # noqa: E402
 from baselines.simple import RandomPolicy, StationaryPolicy  # noqa: E402
 from baselines.training import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
+from pe_env.observation import observation_slots  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = pe_env.make_config("small")
@@ -74,15 +75,39 @@ def test_vec_env_sb3_api():
     assert venv.get_attr("num_envs", indices=[0, 3]) == [2, 2]
     assert venv.env_is_wrapped(object) == [False] * venv.num_envs
     assert venv.env_method("observe", indices=1)[0].shape == (2, SMALL.n_agents, venv.batched.obs_low.shape[0])
-    venv.set_attr("agent_ids", False)
-    assert venv.agent_ids is False
+    venv.set_attr("render_mode", None)
+    assert venv.render() is None
+    venv.set_attr("render_mode", "rgb_array")
     with pytest.raises(ValueError, match="indices"):
-        venv.set_attr("agent_ids", True, indices=[0])
+        venv.set_attr("render_mode", None, indices=[0])
     frame = venv.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     with pytest.raises(ValueError, match="actions"):
         venv.step(np.zeros((3, 2), np.float32))
     venv.close()
+
+
+def test_sort_targets_permutes_target_blocks_nearest_first():
+    cfg = pe_env.make_config("random")
+    obs = pe_env.BatchedPursuitEvasion(cfg, 4).reset(seed=5)
+    out = sort_targets(cfg, obs)
+    m = cfg.n_targets
+    slots = observation_slots(cfg)
+    start = dict(zip([sl.name for sl in slots], np.cumsum([0] + [sl.size for sl in slots])))
+    blocks = {name: slice(start[name], start[name] + 2 * m) for name in ("target_rel_pos", "target_vel")}
+    rel, vel = (obs[..., blocks[k]].reshape(4, 4, m, 2) for k in ("target_rel_pos", "target_vel"))
+    srel, svel = (out[..., blocks[k]].reshape(4, 4, m, 2) for k in ("target_rel_pos", "target_vel"))
+    dist = np.linalg.norm(srel, axis=-1)
+    assert np.all(np.diff(dist, axis=-1) >= 0)
+    # Each (position, velocity) pair moves together: the sorted pairs are the original pairs.
+    for b in range(4):
+        for i in range(4):
+            pairs = {tuple(np.r_[p, v]) for p, v in zip(rel[b, i], vel[b, i])}
+            assert {tuple(np.r_[p, v]) for p, v in zip(srel[b, i], svel[b, i])} == pairs
+    rest = np.ones(obs.shape[-1], bool)
+    rest[blocks["target_rel_pos"]] = rest[blocks["target_vel"]] = False
+    np.testing.assert_array_equal(out[..., rest], obs[..., rest])
+    assert not np.array_equal(out, obs)
 
 
 def _first_rollout(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -143,10 +168,11 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path):
     model, env, _, hp = build_model(args)
     model.learn(1000)
     (tmp_path / "config.json").write_text(SMALL.to_json())
-    (tmp_path / "args.json").write_text(json.dumps({"mode": "shared", "agent_ids": hp["agent_ids"]}))
+    (tmp_path / "args.json").write_text(json.dumps({"mode": "shared", "agent_ids": hp["agent_ids"],
+                                                    "sort_targets": hp["sort_targets"]}))
     model.save(tmp_path / "model.zip")
     env.save(tmp_path / "vecnormalize.pkl")
-    live = TeamActor(model, env.normalize_obs, "shared", hp["agent_ids"])
+    live = TeamActor(model, env.normalize_obs, "shared", SlotFeatures(SMALL, hp["agent_ids"], hp["sort_targets"]))
     loaded, cfg, _ = load_run(tmp_path, "final")
     obs = pe_env.BatchedPursuitEvasion(SMALL, 5).reset(seed=3)
     np.testing.assert_array_equal(live(obs), loaded(obs))

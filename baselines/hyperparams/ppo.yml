@@ -7,6 +7,7 @@ random:
   n_timesteps: 2.4e+7
   policy: MlpPolicy
   agent_ids: true
+  sort_targets: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -21,21 +22,21 @@ random:
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
 paper:
   n_envs: 32
-  n_timesteps: 4.0e+7
+  n_timesteps: 2.0e+7
   policy: MlpPolicy
   agent_ids: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 360
-  batch_size: 4608
+  n_steps: 180
+  batch_size: 3840
   n_epochs: 5
   gamma: 0.995
   gae_lambda: 0.95
-  learning_rate: lin_3.0e-4
+  learning_rate: lin_5.0e-4
   clip_range: 0.2
-  ent_coef: 0.0
+  ent_coef: 0.003
   vf_coef: 0.5
   max_grad_norm: 0.5
-  policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, activation_fn: tanh, log_std_init: -1.5}
+  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
 small:
   n_envs: 16
   n_timesteps: 2.0e+5
