@@ -5,12 +5,18 @@ process, interleaved over rounds; the best round of each is reported (the machin
 Rates are per CPU second of this process (numpy runs single-threaded here: OPENBLAS/OMP threads are
 not used by elementwise ufuncs).
 Peak memory of the B = 1024 batched env is measured with tracemalloc (numpy reports its buffers).
+Each configuration runs twice, in two child processes: with glibc's default allocator settings and with
+its trim/mmap thresholds raised (see TUNED_MALLOC); peer and pe_env share the process in both.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import resource
+import subprocess
+import sys
 import time
 import tracemalloc
 from collections.abc import Callable
@@ -91,11 +97,14 @@ def batched_peak_mb(scenario: str, num_envs: int, steps: int = 50) -> float:
     return peak / 2**20
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seconds", type=float, default=3.0, help="seconds per measurement")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the best is kept")
-    args = parser.parse_args()
+# glibc returns freed heap tops to the OS above a dynamic threshold (about 2 × the largest array freed),
+# so a batched step's megabyte-sized temporaries are page-faulted in again at every step. Raising the
+# thresholds keeps that memory mapped; it changes nothing else and applies to the peer alike.
+TUNED_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(256 * 2**20), "MALLOC_TRIM_THRESHOLD_": str(1024 * 2**20)}
+
+
+def measure(seconds: float, rounds: int) -> dict[str, float]:
+    """Best env-steps per CPU second of every case, interleaved over rounds, in this process."""
     cases = {
         "MPE2 simple_tag_v3 (peer)": mpe_stepper(),
         "pe_env ParallelEnv, paper": parallel_stepper("paper"),
@@ -105,18 +114,42 @@ def main() -> None:
         "  same, smooth_infos=False": batched_stepper("paper", 1024, smooth_infos=False),
     }
     best = dict.fromkeys(cases, 0.0)
-    for _ in range(args.rounds):
+    for _ in range(rounds):
         for name, step in cases.items():
-            best[name] = max(best[name], _rate(step, args.seconds))
-    peer = best["MPE2 simple_tag_v3 (peer)"]
-    peak = batched_peak_mb("paper", 1024)
-    print(f"{'case (random actions)':<32} {'env-steps/s':>14} {'× MPE2':>8}")
-    for name, rate in best.items():
-        print(f"{name:<32} {rate:>14,.0f} {rate / peer:>8.1f}")
-    print(f"\nbatched B=1024 peak traced memory: {peak:.1f} MB; "
-          f"process max RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
-    print(f"targets: ParallelEnv >= 4x MPE2 ({best['pe_env ParallelEnv, paper'] / peer:.1f}x), "
-          f"batched B=1024 >= 100x ({best['pe_env batched B=1024, paper'] / peer:.1f}x), peak < 500 MB")
+            best[name] = max(best[name], _rate(step, seconds))
+    best["peak_mb"] = batched_peak_mb("paper", 1024)
+    best["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=3.0, help="seconds per measurement")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the best is kept")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child:
+        print(json.dumps(measure(args.seconds, args.rounds)))
+        return
+    runs = {}
+    for label, extra in (("glibc defaults", {}), ("tuned malloc", TUNED_MALLOC)):
+        out = subprocess.run([sys.executable, __file__, "--child", "--seconds", str(args.seconds),
+                              "--rounds", str(args.rounds)], env={**os.environ, **extra},
+                             capture_output=True, text=True, check=True).stdout
+        runs[label] = json.loads(out.strip().splitlines()[-1])
+    labels = list(runs)
+    names = [k for k in runs[labels[0]] if k not in ("peak_mb", "max_rss_mb")]
+    peer = "MPE2 simple_tag_v3 (peer)"
+    head = "".join(f" | {lab + ': steps/s':>24} | {'× MPE2':>6}" for lab in labels)
+    print(f"| {'case (random actions)':<30}{head} |")
+    print("|" + "---|" * (1 + 2 * len(labels)))
+    for name in names:
+        cells = "".join(f" | {runs[lab][name]:>24,.0f} | {runs[lab][name] / runs[lab][peer]:>6.1f}" for lab in labels)
+        print(f"| {name.strip():<30}{cells} |")
+    for lab in labels:
+        print(f"\n{lab}: batched B=1024 peak traced memory {runs[lab]['peak_mb']:.1f} MB, "
+              f"process max RSS {runs[lab]['max_rss_mb']:.0f} MB")
+    print(f"tuned malloc: {' '.join(f'{k}={v}' for k, v in TUNED_MALLOC.items())}")
 
 
 if __name__ == "__main__":
