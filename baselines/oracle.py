@@ -310,7 +310,7 @@ class OraclePolicy(PlannedPolicy):
     _START_KINDS = ("assign", "random", "greedy", "paper")
 
     def __init__(self, alphas: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
-                 starts: tuple[str, ...] = ("assign", "greedy", "random"), n_random: int = 1,
+                 starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
                  n_continue: int = 1, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
                  seed: int = 0) -> None:

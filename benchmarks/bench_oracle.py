@@ -24,6 +24,9 @@ from baselines.registry import make_policy
 from baselines.rollout import run_episode
 from pe_env import make_config
 
+# Fewer iterations per continuation stage than the default, so 20 seeds fit a shared 2-core machine.
+RANDOM_OPTIONS = {"starts": ("assign", "greedy"), "max_iter": 100, "stage_iter": 60}
+
 
 @dataclass
 class BenchArgs:
@@ -56,7 +59,7 @@ def paper(results: dict) -> None:
     head = ["policy", "starts", "J_hard", "J_smooth", "planned_h", "stage1_sm", "EL_res", "iters", "wall_s"]
     widths = [13, 22, 8, 8, 9, 9, 8, 6, 7]
     print(_row(head, widths))
-    for starts in (("assign",), ("assign", "greedy", "random")):
+    for starts in (("assign",), ("assign", "greedy"), ("assign", "greedy", "random")):
         t0 = time.perf_counter()  # start-up included: the NLP is built inside this window
         m = _episode(cfg, OraclePolicy(starts=starts, progress=False), 0, True)
         m["wall"] = time.perf_counter() - t0
@@ -80,9 +83,9 @@ def ivp(results: dict) -> None:
 
 
 def random_seeds(results: dict, seeds: int) -> None:
-    print(f"\n## random scenario, fixed start, seeds 0..{seeds - 1} ({_load()})")
+    print(f"\n## random scenario, fixed start, seeds 0..{seeds - 1}, oracle {RANDOM_OPTIONS} ({_load()})")
     cfg = make_config("random")
-    oracle = OraclePolicy(progress=False)
+    oracle = OraclePolicy(progress=False, **RANDOM_OPTIONS)
     others = {"greedy": make_policy("greedy"), "stationary": make_policy("stationary"),
               "random": make_policy("random")}
     widths = [5, 9, 9, 11, 9, 8, 7]
