@@ -1,7 +1,8 @@
 # PPO hyperparameters keyed by scenario (rl-baselines3-zoo style); read by train.py.
 # n_envs: game copies B (shared mode trains B·N slots); n_timesteps: SB3 timesteps (slot-steps).
 # learning_rate "lin_X": linear decay from X to 0. normalize: VecNormalize arguments (obs and reward).
-# agent_ids: shared mode appends each agent's one-hot index to its observation.
+# agent_ids: shared mode appends each agent's one-hot index to its observation; sort_targets: each agent
+# sees the targets nearest first (baselines.sb3_vec_env.SlotFeatures).
 random:
   n_envs: 32
   n_timesteps: 2.4e+7
@@ -25,6 +26,7 @@ paper:
   n_timesteps: 2.0e+7
   policy: MlpPolicy
   agent_ids: true
+  sort_targets: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -42,6 +44,7 @@ small:
   n_timesteps: 2.0e+5
   policy: MlpPolicy
   agent_ids: true
+  sort_targets: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 60
   batch_size: 480
@@ -50,4 +53,4 @@ small:
   gae_lambda: 0.95
   learning_rate: 1.0e-3
   ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, log_std_init: -1.5}
+  policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, log_std_init: -0.5}
