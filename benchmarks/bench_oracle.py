@@ -1,7 +1,7 @@
 """Quality and speed of the oracles: paper scenario (free start), 20 random seeds (fixed start), scaling.
 
 Run: ``python benchmarks/bench_oracle.py [--sections paper,ivp,random,scaling] [--seeds 20]
-[--scaling 4,8,16,32] [--out DIR]``. Times are wall seconds on this (shared) machine; each section
+[--scaling 4,8,16] [--out DIR]``. Times are wall seconds on this (shared) machine; each section
 prints the load average when it starts. Every J is the env's executed return (hard counts unless
 marked smooth); "planned" is the oracle's own prediction, computed with the same env functions.
 """
@@ -34,8 +34,8 @@ class BenchArgs:
 
     sections: str = field(default="paper,ivp,random,scaling", metadata={"help": "comma-separated sections"})
     seeds: int = field(default=20, metadata={"help": "seeds 0..K-1 of the random scenario"})
-    scaling: str = field(default="4,8,16,32", metadata={"help": "N = M values of the scaling table"})
-    scaling_stage_cpu: float = field(default=60.0, metadata={"help": "IPOPT CPU-seconds cap per stage (scaling)"})
+    scaling: str = field(default="4,8,16", metadata={"help": "N = M values of the scaling table"})
+    scaling_stage_cpu: float = field(default=20.0, metadata={"help": "IPOPT CPU-seconds cap per stage (scaling)"})
     out: str | None = field(default=None, metadata={"help": "directory for results.json"})
 
 
