@@ -13,7 +13,8 @@ Stationarity of this NLP is the discrete Euler–Lagrange equation: with J_d = �
 of (13)–(17)) and D1 L_d(x_0, x_1) = 0, D2 L_d(x_{T−1}, x_T) = 0 at the ends (the natural boundary
 conditions (15)–(16), (19); the first drops out when x_0 is fixed). Active speed or arena constraints
 add their multipliers (KKT). ``solve_info()["el_residual"]`` is the infinity norm of the gradient of
-the NLP's Lagrangian over the free variables at the returned solution.
+the NLP's Lagrangian over the free variables at the returned solution (NaN when the kept plan is a
+start that no IPOPT stage improved).
 
 Continuation on α (e.g. 1 → 3 → 10 → 30 → 100) drives the smooth surrogate towards the hard
 indicators (1)–(4); each stage is warm-started from the previous one. Several starts are solved
