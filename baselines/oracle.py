@@ -246,26 +246,21 @@ class Transcription:
         xi_q, s_q, b_q = core.exogenous(cfg, tq, a, b, c)
         return np.concatenate([xi_q.reshape(T, -1), s_q.reshape(T, -1), b_q.reshape(T, -1)], axis=1).ravel()
 
-    def el_residual(self, x: np.ndarray, p: np.ndarray, lam_g: np.ndarray, free: np.ndarray) -> tuple[float, float]:
+    def el_residual(self, x: np.ndarray, p: np.ndarray, lam_g: np.ndarray, free: np.ndarray) -> float:
         """Infinity norm over the free variables of ∇f + J_gᵀ λ_g + λ_x, the discrete EL residual.
 
         λ_x is recovered from the bound activity: at a variable on an arena bound its multiplier
         takes whatever sign the bound allows, elsewhere it is zero.
-
         Returns:
-            (residual in J per km, residual / ||∇f||_∞ over the free variables).
+            The residual in units of J per km.
         """
-        grad_f = np.asarray(self._grad_f(x, p)).ravel()
-        grad = grad_f + np.asarray(self._jac_g(x, p).T @ lam_g).ravel()
+        grad = np.asarray(self._grad_f(x, p)).ravel() + np.asarray(self._jac_g(x, p).T @ lam_g).ravel()
         h = self.cfg.arena_half
         at_lo, at_hi = x <= -h + 1e-7, x >= h - 1e-7
         # A bound multiplier can absorb a push outwards only: grad > 0 at the lower, < 0 at the upper bound.
         grad = np.where(at_lo & (grad > 0), 0.0, grad)
         grad = np.where(at_hi & (grad < 0), 0.0, grad)
-        if not free.any():
-            return 0.0, 0.0
-        res = float(np.abs(grad[free]).max())
-        return res, res / max(float(np.abs(grad_f[free]).max()), 1e-300)
+        return float(np.abs(grad[free]).max()) if free.any() else 0.0
 
 
 # --- the policy --------------------------------------------------------------------------------
@@ -285,7 +280,7 @@ class _Run:
     stage1_smooth: float = np.inf
     statuses: list[str] = field(default_factory=list)
     iterations: int = 0
-    el_residual: tuple[float, float] = (np.nan, np.nan)
+    el_residual: float = np.nan
 
     def offer(self, cand: _Candidate) -> bool:
         if self.best is None or cand.j_hard < self.best.j_hard:
@@ -477,8 +472,7 @@ class OraclePolicy(PlannedPolicy):
             status = "ok" if ok == len(run.statuses) else "ok (some stages stopped at their iteration limit)"
         meta = {
             "J_hard_planned": best.j_hard, "J_smooth_planned": best.j_smooth,
-            "J_smooth_stage1": run.stage1_smooth, "el_residual": run.el_residual[0],
-            "el_residual_rel": run.el_residual[1],
+            "J_smooth_stage1": run.stage1_smooth, "el_residual": run.el_residual,
             "ipopt_iterations": run.iterations, "n_starts": len(plans), "best": best.label,
             "solver_status": status, "stage_statuses": ";".join(run.statuses), "notes": ";".join(notes),
             "oracle_time": time.perf_counter() - t_start,

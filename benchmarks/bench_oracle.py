@@ -56,8 +56,8 @@ def _episode(cfg, policy, seed: int, free_start: bool) -> dict:
 def paper(results: dict) -> None:
     print(f"\n## Paper scenario, free start ({_load()})")
     cfg = make_config("paper")
-    head = ["policy", "starts", "J_hard", "J_smooth", "planned_h", "stage1_sm", "EL_res", "EL_rel", "iters", "wall_s"]
-    widths = [13, 22, 8, 8, 9, 9, 8, 8, 6, 7]
+    head = ["policy", "starts", "J_hard", "J_smooth", "planned_h", "stage1_sm", "EL_res", "iters", "wall_s"]
+    widths = [13, 22, 8, 8, 9, 9, 8, 6, 7]
     print(_row(head, widths))
     for starts in (("assign",), ("assign", "greedy"), ("assign", "greedy", "random")):
         t0 = time.perf_counter()  # start-up included: the NLP is built inside this window
@@ -65,8 +65,7 @@ def paper(results: dict) -> None:
         m["wall"] = time.perf_counter() - t0
         results.setdefault("paper", []).append({"starts": list(starts), **m})
         print(_row(["oracle", "+".join(starts), m["J_hard"], m["J_smooth"], m["J_hard_planned"],
-                    m["J_smooth_stage1"], m["el_residual"], f"{m['el_residual_rel']:.1e}", m["ipopt_iterations"],
-                    m["wall"]], widths))
+                    m["J_smooth_stage1"], m["el_residual"], m["ipopt_iterations"], m["wall"]], widths))
         print(f"    status: {m['solver_status']}; best: {m['best']}")
 
 
