@@ -102,7 +102,8 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     if norm_file.is_file():
         with norm_file.open("rb") as f:
             normalize = pickle.load(f).normalize_obs
-    features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False))
+    features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False),
+                            args.get("claims", False))
     return TeamActor(model, normalize, args["mode"], features), cfg, args
 
 

@@ -18,7 +18,7 @@ from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.observation import observation_slots
 
-__all__ = ["PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets"]
+__all__ = ["PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets", "target_claims"]
 
 
 def add_agent_ids(obs: np.ndarray) -> np.ndarray:
@@ -52,9 +52,7 @@ def sort_targets(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     Returns:
         (..., N, D) float32, a copy.
     """
-    starts = dict(zip([sl.name for sl in observation_slots(cfg)],
-                      np.cumsum([0] + [sl.size for sl in observation_slots(cfg)])))
-    m = cfg.n_targets
+    starts, m = _slot_starts(cfg), cfg.n_targets
     p0, v0 = starts["target_rel_pos"], starts["target_vel"]
     rel = obs[..., p0:p0 + 2 * m].reshape(obs.shape[:-1] + (m, 2))
     vel = obs[..., v0:v0 + 2 * m].reshape(obs.shape[:-1] + (m, 2))
@@ -65,37 +63,85 @@ def sort_targets(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     return out
 
 
+def _slot_starts(cfg: PEConfig) -> dict[str, int]:
+    slots = observation_slots(cfg)
+    return dict(zip([sl.name for sl in slots], np.cumsum([0] + [sl.size for sl in slots]).tolist()))
+
+
+def claims_bound(cfg: PEConfig) -> float:
+    """Largest |claim| of ``target_claims``: the diagonal of the box holding agents and targets, in km."""
+    return float(2.0 * np.sqrt(2.0) * (cfg.target_bound + cfg.arena_half))
+
+
+def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
+    """How much closer each agent is to each target than its nearest teammate, in km.
+
+    claim_ij = min_{k≠i} ||ξ_j − x_k|| − ||ξ_j − x_i||, from the agent's own observation (the target
+    and teammate blocks). Positive: agent i is the nearest agent to target j. This is the quantity a
+    team needs to split the targets (greedy's assignment works on the same distances); given to the
+    shared policy, it need not learn the pairwise geometry. With N = 1 every claim is ``claims_bound``.
+
+    Args:
+        cfg: the game.
+        obs: (..., N, D) observations (targets in whatever order the blocks are in).
+
+    Returns:
+        (..., N, M) float32, in the order of the target blocks.
+    """
+    start, m, n = _slot_starts(cfg), cfg.n_targets, cfg.n_agents
+    rel_t = obs[..., start["target_rel_pos"]:start["target_rel_pos"] + 2 * m].reshape(obs.shape[:-1] + (m, 2))
+    own = np.linalg.norm(rel_t, axis=-1)
+    if n == 1:
+        return np.full(own.shape, claims_bound(cfg), dtype=np.float32)
+    rel_a = obs[..., start["agent_rel_pos"]:start["agent_rel_pos"] + 2 * (n - 1)].reshape(obs.shape[:-1] + (n - 1, 2))
+    others = np.linalg.norm(rel_t[..., :, None, :] - rel_a[..., None, :, :], axis=-1).min(axis=-1)
+    return (others - own).astype(np.float32)
+
+
 class SlotFeatures:
     """The policy input of every agent built from the env's observations (shared mode).
+
+    Order: the observation (targets nearest first if ``sort_targets``), then the M target claims
+    (``target_claims``, same target order) if ``claims``, then the one-hot agent index if ``agent_ids``.
 
     Args:
         cfg: the game.
         agent_ids: append the one-hot agent index (``add_agent_ids``).
         sort_targets: list the targets nearest first (``sort_targets``).
+        claims: append the target claims.
     """
 
-    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool = False) -> None:
-        self.cfg, self.agent_ids, self.sort_targets = cfg, bool(agent_ids), bool(sort_targets)
+    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool = False,
+                 claims: bool = False) -> None:
+        self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), bool(sort_targets), \
+            bool(claims)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """(..., N, D) observations → (..., N, D') float32 policy inputs."""
         if self.sort_targets:
             obs = sort_targets(self.cfg, obs)
+        if self.claims:
+            obs = np.concatenate([obs, target_claims(self.cfg, obs)], axis=-1)
         return add_agent_ids(obs) if self.agent_ids else obs
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(D',) bounds of the inputs given the observation bounds (D,); sorting keeps them."""
-        if not self.agent_ids:
-            return low, high
-        n = self.cfg.n_agents
-        return (np.concatenate([low, np.zeros(n, np.float32)]), np.concatenate([high, np.ones(n, np.float32)]))
+        lows, highs = [low], [high]
+        if self.claims:
+            c = np.full(self.cfg.n_targets, claims_bound(self.cfg), np.float32)
+            lows.append(-c)
+            highs.append(c)
+        if self.agent_ids:
+            lows.append(np.zeros(self.cfg.n_agents, np.float32))
+            highs.append(np.ones(self.cfg.n_agents, np.float32))
+        return np.concatenate(lows), np.concatenate(highs)
 
 
 class PEVecEnv(VecEnv):
     """B copies × N agents of the game as B·N SB3 slots sharing one policy.
 
     Observation of a slot: the agent's (D,) observation (targets nearest first if ``sort_targets``,
-    plus its one-hot index if ``agent_ids``; see ``SlotFeatures``);
+    plus its target claims if ``claims`` and its one-hot index if ``agent_ids``; see ``SlotFeatures``);
     action: its (2,) action in [-1, 1]; reward: the team reward of its copy (−∫L dt over the step).
     All copies share one horizon, so every slot is done together after ``config.n_steps`` steps; the
     episode ends by the time limit, so infos carry ``terminal_observation`` and
@@ -109,20 +155,21 @@ class PEVecEnv(VecEnv):
         num_copies: B, the number of game copies.
         agent_ids: append the agent's one-hot index to its observation.
         sort_targets: list each agent's targets nearest first.
+        claims: append each agent's target claims (``target_claims``).
         render_mode: None or "rgb_array" (renders copy 0).
         smooth_infos: also integrate the smooth-indicator parts (for ``J_smooth`` in the episode-end
             infos); off by default since it doubles the cost of a step and the reward does not use it.
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool = False,
-                 render_mode: str | None = None, smooth_infos: bool = False) -> None:
+                 claims: bool = False, render_mode: str | None = None, smooth_infos: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
         self.config = config
         self.batched = BatchedPursuitEvasion(config, num_copies, smooth_infos=smooth_infos)
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
-        self.features = SlotFeatures(config, agent_ids, sort_targets)
+        self.features = SlotFeatures(config, agent_ids, sort_targets, claims)
         self.render_mode = render_mode
         low, high = self.features.bounds(self.batched.obs_low, self.batched.obs_high)
         obs_space = gym.spaces.Box(low, high, dtype=np.float32)

@@ -30,7 +30,7 @@ TEST_SEED = 20_000
 SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
                  "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
-_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets")
+_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims")
 
 
 @dataclass
@@ -102,7 +102,8 @@ def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: S
     if mode == "shared":
         from baselines.sb3_vec_env import PEVecEnv
 
-        venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets)
+        venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets,
+                        claims=features.claims)
     else:
         from stable_baselines3.common.env_util import make_vec_env
 
@@ -129,7 +130,8 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
                          f"0 <= seed <= {EVAL_SEED} − n_envs (training seeds stay below the evaluation seeds)")
     overrides = json.loads(args.config) if args.config else {}
     cfg = make_config(args.scenario, **overrides)
-    features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), bool(hp.get("sort_targets", False)))
+    features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), bool(hp.get("sort_targets", False)),
+                            bool(hp.get("claims", False)))
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
     gamma = float(ppo_kw.get("gamma", 0.99))
     env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma)
@@ -139,7 +141,8 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     ppo_kw["policy_kwargs"] = _policy_kwargs(ppo_kw.get("policy_kwargs"))
     model = PPO(hp.get("policy", "MlpPolicy"), env, seed=args.seed, device=args.device, verbose=args.verbose,
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
-    resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets}
+    resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets,
+                "claims": features.claims}
     return model, env, cfg, resolved
 
 
@@ -251,9 +254,11 @@ def train(args: TrainArgs) -> Path:
     (run_dir / "config.json").write_text(cfg.to_json())
     (run_dir / "args.json").write_text(json.dumps({**asdict(args), "total_timesteps": total,
                                                    "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
-                                                   "sort_targets": hp["sort_targets"]}, indent=2))
+                                                   "sort_targets": hp["sort_targets"], "claims": hp["claims"]},
+                                                  indent=2))
     (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
-    evaluator = _eval_callback(cfg, args, SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"]), run_dir, env)
+    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"])
+    evaluator = _eval_callback(cfg, args, features, run_dir, env)
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
     t0 = time.perf_counter()

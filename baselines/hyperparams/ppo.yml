@@ -2,13 +2,15 @@
 # n_envs: game copies B (shared mode trains B·N slots); n_timesteps: SB3 timesteps (slot-steps).
 # learning_rate "lin_X": linear decay from X to 0. normalize: VecNormalize arguments (obs and reward).
 # agent_ids: shared mode appends each agent's one-hot index to its observation; sort_targets: each agent
-# sees the targets nearest first (baselines.sb3_vec_env.SlotFeatures).
+# sees the targets nearest first; claims: each agent sees how much closer it is to each target than its
+# nearest teammate (baselines.sb3_vec_env.SlotFeatures).
 random:
   n_envs: 32
-  n_timesteps: 2.4e+7
+  n_timesteps: 3.0e+7
   policy: MlpPolicy
   agent_ids: true
   sort_targets: true
+  claims: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -27,6 +29,7 @@ paper:
   policy: MlpPolicy
   agent_ids: true
   sort_targets: true
+  claims: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -45,6 +48,7 @@ small:
   policy: MlpPolicy
   agent_ids: true
   sort_targets: true
+  claims: true
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 60
   batch_size: 480
