@@ -17,7 +17,7 @@ from stable_baselines3 import PPO  # noqa: E402
 import pe_env  # noqa: E402
 from baselines.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
 from baselines.rollout import run_episode  # noqa: E402
-from baselines.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets  # noqa: E402
+from baselines.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
 from baselines.simple import RandomPolicy, StationaryPolicy  # noqa: E402
 from baselines.training import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
 from pe_env.observation import observation_slots  # noqa: E402
@@ -108,6 +108,26 @@ def test_sort_targets_permutes_target_blocks_nearest_first():
     rest[blocks["target_rel_pos"]] = rest[blocks["target_vel"]] = False
     np.testing.assert_array_equal(out[..., rest], obs[..., rest])
     assert not np.array_equal(out, obs)
+
+
+def test_target_claims_match_distances_from_positions():
+    cfg = pe_env.make_config("random")
+    env = pe_env.BatchedPursuitEvasion(cfg, 3)
+    obs = env.reset(seed=11)
+    claims = target_claims(cfg, obs)
+    for b in range(3):
+        xi = env.privileged(b).target_positions(np.float64(cfg.t0))
+        d = np.linalg.norm(xi[None] - env.positions[b][:, None], axis=-1)  # (N, M)
+        for i in range(cfg.n_agents):
+            others = np.delete(d, i, axis=0).min(axis=0)
+            np.testing.assert_allclose(claims[b, i], others - d[i], atol=1e-5)
+    # Exactly one agent claims each target (ties have probability zero).
+    assert np.all((claims > 0).sum(axis=1) == 1)
+    feats = SlotFeatures(cfg, agent_ids=True, sort_targets=True, claims=True)
+    low, high = feats.bounds(env.obs_low, env.obs_high)
+    out = feats(obs)
+    assert out.shape[-1] == low.shape[0] == obs.shape[-1] + cfg.n_targets + cfg.n_agents
+    assert np.all(out >= low) and np.all(out <= high)
 
 
 def _first_rollout(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
