@@ -6,11 +6,11 @@
 # nearest teammate (baselines.sb3_vec_env.SlotFeatures).
 random:
   n_envs: 32
-  n_timesteps: 3.0e+7
+  n_timesteps: 2.4e+7
   policy: MlpPolicy
   agent_ids: true
   sort_targets: true
-  claims: true
+  claims: false
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -29,7 +29,7 @@ paper:
   policy: MlpPolicy
   agent_ids: true
   sort_targets: true
-  claims: true
+  claims: false
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -48,7 +48,7 @@ small:
   policy: MlpPolicy
   agent_ids: true
   sort_targets: true
-  claims: true
+  claims: false
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 60
   batch_size: 480
