@@ -1,7 +1,8 @@
 """Normalised score of a PPO run on held-out seeds: (J_greedy − J) / (J_greedy − J_oracle), hard J, per episode.
 
 Run: ``python benchmarks/score_ppo.py --scenario random [--model RUN_DIR] [--episodes 50] [--seed 20000]
-[--oracle-metrics DIR/metrics.json]``. Without ``--model`` the shipped model of the scenario is scored.
+[--oracle-metrics DIR/metrics.json] [--oracle ''] [--extra greedy-avoid]``. Without ``--model`` the
+shipped model of the scenario is scored; ``--oracle ''`` tabulates J without the normalised score.
 Every policy plays the same fixed-start episodes through ``baselines.rollout.run_episode`` (what
 ``evaluate.py`` runs). The oracle is slow, so its per-episode J can be read from the ``metrics.json``
 that ``evaluate.py --policy oracle --scenario S --episodes K --seed 20000 --out DIR`` writes; 0 is
@@ -37,30 +38,36 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=TEST_SEED, help="first held-out seed")
     parser.add_argument("--baseline", default="greedy", help="the policy that scores 0")
-    parser.add_argument("--oracle", default="oracle", help="the policy that scores 1")
+    parser.add_argument("--oracle", default="oracle", help="the policy that scores 1 ('' to skip the score)")
+    parser.add_argument("--extra", default="", help="comma-separated policies to tabulate as well")
     parser.add_argument("--oracle-metrics", default=None, help="metrics.json of evaluate.py for the oracle")
     a = parser.parse_args()
     seeds = list(range(a.seed, a.seed + a.episodes))
     j = {"ppo": hard_j("ppo", a.scenario, seeds, **({"model": a.model} if a.model else {})),
          a.baseline: hard_j(a.baseline, a.scenario, seeds)}
-    if a.oracle_metrics:
+    for name in [n for n in a.extra.split(",") if n]:
+        j[name] = hard_j(name, a.scenario, seeds)
+    if a.oracle and a.oracle_metrics:
         rows = {r["seed"]: r["J_hard"] for r in json.load(open(a.oracle_metrics))["episodes"]}
         missing = sorted(set(seeds) - set(rows))
         if missing:
             raise ValueError(f"--oracle-metrics lacks seeds {missing[:5]}...; rerun evaluate.py on these seeds")
         j[a.oracle] = np.array([rows[s] for s in seeds])
-    else:
+    elif a.oracle:
         j[a.oracle] = hard_j(a.oracle, a.scenario, seeds)
+    print(f"scenario={a.scenario} (fixed start), seeds {seeds[0]}..{seeds[-1]}, model={a.model or 'shipped'}")
+    print(f"{'policy':<14} {'mean J_hard':>12} {'std':>8} {'ppo better':>11}")
+    for name, v in j.items():
+        better = "-" if name == "ppo" else f"{np.mean(j['ppo'] < v):.0%}"
+        print(f"{name:<14} {v.mean():>12.2f} {v.std(ddof=1):>8.2f} {better:>11}")
+    if not a.oracle:
+        print("normalised score not computed (no oracle)")
+        return
     gap = j[a.baseline] - j[a.oracle]
     ok = gap > 1e-9
     score = (j[a.baseline][ok] - j["ppo"][ok]) / gap[ok]
-    print(f"scenario={a.scenario} (fixed start), seeds {seeds[0]}..{seeds[-1]}, model={a.model or 'shipped'}")
-    print(f"{'policy':<14} {'mean J_hard':>12} {'std':>8}")
-    for name, v in j.items():
-        print(f"{name:<14} {v.mean():>12.2f} {v.std(ddof=1):>8.2f}")
     print(f"normalised score (0 = {a.baseline}, 1 = {a.oracle}) over {ok.sum()} episodes with J_{a.baseline} > "
-          f"J_{a.oracle}: mean {score.mean():.3f}, median {np.median(score):.3f}, beats {a.baseline} in "
-          f"{np.mean(j['ppo'] < j[a.baseline]):.0%} of episodes")
+          f"J_{a.oracle}: mean {score.mean():.3f}, median {np.median(score):.3f}")
     if (~ok).any():
         print(f"skipped {int((~ok).sum())} episode(s) where the {a.oracle} did not beat {a.baseline}")
 
