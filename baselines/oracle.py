@@ -469,7 +469,7 @@ class OraclePolicy(PlannedPolicy):
         elif failed:
             status = f"partial: {len(failed)} stage(s) failed, best feasible solution kept"
         else:
-            status = "ok" if ok == len(run.statuses) else "ok (some stages stopped at their iteration limit)"
+            status = "ok" if ok == len(run.statuses) else "ok (some stages stopped at their iteration or time limit)"
         meta = {
             "J_hard_planned": best.j_hard, "J_smooth_planned": best.j_smooth,
             "J_smooth_stage1": run.stage1_smooth, "el_residual": run.el_residual,

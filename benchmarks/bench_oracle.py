@@ -110,7 +110,7 @@ def random_seeds(results: dict, seeds: int) -> None:
 
 
 def scaling(results: dict, sizes: list[int], stage_cpu: float) -> None:
-    print(f"\n## Scaling, random targets, fixed start seed 0, one start (assign), "
+    print(f"\n## Scaling, random targets, fixed start seed 0, starts assign + greedy, "
           f"stage CPU cap {stage_cpu:g} s ({_load()})")
     widths = [4, 3, 6, 8, 8, 9, 6, 7, 24]
     print(_row(["N=M", "P", "L_km", "J_hard", "greedy", "planned", "iters", "wall_s", "status"], widths))
@@ -120,7 +120,7 @@ def scaling(results: dict, sizes: list[int], stage_cpu: float) -> None:
         cfg = make_config("random", n_agents=n, n_targets=n, n_observers=p, workspace_size=L,
                           observer_path_radius=0.75 * L, observer_range=0.75 * L)
         t0 = time.perf_counter()
-        pol = OraclePolicy(starts=("assign",), progress=True, ipopt_options={"max_cpu_time": stage_cpu})
+        pol = OraclePolicy(progress=True, ipopt_options={"max_cpu_time": stage_cpu})
         m = _episode(cfg, pol, 0, False)
         m["wall"] = time.perf_counter() - t0
         g = _episode(cfg, make_policy("greedy"), 0, False)["J_hard"]
