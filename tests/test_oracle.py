@@ -141,3 +141,11 @@ def test_bad_input_and_solver_failure():
     m = rec.metrics()
     assert m["solver_status"].startswith("fallback") and m["best"].endswith("/start")
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)  # actions travel as float32
+
+
+def test_paper_solution_as_oracle_start():
+    pol = OraclePolicy(**{**FAST, "starts": ("paper",)})
+    rec, _ = run_episode(CFG, pol, seed=3, free_start=True)
+    m = rec.metrics()
+    assert m["n_starts"] == 1 and m["best"].startswith("paper")
+    assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-2)
