@@ -85,6 +85,11 @@ def _relative_index(n: int, m: int, p: int) -> np.ndarray:
     return np.concatenate([np.broadcast_to(targets, (n, m)), m + others, np.broadcast_to(observers, (n, p))], axis=1)
 
 
+def _as_complex(points: np.ndarray) -> np.ndarray:
+    """(..., K, 2) float64 points → (..., K) complex128 view x + iy."""
+    return np.ascontiguousarray(points, dtype=np.float64).view(np.complex128)[..., 0]
+
+
 def encode_observations(
     cfg: PEConfig, t: np.ndarray, x: np.ndarray, xi: np.ndarray, xi_dot: np.ndarray, s: np.ndarray,
     bk: np.ndarray,
@@ -107,12 +112,14 @@ def encode_observations(
         s = np.broadcast_to(s, lead + (p, 2))
     world = np.concatenate([xi, x, s], axis=-2)
     # One gather and one subtraction give every relative position (targets, other agents, observers).
-    rel = world[..., _relative_index(n, m, p), :] - x[..., :, None, :]
-    k = 3 + rel.shape[-2] * 2
+    # Points are viewed as complex numbers (x + iy): the subtraction is the same, component by
+    # component, but runs as one long inner loop instead of many of length 2.
+    rel = np.take(_as_complex(world), _relative_index(n, m, p), axis=-1) - _as_complex(x)[..., None]
+    k = 3 + 2 * rel.shape[-1]
     out = np.empty(lead + (n, k + 2 * (m + p)), dtype=np.float32)
     out[..., :2] = x
     out[..., 2] = (cfg.tf - np.asarray(t, dtype=float))[..., None]
-    out[..., 3:k] = rel.reshape(lead + (n, -1))
+    out[..., 3:k] = rel.view(np.float64)
     out[..., k:k + 2 * m] = xi_dot.reshape(lead + (1, 2 * m))
     out[..., k + 2 * m:] = bk.reshape(bk.shape[:-2] + (1, 2 * p))
     return out
