@@ -110,7 +110,11 @@ def boresights(cfg: PEConfig, t: np.ndarray) -> np.ndarray:
 
 def sigmoid(z: np.ndarray, alpha: float) -> np.ndarray:
     """Smooth Heaviside h(ζ) = 1 / (1 + exp(−αζ)), eq. (27), in the overflow-free tanh form."""
-    return 0.5 * (1.0 + np.tanh(0.5 * alpha * z))
+    h = np.tanh((0.5 * alpha) * z)
+    # In place on the fresh array: fewer megabyte-sized temporaries for large batches.
+    h += 1.0
+    h *= 0.5
+    return h
 
 
 def sigmoid_grad(z: np.ndarray, alpha: float) -> np.ndarray:
@@ -155,7 +159,12 @@ def coverage_margins(x: np.ndarray, xi: np.ndarray, r: float) -> np.ndarray:
     """
     dx = _pairwise_diff(x[..., 0], xi[..., 0])
     dy = _pairwise_diff(x[..., 1], xi[..., 1])
-    return dx * dx + dy * dy - r * r
+    # In place on the fresh differences: fewer megabyte-sized temporaries for large batches.
+    dx *= dx
+    dy *= dy
+    dx += dy
+    dx -= r * r
+    return dx
 
 
 def sector_margins(
