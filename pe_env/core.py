@@ -187,9 +187,14 @@ def sector_margins(
     """
     dx = _pairwise_diff(x[..., 0], s[..., 0])
     dy = _pairwise_diff(x[..., 1], s[..., 1])
-    rho2 = dx * dx + dy * dy
-    g_angle = b[..., None, :, 0] * dx + b[..., None, :, 1] * dy - np.sqrt(rho2) * math.cos(0.5 * beta)
-    return R * R - rho2, g_angle
+    g_angle = b[..., None, :, 0] * dx
+    g_angle += b[..., None, :, 1] * dy
+    # In place on the fresh differences, as in coverage_margins: dx becomes ||x_i − s_k||².
+    dx *= dx
+    dy *= dy
+    dx += dy
+    g_angle -= np.sqrt(dx) * math.cos(0.5 * beta)
+    return R * R - dx, g_angle
 
 
 # The ufunc's own reduce: ndarray.sum adds a Python wrapper that costs more than the work at env sizes.
