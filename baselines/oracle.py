@@ -28,8 +28,14 @@ says so; a plan is never returned without its executed score.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -49,6 +55,8 @@ _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
 _USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
+# gcc -O0 compiles about 15 k SX instructions a second; beyond this the compile outlasts the time it saves.
+_COMPILE_MAX_INSTRUCTIONS = 400_000
 
 
 # --- executing and scoring a plan with the env's own functions ---------------------------------
@@ -154,17 +162,64 @@ def _symbols(name: str, shape: tuple[int, ...]) -> tuple[ca.SX, np.ndarray]:
     return col, np.array([col[i] for i in range(col.numel())], dtype=object).reshape(shape)
 
 
+def _cache_dir() -> Path:
+    """Where compiled step functions are kept: $PE_ENV_CACHE or ~/.cache/pe_env, subfolder oracle."""
+    return Path(os.environ.get("PE_ENV_CACHE", Path.home() / ".cache" / "pe_env")) / "oracle"
+
+
+def compile_functions(funcs: list[ca.Function], compiler: str = "gcc") -> list[ca.Function] | None:
+    """The same Functions as C code compiled to a shared library (cached on disk by a hash of the code).
+
+    CasADi's SX virtual machine spends most of an IPOPT iteration evaluating the per-step Hessian;
+    compiled code evaluates it several times faster. The library is keyed by the generated source, so
+    a changed config or cost builds a new one; it is written under a temporary name and renamed,
+    so concurrent processes never load a half-written file.
+
+    Args:
+        funcs: CasADi Functions (any names, unique).
+        compiler: the C compiler's command.
+
+    Returns:
+        The compiled Functions in the same order (``ca.external``), or None when no compiler is found
+        or compiling fails (the caller keeps the SX virtual machine).
+    """
+    if shutil.which(compiler) is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("oracle_step.c", {"with_header": False})
+        for f in funcs:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, "oracle_step.c").read_bytes()
+        cache = _cache_dir()
+        lib = cache / f"oracle_{hashlib.sha256(src).hexdigest()[:24]}.so"
+        if not lib.exists():
+            cache.mkdir(parents=True, exist_ok=True)
+            part = cache / f"{lib.name}.{os.getpid()}.part"
+            try:
+                subprocess.run([compiler, "-O0", "-fPIC", "-shared", str(Path(tmp, "oracle_step.c")), "-o", str(part)],
+                               check=True, capture_output=True, timeout=600)
+            except (subprocess.SubprocessError, OSError):
+                part.unlink(missing_ok=True)
+                return None
+            os.replace(part, lib)
+    return [ca.external(f.name(), str(lib)) for f in funcs]
+
+
 class Transcription:
     """The direct-transcription NLP of one game config (the world enters as a parameter).
 
     Variables: vec of X (2N, T+1), X[:, k] = xs[k].ravel(), i.e. x = xs.ravel(). Parameters:
     p = [α, vec(W)] with W (nw, T) the world at each step's quadrature times (targets, observers,
     boresights). The Hessian of the Lagrangian is exact and assembled from the mapped (4N)² per-step
-    Hessians plus the speed constraints' constant ones.
+    Hessians plus the speed constraints' constant ones; the gradient likewise from the per-step ones.
+    With ``compiled`` (and a C compiler on the PATH) the per-step cost, gradient and Hessian are
+    compiled C (``compile_functions``, cached on disk) instead of CasADi's SX virtual machine, for
+    steps of at most ``_COMPILE_MAX_INSTRUCTIONS``; ``self.compiled`` says which one runs.
     """
 
     def __init__(self, cfg: PEConfig, ipopt_options: dict[str, Any] | None = None, threads: int = 1,
-                 max_iter: int = 150, stage_iter: int = 150) -> None:
+                 max_iter: int = 150, stage_iter: int = 150, compiled: bool = True) -> None:
         N, M, P, Q, T = cfg.n_agents, cfg.n_targets, cfg.n_observers, cfg.quadrature_points, cfg.n_steps
         if N > _MAX_AGENTS:
             raise ValueError(f"n_agents={N} is too large for the oracle; accepted: 1..{_MAX_AGENTS}")
@@ -187,9 +242,17 @@ class Transcription:
         detect = w_q * core.detections_smooth(g1, g2, alpha).sum()  # ∫ n dt, eq. (30)
         energy = cfg.power_coeff * cfg.dt * (v * v).sum()  # eqs. (7)–(9), exact for a constant velocity
         cost = core.running_cost(cfg, energy, missed, detect)  # eqs. (10)–(12)
-        step = ca.Function("step", [z_col, w_col, al], [cost])
-        hess_step, _ = ca.hessian(cost, z_col)
-        step_h = ca.Function("step_h", [z_col, w_col, al], [ca.densify(hess_step)])
+        hess_step, grad_step = ca.hessian(cost, z_col)
+        # The objective stays SX (CasADi differentiates it once, for the final multipliers); the
+        # functions IPOPT calls every iteration may be compiled, which have no derivatives.
+        step = ca.Function("oracle_step", [z_col, w_col, al], [cost])
+        step_fg = ca.Function("oracle_step_fg", [z_col, w_col, al], [cost, grad_step])
+        step_h = ca.Function("oracle_step_h", [z_col, w_col, al], [ca.densify(hess_step)])
+        self.compiled = False
+        if compiled and step_h.n_instructions() <= _COMPILE_MAX_INSTRUCTIONS:
+            funcs = compile_functions([step_fg, step_h])
+            if funcs is not None:
+                (step_fg, step_h), self.compiled = funcs, True
 
         mode = ("thread", threads) if threads > 1 else ("serial",)
         n, nw, ng = 2 * N * (T + 1), w_col.numel(), N * T
@@ -198,10 +261,13 @@ class Transcription:
         Zk = ca.vertcat(X[:, :-1], X[:, 1:])
         Wk = ca.reshape(pv[1:], nw, T)
         f = ca.sum2(step.map(T, *mode)(Zk, Wk, pv[0]))
+        cost_k, grad_k = step_fg.map(T, *mode)(Zk, Wk, pv[0])
+        zero = ca.MX.zeros(2 * N, 1)  # step k's gradient lands on X[:, k] (first half) and X[:, k + 1]
+        grad_f = ca.vec(ca.horzcat(grad_k[:2 * N, :], zero) + ca.horzcat(zero, grad_k[2 * N:, :]))
         V2 = ((X[:, 1:] - X[:, :-1]) / cfg.dt) ** 2
         g = ca.vec(V2[0::2, :] + V2[1::2, :])  # index k N + i: agent i's squared speed on step k
         self.n, self.ng, self.nw = n, ng, nw
-        self._grad_f = ca.Function("grad_f", [xv, pv], [ca.gradient(f, xv)])
+        self._grad_f = ca.Function("nlp_grad_f", [xv, pv], [ca.sum2(cost_k), grad_f])
         self._jac_g = ca.Function("jac_g", [xv, pv], [ca.jacobian(g, xv)])
 
         # Exact Hessian of the Lagrangian, upper triangle, assembled by one constant sparse map.
@@ -231,7 +297,8 @@ class Transcription:
         hess_lag = ca.Function("nlp_hess_l", [xv, pv, lam_f, lam_g], [ca.MX(hess_sp, nz)])
 
         base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.bound_relax_factor": 0.0,
-                "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "hess_lag": hess_lag, "error_on_fail": False}
+                "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "hess_lag": hess_lag, "grad_f": self._grad_f,
+                "error_on_fail": False}
         user = {f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()}
         nlp = {"x": xv, "p": pv, "f": f, "g": g}
         self.cold = ca.nlpsol("oracle_cold", "ipopt", nlp, {"ipopt.max_iter": max_iter, **base, **user})
@@ -254,7 +321,7 @@ class Transcription:
         Returns:
             The residual in units of J per km.
         """
-        grad = np.asarray(self._grad_f(x, p)).ravel() + np.asarray(self._jac_g(x, p).T @ lam_g).ravel()
+        grad = np.asarray(self._grad_f(x, p)[1]).ravel() + np.asarray(self._jac_g(x, p).T @ lam_g).ravel()
         h = self.cfg.arena_half
         at_lo, at_hi = x <= -h + 1e-7, x >= h - 1e-7
         # A bound multiplier can absorb a push outwards only: grad > 0 at the lower, < 0 at the upper bound.
@@ -305,6 +372,8 @@ class OraclePolicy(PlannedPolicy):
         stage_iter: IPOPT iteration limit of each continuation stage.
         ipopt_options: extra IPOPT options (without the "ipopt." prefix).
         progress: show a tqdm bar over starts × stages.
+        compiled: evaluate the per-step cost derivatives as compiled C (needs gcc; falls back to
+            CasADi's virtual machine without one, ``solve_info()["compiled"]`` says which ran).
         threads: CasADi threads evaluating the per-step cost and Hessian maps.
         seed: default seed of the random starts (``reset``'s seed wins when given).
     """
@@ -316,7 +385,7 @@ class OraclePolicy(PlannedPolicy):
                  starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
                  n_continue: int = 1, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
-                 seed: int = 0) -> None:
+                 seed: int = 0, compiled: bool = True) -> None:
         super().__init__()
         alphas = tuple(float(a) for a in alphas)
         if not alphas or any(not np.isfinite(a) or a <= 0 for a in alphas) or list(alphas) != sorted(alphas):
@@ -332,7 +401,7 @@ class OraclePolicy(PlannedPolicy):
         self.alphas, self.starts, self.n_random = alphas, tuple(starts), int(n_random)
         self.max_iter, self.stage_iter, self.n_continue = int(max_iter), int(stage_iter), int(n_continue)
         self.ipopt_options, self.progress, self.seed = dict(ipopt_options or {}), progress, seed
-        self.threads = int(threads)
+        self.threads, self.compiled = int(threads), bool(compiled)
         self._nlp: Transcription | None = None
         self._free_plan: tuple[tuple[bytes, ...], np.ndarray, dict[str, Any]] | None = None
 
@@ -362,7 +431,8 @@ class OraclePolicy(PlannedPolicy):
     def transcription(self, cfg: PEConfig) -> Transcription:
         """The (cached) NLP of ``cfg``; built once per config."""
         if self._nlp is None or self._nlp.cfg != cfg:
-            self._nlp = Transcription(cfg, self.ipopt_options, self.threads, self.max_iter, self.stage_iter)
+            self._nlp = Transcription(cfg, self.ipopt_options, self.threads, self.max_iter, self.stage_iter,
+                                      self.compiled)
         return self._nlp
 
     def _start_plans(self, info: PrivilegedInfo, fixed_start: np.ndarray | None,
@@ -475,7 +545,7 @@ class OraclePolicy(PlannedPolicy):
             "J_smooth_stage1": run.stage1_smooth, "el_residual": run.el_residual,
             "ipopt_iterations": run.iterations, "n_starts": len(plans), "best": best.label,
             "solver_status": status, "stage_statuses": ";".join(run.statuses), "notes": ";".join(notes),
-            "oracle_time": time.perf_counter() - t_start,
+            "oracle_time": time.perf_counter() - t_start, "compiled": nlp.compiled,
         }
         return best.xs, meta
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -112,6 +113,29 @@ def test_fixed_start_unknowns_are_velocities():
     assert np.allclose(xs[0], info.initial_positions) and np.allclose(pol.ivp[0], info.initial_positions)
     x2, _ = integrate_el(CFG, pol.ivp[0], pol.ivp[1], info.target_a, info.target_b, info.target_c)
     assert np.allclose(x2, pol.ivp[2])
+
+
+def test_compiled_derivatives_match_casadi():
+    """The compiled per-step gradient and Hessian are the same numbers as CasADi's SX evaluation."""
+    sx, cc = Transcription(CFG, compiled=False), Transcription(CFG, compiled=True)
+    if not cc.compiled:
+        pytest.skip("no C compiler: the oracle runs CasADi's virtual machine")
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1.0, 1.0, sx.n)
+    p = np.concatenate([[7.0], sx.world(*(rng.normal(size=(CFG.n_targets, 2)) for _ in range(3)))])
+    lam = rng.uniform(0.0, 1.0, sx.ng)
+    for name, args in (("nlp_grad_f", (x, p)), ("nlp_hess_l", (x, p, 1.0, lam))):
+        want = sx.cold.get_function(name)(*args)
+        got = cc.cold.get_function(name)(*args)
+        want, got = (want if isinstance(want, tuple) else (want,)), (got if isinstance(got, tuple) else (got,))
+        for w, g in zip(want, got):
+            assert np.allclose(np.asarray(ca.densify(g)), np.asarray(ca.densify(w)), rtol=1e-9, atol=1e-9), name
+    # And the gradient is the objective's: compare with CasADi's own derivative of f.
+    f = sx.cold.get_function("nlp_f")
+    e = np.zeros(sx.n)
+    e[7] = 1e-6
+    fd = (float(f(x + e, p)) - float(f(x - e, p))) / 2e-6
+    assert np.asarray(cc._grad_f(x, p)[1]).ravel()[7] == pytest.approx(fd, rel=1e-5, abs=1e-6)
 
 
 def test_execute_plan_enforces_the_env_limits():
