@@ -383,7 +383,8 @@ def step_integrals(
     q = cfg.quadrature_points
     # Built quadrature-axis first, so the broadcast's inner loop runs over the whole batch.
     tau = cfg.quadrature_offsets.reshape((q,) + (1,) * x.ndim)
-    xq = np.moveaxis(x + v * tau, 0, -3)
+    lead = x.ndim - 2
+    xq = (x + v * tau).transpose(tuple(range(1, lead + 1)) + (0, lead + 1, lead + 2))
     z = coverage_margins(xq, xi_q, cfg.agent_range)
     g1, g2 = sector_margins(xq, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
     alpha = cfg.alpha if alpha is None else alpha
