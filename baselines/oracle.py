@@ -366,8 +366,11 @@ class OraclePolicy(PlannedPolicy):
             heuristic's executed trajectory; skipped with a note if ``baselines.heuristics`` is missing),
             "paper" (the paper's IVP method, ``OraclePaperPolicy``).
         n_random: number of "random" starts.
-        n_continue: how many starts, those with the lowest first-stage objective, go through the rest
-            of the continuation (every start's first-stage solution is a candidate).
+        n_continue: at most this many starts, those with the lowest first-stage objective, go through
+            the rest of the continuation (every start's first-stage solution is a candidate).
+        continue_tol: only first-stage optima within this relative gap of the best one are continued,
+            and one that is the same optimum as a continued one (same objective to 1e-6 relative and
+            positions within 1e-3 km) is not continued twice.
         max_iter: IPOPT iteration limit of the first stage.
         stage_iter: IPOPT iteration limit of each continuation stage.
         ipopt_options: extra IPOPT options (without the "ipopt." prefix).
@@ -383,7 +386,7 @@ class OraclePolicy(PlannedPolicy):
 
     def __init__(self, alphas: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
                  starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
-                 n_continue: int = 1, max_iter: int = 150, stage_iter: int = 150,
+                 n_continue: int = 2, continue_tol: float = 0.05, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
                  seed: int = 0, compiled: bool = True) -> None:
         super().__init__()
@@ -399,7 +402,10 @@ class OraclePolicy(PlannedPolicy):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{key}={val!r} is invalid; accepted: an integer >= {lo}")
         self.alphas, self.starts, self.n_random = alphas, tuple(starts), int(n_random)
+        if not np.isfinite(continue_tol) or continue_tol < 0:
+            raise ValueError(f"continue_tol={continue_tol!r} is invalid; accepted: a number >= 0")
         self.max_iter, self.stage_iter, self.n_continue = int(max_iter), int(stage_iter), int(n_continue)
+        self.continue_tol = float(continue_tol)
         self.ipopt_options, self.progress, self.seed = dict(ipopt_options or {}), progress, seed
         self.threads, self.compiled = int(threads), bool(compiled)
         self._nlp: Transcription | None = None
@@ -466,6 +472,17 @@ class OraclePolicy(PlannedPolicy):
                 plans.append(("paper", xs))
         return plans, notes
 
+    def _to_continue(self, firsts: list[tuple[float, str, tuple]], n_cont: int) -> list[tuple[float, str, tuple]]:
+        """The first-stage optima worth continuing: the best, then distinct ones within ``continue_tol``."""
+        kept: list[tuple[float, str, tuple]] = []
+        for f, label, state in sorted(firsts, key=lambda r: r[0]):
+            if kept and (len(kept) == n_cont or f > kept[0][0] + self.continue_tol * abs(kept[0][0])):
+                break
+            same = any(abs(f - g) <= 1e-6 * abs(g) and np.abs(state[0] - s[0]).max() <= 1e-3 for g, _, s in kept)
+            if not same:
+                kept.append((f, label, state))
+        return kept
+
     def _solve(self, info: PrivilegedInfo, fixed_start: np.ndarray | None, seed: int) -> tuple[np.ndarray, dict]:
         t_start = time.perf_counter()
         cfg = info.config
@@ -524,7 +541,7 @@ class OraclePolicy(PlannedPolicy):
             out = stage(label, 0, (x, None, None))
             if out is not None:
                 firsts.append((out[3], label, out[:3]))
-        for _, label, state in sorted(firsts, key=lambda r: r[0])[:n_cont]:
+        for _, label, state in self._to_continue(firsts, n_cont):
             for k in range(1, len(self.alphas)):
                 out = stage(label, k, state)
                 if out is None:

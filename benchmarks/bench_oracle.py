@@ -66,7 +66,7 @@ def paper(results: dict) -> None:
         results.setdefault("paper", []).append({"starts": list(starts), **m})
         print(_row(["oracle", "+".join(starts), m["J_hard"], m["J_smooth"], m["J_hard_planned"],
                     m["J_smooth_stage1"], m["el_residual"], m["ipopt_iterations"], m["wall"]], widths))
-        print(f"    status: {m['solver_status']}; best: {m['best']}")
+        print(f"    status: {m['solver_status']}; best: {m['best']}; compiled: {m['compiled']}")
 
 
 def ivp(results: dict) -> None:

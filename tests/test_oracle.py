@@ -138,6 +138,16 @@ def test_compiled_derivatives_match_casadi():
     assert np.asarray(cc._grad_f(x, p)[1]).ravel()[7] == pytest.approx(fd, rel=1e-5, abs=1e-6)
 
 
+def test_continuation_skips_duplicate_and_distant_optima():
+    pol = OraclePolicy(n_continue=3, continue_tol=0.05, progress=False)
+    x = np.zeros(4)
+    firsts = [(100.0, "a", (x, None, None)), (100.0 + 1e-7, "b", (x + 1e-5, None, None)),
+              (104.0, "c", (x + 1.0, None, None)), (106.0, "d", (x + 2.0, None, None))]
+    # b is a's optimum found twice; d is more than 5 % above the best.
+    assert [label for _, label, _ in pol._to_continue(firsts, 3)] == ["a", "c"]
+    assert [label for _, label, _ in pol._to_continue(firsts, 1)] == ["a"]
+
+
 def test_execute_plan_enforces_the_env_limits():
     xs = np.zeros((CFG.n_steps + 1, CFG.n_agents, 2))
     xs[1:] = 5.0  # a jump far too fast and outside the arena
@@ -151,6 +161,8 @@ def test_bad_input_and_solver_failure():
         OraclePolicy(alphas=(10.0, 1.0))
     with pytest.raises(ValueError, match="starts"):
         OraclePolicy(starts=("nope",))
+    with pytest.raises(ValueError, match="continue_tol"):
+        OraclePolicy(continue_tol=-0.1)
     with pytest.raises(ValueError, match="n_random"):
         OraclePolicy(n_random=-1)
     with pytest.raises(ValueError, match="objective"):
