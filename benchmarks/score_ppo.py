@@ -23,6 +23,10 @@ from baselines.rollout import run_episode
 from baselines.training import TEST_SEED
 from pe_env.config import make_config
 
+# J is O(10..100); an oracle that returns the greedy plan ties greedy to rounding, and a ratio over a
+# rounding-sized gap means nothing.
+GAP_TOL = 1e-3
+
 
 def hard_j(policy_name: str, scenario: str, seeds: list[int], **kwargs) -> np.ndarray:
     """(K,) hard J of a registered policy on ``seeds`` (fixed start)."""
@@ -64,12 +68,13 @@ def main() -> None:
         print("normalised score not computed (no oracle)")
         return
     gap = j[a.baseline] - j[a.oracle]
-    ok = gap > 1e-9
+    ok = gap > GAP_TOL
     score = (j[a.baseline][ok] - j["ppo"][ok]) / gap[ok]
     print(f"normalised score (0 = {a.baseline}, 1 = {a.oracle}) over {ok.sum()} episodes with J_{a.baseline} > "
           f"J_{a.oracle}: mean {score.mean():.3f}, median {np.median(score):.3f}")
     if (~ok).any():
-        print(f"skipped {int((~ok).sum())} episode(s) where the {a.oracle} did not beat {a.baseline}")
+        print(f"skipped {int((~ok).sum())} episode(s) where the {a.oracle} did not beat {a.baseline} by more than "
+              f"{GAP_TOL} (the oracle keeps the greedy plan when it finds nothing better: the ratio is undefined)")
 
 
 if __name__ == "__main__":
