@@ -39,6 +39,11 @@ class BatchedPursuitEvasion:
 
     Attributes:
         obs_low, obs_high: (D,) float32 per-agent observation bounds (as the ParallelEnv's Box).
+
+    Performance: a step's temporaries are megabytes at B ≈ 1000; glibc's default thresholds return
+    them to the OS after every step. ``MALLOC_MMAP_THRESHOLD_=268435456
+    MALLOC_TRIM_THRESHOLD_=1073741824`` in the process environment avoids that (about 1.4× faster at
+    B = 1024, see ``benchmarks/bench_env.py``).
     """
 
     def __init__(self, config: PEConfig, num_envs: int, smooth_infos: bool = True) -> None:
