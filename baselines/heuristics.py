@@ -15,19 +15,10 @@ from scipy.optimize import linear_sum_assignment
 from baselines.base import Policy
 from pe_env.config import PEConfig
 from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
-from pe_env.observation import observation_slots
+from pe_env.observation import observation_slots, slot_slice
 from pe_env.privileged import PrivilegedInfo
 
 __all__ = ["GreedyAvoidPolicy", "GreedyPolicy", "assign_targets", "pursuit_velocities"]
-
-
-def _own_position_slice(cfg: PEConfig) -> slice:
-    start = 0
-    for slot in observation_slots(cfg):
-        if slot.name == "own_position":
-            return slice(start, start + slot.size)
-        start += slot.size
-    raise ValueError("the observation layout has no own_position slot")
 
 
 def assign_targets(
@@ -151,7 +142,7 @@ class GreedyPolicy(Policy):
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
         self._info = info
-        self._pos = _own_position_slice(info.config)
+        self._pos = slot_slice(observation_slots(info.config), "own_position")
         self._assignment = None
         self._switches = 0
 

@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
-from pe_env.observation import observation_slots
+from pe_env.observation import observation_slots, slot_slice
 
 __all__ = ["PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets", "target_claims"]
 
@@ -52,20 +52,15 @@ def sort_targets(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     Returns:
         (..., N, D) float32, a copy.
     """
-    starts, m = _slot_starts(cfg), cfg.n_targets
-    p0, v0 = starts["target_rel_pos"], starts["target_vel"]
-    rel = obs[..., p0:p0 + 2 * m].reshape(obs.shape[:-1] + (m, 2))
-    vel = obs[..., v0:v0 + 2 * m].reshape(obs.shape[:-1] + (m, 2))
+    slots, m = observation_slots(cfg), cfg.n_targets
+    pos_at, vel_at = slot_slice(slots, "target_rel_pos"), slot_slice(slots, "target_vel")
+    rel = obs[..., pos_at].reshape(obs.shape[:-1] + (m, 2))
+    vel = obs[..., vel_at].reshape(obs.shape[:-1] + (m, 2))
     order = np.argsort(np.einsum("...mk,...mk->...m", rel, rel), axis=-1, kind="stable")[..., None]
     out = obs.copy()
-    out[..., p0:p0 + 2 * m] = np.take_along_axis(rel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
-    out[..., v0:v0 + 2 * m] = np.take_along_axis(vel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    out[..., pos_at] = np.take_along_axis(rel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    out[..., vel_at] = np.take_along_axis(vel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
     return out
-
-
-def _slot_starts(cfg: PEConfig) -> dict[str, int]:
-    slots = observation_slots(cfg)
-    return dict(zip([sl.name for sl in slots], np.cumsum([0] + [sl.size for sl in slots]).tolist()))
 
 
 def claims_bound(cfg: PEConfig) -> float:
@@ -88,12 +83,12 @@ def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     Returns:
         (..., N, M) float32, in the order of the target blocks.
     """
-    start, m, n = _slot_starts(cfg), cfg.n_targets, cfg.n_agents
-    rel_t = obs[..., start["target_rel_pos"]:start["target_rel_pos"] + 2 * m].reshape(obs.shape[:-1] + (m, 2))
+    slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
+    rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape(obs.shape[:-1] + (m, 2))
     own = np.linalg.norm(rel_t, axis=-1)
     if n == 1:
         return np.full(own.shape, claims_bound(cfg), dtype=np.float32)
-    rel_a = obs[..., start["agent_rel_pos"]:start["agent_rel_pos"] + 2 * (n - 1)].reshape(obs.shape[:-1] + (n - 1, 2))
+    rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape(obs.shape[:-1] + (n - 1, 2))
     others = np.linalg.norm(rel_t[..., :, None, :] - rel_a[..., None, :, :], axis=-1).min(axis=-1)
     return (others - own).astype(np.float32)
 
