@@ -10,6 +10,7 @@ import numpy as np
 from pe_env.config import PEConfig
 from pe_env.core import (
     advance,
+    agent_step_integrals,
     boresights,
     observer_positions,
     quadrature_times,
@@ -36,6 +37,9 @@ class BatchedPursuitEvasion:
         smooth_infos: also integrate the smooth-indicator parts for the infos when the reward uses
             the hard indicator (as the ParallelEnv always does). False skips them (about half the cost
             of a step); the infos then hold the energy and hard parts only.
+        agent_parts: also split each step's hard parts by agent (``core.agent_step_integrals``): the
+            infos gain ``agent_energy``, ``agent_sole_coverage`` and ``agent_detect``, (B, N) arrays,
+            for per-agent (difference) credit in training.
 
     Attributes:
         obs_low, obs_high: (D,) float32 per-agent observation bounds (as the ParallelEnv's Box).
@@ -46,12 +50,13 @@ class BatchedPursuitEvasion:
     B = 1024, see ``benchmarks/bench_env.py``).
     """
 
-    def __init__(self, config: PEConfig, num_envs: int, smooth_infos: bool = True) -> None:
+    def __init__(self, config: PEConfig, num_envs: int, smooth_infos: bool = True, agent_parts: bool = False) -> None:
         if not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 1_000_000:
             raise ValueError(f"num_envs={num_envs!r} is invalid; accepted: an integer in [1, 1e6]")
         self.config = config
         self.num_envs = int(num_envs)
         self.smooth_infos = bool(smooth_infos) or config.indicator == "smooth"
+        self.agent_parts = bool(agent_parts)
         self.obs_low, self.obs_high = slot_bounds(observation_slots(config))
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
         self._k = 0
@@ -123,7 +128,8 @@ class BatchedPursuitEvasion:
 
         Returns:
             (observations (B, N, D) float32, team rewards (B,), truncated (True at tf for every
-            copy), infos: the step's cost parts as (B,) arrays, as in the ParallelEnv's infos).
+            copy), infos: the step's cost parts as (B,) arrays, as in the ParallelEnv's infos, plus
+            the (B, N) per-agent parts with ``agent_parts``).
         """
         if self._k >= self.config.n_steps:
             raise RuntimeError("step() called on finished episodes; call reset() first")
@@ -135,8 +141,12 @@ class BatchedPursuitEvasion:
         # Targets at (Q, B): the inner loop of the broadcast runs over the batch; then viewed as (B, Q).
         xi_q = target_positions(self._a, self._b, self._c, tq[:, None]).transpose(1, 0, 2, 3)
         world = (xi_q, observer_positions(cfg, tq), boresights(cfg, tq))
-        self._x, _, parts = advance(cfg, self._x, act, *world, smooth=self.smooth_infos)
+        x_start = self._x
+        self._x, v, parts = advance(cfg, x_start, act, *world, smooth=self.smooth_infos)
         self._k += 1
         info = step_info(self.config, parts)
+        if self.agent_parts:
+            shares = agent_step_integrals(cfg, x_start, v, *world)
+            info.update({f"agent_{k}": val for k, val in shares._asdict().items()})
         reward = -info["cost_hard" if self.config.indicator == "hard" else "cost_smooth"]
         return self.observe(), reward, self._k >= self.config.n_steps, info

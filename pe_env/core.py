@@ -21,8 +21,11 @@ import numpy as np
 from pe_env.config import PEConfig
 
 __all__ = [
+    "AgentParts",
     "StepParts",
     "advance",
+    "agent_detections_hard",
+    "agent_step_integrals",
     "apply_action",
     "boresights",
     "count_gradients",
@@ -40,6 +43,7 @@ __all__ = [
     "sector_margins",
     "sigmoid",
     "sigmoid_grad",
+    "sole_coverage_hard",
     "step_integrals",
     "target_extent",
     "target_positions",
@@ -213,12 +217,39 @@ def missed_smooth(z: np.ndarray, alpha: float) -> np.ndarray:
 
 def detections_hard(g_range: np.ndarray, g_angle: np.ndarray) -> np.ndarray:
     """Detections n = Σ_i Σ_k 1_{K_k}(x_i), eqs. (3)–(4); margins (..., N, P) → (...)."""
-    return _sum((g_range >= 0) & (g_angle >= 0), (-2, -1), dtype=float)
+    return _sum(agent_detections_hard(g_range, g_angle), -1)
 
 
-def detections_smooth(g_range: np.ndarray, g_angle: np.ndarray, alpha: float) -> np.ndarray:
-    """Smooth detections n = Σ_k Σ_i h(g_range) h(g_angle), eq. (30); (..., N, P) → (...)."""
-    return _sum(sigmoid(g_range, alpha) * sigmoid(g_angle, alpha), (-2, -1))
+def agent_detections_hard(g_range: np.ndarray, g_angle: np.ndarray) -> np.ndarray:
+    """Each agent's share of (4), Σ_k 1_{K_k}(x_i), eq. (3); margins (..., N, P) → (..., N)."""
+    return _sum((g_range >= 0) & (g_angle >= 0), -1, dtype=float)
+
+
+def sole_coverage_hard(z: np.ndarray) -> np.ndarray:
+    """Targets that only agent i sees: m_{−i} − m, eq. (2) with agent i removed minus eq. (2).
+
+    This is agent i's marginal contribution to coverage (its difference, or counterfactual, credit).
+
+    Args:
+        z: (..., N, M) coverage margins (``coverage_margins``).
+
+    Returns:
+        (..., N) counts.
+    """
+    seen = ~(z > 0)  # eq. (1)
+    return _sum(seen & (_sum(seen, -2, keepdims=True) == 1), -1, dtype=float)
+
+
+def detections_smooth(
+    g_range: np.ndarray, g_angle: np.ndarray, alpha: float, alpha_angle: float | None = None
+) -> np.ndarray:
+    """Smooth detections n = Σ_k Σ_i h(g_range) h(g_angle), eq. (30); (..., N, P) → (...).
+
+    ``alpha_angle`` (default ``alpha``) is the steepness of the angle factor alone: a solver can sharpen
+    the beam's edges while the range factor stays wide enough to pull agents out of range.
+    """
+    alpha_angle = alpha if alpha_angle is None else alpha_angle
+    return _sum(sigmoid(g_range, alpha) * sigmoid(g_angle, alpha_angle), (-2, -1))
 
 
 def counts(
@@ -312,6 +343,18 @@ def apply_action(cfg: PEConfig, x: np.ndarray, action: np.ndarray) -> tuple[np.n
     return x_new, (x_new - x) / cfg.dt
 
 
+class AgentParts(NamedTuple):
+    """One agent's share of a step's hard cost parts, each (..., N) shaped (``agent_step_integrals``).
+
+    energy: κ ∫||ẋ_i||² dt, eqs. (7)–(9). sole_coverage: ∫ (m_{−i} − m) dt in h, the time-integrated
+    number of targets only agent i sees, eq. (2). detect: ∫ Σ_k 1_{K_k}(x_i) dt in h, eqs. (3)–(4).
+    """
+
+    energy: np.ndarray
+    sole_coverage: np.ndarray
+    detect: np.ndarray
+
+
 class StepParts(NamedTuple):
     """Integrals of the Lagrangian's parts over one or more steps, each (...) shaped.
 
@@ -380,15 +423,9 @@ def step_integrals(
     Returns:
         StepParts with (...) shaped integrals.
     """
-    q = cfg.quadrature_points
-    # Built quadrature-axis first, so the broadcast's inner loop runs over the whole batch.
-    tau = cfg.quadrature_offsets.reshape((q,) + (1,) * x.ndim)
-    lead = x.ndim - 2
-    xq = (x + v * tau).transpose(tuple(range(1, lead + 1)) + (0, lead + 1, lead + 2))
-    z = coverage_margins(xq, xi_q, cfg.agent_range)
-    g1, g2 = sector_margins(xq, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
+    z, g1, g2 = _step_margins(cfg, x, v, xi_q, s_q, b_q)
     alpha = cfg.alpha if alpha is None else alpha
-    w = cfg.dt / q
+    w = cfg.dt / cfg.quadrature_points
     return StepParts(
         energy=cfg.power_coeff * cfg.dt * _sum(v[..., 0] ** 2 + v[..., 1] ** 2, -1),
         missed_hard=w * _sum(missed_hard(z), -1),
@@ -396,6 +433,43 @@ def step_integrals(
         missed_smooth=w * _sum(missed_smooth(z, alpha), -1) if smooth else None,
         detect_smooth=w * _sum(detections_smooth(g1, g2, alpha), -1) if smooth else None,
     )
+
+
+def agent_step_integrals(
+    cfg: PEConfig, x: np.ndarray, v: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray
+) -> AgentParts:
+    """Each agent's own share of one step's hard cost parts (``step_integrals`` split by agent).
+
+    Energy and detections are sums over agents, so their shares add up to the team's; coverage is
+    not, and the share is the agent's marginal contribution ∫ (m_{−i} − m) dt (``sole_coverage_hard``).
+
+    Args:
+        cfg, x, v, xi_q, s_q, b_q: as ``step_integrals``.
+
+    Returns:
+        AgentParts with (..., N) shaped integrals.
+    """
+    z, g1, g2 = _step_margins(cfg, x, v, xi_q, s_q, b_q)
+    w = cfg.dt / cfg.quadrature_points
+    return AgentParts(
+        energy=cfg.power_coeff * cfg.dt * (v[..., 0] ** 2 + v[..., 1] ** 2),  # eqs. (7)–(9)
+        sole_coverage=w * _sum(sole_coverage_hard(z), -2),
+        detect=w * _sum(agent_detections_hard(g1, g2), -2),
+    )
+
+
+def _step_margins(
+    cfg: PEConfig, x: np.ndarray, v: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coverage and sector margins at a step's quadrature points, (..., Q, N, M) and (..., Q, N, P)."""
+    q = cfg.quadrature_points
+    # Built quadrature-axis first, so the broadcast's inner loop runs over the whole batch.
+    tau = cfg.quadrature_offsets.reshape((q,) + (1,) * x.ndim)
+    lead = x.ndim - 2
+    xq = (x + v * tau).transpose(tuple(range(1, lead + 1)) + (0, lead + 1, lead + 2))
+    z = coverage_margins(xq, xi_q, cfg.agent_range)
+    g1, g2 = sector_margins(xq, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
+    return z, g1, g2
 
 
 def running_cost(cfg: PEConfig, energy: np.ndarray, missed: np.ndarray, detect: np.ndarray) -> np.ndarray:

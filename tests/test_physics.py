@@ -195,3 +195,22 @@ def test_batched_truncates_at_tf_and_reset_continues_generators():
     second = batch.reset()
     assert not np.array_equal(first, second)
     assert np.array_equal(first, pe_env.BatchedPursuitEvasion(cfg, 2).reset(seed=5))
+
+
+def test_agent_shares_add_up_and_sole_coverage_is_the_counterfactual():
+    """Energy and detections split by agent sum to the team's; coverage credit is m_{−i} − m."""
+    cfg = _cfg()
+    env = pe_env.BatchedPursuitEvasion(cfg, 3, agent_parts=True)
+    env.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for _ in range(5):  # a few steps from several starts, random motion
+        _, _, _, info = env.step(rng.uniform(-1, 1, size=(3, cfg.n_agents, 2)))
+        assert info["agent_energy"].shape == (3, cfg.n_agents)
+        np.testing.assert_allclose(info["agent_energy"].sum(-1), info["energy"], rtol=1e-12)
+        np.testing.assert_allclose(info["agent_detect"].sum(-1), info["detect_hard"], rtol=1e-12)
+    # Sole coverage against eq. (2) evaluated with each agent removed, on margins with every pattern.
+    z = rng.uniform(-1.0, 1.0, size=(50, 4, 3))
+    m_all = core.missed_hard(z)
+    for i in range(4):
+        m_without = core.missed_hard(np.delete(z, i, axis=-2))
+        np.testing.assert_array_equal(core.sole_coverage_hard(z)[:, i], m_without - m_all)
