@@ -16,9 +16,12 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
+from pe_env.core import running_cost
 from pe_env.observation import observation_slots, slot_slice
 
-__all__ = ["PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets", "target_claims"]
+REWARDS = ("team", "difference")
+
+__all__ = ["REWARDS", "PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets", "target_claims"]
 
 
 def add_agent_ids(obs: np.ndarray) -> np.ndarray:
@@ -137,7 +140,13 @@ class PEVecEnv(VecEnv):
 
     Observation of a slot: the agent's (D,) observation (targets nearest first if ``sort_targets``,
     plus its target claims if ``claims`` and its one-hot index if ``agent_ids``; see ``SlotFeatures``);
-    action: its (2,) action in [-1, 1]; reward: the team reward of its copy (−∫L dt over the step).
+    action: its (2,) action in [-1, 1]; reward (``reward``): "team", the team reward of its copy
+    (−∫L dt over the step), or "difference", the agent's difference reward D_i = G − G_{−i}: the team
+    reward minus the team reward had agent i not been there (Wolpert & Tumer's wonderful-life utility),
+    i.e. −[w_E E_i + (w_n ∫ n_i dt − w_m ∫ (m_{−i} − m) dt) / (tf − t0)] with ``core.agent_step_integrals``.
+    Only agent i's actions move the G_{−i} part away, so D_i has the team reward's gradient in agent
+    i's own actions without the noise of its teammates' costs. The episode statistics (``episode``,
+    ``J_hard``) are the team's either way.
     All copies share one horizon, so every slot is done together after ``config.n_steps`` steps; the
     episode ends by the time limit, so infos carry ``terminal_observation`` and
     ``TimeLimit.truncated = True`` (SB3 bootstraps from the terminal value), plus an ``episode``
@@ -151,17 +160,24 @@ class PEVecEnv(VecEnv):
         agent_ids: append the agent's one-hot index to its observation.
         sort_targets: list each agent's targets nearest first.
         claims: append each agent's target claims (``target_claims``).
+        reward: "team" or "difference" (see above).
         render_mode: None or "rgb_array" (renders copy 0).
         smooth_infos: also integrate the smooth-indicator parts (for ``J_smooth`` in the episode-end
             infos); off by default since it doubles the cost of a step and the reward does not use it.
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool = False,
-                 claims: bool = False, render_mode: str | None = None, smooth_infos: bool = False) -> None:
+                 claims: bool = False, reward: str = "team", render_mode: str | None = None,
+                 smooth_infos: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
-        self.config = config
-        self.batched = BatchedPursuitEvasion(config, num_copies, smooth_infos=smooth_infos)
+        if reward not in REWARDS:
+            raise ValueError(f"reward={reward!r} is invalid; accepted: {REWARDS}")
+        if reward == "difference" and config.indicator != "hard":
+            raise ValueError("reward='difference' needs indicator='hard' (the per-agent parts are hard counts)")
+        self.config, self.reward = config, reward
+        self.batched = BatchedPursuitEvasion(config, num_copies, smooth_infos=smooth_infos,
+                                             agent_parts=reward == "difference")
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
         self.features = SlotFeatures(config, agent_ids, sort_targets, claims)
@@ -223,7 +239,12 @@ class PEVecEnv(VecEnv):
         if "cost_smooth" in info:
             self._j_smooth += info["cost_smooth"]
         n = self.n_agents
-        rewards = np.repeat(reward, n).astype(np.float32)
+        if self.reward == "difference":
+            # running_cost with the coverage term negated: agent i is credited with the targets only it sees.
+            cost_i = running_cost(self.config, info["agent_energy"], -info["agent_sole_coverage"], info["agent_detect"])
+            rewards = (-cost_i).reshape(-1).astype(np.float32)
+        else:
+            rewards = np.repeat(reward, n).astype(np.float32)
         dones = np.full(self.num_envs, truncated, dtype=bool)
         t = float(self.batched.t[0])
         infos: list[dict[str, Any]] = [{"t": t, "cost_hard": float(c)} for c in np.repeat(info["cost_hard"], n)]

@@ -30,7 +30,7 @@ TEST_SEED = 20_000
 SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
                  "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
-_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims")
+_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward")
 
 
 @dataclass
@@ -96,16 +96,18 @@ def _policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: SlotFeatures,
-                   norm: dict[str, Any], gamma: float):
-    """The training VecEnv (B copies, seeds S + i), wrapped in VecNormalize."""
+                   norm: dict[str, Any], gamma: float, reward: str = "team"):
+    """The training VecEnv (B copies, seeds S + i), wrapped in VecNormalize; ``reward`` as ``PEVecEnv``'s."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     if mode == "shared":
         from baselines.sb3_vec_env import PEVecEnv
 
         venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets,
-                        claims=features.claims)
+                        claims=features.claims, reward=reward)
     else:
+        if reward != "team":
+            raise ValueError(f"reward={reward!r} needs mode='shared'; the centralised policy has one team reward")
         from stable_baselines3.common.env_util import make_vec_env
 
         from pe_env import GYM_ID
@@ -135,7 +137,8 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
                             bool(hp.get("claims", False)))
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
     gamma = float(ppo_kw.get("gamma", 0.99))
-    env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma)
+    reward = str(hp.get("reward", "team"))
+    env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma, reward)
     for key in ("learning_rate", "clip_range"):
         if key in ppo_kw:
             ppo_kw[key] = _schedule(ppo_kw[key])
@@ -143,7 +146,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     model = PPO(hp.get("policy", "MlpPolicy"), env, seed=args.seed, device=args.device, verbose=args.verbose,
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
     resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets,
-                "claims": features.claims}
+                "claims": features.claims, "reward": reward}
     return model, env, cfg, resolved
 
 

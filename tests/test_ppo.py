@@ -226,3 +226,27 @@ def test_ppo_policy_errors():
             policy.reset(env.privileged)
     with pytest.raises(ValueError, match="mode"):
         TeamActor(None, None, "decentral", True)
+
+
+def test_difference_reward_is_each_agents_counterfactual_credit():
+    """reward='difference': per-slot −cost with coverage credited as m_{−i} − m; episode stats stay the team's."""
+    team, diff = PEVecEnv(SMALL, 2), PEVecEnv(SMALL, 2, reward="difference")
+    ref = pe_env.BatchedPursuitEvasion(SMALL, 2, agent_parts=True)
+    for v in (team, diff):
+        v.seed(3)
+        v.reset()
+    ref.reset(seed=3)
+    rng = np.random.default_rng(0)
+    n, w = SMALL.n_agents, SMALL
+    for _ in range(SMALL.n_steps):
+        act = rng.uniform(-1, 1, size=(2 * n, 2)).astype(np.float32)
+        _, r_team, _, i_team = team.step(act)
+        _, r_diff, _, i_diff = diff.step(act)
+        _, _, _, parts = ref.step(act.reshape(2, n, 2))
+        want = -(w.w_energy * parts["agent_energy"] + (w.w_detect * parts["agent_detect"]
+                                                       - w.w_missed * parts["agent_sole_coverage"]) / w.horizon)
+        np.testing.assert_allclose(r_diff, want.reshape(-1).astype(np.float32), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(r_diff, r_team)
+    assert [i["episode"]["r"] for i in i_diff] == [i["episode"]["r"] for i in i_team]
+    with pytest.raises(ValueError, match="reward"):
+        PEVecEnv(SMALL, 2, reward="shaped")
