@@ -210,7 +210,8 @@ class Transcription:
     """The direct-transcription NLP of one game config (the world enters as a parameter).
 
     Variables: vec of X (2N, T+1), X[:, k] = xs[k].ravel(), i.e. x = xs.ravel(). Parameters:
-    p = [α, vec(W)] with W (nw, T) the world at each step's quadrature times (targets, observers,
+    p = [α_cover, α_range, α_angle, vec(W)]: the sigmoid steepness of each factor of (29)–(30), and
+    W (nw, T) the world at each step's quadrature times (targets, observers,
     boresights). The Hessian of the Lagrangian is exact and assembled from the mapped (4N)² per-step
     Hessians plus the speed constraints' constant ones; the gradient likewise from the per-step ones.
     With ``compiled`` (and a C compiler on the PATH) the per-step cost, gradient and Hessian are
@@ -227,8 +228,10 @@ class Transcription:
         # One step, built from the env's functions on symbols.
         z_col, z = _symbols("z", (2, N, 2))
         w_col, _ = _symbols("w", (Q * (M + 2 * P) * 2,))
-        al = ca.SX.sym("alpha")
-        alpha = np.array([al], dtype=object)  # a (1,) object array broadcasts where a bare SX would not
+        # Steepness per factor: coverage (29), detection range and detection angle (30).
+        al = ca.SX.sym("alpha", 3)
+        # (1,) object arrays broadcast where a bare SX would not.
+        a_cover, a_range, a_angle = (np.array([al[i]], dtype=object) for i in range(3))
         xi_q = np.array([w_col[i] for i in range(Q * M * 2)], dtype=object).reshape(Q, M, 2)
         s_q = np.array([w_col[Q * M * 2 + i] for i in range(Q * P * 2)], dtype=object).reshape(Q, P, 2)
         b_q = np.array([w_col[Q * (M + P) * 2 + i] for i in range(Q * P * 2)], dtype=object).reshape(Q, P, 2)
@@ -238,8 +241,8 @@ class Transcription:
         zc = core.coverage_margins(x_q, xi_q, cfg.agent_range)
         g1, g2 = core.sector_margins(x_q, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
         w_q = cfg.dt / Q
-        missed = w_q * core.missed_smooth(zc, alpha).sum()  # ∫ m dt, eq. (29), midpoint rule
-        detect = w_q * core.detections_smooth(g1, g2, alpha).sum()  # ∫ n dt, eq. (30)
+        missed = w_q * core.missed_smooth(zc, a_cover).sum()  # ∫ m dt, eq. (29), midpoint rule
+        detect = w_q * core.detections_smooth(g1, g2, a_range, a_angle).sum()  # ∫ n dt, eq. (30)
         energy = cfg.power_coeff * cfg.dt * (v * v).sum()  # eqs. (7)–(9), exact for a constant velocity
         cost = core.running_cost(cfg, energy, missed, detect)  # eqs. (10)–(12)
         hess_step, grad_step = ca.hessian(cost, z_col)
@@ -256,12 +259,12 @@ class Transcription:
 
         mode = ("thread", threads) if threads > 1 else ("serial",)
         n, nw, ng = 2 * N * (T + 1), w_col.numel(), N * T
-        xv, pv = ca.MX.sym("x", n), ca.MX.sym("p", 1 + nw * T)
+        xv, pv = ca.MX.sym("x", n), ca.MX.sym("p", 3 + nw * T)
         X = ca.reshape(xv, 2 * N, T + 1)
         Zk = ca.vertcat(X[:, :-1], X[:, 1:])
-        Wk = ca.reshape(pv[1:], nw, T)
-        f = ca.sum2(step.map(T, *mode)(Zk, Wk, pv[0]))
-        cost_k, grad_k = step_fg.map(T, *mode)(Zk, Wk, pv[0])
+        Wk = ca.reshape(pv[3:], nw, T)
+        f = ca.sum2(step.map(T, *mode)(Zk, Wk, pv[:3]))
+        cost_k, grad_k = step_fg.map(T, *mode)(Zk, Wk, pv[:3])
         zero = ca.MX.zeros(2 * N, 1)  # step k's gradient lands on X[:, k] (first half) and X[:, k + 1]
         grad_f = ca.vec(ca.horzcat(grad_k[:2 * N, :], zero) + ca.horzcat(zero, grad_k[2 * N:, :]))
         V2 = ((X[:, 1:] - X[:, :-1]) / cfg.dt) ** 2
@@ -291,7 +294,7 @@ class Transcription:
         S_f = sp.csc_matrix((np.ones(src.size), (inv[:src.size], src)), shape=(uniq.size, B * B * T))
         S_g = sp.csc_matrix((c_val, (inv[src.size:], c_src)), shape=(uniq.size, ng))
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
-        Hblocks = step_h.map(T, *mode)(Zk, Wk, pv[0])
+        Hblocks = step_h.map(T, *mode)(Zk, Wk, pv[:3])
         nz = lam_f * ca.mtimes(ca.DM(S_f), ca.vec(Hblocks)) + ca.mtimes(ca.DM(S_g), lam_g)
         hess_sp = ca.Sparsity.triplet(n, n, u_rows.tolist(), u_cols.tolist())
         hess_lag = ca.Function("nlp_hess_l", [xv, pv, lam_f, lam_g], [ca.MX(hess_sp, nz)])
@@ -360,7 +363,9 @@ class OraclePolicy(PlannedPolicy):
     """Direct-transcription oracle (see the module docstring): plans with IPOPT, then replays the plan.
 
     Args:
-        alphas: the continuation schedule of sigmoid steepness, increasing, each > 0.
+        alphas: the continuation schedule of sigmoid steepness, each > 0: a number sets all three
+            factors' steepness, a triple (coverage (29), detection range, detection angle (30)) sets
+            each; non-decreasing factor by factor.
         starts: start kinds among "assign" (Hungarian assignment, pursue and ride), "random"
             (``n_random`` random assignments; free start: from random positions), "greedy" (the greedy
             heuristic's executed trajectory; skipped with a note if ``baselines.heuristics`` is missing),
@@ -384,15 +389,20 @@ class OraclePolicy(PlannedPolicy):
     name = "oracle"
     _START_KINDS = ("assign", "random", "greedy", "paper")
 
-    def __init__(self, alphas: tuple[float, ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
+    def __init__(self, alphas: tuple[float | tuple[float, float, float], ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
                  starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
                  n_continue: int = 2, continue_tol: float = 0.05, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
                  seed: int = 0, compiled: bool = True) -> None:
         super().__init__()
-        alphas = tuple(float(a) for a in alphas)
-        if not alphas or any(not np.isfinite(a) or a <= 0 for a in alphas) or list(alphas) != sorted(alphas):
-            raise ValueError(f"alphas={alphas!r} is invalid; accepted: a non-empty increasing sequence of numbers > 0")
+        try:
+            sched = np.array([np.broadcast_to(np.asarray(a, dtype=float), (3,)) for a in alphas])
+        except (TypeError, ValueError):
+            sched = np.empty((0, 3))
+        if (not len(sched) or not np.all(np.isfinite(sched)) or np.any(sched <= 0)
+                or np.any(np.diff(sched, axis=0) < 0)):
+            raise ValueError(f"alphas={alphas!r} is invalid; accepted: a non-empty sequence of numbers > 0 or "
+                             "triples of them, non-decreasing")
         bad = [s for s in starts if s not in self._START_KINDS]
         if not starts or bad:
             raise ValueError(f"starts={starts!r} is invalid; accepted: a non-empty subset of {self._START_KINDS}")
@@ -401,7 +411,7 @@ class OraclePolicy(PlannedPolicy):
                              ("threads", threads, 1)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{key}={val!r} is invalid; accepted: an integer >= {lo}")
-        self.alphas, self.starts, self.n_random = alphas, tuple(starts), int(n_random)
+        self.alphas, self.starts, self.n_random = sched, tuple(starts), int(n_random)
         if not np.isfinite(continue_tol) or continue_tol < 0:
             raise ValueError(f"continue_tol={continue_tol!r} is invalid; accepted: a number >= 0")
         self.max_iter, self.stage_iter, self.n_continue = int(max_iter), int(stage_iter), int(n_continue)
@@ -509,16 +519,17 @@ class OraclePolicy(PlannedPolicy):
             alpha, (x, lam_x, lam_g) = self.alphas[k], state
             solver = nlp.cold if lam_x is None else nlp.warm
             kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
-            p = np.concatenate([[alpha], world])
+            p = np.concatenate([alpha, world])
+            alpha = _alpha_label(alpha)
             try:
                 sol = solver(x0=x, p=p, lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=ubg, **kwargs)
                 stats = solver.stats()
             except RuntimeError as err:  # IPOPT or CasADi raised: keep what we have, say so
-                run.statuses.append(f"{label}@{alpha:g}:error:{str(err).splitlines()[0][:60]}")
+                run.statuses.append(f"{label}@{alpha}:error:{str(err).splitlines()[0][:60]}")
                 return None
             status = stats.get("return_status", "unknown")
             run.iterations += int(stats.get("iter_count", 0))
-            run.statuses.append(f"{label}@{alpha:g}:{status}")
+            run.statuses.append(f"{label}@{alpha}:{status}")
             xn = np.asarray(sol["x"]).ravel()
             if status not in _USABLE or not np.all(np.isfinite(xn)):
                 return None  # a failed stage ends this start; its earlier candidates stand
@@ -527,7 +538,7 @@ class OraclePolicy(PlannedPolicy):
             jh, js = score_plan(cfg, xs, a, b, c)
             if k == 0:
                 run.stage1_smooth = min(run.stage1_smooth, js)
-            if run.offer(_Candidate(xs, jh, js, label=f"{label}@{alpha:g}")):
+            if run.offer(_Candidate(xs, jh, js, label=f"{label}@{alpha}")):
                 run.el_residual = nlp.el_residual(xn, p, lam_g, free)
             return xn, np.asarray(sol["lam_x"]).ravel(), lam_g, float(sol["f"])
 
@@ -565,6 +576,11 @@ class OraclePolicy(PlannedPolicy):
             "oracle_time": time.perf_counter() - t_start, "compiled": nlp.compiled,
         }
         return best.xs, meta
+
+
+def _alpha_label(alpha: np.ndarray) -> str:
+    """A stage's steepness for labels: one number when the three factors agree, else a/b/c."""
+    return f"{alpha[0]:g}" if np.all(alpha == alpha[0]) else "/".join(f"{a:g}" for a in alpha)
 
 
 def _greedy_plan(info: PrivilegedInfo, fixed_start: np.ndarray | None) -> np.ndarray | None:

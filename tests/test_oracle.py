@@ -122,7 +122,7 @@ def test_compiled_derivatives_match_casadi():
         pytest.skip("no C compiler: the oracle runs CasADi's virtual machine")
     rng = np.random.default_rng(0)
     x = rng.uniform(-1.0, 1.0, sx.n)
-    p = np.concatenate([[7.0], sx.world(*(rng.normal(size=(CFG.n_targets, 2)) for _ in range(3)))])
+    p = np.concatenate([[7.0, 5.0, 9.0], sx.world(*(rng.normal(size=(CFG.n_targets, 2)) for _ in range(3)))])
     lam = rng.uniform(0.0, 1.0, sx.ng)
     for name, args in (("nlp_grad_f", (x, p)), ("nlp_hess_l", (x, p, 1.0, lam))):
         want = sx.cold.get_function(name)(*args)
@@ -159,6 +159,10 @@ def test_execute_plan_enforces_the_env_limits():
 def test_bad_input_and_solver_failure():
     with pytest.raises(ValueError, match="alphas"):
         OraclePolicy(alphas=(10.0, 1.0))
+    with pytest.raises(ValueError, match="alphas"):
+        OraclePolicy(alphas=(1.0, (3.0, 0.5, 10.0)))  # a factor's steepness decreases
+    with pytest.raises(ValueError, match="alphas"):
+        OraclePolicy(alphas=((1.0, 2.0),))
     with pytest.raises(ValueError, match="starts"):
         OraclePolicy(starts=("nope",))
     with pytest.raises(ValueError, match="continue_tol"):
