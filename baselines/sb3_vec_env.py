@@ -12,6 +12,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from pe_env.batched import BatchedPursuitEvasion
@@ -21,7 +22,10 @@ from pe_env.observation import observation_slots, slot_slice
 
 REWARDS = ("team", "difference")
 
-__all__ = ["REWARDS", "PEVecEnv", "SlotFeatures", "add_agent_ids", "sort_targets", "target_claims"]
+TARGET_ORDERS = ("index", "nearest", "assigned")
+
+__all__ = ["REWARDS", "TARGET_ORDERS", "PEVecEnv", "SlotFeatures", "add_agent_ids", "assigned_target",
+           "sort_targets", "target_claims"]
 
 
 def add_agent_ids(obs: np.ndarray) -> np.ndarray:
@@ -41,25 +45,61 @@ def add_agent_ids(obs: np.ndarray) -> np.ndarray:
     return np.concatenate([obs, ids], axis=-1)
 
 
-def sort_targets(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
-    """Reorder each agent's target blocks (relative position and velocity together) nearest first.
+def assigned_target(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
+    """The target each agent gets in the team's Hungarian assignment, from its own observation.
 
-    The raw layout lists targets by index; sorted, "the nearest target" is always the first block,
-    which a shared policy learns far faster than picking the right block out of M. Nothing is lost:
-    the blocks are permuted, not dropped.
+    Agent i rebuilds the (N, M) agent–target distances from its target and teammate blocks and solves
+    the assignment that minimises the total distance (``scipy.optimize.linear_sum_assignment``, the
+    greedy heuristic's rule). Every agent solves the same problem, so the team agrees on who takes
+    which target without communicating. With N > M an unassigned agent gets its nearest target.
+
+    Args:
+        cfg: the game.
+        obs: (..., N, D) observations (targets in index order).
+
+    Returns:
+        (..., N) target indices.
+    """
+    slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
+    rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape((-1, 1, m, 2)).astype(float)
+    rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape((-1, n - 1, 1, 2)).astype(float)
+    # Row 0: the agent itself; rows 1..N−1: its teammates (targets minus teammate, both self-relative).
+    dist = np.linalg.norm(np.concatenate([rel_t, rel_t - rel_a], axis=1), axis=-1)  # (K, N, M)
+    out = np.argmin(dist[:, 0], axis=-1)
+    for k in range(dist.shape[0]):  # one small assignment per agent; scipy has no batched solver
+        rows, cols = linear_sum_assignment(dist[k])
+        if rows.size and rows[0] == 0:
+            out[k] = cols[0]
+    return out.reshape(obs.shape[:-1])
+
+
+def sort_targets(cfg: PEConfig, obs: np.ndarray, order: str = "nearest") -> np.ndarray:
+    """Reorder each agent's target blocks (relative position and velocity together).
+
+    The raw layout lists targets by index. "nearest": nearest first, so "the nearest target" is always
+    the first block, which a shared policy learns far faster than picking the right block out of M.
+    "assigned": the agent's target in the team's Hungarian assignment first (``assigned_target``),
+    the others nearest first, so the agents split the targets from the first update on. Nothing is
+    lost: the blocks are permuted, not dropped.
 
     Args:
         cfg: the game (for the layout, ``pe_env.observation.observation_slots``).
         obs: (..., N, D) float32 observations.
+        order: "nearest" or "assigned".
 
     Returns:
         (..., N, D) float32, a copy.
     """
+    if order not in TARGET_ORDERS[1:]:
+        raise ValueError(f"order={order!r} is invalid; accepted: {TARGET_ORDERS[1:]}")
     slots, m = observation_slots(cfg), cfg.n_targets
     pos_at, vel_at = slot_slice(slots, "target_rel_pos"), slot_slice(slots, "target_vel")
     rel = obs[..., pos_at].reshape(obs.shape[:-1] + (m, 2))
     vel = obs[..., vel_at].reshape(obs.shape[:-1] + (m, 2))
-    order = np.argsort(np.einsum("...mk,...mk->...m", rel, rel), axis=-1, kind="stable")[..., None]
+    key = np.einsum("...mk,...mk->...m", rel, rel)
+    if order == "assigned" and cfg.n_agents > 1:
+        key = np.where(np.arange(m) == assigned_target(cfg, obs)[..., None], -1.0, key)
+    order = np.argsort(key, axis=-1, kind="stable")[..., None]
     out = obs.copy()
     out[..., pos_at] = np.take_along_axis(rel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
     out[..., vel_at] = np.take_along_axis(vel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
@@ -99,25 +139,29 @@ def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
 class SlotFeatures:
     """The policy input of every agent built from the env's observations (shared mode).
 
-    Order: the observation (targets nearest first if ``sort_targets``), then the M target claims
+    Order: the observation (target blocks in the ``sort_targets`` order), then the M target claims
     (``target_claims``, same target order) if ``claims``, then the one-hot agent index if ``agent_ids``.
 
     Args:
         cfg: the game.
         agent_ids: append the one-hot agent index (``add_agent_ids``).
-        sort_targets: list the targets nearest first (``sort_targets``).
+        sort_targets: the order of the target blocks (``sort_targets``): "index" (as observed),
+            "nearest" or "assigned"; False and True mean "index" and "nearest".
         claims: append the target claims.
     """
 
-    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool = False,
+    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False) -> None:
-        self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), bool(sort_targets), \
-            bool(claims)
+        order = {False: "index", True: "nearest"}.get(sort_targets, sort_targets) \
+            if isinstance(sort_targets, (bool, np.bool_)) else sort_targets
+        if order not in TARGET_ORDERS:
+            raise ValueError(f"sort_targets={sort_targets!r} is invalid; accepted: {TARGET_ORDERS} or a bool")
+        self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), order, bool(claims)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """(..., N, D) observations → (..., N, D') float32 policy inputs."""
-        if self.sort_targets:
-            obs = sort_targets(self.cfg, obs)
+        if self.sort_targets != "index":
+            obs = sort_targets(self.cfg, obs, self.sort_targets)
         if self.claims:
             obs = np.concatenate([obs, target_claims(self.cfg, obs)], axis=-1)
         return add_agent_ids(obs) if self.agent_ids else obs
@@ -138,7 +182,7 @@ class SlotFeatures:
 class PEVecEnv(VecEnv):
     """B copies × N agents of the game as B·N SB3 slots sharing one policy.
 
-    Observation of a slot: the agent's (D,) observation (targets nearest first if ``sort_targets``,
+    Observation of a slot: the agent's (D,) observation (target blocks in the ``sort_targets`` order,
     plus its target claims if ``claims`` and its one-hot index if ``agent_ids``; see ``SlotFeatures``);
     action: its (2,) action in [-1, 1]; reward (``reward``): "team", the team reward of its copy
     (−∫L dt over the step), or "difference", the agent's difference reward D_i = G − G_{−i}: the team
@@ -158,7 +202,7 @@ class PEVecEnv(VecEnv):
         config: the game.
         num_copies: B, the number of game copies.
         agent_ids: append the agent's one-hot index to its observation.
-        sort_targets: list each agent's targets nearest first.
+        sort_targets: the order of each agent's target blocks (see ``SlotFeatures``).
         claims: append each agent's target claims (``target_claims``).
         reward: "team" or "difference" (see above).
         render_mode: None or "rgb_array" (renders copy 0).
@@ -166,7 +210,7 @@ class PEVecEnv(VecEnv):
             infos); off by default since it doubles the cost of a step and the reward does not use it.
     """
 
-    def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool = False,
+    def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False, reward: str = "team", render_mode: str | None = None,
                  smooth_infos: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):

@@ -133,7 +133,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
                          f"0 <= seed <= {EVAL_SEED} − n_envs (training seeds stay below the evaluation seeds)")
     overrides = json.loads(args.config) if args.config else {}
     cfg = make_config(args.scenario, **overrides)
-    features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), bool(hp.get("sort_targets", False)),
+    features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
                             bool(hp.get("claims", False)))
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
     gamma = float(ppo_kw.get("gamma", 0.99))
