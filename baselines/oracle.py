@@ -16,8 +16,9 @@ add their multipliers (KKT). ``solve_info()["el_residual"]`` is the infinity nor
 the NLP's Lagrangian over the free variables at the returned solution (NaN when the kept plan is a
 start that no IPOPT stage improved).
 
-Continuation on α (e.g. 1 → 3 → 10 → 30 → 100) drives the smooth surrogate towards the hard
-indicators (1)–(4); each stage is warm-started from the previous one. Several starts are solved
+Continuation on α drives the smooth surrogate towards the hard indicators (1)–(4); each stage is
+warm-started from the previous one. Each factor has its own steepness (``DEFAULT_ALPHAS``): the beam's
+angular edge sharpens before the range factor, which is kept wide until the end. Several starts are solved
 (targets assigned by the Hungarian method and pursued, random assignments, the greedy heuristic,
 optionally the paper's IVP solution); every stage's solution of every start, and each start itself, is
 executed with ``core.apply_action`` and scored with ``core.trajectory_parts`` + ``core.step_costs``;
@@ -49,11 +50,18 @@ from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["OraclePolicy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions", "score_plan"]
+__all__ = ["DEFAULT_ALPHAS", "OraclePolicy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions",
+           "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
 _USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded")
+# Continuation (coverage, detection range, detection angle): the beam's edge sharpens first while the
+# range factor stays wide, so the gradient still pulls agents out of range at the moments a beam passes;
+# a sharp range factor has no gradient a few metres inside R. Measured against the uniform 1 → 100
+# schedule in the README.
+DEFAULT_ALPHAS = (1.0, (1.0, 1.0, 3.0), (1.0, 1.0, 10.0), (3.0, 1.0, 30.0), (10.0, 1.0, 100.0), (30.0, 3.0, 100.0),
+                  (100.0, 3.0, 100.0))
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 # gcc -O0 compiles about 15 k SX instructions a second; beyond this the compile outlasts the time it saves.
 _COMPILE_MAX_INSTRUCTIONS = 400_000
@@ -389,7 +397,7 @@ class OraclePolicy(PlannedPolicy):
     name = "oracle"
     _START_KINDS = ("assign", "random", "greedy", "paper")
 
-    def __init__(self, alphas: tuple[float | tuple[float, float, float], ...] = (1.0, 3.0, 10.0, 30.0, 100.0),
+    def __init__(self, alphas: tuple[float | tuple[float, float, float], ...] = DEFAULT_ALPHAS,
                  starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
                  n_continue: int = 2, continue_tol: float = 0.05, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,

@@ -1,0 +1,46 @@
+"""Run one policy (default: the oracle) on a range of seeds, saving metrics.json after every episode.
+
+The oracle takes about a minute per `random` episode on a 2-core CPU, so this is resumable: seeds
+already in the output file are skipped. The file has the layout of ``evaluate.py``'s metrics.json, so
+``benchmarks/score_ppo.py --oracle-metrics FILE`` reads it.
+
+``python benchmarks/oracle_seeds.py --scenario random --seed 20000 --episodes 50 --out runs/oracle_random_20000``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tqdm import tqdm
+
+from baselines.registry import make_policy
+from baselines.rollout import run_episode
+from pe_env import make_config
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", default="oracle")
+    parser.add_argument("--scenario", default="random")
+    parser.add_argument("--seed", type=int, default=20_000, help="first seed")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--out", required=True, help="directory; metrics.json is written there")
+    a = parser.parse_args()
+    path = Path(a.out) / "metrics.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    done = json.loads(path.read_text())["episodes"] if path.exists() else []
+    have = {e["seed"] for e in done}
+    cfg = make_config(a.scenario)
+    for seed in tqdm(range(a.seed, a.seed + a.episodes), desc=f"{a.policy} on {a.scenario}"):
+        if seed in have:
+            continue
+        kwargs = {"progress": False} if a.policy.startswith("oracle") else {}
+        record, _ = run_episode(cfg, make_policy(a.policy, **kwargs), seed)
+        done.append(record.metrics())
+        path.write_text(json.dumps({"policy": a.policy, "scenario": a.scenario, "episodes": done}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
