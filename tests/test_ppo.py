@@ -20,7 +20,7 @@ from baselines.rollout import run_episode  # noqa: E402
 from baselines.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
 from baselines.simple import RandomPolicy, StationaryPolicy  # noqa: E402
 from baselines.training import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
-from pe_env.observation import observation_slots  # noqa: E402
+from pe_env.observation import observation_slots, slot_slice  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = pe_env.make_config("small")
@@ -128,6 +128,27 @@ def test_target_claims_match_distances_from_positions():
     out = feats(obs)
     assert out.shape[-1] == low.shape[0] == obs.shape[-1] + cfg.n_targets + cfg.n_agents
     assert np.all(out >= low) and np.all(out <= high)
+
+
+def test_assigned_order_puts_each_agents_hungarian_target_first():
+    """sort_targets='assigned': block 0 is the agent's target in the greedy heuristic's assignment."""
+    from baselines.heuristics import assign_targets
+
+    cfg = pe_env.make_config("random")
+    env = pe_env.BatchedPursuitEvasion(cfg, 6)
+    obs = env.reset(seed=2)
+    first = sort_targets(cfg, obs, "assigned")[..., slot_slice(observation_slots(cfg), "target_rel_pos")][..., :2]
+    nearest_differs = False
+    for b in range(6):
+        xi = env.privileged(b).target_positions(np.float64(cfg.t0))
+        d = np.linalg.norm(xi[None] - env.positions[b][:, None], axis=-1)  # (N, M)
+        want = assign_targets(d, cfg.agent_range)
+        np.testing.assert_allclose(first[b], xi[want] - env.positions[b], atol=1e-5)
+        nearest_differs |= bool(np.any(want != d.argmin(axis=1)))
+    assert nearest_differs  # the seeds include a state where the assignment is not "everyone to the nearest"
+    assert SlotFeatures(cfg, sort_targets=True).sort_targets == "nearest"
+    with pytest.raises(ValueError, match="sort_targets"):
+        SlotFeatures(cfg, sort_targets="random")
 
 
 def _first_rollout(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
