@@ -25,7 +25,7 @@ REWARDS = ("team", "difference")
 TARGET_ORDERS = ("index", "nearest", "assigned")
 
 __all__ = ["REWARDS", "TARGET_ORDERS", "PEVecEnv", "SlotFeatures", "add_agent_ids", "assigned_target",
-           "sort_targets", "target_claims"]
+           "slot_rewards", "sort_targets", "target_claims"]
 
 
 def add_agent_ids(obs: np.ndarray) -> np.ndarray:
@@ -134,6 +134,25 @@ def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape(obs.shape[:-1] + (n - 1, 2))
     others = np.linalg.norm(rel_t[..., :, None, :] - rel_a[..., None, :, :], axis=-1).min(axis=-1)
     return (others - own).astype(np.float32)
+
+
+def slot_rewards(cfg: PEConfig, reward: str, team: np.ndarray, info: dict[str, np.ndarray]) -> np.ndarray:
+    """Every slot's reward for one step of B copies (``PEVecEnv``'s ``reward`` modes).
+
+    Args:
+        cfg: the game.
+        reward: "team" or "difference".
+        team: (B,) team rewards of the step.
+        info: the batched env's step infos (with ``agent_parts`` for "difference").
+
+    Returns:
+        (B·N,) rewards, slot i·N + j = agent j of copy i.
+    """
+    if reward == "difference":
+        # running_cost with the coverage term negated: agent i is credited with the targets only it sees.
+        cost_i = running_cost(cfg, info["agent_energy"], -info["agent_sole_coverage"], info["agent_detect"])
+        return -cost_i.reshape(-1)
+    return np.repeat(team, cfg.n_agents)
 
 
 class SlotFeatures:
@@ -283,12 +302,7 @@ class PEVecEnv(VecEnv):
         if "cost_smooth" in info:
             self._j_smooth += info["cost_smooth"]
         n = self.n_agents
-        if self.reward == "difference":
-            # running_cost with the coverage term negated: agent i is credited with the targets only it sees.
-            cost_i = running_cost(self.config, info["agent_energy"], -info["agent_sole_coverage"], info["agent_detect"])
-            rewards = (-cost_i).reshape(-1).astype(np.float32)
-        else:
-            rewards = np.repeat(reward, n).astype(np.float32)
+        rewards = slot_rewards(self.config, self.reward, reward, info).astype(np.float32)
         dones = np.full(self.num_envs, truncated, dtype=bool)
         t = float(self.batched.t[0])
         infos: list[dict[str, Any]] = [{"t": t, "cost_hard": float(c)} for c in np.repeat(info["cost_hard"], n)]

@@ -30,7 +30,8 @@ TEST_SEED = 20_000
 SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
                  "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
-_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward")
+# Keys of a hyperparameter block that are not PPO's own arguments.
+_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc")
 
 
 @dataclass
@@ -192,6 +193,28 @@ def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_d
     return HardJEval()
 
 
+def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, Any],
+               args: TrainArgs) -> dict[str, float]:
+    """Behaviour-clone the ``bc`` block's expert into the model (``baselines.warmstart``) before PPO.
+
+    The demonstrations use the seeds right after the training copies' (S + B …), below the
+    evaluation seeds. Returns the fit's statistics and its wall time.
+    """
+    from baselines.warmstart import BCSpec, behaviour_clone, collect_demonstrations
+
+    if args.mode != "shared":
+        raise ValueError("bc needs mode='shared' (the demonstrations are per-agent slots)")
+    spec = BCSpec(**hp["bc"])
+    first = args.seed + hp["n_envs"]
+    if first + spec.episodes > EVAL_SEED:
+        raise ValueError(f"bc.episodes={spec.episodes} is invalid with seed={args.seed}, n_envs={hp['n_envs']}; "
+                         f"accepted: seed + n_envs + episodes <= {EVAL_SEED}")
+    t0 = time.perf_counter()
+    demos = collect_demonstrations(cfg, spec.expert, spec.episodes, first, features, hp.get("reward", "team"))
+    stats = behaviour_clone(model, env, demos, spec, float(hp.get("gamma", 0.99)), args.seed)
+    return {**stats, "bc_seconds": time.perf_counter() - t0}
+
+
 def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str, dict[str, Any]]:
     """Mean hard J of registered reference policies on the evaluation seeds; a note for missing ones."""
     from baselines.registry import POLICIES, make_policy
@@ -255,13 +278,14 @@ def train(args: TrainArgs) -> Path:
     run_dir.mkdir(parents=True, exist_ok=True)
     model, env, cfg, hp = build_model(args, run_dir)
     total = int(float(args.total_timesteps or hp["n_timesteps"]))
+    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"])
+    bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
     (run_dir / "config.json").write_text(cfg.to_json())
     (run_dir / "args.json").write_text(json.dumps({**asdict(args), "total_timesteps": total,
                                                    "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
                                                    "sort_targets": hp["sort_targets"], "claims": hp["claims"]},
                                                   indent=2))
     (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
-    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"])
     evaluator = _eval_callback(cfg, args, features, run_dir, env)
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
@@ -276,7 +300,7 @@ def train(args: TrainArgs) -> Path:
         env.save(run_dir / "best_vecnormalize.pkl")
     (run_dir / "evaluations.json").write_text(json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
-        "references": {}}, indent=2))
+        "warm_start": bc_stats, "references": {}}, indent=2))
     finish_run(run_dir, [n for n in args.references.split(",") if n])
     env.close()
     if args.ship:

@@ -271,3 +271,27 @@ def test_difference_reward_is_each_agents_counterfactual_credit():
     assert [i["episode"]["r"] for i in i_diff] == [i["episode"]["r"] for i in i_team]
     with pytest.raises(ValueError, match="reward"):
         PEVecEnv(SMALL, 2, reward="shaped")
+
+
+def test_behaviour_clone_fits_the_expert_and_the_normaliser():
+    """The warm start moves the actor's mean towards the expert's actions and feeds VecNormalize its data."""
+    from baselines.training import make_train_env
+    from baselines.warmstart import BCSpec, behaviour_clone, collect_demonstrations
+
+    feats = SlotFeatures(SMALL, agent_ids=True, sort_targets="assigned")
+    env = make_train_env(SMALL, "shared", 2, 0, feats, {"norm_obs": True, "norm_reward": True}, 0.99, "difference")
+    model = PPO("MlpPolicy", env, seed=0, device="cpu", **TINY_PPO)
+    demos = collect_demonstrations(SMALL, "greedy", 6, 100, feats, "difference")
+    assert demos.obs.shape[:2] == demos.actions.shape[:2] == demos.rewards.shape == (SMALL.n_steps, 6 * SMALL.n_agents)
+    count = env.obs_rms.count
+
+    def mse() -> float:
+        act, _ = model.predict(env.normalize_obs(demos.obs.reshape(-1, demos.obs.shape[-1])), deterministic=True)
+        return float(np.mean((act - demos.actions.reshape(-1, 2)) ** 2))
+
+    before = mse()
+    stats = behaviour_clone(model, env, demos, BCSpec(expert="greedy", episodes=6, epochs=15, batch_size=256), 0.99, 0)
+    assert env.obs_rms.count > count
+    assert mse() < 0.5 * before and stats["bc_actor_mse"] < before
+    with pytest.raises(ValueError, match="bc.epochs"):
+        BCSpec(epochs=0)
