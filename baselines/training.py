@@ -200,7 +200,7 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
     The demonstrations use the seeds right after the training copies' (S + B …), below the
     evaluation seeds. Returns the fit's statistics and its wall time.
     """
-    from baselines.warmstart import BCSpec, behaviour_clone, collect_demonstrations
+    from baselines.warmstart import BCSpec, Demonstrations, behaviour_clone, collect_demonstrations
 
     if args.mode != "shared":
         raise ValueError("bc needs mode='shared' (the demonstrations are per-agent slots)")
@@ -209,10 +209,25 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
     if first + spec.episodes > EVAL_SEED:
         raise ValueError(f"bc.episodes={spec.episodes} is invalid with seed={args.seed}, n_envs={hp['n_envs']}; "
                          f"accepted: seed + n_envs + episodes <= {EVAL_SEED}")
-    t0 = time.perf_counter()
-    demos = collect_demonstrations(cfg, spec.expert, spec.episodes, first, features, hp.get("reward", "team"))
-    stats = behaviour_clone(model, env, demos, spec, float(hp.get("gamma", 0.99)), args.seed)
-    return {**stats, "bc_seconds": time.perf_counter() - t0}
+    from baselines.ppo import TeamActor
+
+    rounds = spec.dagger_iterations + 1
+    if first + rounds * spec.episodes > EVAL_SEED:
+        raise ValueError(f"bc.episodes={spec.episodes} × {rounds} rounds is invalid with seed={args.seed}, "
+                         f"n_envs={hp['n_envs']}; accepted: seed + n_envs + episodes·rounds <= {EVAL_SEED}")
+    t0, reward, gamma = time.perf_counter(), hp.get("reward", "team"), float(hp.get("gamma", 0.99))
+    demos = collect_demonstrations(cfg, spec.expert, spec.episodes, first, features, reward)
+    stats = behaviour_clone(model, env, demos, spec, gamma, args.seed)
+    expert_j, learner_j = float(demos.j_hard.mean()), []
+    for k in range(1, rounds):
+        actor = TeamActor(model, env.normalize_obs, "shared", features)
+        new = collect_demonstrations(cfg, spec.expert, spec.episodes, first + k * spec.episodes, features, reward,
+                                     actor)
+        learner_j.append(float(new.j_hard.mean()))
+        demos = Demonstrations(*(np.concatenate([getattr(demos, f), getattr(new, f)], axis=1 if f != "j_hard" else 0)
+                                 for f in ("obs", "actions", "rewards", "j_hard")))
+        stats = behaviour_clone(model, env, demos, spec, gamma, args.seed + k, update_normaliser=False)
+    return {**stats, "bc_expert_J": expert_j, "dagger_learner_J": learner_j, "bc_seconds": time.perf_counter() - t0}
 
 
 def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str, dict[str, Any]]:

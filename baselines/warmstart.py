@@ -9,6 +9,7 @@ from the observations alone (the expert's privileged knowledge of the targets' l
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,10 @@ class BCSpec:
         batch_size: minibatch size (slot-steps).
         learning_rate: Adam step size.
         vf_coef: weight of the critic's regression loss against the actor's.
+        dagger_iterations: DAgger rounds after the first fit (Ross et al., 2011): the cloned actor
+            drives a new batch of episodes, the expert labels the states it visits, and the fit goes on
+            over all demonstrations so far. The expert is a feedback policy, so it can label any state;
+            this corrects the drift of a purely cloned actor away from the states the expert visits.
     """
 
     expert: str = "greedy-avoid"
@@ -41,12 +46,16 @@ class BCSpec:
     batch_size: int = 4096
     learning_rate: float = 1e-3
     vf_coef: float = 0.5
+    dagger_iterations: int = 0
 
     def __post_init__(self) -> None:
         for key in ("episodes", "epochs", "batch_size"):
             val = getattr(self, key)
             if isinstance(val, bool) or not isinstance(val, int) or val < 1:
                 raise ValueError(f"bc.{key}={val!r} is invalid; accepted: an integer >= 1")
+        if isinstance(self.dagger_iterations, bool) or not isinstance(self.dagger_iterations, int) \
+                or self.dagger_iterations < 0:
+            raise ValueError(f"bc.dagger_iterations={self.dagger_iterations!r} is invalid; accepted: an integer >= 0")
         for key in ("learning_rate", "vf_coef"):
             val = getattr(self, key)
             if not np.isfinite(val) or val <= 0:
@@ -68,8 +77,9 @@ class Demonstrations:
 
 
 def collect_demonstrations(cfg: PEConfig, expert: str, episodes: int, seed: int, features: SlotFeatures,
-                           reward: str) -> Demonstrations:
-    """Run ``expert`` on copies seeded seed .. seed+episodes−1 and record what a PPO slot would see.
+                           reward: str, actor: Callable[[np.ndarray], np.ndarray] | None = None) -> Demonstrations:
+    """Run copies seeded seed .. seed+episodes−1, label every state with ``expert``'s action and record
+    what a PPO slot would see.
 
     Args:
         cfg: the game.
@@ -78,6 +88,9 @@ def collect_demonstrations(cfg: PEConfig, expert: str, episodes: int, seed: int,
         seed: first seed.
         features: the slot input map of the training VecEnv.
         reward: "team" or "difference" (as ``PEVecEnv``'s).
+        actor: who drives: None for the expert itself, else a map from observations (E, N, D) to
+            actions (E, N, 2) (DAgger: the learner drives, the expert labels); rewards and J are the
+            driver's.
 
     Returns:
         The demonstrations.
@@ -96,18 +109,19 @@ def collect_demonstrations(cfg: PEConfig, expert: str, episodes: int, seed: int,
         act = np.stack([pol.act(o, t) for pol, o in zip(policies, obs)])  # each expert plans for its own copy
         rec_obs.append(features(obs).reshape(episodes * cfg.n_agents, -1))
         rec_act.append(act.reshape(-1, 2))
-        obs, team, _, info = env.step(act)
+        obs, team, _, info = env.step(act if actor is None else actor(obs))
         rec_rew.append(slot_rewards(cfg, reward, team, info))
         j += info["cost_hard"]
     return Demonstrations(np.stack(rec_obs), np.stack(rec_act).astype(np.float32), np.stack(rec_rew), j)
 
 
 def behaviour_clone(model: Any, env: Any, demos: Demonstrations, spec: BCSpec, gamma: float,
-                    seed: int) -> dict[str, float]:
+                    seed: int, update_normaliser: bool = True) -> dict[str, float]:
     """Fit ``model``'s actor mean to the expert's actions and its critic to the expert's returns.
 
-    The VecNormalize statistics are first updated with the demonstrations (observations, and the
-    discounted returns that scale the reward), so the networks are fitted on exactly the inputs and
+    With ``update_normaliser`` the VecNormalize statistics are first updated with the demonstrations
+    (observations, and the discounted returns that scale the reward; once, not again for DAgger's
+    aggregated data), so the networks are fitted on exactly the inputs and
     reward scale PPO will then train on. The critic's targets are the normalised discounted returns
     to the end of each episode (the game ends by the time limit, where the value is zero).
 
@@ -118,17 +132,18 @@ def behaviour_clone(model: Any, env: Any, demos: Demonstrations, spec: BCSpec, g
         spec: the settings.
         gamma: PPO's discount.
         seed: seeds the minibatch order.
+        update_normaliser: feed the demonstrations to the VecNormalize statistics first.
 
     Returns:
-        Final actor MSE, critic MSE and the demonstrations' mean hard J.
+        The last minibatch's actor and critic MSE.
     """
     import torch
 
     T, K, D = demos.obs.shape
     flat = demos.obs.reshape(T * K, D)
-    if env.norm_obs:
+    if env.norm_obs and update_normaliser:
         env.obs_rms.update(flat)
-    if env.norm_reward:
+    if env.norm_reward and update_normaliser:
         ret = np.zeros(K)
         for r in demos.rewards:  # VecNormalize's own running discounted return
             ret = ret * gamma + r
@@ -162,4 +177,4 @@ def behaviour_clone(model: Any, env: Any, demos: Demonstrations, spec: BCSpec, g
             opt.step()
             actor_loss, critic_loss = a_loss.item(), c_loss.item()
     policy.set_training_mode(False)
-    return {"bc_actor_mse": actor_loss, "bc_critic_mse": critic_loss, "bc_expert_J": float(demos.j_hard.mean())}
+    return {"bc_actor_mse": actor_loss, "bc_critic_mse": critic_loss}
