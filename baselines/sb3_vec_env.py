@@ -62,6 +62,8 @@ def assigned_target(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     """
     slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
     rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape((-1, 1, m, 2)).astype(float)
+    if n == 1:
+        return np.argmin(np.linalg.norm(rel_t[:, 0], axis=-1), axis=-1).reshape(obs.shape[:-1])
     rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape((-1, n - 1, 1, 2)).astype(float)
     # Row 0: the agent itself; rows 1..N−1: its teammates (targets minus teammate, both self-relative).
     dist = np.linalg.norm(np.concatenate([rel_t, rel_t - rel_a], axis=1), axis=-1)  # (K, N, M)
@@ -97,12 +99,12 @@ def sort_targets(cfg: PEConfig, obs: np.ndarray, order: str = "nearest") -> np.n
     rel = obs[..., pos_at].reshape(obs.shape[:-1] + (m, 2))
     vel = obs[..., vel_at].reshape(obs.shape[:-1] + (m, 2))
     key = np.einsum("...mk,...mk->...m", rel, rel)
-    if order == "assigned" and cfg.n_agents > 1:
+    if order == "assigned":
         key = np.where(np.arange(m) == assigned_target(cfg, obs)[..., None], -1.0, key)
-    order = np.argsort(key, axis=-1, kind="stable")[..., None]
+    idx = np.argsort(key, axis=-1, kind="stable")[..., None]
     out = obs.copy()
-    out[..., pos_at] = np.take_along_axis(rel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
-    out[..., vel_at] = np.take_along_axis(vel, order, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    out[..., pos_at] = np.take_along_axis(rel, idx, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    out[..., vel_at] = np.take_along_axis(vel, idx, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
     return out
 
 
