@@ -35,6 +35,21 @@ def hard_j(policy_name: str, scenario: str, seeds: list[int], **kwargs) -> np.nd
     return np.array([run_episode(cfg, policy, s)[0].metrics()["J_hard"] for s in tqdm(seeds, desc=policy_name)])
 
 
+def interval_estimates(score: np.ndarray, reps: int = 20_000) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(IQM, lower, upper) and (mean, lower, upper) of per-episode scores, rliable's bootstrap CIs.
+
+    The episodes are the bootstrap's runs of one task, so the interval is over held-out episodes.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    def agg(s: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(s), metrics.aggregate_mean(s)])
+
+    point, ci = rly.get_interval_estimates({"ppo": score[:, None]}, agg, reps=reps)
+    return tuple((float(point["ppo"][k]), float(ci["ppo"][0, k]), float(ci["ppo"][1, k])) for k in range(2))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="random")
@@ -72,6 +87,9 @@ def main() -> None:
     score = (j[a.baseline][ok] - j["ppo"][ok]) / gap[ok]
     print(f"normalised score (0 = {a.baseline}, 1 = {a.oracle}) over {ok.sum()} episodes with J_{a.baseline} > "
           f"J_{a.oracle}: mean {score.mean():.3f}, median {np.median(score):.3f}")
+    iqm, mean = interval_estimates(score)
+    print(f"rliable, 95 % stratified-bootstrap intervals over episodes: IQM {iqm[0]:.3f} [{iqm[1]:.3f}, {iqm[2]:.3f}], "
+          f"mean {mean[0]:.3f} [{mean[1]:.3f}, {mean[2]:.3f}]")
     if (~ok).any():
         print(f"skipped {int((~ok).sum())} episode(s) where the {a.oracle} did not beat {a.baseline} by more than "
               f"{GAP_TOL} (the oracle keeps the greedy plan when it finds nothing better: the ratio is undefined)")
