@@ -1,16 +1,19 @@
 # PPO hyperparameters keyed by scenario (rl-baselines3-zoo style); read by train.py.
 # n_envs: game copies B (shared mode trains B·N slots); n_timesteps: SB3 timesteps (slot-steps).
 # learning_rate "lin_X": linear decay from X to 0. normalize: VecNormalize arguments (obs and reward).
-# agent_ids: shared mode appends each agent's one-hot index to its observation; sort_targets: each agent
-# sees the targets nearest first; claims: each agent sees how much closer it is to each target than its
-# nearest teammate (baselines.sb3_vec_env.SlotFeatures).
+# agent_ids: shared mode appends each agent's one-hot index to its observation; sort_targets: the order of
+# each agent's target blocks (false/index, true/nearest, or assigned: its Hungarian-assigned target first);
+# claims: each agent sees how much closer it is to each target than its nearest teammate
+# (baselines.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
+# baselines.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.warmstart.BCSpec).
 random:
   n_envs: 32
-  n_timesteps: 2.4e+7
+  n_timesteps: 8.0e+6
   policy: MlpPolicy
   agent_ids: true
-  sort_targets: true
+  sort_targets: assigned
   claims: false
+  reward: difference
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
@@ -25,11 +28,12 @@ random:
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
 paper:
   n_envs: 32
-  n_timesteps: 2.0e+7
+  n_timesteps: 8.0e+6
   policy: MlpPolicy
   agent_ids: true
-  sort_targets: true
+  sort_targets: assigned
   claims: false
+  reward: difference
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 180
   batch_size: 3840
