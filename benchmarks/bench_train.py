@@ -1,11 +1,12 @@
 """PPO training throughput (agent-steps/s): our VecEnv vs MPE2's simple_spread_v3 through SuperSuit.
 
-Run: ``python benchmarks/bench_train.py [--copies 16] [--iterations 4] [--rounds 3]``. Both sides run
+Run: ``python benchmarks/bench_train.py [--copies 16] [--iterations 4] [--rounds 3]``. All sides run
 SB3 PPO with the same settings (MlpPolicy, n_steps, batch_size, n_epochs) and the same number of slots
 (copies × 4 agents; simple_spread with N = 4, continuous actions), in this one process, interleaved over
 rounds; the best round of each is reported (the machine is shared and noisy). One slot-step is one
-agent-step. SuperSuit's SB3 VecEnv has no ``seed`` method, so ``PPO(..., seed=0)`` fails on it: the peer
-is built without a seed (ours with ``seed=0``).
+agent-step. Ours runs twice: plain (team reward, raw observations) and with the shipped recipe's
+inputs and reward (``baselines/hyperparams/ppo.yml``). SuperSuit's SB3 VecEnv has no ``seed``
+method, so ``PPO(..., seed=0)`` fails on it: the peer is built without a seed (ours with ``seed=0``).
 """
 
 from __future__ import annotations
@@ -23,6 +24,12 @@ N_AGENTS = 4
 
 def ours(copies: int):
     return PEVecEnv(pe_env.make_config("random"), copies), {"seed": 0}
+
+
+def ours_recipe(copies: int):
+    """The shipped training recipe's inputs and reward: assigned target order, agent index, difference reward."""
+    return PEVecEnv(pe_env.make_config("random"), copies, agent_ids=True, sort_targets="assigned",
+                    reward="difference"), {"seed": 0}
 
 
 def simple_spread(copies: int):
@@ -61,7 +68,8 @@ def main() -> None:
     a = parser.parse_args()
     torch.set_num_threads(1)
     ppo_kw = {"n_steps": a.n_steps, "batch_size": a.batch_size, "n_epochs": a.n_epochs, "device": "cpu"}
-    sides = {"pe_env PEVecEnv (random scenario)": ours, "MPE2 simple_spread_v3 + SuperSuit": simple_spread}
+    sides = {"pe_env PEVecEnv (random scenario)": ours, "MPE2 simple_spread_v3 + SuperSuit": simple_spread,
+             "pe_env PEVecEnv, shipped recipe": ours_recipe}
     best = dict.fromkeys(sides, 0.0)
     for _ in range(a.rounds):
         for name, build in sides.items():
@@ -72,8 +80,8 @@ def main() -> None:
     print(f"{'environment':<40} {'agent-steps/s':>14}")
     for name, r in best.items():
         print(f"{name:<40} {r:>14.0f}")
-    ours_r, peer_r = best.values()
-    print(f"ratio ours / peer: {ours_r / peer_r:.2f}")
+    ours_r, peer_r, recipe_r = best.values()
+    print(f"ratio ours / peer: {ours_r / peer_r:.2f}; shipped recipe / peer: {recipe_r / peer_r:.2f}")
 
 
 if __name__ == "__main__":
