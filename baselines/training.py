@@ -59,7 +59,7 @@ class TrainArgs:
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
     references: str = field(default="greedy,greedy-avoid", metadata={
         "help": "comma-separated policies whose mean J on the evaluation seeds is drawn on the curve ('' for "
-                "none); add oracle for its line (about 5 min per episode on a 2-core CPU)"})
+                "none); add oracle for its line (about a minute per episode on a 2-core CPU)"})
     ship: bool = field(default=False, metadata={
         "help": "copy the run's model files to baselines/models/<scenario> (the packaged model)"})
     progress_bar: bool = field(default=True, metadata={"help": "show SB3's progress bar"})
