@@ -208,7 +208,7 @@ class PEVecEnv(VecEnv):
     action: its (2,) action in [-1, 1]; reward (``reward``): "team", the team reward of its copy
     (−∫L dt over the step), or "difference", the agent's difference reward D_i = G − G_{−i}: the team
     reward minus the team reward had agent i not been there (Wolpert & Tumer's wonderful-life utility),
-    i.e. −[w_E E_i + (w_n ∫ n_i dt − w_m ∫ (m_{−i} − m) dt) / (tf − t0)] with ``core.agent_step_integrals``.
+    i.e. −[w_E E_i + (w_n ∫ n_i dt − w_m ∫ (m_{−i} − m) dt) / (tf − t0)] (``core.step_integrals`` with ``agents``).
     Only agent i's actions move the G_{−i} part away, so D_i has the team reward's gradient in agent
     i's own actions without the noise of its teammates' costs. The episode statistics (``episode``,
     ``J_hard``) are the team's either way.

@@ -10,7 +10,6 @@ import numpy as np
 from pe_env.config import PEConfig
 from pe_env.core import (
     advance,
-    agent_step_integrals,
     boresights,
     observer_positions,
     quadrature_times,
@@ -37,7 +36,7 @@ class BatchedPursuitEvasion:
         smooth_infos: also integrate the smooth-indicator parts for the infos when the reward uses
             the hard indicator (as the ParallelEnv always does). False skips them (about half the cost
             of a step); the infos then hold the energy and hard parts only.
-        agent_parts: also split each step's hard parts by agent (``core.agent_step_integrals``): the
+        agent_parts: also split each step's hard parts by agent (``core.step_integrals``): the
             infos gain ``agent_energy``, ``agent_sole_coverage`` and ``agent_detect``, (B, N) arrays,
             for per-agent (difference) credit in training.
 
@@ -141,12 +140,8 @@ class BatchedPursuitEvasion:
         # Targets at (Q, B): the inner loop of the broadcast runs over the batch; then viewed as (B, Q).
         xi_q = target_positions(self._a, self._b, self._c, tq[:, None]).transpose(1, 0, 2, 3)
         world = (xi_q, observer_positions(cfg, tq), boresights(cfg, tq))
-        x_start = self._x
-        self._x, v, parts = advance(cfg, x_start, act, *world, smooth=self.smooth_infos)
+        self._x, _, parts = advance(cfg, self._x, act, *world, smooth=self.smooth_infos, agents=self.agent_parts)
         self._k += 1
         info = step_info(self.config, parts)
-        if self.agent_parts:
-            shares = agent_step_integrals(cfg, x_start, v, *world)
-            info.update({f"agent_{k}": val for k, val in shares._asdict().items()})
         reward = -info["cost_hard" if self.config.indicator == "hard" else "cost_smooth"]
         return self.observe(), reward, self._k >= self.config.n_steps, info

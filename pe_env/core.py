@@ -25,7 +25,6 @@ __all__ = [
     "StepParts",
     "advance",
     "agent_detections_hard",
-    "agent_step_integrals",
     "apply_action",
     "boresights",
     "count_gradients",
@@ -344,8 +343,10 @@ def apply_action(cfg: PEConfig, x: np.ndarray, action: np.ndarray) -> tuple[np.n
 
 
 class AgentParts(NamedTuple):
-    """One agent's share of a step's hard cost parts, each (..., N) shaped (``agent_step_integrals``).
+    """Each agent's share of a step's hard cost parts, each (..., N) shaped (``step_integrals``).
 
+    Energy and detections are sums over agents, so their shares add up to the team's; coverage is not,
+    and the share is the agent's marginal contribution (``sole_coverage_hard``).
     energy: κ ∫||ẋ_i||² dt, eqs. (7)–(9). sole_coverage: ∫ (m_{−i} − m) dt in h, the time-integrated
     number of targets only agent i sees, eq. (2). detect: ∫ Σ_k 1_{K_k}(x_i) dt in h, eqs. (3)–(4).
     """
@@ -359,7 +360,8 @@ class StepParts(NamedTuple):
     """Integrals of the Lagrangian's parts over one or more steps, each (...) shaped.
 
     energy: κ Σ_i ∫||ẋ_i||² dt, eqs. (7)–(9). missed_*, detect_*: ∫ m dt and ∫ n dt in h, with the
-    hard (2), (4) or smooth (29), (30) counts (the smooth ones None when not integrated).
+    hard (2), (4) or smooth (29), (30) counts (the smooth ones None when not integrated). agents:
+    the same hard parts split by agent (``AgentParts``), or None when not asked for.
     """
 
     energy: np.ndarray
@@ -367,6 +369,7 @@ class StepParts(NamedTuple):
     detect_hard: np.ndarray
     missed_smooth: np.ndarray | None
     detect_smooth: np.ndarray | None
+    agents: AgentParts | None = None
 
 
 def quadrature_times(cfg: PEConfig, t: np.ndarray) -> np.ndarray:
@@ -403,7 +406,7 @@ def exogenous(
 
 def step_integrals(
     cfg: PEConfig, x: np.ndarray, v: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray,
-    alpha: float | None = None, smooth: bool = True,
+    alpha: float | None = None, smooth: bool = True, agents: bool = False,
 ) -> StepParts:
     """Integrate the Lagrangian's parts over one step for agents moving x + v (τ − t).
 
@@ -419,57 +422,31 @@ def step_integrals(
         alpha: sigmoid steepness for the smooth parts; defaults to cfg.alpha.
         smooth: also integrate the smooth counts (they cost about half the step); if False the
             smooth fields are None.
+        agents: also split the hard parts by agent (``StepParts.agents``), from the same margins.
 
     Returns:
         StepParts with (...) shaped integrals.
     """
-    z, g1, g2 = _step_margins(cfg, x, v, xi_q, s_q, b_q)
-    alpha = cfg.alpha if alpha is None else alpha
-    w = cfg.dt / cfg.quadrature_points
-    return StepParts(
-        energy=cfg.power_coeff * cfg.dt * _sum(v[..., 0] ** 2 + v[..., 1] ** 2, -1),
-        missed_hard=w * _sum(missed_hard(z), -1),
-        detect_hard=w * _sum(detections_hard(g1, g2), -1),
-        missed_smooth=w * _sum(missed_smooth(z, alpha), -1) if smooth else None,
-        detect_smooth=w * _sum(detections_smooth(g1, g2, alpha), -1) if smooth else None,
-    )
-
-
-def agent_step_integrals(
-    cfg: PEConfig, x: np.ndarray, v: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray
-) -> AgentParts:
-    """Each agent's own share of one step's hard cost parts (``step_integrals`` split by agent).
-
-    Energy and detections are sums over agents, so their shares add up to the team's; coverage is
-    not, and the share is the agent's marginal contribution ∫ (m_{−i} − m) dt (``sole_coverage_hard``).
-
-    Args:
-        cfg, x, v, xi_q, s_q, b_q: as ``step_integrals``.
-
-    Returns:
-        AgentParts with (..., N) shaped integrals.
-    """
-    z, g1, g2 = _step_margins(cfg, x, v, xi_q, s_q, b_q)
-    w = cfg.dt / cfg.quadrature_points
-    return AgentParts(
-        energy=cfg.power_coeff * cfg.dt * (v[..., 0] ** 2 + v[..., 1] ** 2),  # eqs. (7)–(9)
-        sole_coverage=w * _sum(sole_coverage_hard(z), -2),
-        detect=w * _sum(agent_detections_hard(g1, g2), -2),
-    )
-
-
-def _step_margins(
-    cfg: PEConfig, x: np.ndarray, v: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Coverage and sector margins at a step's quadrature points, (..., Q, N, M) and (..., Q, N, P)."""
     q = cfg.quadrature_points
     # Built quadrature-axis first, so the broadcast's inner loop runs over the whole batch.
     tau = cfg.quadrature_offsets.reshape((q,) + (1,) * x.ndim)
-    lead = x.ndim - 2
-    xq = (x + v * tau).transpose(tuple(range(1, lead + 1)) + (0, lead + 1, lead + 2))
+    xq = np.moveaxis(x + v * tau, 0, -3)
     z = coverage_margins(xq, xi_q, cfg.agent_range)
     g1, g2 = sector_margins(xq, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
-    return z, g1, g2
+    alpha = cfg.alpha if alpha is None else alpha
+    w = cfg.dt / q
+    energy_i = cfg.power_coeff * cfg.dt * (v[..., 0] ** 2 + v[..., 1] ** 2)  # eqs. (7)–(9), per agent
+    detect_i = agent_detections_hard(g1, g2)  # (..., Q, N)
+    shares = AgentParts(energy=energy_i, sole_coverage=w * _sum(sole_coverage_hard(z), -2),
+                        detect=w * _sum(detect_i, -2)) if agents else None
+    return StepParts(
+        energy=_sum(energy_i, -1),
+        missed_hard=w * _sum(missed_hard(z), -1),
+        detect_hard=w * _sum(detect_i, (-2, -1)),
+        missed_smooth=w * _sum(missed_smooth(z, alpha), -1) if smooth else None,
+        detect_smooth=w * _sum(detections_smooth(g1, g2, alpha), -1) if smooth else None,
+        agents=shares,
+    )
 
 
 def running_cost(cfg: PEConfig, energy: np.ndarray, missed: np.ndarray, detect: np.ndarray) -> np.ndarray:
@@ -501,7 +478,7 @@ def trajectory_parts(
 
 def advance(
     cfg: PEConfig, x: np.ndarray, action: np.ndarray, xi_q: np.ndarray, s_q: np.ndarray, b_q: np.ndarray,
-    smooth: bool = True,
+    smooth: bool = True, agents: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, StepParts]:
     """One control step of the game: move the agents (``apply_action``) and integrate the cost.
 
@@ -511,12 +488,13 @@ def advance(
         action: (..., N, 2) actions in [-1, 1].
         xi_q, s_q, b_q: the world at the step's quadrature times (see ``step_integrals``).
         smooth: also integrate the smooth counts (see ``step_integrals``).
+        agents: also split the hard parts by agent (see ``step_integrals``).
 
     Returns:
         (new positions (..., N, 2), executed velocities (..., N, 2), the step's StepParts).
     """
     x_new, v = apply_action(cfg, x, action)
-    return x_new, v, step_integrals(cfg, x, v, xi_q, s_q, b_q, smooth=smooth)
+    return x_new, v, step_integrals(cfg, x, v, xi_q, s_q, b_q, smooth=smooth, agents=agents)
 
 
 def step_costs(cfg: PEConfig, parts: StepParts) -> tuple[np.ndarray, np.ndarray | None]:

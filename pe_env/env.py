@@ -66,6 +66,9 @@ def step_info(cfg: PEConfig, parts: StepParts) -> dict[str, np.ndarray]:
     """The per-step cost breakdown reported in ``infos`` (the smooth entries only when integrated)."""
     cost_hard, cost_smooth = step_costs(cfg, parts)
     info = {**parts._asdict(), "cost_hard": cost_hard, "cost_smooth": cost_smooth}
+    agents = info.pop("agents")
+    if agents is not None:  # per-agent shares as agent_energy, agent_sole_coverage, agent_detect
+        info.update({f"agent_{k}": v for k, v in agents._asdict().items()})
     return {k: v for k, v in info.items() if v is not None}
 
 
