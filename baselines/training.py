@@ -206,11 +206,6 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
         raise ValueError("bc needs mode='shared' (the demonstrations are per-agent slots)")
     spec = BCSpec(**hp["bc"])
     first = args.seed + hp["n_envs"]
-    if first + spec.episodes > EVAL_SEED:
-        raise ValueError(f"bc.episodes={spec.episodes} is invalid with seed={args.seed}, n_envs={hp['n_envs']}; "
-                         f"accepted: seed + n_envs + episodes <= {EVAL_SEED}")
-    from baselines.ppo import TeamActor
-
     rounds = spec.dagger_iterations + 1
     if first + rounds * spec.episodes > EVAL_SEED:
         raise ValueError(f"bc.episodes={spec.episodes} × {rounds} rounds is invalid with seed={args.seed}, "
