@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from baselines.cli import parse_args
-from baselines.oracle import OraclePolicy
-from baselines.oracle_paper import OraclePaperPolicy
-from baselines.registry import make_policy
-from baselines.rollout import run_episode
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
+from baselines.policies.oracle import OraclePolicy
+from baselines.policies.oracle_paper import OraclePaperPolicy
 from pe_env import make_config
 
 # Fewer iterations per continuation stage than the default, so 20 seeds fit a shared 2-core machine.

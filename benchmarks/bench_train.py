@@ -5,7 +5,7 @@ SB3 PPO with the same settings (MlpPolicy, n_steps, batch_size, n_epochs) and th
 (copies × 4 agents; simple_spread with N = 4, continuous actions), in this one process, interleaved over
 rounds; the best round of each is reported (the machine is shared and noisy). One slot-step is one
 agent-step. Ours runs twice: plain (team reward, raw observations) and with the shipped recipe's
-inputs and reward (``baselines/hyperparams/ppo.yml``). SuperSuit's SB3 VecEnv has no ``seed``
+inputs and reward (``baselines/training/hyperparams/ppo.yml``). SuperSuit's SB3 VecEnv has no ``seed``
 method, so ``PPO(..., seed=0)`` fails on it: the peer is built without a seed (ours with ``seed=0``).
 """
 
@@ -17,7 +17,7 @@ import time
 import torch
 
 import pe_env
-from baselines.sb3_vec_env import PEVecEnv
+from baselines.training.sb3_vec_env import PEVecEnv
 
 N_AGENTS = 4
 

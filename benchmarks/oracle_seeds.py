@@ -15,8 +15,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from baselines.registry import make_policy
-from baselines.rollout import run_episode
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
 from pe_env import make_config
 
 

@@ -3,7 +3,7 @@
 Run: ``python benchmarks/score_ppo.py --scenario random [--model RUN_DIR] [--episodes 50] [--seed 20000]
 [--oracle-metrics DIR/metrics.json] [--oracle ''] [--extra greedy-avoid]``. Without ``--model`` the
 shipped model of the scenario is scored; ``--oracle ''`` tabulates J without the normalised score.
-Every policy plays the same fixed-start episodes through ``baselines.rollout.run_episode`` (what
+Every policy plays the same fixed-start episodes through ``baselines.evaluation.rollout.run_episode`` (what
 ``evaluate.py`` runs). The oracle is slow, so its per-episode J can be read from the ``metrics.json``
 that ``evaluate.py --policy oracle --scenario S --episodes K --seed 20000 --out DIR`` writes; 0 is
 greedy, 1 is the oracle. Seeds from 20 000 are held out: training uses seeds below 10 000 and model
@@ -18,9 +18,9 @@ import json
 import numpy as np
 from tqdm import tqdm
 
-from baselines.registry import make_policy
-from baselines.rollout import run_episode
-from baselines.training import TEST_SEED
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
+from baselines.training.train import TEST_SEED
 from pe_env.config import make_config
 
 # J is O(10..100); an oracle that returns the greedy plan ties greedy to rounding, and a ratio over a

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from baselines.figures import fine_counts
-from baselines.registry import make_policy
-from baselines.rollout import run_episode
+from baselines.evaluation.figures import fine_counts
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
 from pe_env import PEConfig, make_config
 
 ROOT = Path(__file__).resolve().parents[1]

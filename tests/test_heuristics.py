@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.heuristics import GreedyAvoidPolicy, GreedyPolicy, assign_targets, pursuit_velocities
-from baselines.registry import make_policy
-from baselines.rollout import run_episode
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
+from baselines.policies.heuristics import GreedyAvoidPolicy, GreedyPolicy, assign_targets, pursuit_velocities
 from pe_env import make_config
 from pe_env.env import PursuitEvasionEnv
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from baselines.oracle import OraclePolicy, Transcription, execute_plan, score_plan
-from baselines.oracle_paper import OraclePaperPolicy, el_acceleration, integrate_el
-from baselines.registry import POLICIES, make_policy
-from baselines.rollout import run_episode
+from baselines.evaluation.registry import POLICIES, make_policy
+from baselines.evaluation.rollout import run_episode
+from baselines.policies.oracle import OraclePolicy, Transcription, execute_plan, score_plan
+from baselines.policies.oracle_paper import OraclePaperPolicy, el_acceleration, integrate_el
 from pe_env import core, make_config
 from pe_env.env import PursuitEvasionEnv
 
@@ -31,8 +31,8 @@ def oracle():
 
 
 def test_registered():
-    assert POLICIES["oracle"] == "baselines.oracle:OraclePolicy"
-    assert POLICIES["oracle-paper"] == "baselines.oracle_paper:OraclePaperPolicy"
+    assert POLICIES["oracle"] == "baselines.policies.oracle:OraclePolicy"
+    assert POLICIES["oracle-paper"] == "baselines.policies.oracle_paper:OraclePaperPolicy"
 
 
 @pytest.mark.parametrize("free_start", [False, True])
@@ -53,7 +53,7 @@ def test_oracle_executes_its_plan(oracle, free_start):
 
 def test_oracle_beats_greedy_beats_stationary(oracle):
     if "greedy" not in POLICIES:
-        pytest.skip("greedy is not registered (baselines.heuristics missing)")
+        pytest.skip("greedy is not registered (baselines.policies.heuristics missing)")
     try:
         greedy = make_policy("greedy")
     except ImportError as err:

@@ -15,11 +15,11 @@ import torch  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 
 import pe_env  # noqa: E402
-from baselines.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
-from baselines.rollout import run_episode  # noqa: E402
-from baselines.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
-from baselines.simple import RandomPolicy, StationaryPolicy  # noqa: E402
-from baselines.training import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
+from baselines.evaluation.rollout import run_episode  # noqa: E402
+from baselines.policies.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
+from baselines.policies.simple import RandomPolicy, StationaryPolicy  # noqa: E402
+from baselines.training.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
+from baselines.training.train import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
 from pe_env.observation import observation_slots, slot_slice  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,7 +132,7 @@ def test_target_claims_match_distances_from_positions():
 
 def test_assigned_order_puts_each_agents_hungarian_target_first():
     """sort_targets='assigned': block 0 is the agent's target in the greedy heuristic's assignment."""
-    from baselines.heuristics import assign_targets
+    from baselines.policies.heuristics import assign_targets
 
     cfg = pe_env.make_config("random")
     env = pe_env.BatchedPursuitEvasion(cfg, 6)
@@ -275,8 +275,8 @@ def test_difference_reward_is_each_agents_counterfactual_credit():
 
 def test_behaviour_clone_fits_the_expert_and_the_normaliser():
     """The warm start moves the actor's mean towards the expert's actions and feeds VecNormalize its data."""
-    from baselines.training import make_train_env
-    from baselines.warmstart import BCSpec, behaviour_clone, collect_demonstrations
+    from baselines.training.train import make_train_env
+    from baselines.training.warmstart import BCSpec, behaviour_clone, collect_demonstrations
 
     feats = SlotFeatures(SMALL, agent_ids=True, sort_targets="assigned")
     env = make_train_env(SMALL, "shared", 2, 0, feats, {"norm_obs": True, "norm_reward": True}, 0.99, "difference")

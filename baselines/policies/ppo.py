@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.base import Policy
-from baselines.sb3_vec_env import SlotFeatures
+from baselines.policies.base import Policy
+from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
@@ -23,7 +23,7 @@ MODES = ("shared", "centralised")
 
 def shipped_model_dir(scenario: str) -> Path:
     """Run directory of the model shipped with the package for ``scenario`` (``baselines/models/<scenario>``)."""
-    return Path(__file__).resolve().parent / "models" / scenario
+    return Path(__file__).resolve().parents[1] / "models" / scenario
 
 
 class TeamActor:

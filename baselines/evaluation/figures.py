@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.rollout import EpisodeRecord
+from baselines.evaluation.rollout import EpisodeRecord
 from pe_env.core import counts, target_positions
 
 __all__ = ["fine_counts", "write_episode_figures"]

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from baselines.sb3_vec_env import SlotFeatures, slot_rewards
+from baselines.training.sb3_vec_env import SlotFeatures, slot_rewards
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 
@@ -95,7 +95,7 @@ def collect_demonstrations(cfg: PEConfig, expert: str, episodes: int, seed: int,
     Returns:
         The demonstrations.
     """
-    from baselines.registry import make_policy
+    from baselines.evaluation.registry import make_policy
 
     env = BatchedPursuitEvasion(cfg, episodes, smooth_infos=False, agent_parts=reward == "difference")
     obs = env.reset(seed=seed)

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from baselines.base import Policy
+from baselines.policies.base import Policy
 from pe_env.config import PEConfig
 from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
 from pe_env.observation import observation_slots, slot_slice

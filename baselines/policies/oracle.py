@@ -45,7 +45,7 @@ import scipy.sparse as sp
 from scipy.optimize import linear_sum_assignment
 from tqdm import tqdm
 
-from baselines.base import Policy
+from baselines.policies.base import Policy
 from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
@@ -376,7 +376,7 @@ class OraclePolicy(PlannedPolicy):
             each; non-decreasing factor by factor.
         starts: start kinds among "assign" (Hungarian assignment, pursue and ride), "random"
             (``n_random`` random assignments; free start: from random positions), "greedy" (the greedy
-            heuristic's executed trajectory; skipped with a note if ``baselines.heuristics`` is missing),
+            heuristic's executed trajectory; skipped with a note if ``baselines.policies.heuristics`` is missing),
             "paper" (the paper's IVP method, ``OraclePaperPolicy``).
         n_random: number of "random" starts.
         n_continue: at most this many starts, those with the lowest first-stage objective, go through
@@ -479,11 +479,11 @@ class OraclePolicy(PlannedPolicy):
             elif kind == "greedy":
                 xs = _greedy_plan(info, fixed_start)
                 if xs is None:
-                    notes.append("greedy start skipped: baselines.heuristics is not available")
+                    notes.append("greedy start skipped: baselines.policies.heuristics is not available")
                 else:
                     plans.append(("greedy", xs))
             else:
-                from baselines.oracle_paper import OraclePaperPolicy
+                from baselines.policies.oracle_paper import OraclePaperPolicy
 
                 paper = OraclePaperPolicy(n_starts=4, max_iter=15, progress=False, seed=int(rng.integers(1 << 31)))
                 xs, _ = paper.solve(info, fixed_start=fixed_start)
@@ -594,7 +594,7 @@ def _alpha_label(alpha: np.ndarray) -> str:
 def _greedy_plan(info: PrivilegedInfo, fixed_start: np.ndarray | None) -> np.ndarray | None:
     """The greedy heuristic's executed positions (T+1, N, 2) on this episode, or None if it is not installed."""
     try:
-        from baselines.registry import make_policy
+        from baselines.evaluation.registry import make_policy
 
         greedy = make_policy("greedy")
     except (ImportError, ValueError):

@@ -5,19 +5,19 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from baselines.base import Policy
+from baselines.policies.base import Policy
 
 __all__ = ["POLICIES", "make_policy"]
 
 # name -> "module:Class"; imported lazily so optional dependencies load only when used.
 POLICIES: dict[str, str] = {
-    "stationary": "baselines.simple:StationaryPolicy",
-    "random": "baselines.simple:RandomPolicy",
-    "oracle": "baselines.oracle:OraclePolicy",
-    "oracle-paper": "baselines.oracle_paper:OraclePaperPolicy",
-    "ppo": "baselines.ppo:PPOPolicy",
-    "greedy": "baselines.heuristics:GreedyPolicy",
-    "greedy-avoid": "baselines.heuristics:GreedyAvoidPolicy",
+    "stationary": "baselines.policies.simple:StationaryPolicy",
+    "random": "baselines.policies.simple:RandomPolicy",
+    "oracle": "baselines.policies.oracle:OraclePolicy",
+    "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
+    "ppo": "baselines.policies.ppo:PPOPolicy",
+    "greedy": "baselines.policies.heuristics:GreedyPolicy",
+    "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",
 }
 
 

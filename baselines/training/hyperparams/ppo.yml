@@ -4,8 +4,8 @@
 # agent_ids: shared mode appends each agent's one-hot index to its observation; sort_targets: the order of
 # each agent's target blocks (false/index, true/nearest, or assigned: its Hungarian-assigned target first);
 # claims: each agent sees how much closer it is to each target than its nearest teammate
-# (baselines.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
-# baselines.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.warmstart.BCSpec).
+# (baselines.training.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
+# baselines.training.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.training.warmstart.BCSpec).
 random:
   n_envs: 32
   n_timesteps: 8.0e+6

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.base import Policy
+from baselines.policies.base import Policy
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
 

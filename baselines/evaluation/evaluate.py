@@ -10,8 +10,8 @@ import numpy as np
 from tqdm import tqdm
 
 from baselines.cli import parse_args
-from baselines.registry import POLICIES, make_policy
-from baselines.rollout import EpisodeRecord, run_episode, write_metrics
+from baselines.evaluation.registry import POLICIES, make_policy
+from baselines.evaluation.rollout import EpisodeRecord, run_episode, write_metrics
 from pe_env.config import SCENARIOS, make_config
 
 __all__ = ["EvalArgs", "evaluate", "format_table", "main"]
@@ -72,8 +72,8 @@ def evaluate(args: EvalArgs) -> list[EpisodeRecord]:
 
 
 def write_episode_figures(record: EpisodeRecord, frames: list[np.ndarray], out: Path) -> None:
-    """Figures of one episode (paper's Figs. 3–5 and a GIF); see ``baselines.figures``."""
-    from baselines.figures import write_episode_figures as write
+    """Figures of one episode (paper's Figs. 3–5 and a GIF); see ``baselines.evaluation.figures``."""
+    from baselines.evaluation.figures import write_episode_figures as write
 
     write(record, frames, out)
 

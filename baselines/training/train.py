@@ -19,8 +19,8 @@ import numpy as np
 import yaml
 
 from baselines.cli import parse_args
-from baselines.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
-from baselines.sb3_vec_env import SlotFeatures
+from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
+from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.config import SCENARIOS, PEConfig, make_config
 
 __all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "train"]
@@ -50,7 +50,7 @@ class TrainArgs:
     seed: int = field(default=0, metadata={"help": "training seed S: copy i starts from seed S + i"})
     device: str = field(default="cpu", metadata={"help": "torch device"})
     hyperparams: str | None = field(default=None, metadata={
-        "help": "YAML file of hyperparameters keyed by scenario; default baselines/hyperparams/ppo.yml"})
+        "help": "YAML file of hyperparameters keyed by scenario; default baselines/training/hyperparams/ppo.yml"})
     out: str | None = field(default=None, metadata={
         "help": "run directory; default runs/ppo_<scenario>_<mode>_seed<S>"})
     eval_freq: int = field(default=1_000_000, metadata={"help": "evaluate every this many timesteps (0: never)"})
@@ -102,7 +102,7 @@ def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: S
     from stable_baselines3.common.vec_env import VecNormalize
 
     if mode == "shared":
-        from baselines.sb3_vec_env import PEVecEnv
+        from baselines.training.sb3_vec_env import PEVecEnv
 
         venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets,
                         claims=features.claims, reward=reward)
@@ -195,12 +195,12 @@ def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_d
 
 def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, Any],
                args: TrainArgs) -> dict[str, float]:
-    """Behaviour-clone the ``bc`` block's expert into the model (``baselines.warmstart``) before PPO.
+    """Behaviour-clone the ``bc`` block's expert into the model (``baselines.training.warmstart``) before PPO.
 
     The demonstrations use the seeds right after the training copies' (S + B …), below the
     evaluation seeds. Returns the fit's statistics and its wall time.
     """
-    from baselines.warmstart import BCSpec, Demonstrations, behaviour_clone, collect_demonstrations
+    from baselines.training.warmstart import BCSpec, Demonstrations, behaviour_clone, collect_demonstrations
 
     if args.mode != "shared":
         raise ValueError("bc needs mode='shared' (the demonstrations are per-agent slots)")
@@ -227,8 +227,8 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
 
 def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str, dict[str, Any]]:
     """Mean hard J of registered reference policies on the evaluation seeds; a note for missing ones."""
-    from baselines.registry import POLICIES, make_policy
-    from baselines.rollout import run_episode
+    from baselines.evaluation.registry import POLICIES, make_policy
+    from baselines.evaluation.rollout import run_episode
 
     out: dict[str, dict[str, Any]] = {}
     for name in names:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.base import Policy
+from baselines.policies.base import Policy
 from pe_env.privileged import PrivilegedInfo
 
 __all__ = ["RandomPolicy", "StationaryPolicy"]

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import minimize
 from tqdm import tqdm
 
-from baselines.oracle import PlannedPolicy
+from baselines.policies.oracle import PlannedPolicy
 from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo

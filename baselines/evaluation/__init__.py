@@ -1,0 +1,1 @@
+"""Evaluation: the policy registry, the episode runner, figures and ``evaluate.py``'s logic."""

@@ -1,0 +1,1 @@
+"""Policies: the interface (``base.Policy``), trivial references, heuristics, oracles and PPO."""
