@@ -9,10 +9,11 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import SCENARIOS, PEConfig, make_config
-from pe_env.env import PursuitEvasionEnv
+from pe_env.env import ENV_VERSION, PursuitEvasionEnv
 from pe_env.privileged import PrivilegedInfo
 
 __all__ = [
+    "ENV_VERSION",
     "SCENARIOS",
     "BatchedPursuitEvasion",
     "PEConfig",
@@ -24,7 +25,7 @@ __all__ = [
 ]
 __version__ = "0.1.0"
 
-GYM_ID = "pe_env/PursuitEvasion-v0"
+GYM_ID = f"pe_env/PursuitEvasion-v{ENV_VERSION}"
 
 
 def parallel_env(scenario: str = "paper", render_mode: str | None = None, **overrides: Any) -> PursuitEvasionEnv:

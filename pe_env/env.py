@@ -16,7 +16,11 @@ from pe_env.observation import encode_observations, encode_state, observation_sl
 from pe_env.privileged import PrivilegedInfo
 from pe_env.sampling import sample_initial_positions, sample_targets
 
-__all__ = ["PursuitEvasionEnv", "check_actions", "reset_options", "step_info"]
+__all__ = ["ENV_VERSION", "PursuitEvasionEnv", "check_actions", "reset_options", "step_info"]
+
+# Bumped by any change that can move J (dynamics, costs, dt, observation content); a benchmark suite
+# is frozen for one version (``baselines.leaderboard.suite``).
+ENV_VERSION = 0
 
 _OPTION_KEYS = ("initial_positions", "target_a", "target_b", "target_c")
 
@@ -140,7 +144,7 @@ class PursuitEvasionEnv(ParallelEnv):
     * v0: initial release.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "name": "pursuit_evasion_v0", "is_parallelizable": True,
+    metadata = {"render_modes": ["rgb_array"], "name": f"pursuit_evasion_v{ENV_VERSION}", "is_parallelizable": True,
                 "render_fps": 10}
 
     def __init__(self, config: PEConfig | None = None, render_mode: str | None = None) -> None:

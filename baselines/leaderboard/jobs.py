@@ -1,0 +1,156 @@
+"""Evaluation jobs (task, policy, run, seed) and the backends that run them: serial, local processes, Ray.
+
+An episode is a pure function of its job: the seed list is fixed before anything is dispatched,
+results come back keyed by job and are sorted by (task, run, seed), so every per-episode number is
+bitwise the same whatever the backend or the number of workers. Workers run one thread each
+(BLAS, torch, CasADi), which is also what makes float results independent of the worker count.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+from tqdm import tqdm
+
+__all__ = ["BACKENDS", "RECORD_FIELDS", "Job", "job_key", "job_of", "run_job", "run_jobs"]
+
+BACKENDS = ("process", "ray")
+# Per-episode fields kept in records: deterministic functions of the job (no wall times).
+RECORD_FIELDS = ("J_hard", "J_smooth", "energy", "m_bar", "n_bar", "return")
+_ORACLE_FIELDS = ("solver_status", "J_hard_planned", "el_residual", "ipopt_iterations", "best")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode to play.
+
+    Attributes:
+        task: task name in the suite.
+        policy: a registered policy name or ``package.module:Class``.
+        kwargs: JSON object of the policy's constructor arguments (``model`` included, if any).
+        run: index of the training run (0 for policies with one run).
+        seed: the env's reset seed.
+        suite: the suite name.
+    """
+
+    task: str
+    policy: str
+    kwargs: str
+    run: int
+    seed: int
+    suite: str
+
+
+def job_key(rec: dict[str, Any]) -> tuple[str, int, int]:
+    """Sort key of a record or job: (task, run, seed)."""
+    return rec["task"], int(rec["run"]), int(rec["seed"])
+
+
+_POLICIES: dict[tuple[str, str], Any] = {}
+
+
+def _single_thread() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(1)
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Play one job's episode (fixed start) and return its record.
+
+    The policy object is built once per (policy, kwargs) in each worker and reused, so planners keep
+    their compiled problems across seeds.
+
+    Returns:
+        {task, policy, run, seed, J_hard, J_smooth, energy, m_bar, n_bar, return, wall_s, [oracle fields]}.
+    """
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import run_episode
+    from baselines.leaderboard.suite import load_suite
+
+    cfg = load_suite(job.suite).task(job.task).config
+    key = (job.policy, job.kwargs)
+    if key not in _POLICIES:
+        _POLICIES[key] = make_policy(job.policy, **json.loads(job.kwargs))
+    t0 = time.perf_counter()
+    record, _ = run_episode(cfg, _POLICIES[key], job.seed)
+    metrics = record.metrics()
+    out: dict[str, Any] = {"task": job.task, "policy": job.policy, "run": job.run, "seed": job.seed}
+    out.update({k: float(metrics[k]) for k in RECORD_FIELDS})
+    out.update({k: metrics[k] for k in _ORACLE_FIELDS if k in metrics})
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _process(jobs: list[Job], workers: int) -> Iterator[dict[str, Any]]:
+    if workers == 1:
+        _single_thread()
+        for job in jobs:
+            yield run_job(job)
+        return
+    with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread) as pool:
+        futures = [pool.submit(run_job, job) for job in jobs]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+
+def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError as err:
+        raise ValueError("backend='ray' needs Ray: pip install 'pe_env[ray]'") from err
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
+                 log_to_driver=False, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
+
+    @ray.remote(num_cpus=1)
+    def remote(job: Job) -> dict[str, Any]:
+        _single_thread()
+        return run_job(job)
+
+    pending = [remote.remote(job) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "process", address: str | None = None,
+             on_record: Callable[[dict[str, Any]], None] | None = None, desc: str = "episodes") -> list[dict[str, Any]]:
+    """Run ``jobs`` and return their records sorted by (task, run, seed).
+
+    Args:
+        jobs: the episodes, dispatched in this order (the result's order does not depend on it).
+        workers: local worker processes (default: all cores); for Ray, the CPUs of a local cluster.
+        backend: "process" (local processes; 1 worker runs in this process) or "ray".
+        address: Ray cluster address (``ray start --head`` prints it); None starts a local one.
+        on_record: called with each record as it arrives (e.g. to append it to a resumable cache).
+        desc: progress bar label.
+    """
+    jobs = list(jobs)
+    workers = workers or os.cpu_count() or 1
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers={workers!r} is invalid; accepted: an integer >= 1")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r} is invalid; accepted: {BACKENDS}")
+    stream = _process(jobs, workers) if backend == "process" else _ray(jobs, workers, address)
+    records = []
+    for rec in tqdm(stream, total=len(jobs), desc=desc, disable=not jobs):
+        records.append(rec)
+        if on_record is not None:
+            on_record(rec)
+    return sorted(records, key=job_key)
+
+
+def job_of(task: str, policy: str, kwargs: dict[str, Any], run: int, seed: int, suite: str) -> Job:
+    """A ``Job`` with ``kwargs`` serialised canonically."""
+    return Job(task, policy, json.dumps(kwargs, sort_keys=True), run, seed, suite)
