@@ -19,14 +19,16 @@ import numpy as np
 import yaml
 
 from baselines.cli import parse_args
+from baselines.leaderboard.suite import load_suite
 from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
 from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.config import SCENARIOS, PEConfig, make_config
 
 __all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "train"]
 
-EVAL_SEED = 10_000
-TEST_SEED = 20_000
+# The default suite's seed sets: training copies draw from ``train``, model selection uses ``dev``.
+EVAL_SEED = load_suite().seed_sets["dev"].first
+TEST_SEED = load_suite().seed_sets["test"].first
 SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
                  "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
@@ -129,9 +131,9 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
         raise ValueError(f"mode={args.mode!r} is invalid; accepted: {MODES}")
     hp = load_hyperparams(args.hyperparams, args.scenario)
     n_envs = int(args.n_envs or hp["n_envs"])
-    if n_envs < 1 or not 0 <= args.seed <= EVAL_SEED - n_envs:
-        raise ValueError(f"seed={args.seed}, n_envs={n_envs} is invalid; accepted: n_envs >= 1 and "
-                         f"0 <= seed <= {EVAL_SEED} − n_envs (training seeds stay below the evaluation seeds)")
+    if n_envs < 1:
+        raise ValueError(f"n_envs={n_envs} is invalid; accepted: an integer >= 1")
+    load_suite().check_training_seeds(args.seed, n_envs)
     overrides = json.loads(args.config) if args.config else {}
     cfg = make_config(args.scenario, **overrides)
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),

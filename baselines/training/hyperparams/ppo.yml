@@ -6,7 +6,8 @@
 # claims: each agent sees how much closer it is to each target than its nearest teammate
 # (baselines.training.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
 # baselines.training.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.training.warmstart.BCSpec).
-random:
+# The shipped recipe (random, paper, and small with a 30-step rollout and 2M steps) is one block, anchored.
+random: &recipe
   n_envs: 32
   n_timesteps: 8.0e+6
   policy: MlpPolicy
@@ -26,39 +27,8 @@ random:
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
-paper:
-  n_envs: 32
-  n_timesteps: 8.0e+6
-  policy: MlpPolicy
-  agent_ids: true
-  sort_targets: assigned
-  claims: false
-  reward: difference
-  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 180
-  batch_size: 3840
-  n_epochs: 5
-  gamma: 0.995
-  gae_lambda: 0.95
-  learning_rate: lin_5.0e-4
-  clip_range: 0.2
-  ent_coef: 0.003
-  vf_coef: 0.5
-  max_grad_norm: 0.5
-  policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
+paper: *recipe
 small:
-  n_envs: 16
-  n_timesteps: 2.0e+5
-  policy: MlpPolicy
-  agent_ids: true
-  sort_targets: true
-  claims: false
-  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  <<: *recipe
   n_steps: 60
-  batch_size: 480
-  n_epochs: 5
-  gamma: 0.99
-  gae_lambda: 0.95
-  learning_rate: 1.0e-3
-  ent_coef: 0.0
-  policy_kwargs: {net_arch: [64, 64], activation_fn: tanh, log_std_init: -0.5}
+  n_timesteps: 2.0e+6
