@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import shutil
+import sys
 import typing
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["parse_args"]
+__all__ = ["UsageError", "parse_args", "parse_json_object", "prepare_out", "run_cli"]
 
 T = TypeVar("T")
 
@@ -16,10 +21,10 @@ def parse_args(cls: type[T], argv: list[str] | None = None, description: str | N
     """Parse ``argv`` into an instance of the dataclass ``cls``.
 
     Each field becomes ``--field-name``; its type gives the parser, its default the default, and
-    ``field(metadata={"help": ...})`` the help text. bool fields become on/off flags.
+    ``field(metadata={"help": ...})`` the help text, ``metadata["min"]`` a lower bound checked after
+    parsing. bool fields become on/off flags; ``list[str]`` fields take the flag once per value.
     """
-    parser = argparse.ArgumentParser(description=description or cls.__doc__,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = _Parser(description=description or cls.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
@@ -29,8 +34,65 @@ def parse_args(cls: type[T], argv: list[str] | None = None, description: str | N
         if kind is bool:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=helptext)
             continue
+        if typing.get_origin(kind) is list:
+            parser.add_argument(flag, action="append", type=typing.get_args(kind)[0], default=None, help=helptext)
+            continue
         args = typing.get_args(kind)
         if args and type(None) in args:
             kind = next(a for a in args if a is not type(None))
         parser.add_argument(flag, type=kind, default=f.default, help=helptext, choices=choices)
-    return cls(**vars(parser.parse_args(argv)))
+    values = vars(parser.parse_args(argv))
+    for f in dataclasses.fields(cls):
+        if typing.get_origin(hints[f.name]) is list and values[f.name] is None:
+            values[f.name] = f.default_factory() if f.default_factory is not dataclasses.MISSING else []
+        low = f.metadata.get("min")
+        if low is not None and values[f.name] is not None and values[f.name] < low:
+            parser.error(f"argument --{f.name.replace('_', '-')}: invalid value {values[f.name]!r}; "
+                         f"accepted: an integer >= {low}")
+    return cls(**values)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (exit code 2), without the usage block."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        print(f"{self.prog}: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+class UsageError(Exception):
+    """Bad command-line input; the message is one line naming the flag, the value and what is accepted."""
+
+
+def run_cli(prog: str, main: Callable[[], None]) -> None:
+    """Run ``main``; a ``UsageError`` ends in one line on stderr and exit code 2, without a traceback."""
+    try:
+        main()
+    except UsageError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def prepare_out(path: str, overwrite: bool, flag: str = "--out") -> Path:
+    """A clean output directory: refuse a file, or a non-empty directory unless ``overwrite`` (which clears it)."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{flag}={path!r} is a file; accepted: a directory (new, empty, or with --overwrite)")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise UsageError(f"{flag}={path!r} is a non-empty directory; accepted: a new or empty directory, "
+                             "or pass --overwrite to clear it first")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def parse_json_object(text: str, flag: str) -> dict[str, Any]:
+    """``text`` parsed as a JSON object; UsageError naming ``flag`` otherwise."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{flag}={text!r} is not JSON ({err.msg}); accepted: a JSON object") from None
+    if not isinstance(value, dict):
+        raise UsageError(f"{flag}={text!r} is a JSON {type(value).__name__}; accepted: a JSON object") from None
+    return value

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
-import json
+import inspect
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from baselines.cli import parse_args
-from baselines.evaluation.registry import POLICIES, make_policy
+from baselines.cli import UsageError, parse_args, parse_json_object, prepare_out, run_cli
+from baselines.evaluation.registry import POLICIES, make_policy, policy_class
 from baselines.evaluation.rollout import EpisodeRecord, run_episode, write_metrics
-from pe_env.config import SCENARIOS, make_config
+from baselines.leaderboard.jobs import BACKENDS
+from baselines.leaderboard.suite import DEFAULT_SUITE, load_suite
+from baselines.policies.base import Policy
+from pe_env.config import SCENARIOS, PEConfig, make_config
 
 __all__ = ["EvalArgs", "evaluate", "format_table", "main"]
 
@@ -21,16 +25,48 @@ _COLUMNS = ("seed", "J_hard", "J_smooth", "energy", "m_bar", "n_bar", "solve_tim
 
 @dataclass
 class EvalArgs:
-    """Evaluate a pe_env policy on consecutive seeds and print its metrics table."""
+    """Evaluate a pe_env policy and print its metrics table, or enter, verify and build the leaderboard.
 
-    policy: str = field(default="oracle", metadata={"help": "policy name", "choices": sorted(POLICIES)})
+    Without arguments: the oracle on the paper scenario, fixed start, seed 0 (about a minute on 2 cores).
+    """
+
+    policy: str = field(default="oracle", metadata={
+        "help": f"policy: one of {', '.join(sorted(POLICIES))}, or package.module:Class (any Policy subclass)"})
     scenario: str = field(default="paper", metadata={"help": "scenario name", "choices": sorted(SCENARIOS)})
-    episodes: int = field(default=1, metadata={"help": "number of episodes K"})
-    seed: int = field(default=0, metadata={"help": "first seed S"})
-    out: str | None = field(default=None, metadata={"help": "directory for metrics.json and episode files"})
+    episodes: int = field(default=1, metadata={"help": "number of episodes K", "min": 1})
+    seed: int = field(default=0, metadata={"help": "first seed S", "min": 0})
+    out: str | None = field(default=None, metadata={
+        "help": "directory for metrics.json and episode files (rendering the figures and GIF is the slow part); "
+                "with --leaderboard the entry file; with --build-leaderboard the output folder (default .)"})
+    overwrite: bool = field(default=False, metadata={"help": "clear a non-empty --out directory first"})
     free_start: bool = field(default=False, metadata={"help": "the policy chooses the start positions"})
-    model: str | None = field(default=None, metadata={"help": "run directory of a trained model (ppo)"})
+    model: list[str] = field(default_factory=list, metadata={
+        "help": "run directory of a trained model (ppo, or any policy taking model=); with --leaderboard once per "
+                "training run, a run directory holding one subdirectory per task or one model for all tasks"})
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
+    leaderboard: bool = field(default=False, metadata={
+        "help": "evaluate --policy on the suite's test seeds and write the leaderboard entry --out ENTRY.json"})
+    tasks: str | None = field(default=None, metadata={
+        "help": "comma-separated suite tasks (--leaderboard: a partial entry, not ranked; --verify: only these)"})
+    name: str | None = field(default=None, metadata={"help": "method name in the entry (default: --policy)"})
+    description: str = field(default="", metadata={"help": "method description in the entry"})
+    url: str = field(default="", metadata={"help": "method URL (code or paper) in the entry"})
+    provisional: bool = field(default=False, metadata={
+        "help": "allow a learned entry with fewer than 5 training runs (marked provisional)"})
+    verify: str | None = field(default=None, metadata={
+        "help": "ENTRY.json: re-run it from its artefacts; exit 0 when every per-episode J matches to 1e-9, else 1"})
+    build_leaderboard: bool = field(default=False, metadata={
+        "help": "write LEADERBOARD.md, leaderboard.json and leaderboard/figures/ from --entries"})
+    entries: str = field(default="leaderboard/entries", metadata={"help": "folder of entry files"})
+    build_references: bool = field(default=False, metadata={
+        "help": "compute the suite's reference episodes (resumable cache --cache), then write the references "
+                "file and the reference entries in --entries (the oracle takes about a minute per episode)"})
+    cache: str = field(default="runs/references", metadata={"help": "--build-references' resumable cache folder"})
+    workers: int | None = field(default=None, metadata={
+        "help": "worker processes for --leaderboard/--verify/--build-references (default: all cores)", "min": 1})
+    backend: str = field(default="process", metadata={"help": "where jobs run", "choices": list(BACKENDS)})
+    address: str | None = field(default=None, metadata={"help": "Ray cluster address (--backend ray)"})
+    suite: str = field(default=DEFAULT_SUITE, metadata={"help": "benchmark suite"})
 
 
 def format_table(rows: list[dict[str, float]]) -> str:
@@ -47,15 +83,53 @@ def format_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
+def _config(args: EvalArgs) -> PEConfig:
+    overrides = parse_json_object(args.config, "--config") if args.config else {}
+    try:
+        return make_config(args.scenario, **overrides)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"--config={args.config!r}: {err}") from None
+
+
+def _takes_model(cls: type[Policy]) -> bool:
+    return "model" in inspect.signature(cls.__init__).parameters
+
+
+def _policy(args: EvalArgs, cfg: PEConfig) -> Policy:
+    """The policy of ``args``, loaded and checked against ``cfg``; UsageError naming the flag otherwise."""
+    try:
+        cls = policy_class(args.policy)
+    except ValueError as err:
+        raise UsageError(f"--policy: {err}") from None
+    if args.model and not _takes_model(cls):
+        raise UsageError(f"--model is invalid for --policy={args.policy!r}; accepted: a policy that loads a model "
+                         f"(one whose constructor takes model=, e.g. ppo)")
+    if len(args.model) > 1:
+        raise UsageError(f"--model was given {len(args.model)} times; accepted: once (several runs need --leaderboard)")
+    if args.free_start and cls.initial_positions is Policy.initial_positions:
+        raise UsageError(f"--free-start is invalid for --policy={args.policy!r}; accepted: a policy that chooses "
+                         "start positions (oracle, oracle-paper)")
+    if args.model:
+        model = Path(args.model[0])
+        if not model.is_dir():
+            raise UsageError(f"--model={args.model[0]!r} is not a directory; accepted: a train.py run directory")
+    try:
+        policy = make_policy(args.policy, **({"model": args.model[0]} if args.model else {}))
+    except Exception as err:  # a model file that does not load: name it, whatever the loader raised
+        raise UsageError(f"--model={args.model[0] if args.model else None!r}: cannot load "
+                         f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+    try:
+        policy.check_config(cfg)
+    except ValueError as err:
+        raise UsageError(f"--model={args.model[0] if args.model else None!r}: {err}") from None
+    return policy
+
+
 def evaluate(args: EvalArgs) -> list[EpisodeRecord]:
     """Run ``args.policy`` for ``args.episodes`` episodes; write files under ``args.out`` if set."""
-    overrides = json.loads(args.config) if args.config else {}
-    cfg = make_config(args.scenario, **overrides)
-    kwargs = {"model": args.model} if args.model else {}
-    policy = make_policy(args.policy, **kwargs)
-    out = Path(args.out) if args.out else None
-    if out:
-        out.mkdir(parents=True, exist_ok=True)
+    cfg = _config(args)
+    policy = _policy(args, cfg)
+    out = prepare_out(args.out, args.overwrite) if args.out else None
     records = []
     for seed in tqdm(range(args.seed, args.seed + args.episodes), desc=f"{args.policy} episodes",
                      disable=args.episodes < 2):
@@ -63,6 +137,8 @@ def evaluate(args: EvalArgs) -> list[EpisodeRecord]:
         records.append(record)
         if out:
             record.save_npz(out / f"episode_{seed}.npz")
+            tqdm.write(f"seed {seed}: J_hard {record.metrics()['J_hard']:.3f}; rendering figures and GIF "
+                       "(the slow part of --out)")
             write_episode_figures(record, frames, out)
     if out:
         write_metrics(records, out / "metrics.json", extra={"policy": args.policy, "scenario": args.scenario,
@@ -78,9 +154,98 @@ def write_episode_figures(record: EpisodeRecord, frames: list[np.ndarray], out: 
     write(record, frames, out)
 
 
+def _tasks(args: EvalArgs) -> list[str] | None:
+    if not args.tasks:
+        return None
+    tasks = [t for t in args.tasks.split(",") if t]
+    suite = load_suite(args.suite)
+    bad = [t for t in tasks if t not in suite.tasks]
+    if bad:
+        raise UsageError(f"--tasks={args.tasks!r} names unknown tasks {bad}; accepted: {sorted(suite.tasks)}")
+    return tasks
+
+
+def _leaderboard(args: EvalArgs) -> None:
+    from baselines.leaderboard.entries import EntryError, evaluate_entry
+
+    if not args.out or not args.out.endswith(".json"):
+        raise UsageError(f"--out={args.out!r} is invalid with --leaderboard; accepted: the entry file ENTRY.json")
+    if Path(args.out).exists() and not args.overwrite:
+        raise UsageError(f"--out={args.out!r} exists; accepted: a new file, or --overwrite to replace it")
+    try:
+        policy_class(args.policy)
+    except ValueError as err:
+        raise UsageError(f"--policy: {err}") from None
+    try:
+        entry = evaluate_entry(args.policy, args.model, args.out, tasks=_tasks(args), name=args.name,
+                               description=args.description, url=args.url, provisional=args.provisional,
+                               workers=args.workers, backend=args.backend, address=args.address, suite_name=args.suite)
+    except EntryError as err:
+        raise UsageError(str(err)) from None
+    ev = entry["evaluation"]
+    flags = [f for f in ("partial", "provisional") if ev[f]]
+    print(f"wrote {args.out}: {entry['method']['name']} ({entry['method']['track']}), {ev['runs']} run(s) × "
+          f"{len(entry['episodes']) // ev['runs']} test episodes on {', '.join(ev['tasks'])}"
+          + (f" [{', '.join(flags)}]" if flags else ""))
+
+
+def _verify(args: EvalArgs) -> None:
+    from baselines.leaderboard.entries import EntryError, verify_entry
+
+    try:
+        mismatch = verify_entry(args.verify, tasks=_tasks(args), workers=args.workers, backend=args.backend,
+                                address=args.address)
+    except EntryError as err:
+        raise UsageError(str(err)) from None
+    if mismatch:
+        print(f"{args.verify}: MISMATCH at {mismatch}", file=sys.stderr)
+        raise SystemExit(1)
+    print(f"{args.verify}: every per-episode record matches (tolerance 1e-9)")
+
+
+def _build(args: EvalArgs) -> None:
+    from baselines.leaderboard.build import build
+    from baselines.leaderboard.entries import EntryError
+
+    out = Path(args.out or ".")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out={args.out!r} is a file; accepted: a directory")
+    readme = out / "README.md" if (out / "README.md").is_file() else None
+    try:
+        payload = build(args.entries, out, readme=readme, suite_name=args.suite)
+    except EntryError as err:
+        raise UsageError(str(err)) from None
+    print(f"wrote {out / 'LEADERBOARD.md'}, {out / 'leaderboard.json'} and {out / 'leaderboard' / 'figures'} "
+          f"({len(payload['methods'])} entries; ranked tasks {', '.join(payload['ranked_tasks'])})")
+
+
+def _references(args: EvalArgs) -> None:
+    from baselines.leaderboard.build import write_reference_entries
+    from baselines.leaderboard.references import generate
+
+    path = generate(Path(args.cache) / args.suite, args.suite, tasks=_tasks(args), workers=args.workers,
+                    backend=args.backend, address=args.address)
+    if path is None:
+        print(f"cache {args.cache} is incomplete (run again to resume); references not written")
+        return
+    written = write_reference_entries(args.entries, args.suite)
+    print(f"wrote {path} and {', '.join(map(str, written))}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``evaluate.py``."""
-    args = parse_args(EvalArgs, argv)
+    run_cli("evaluate.py", lambda: _main(parse_args(EvalArgs, argv)))
+
+
+def _main(args: EvalArgs) -> None:
+    modes = [m for m in ("leaderboard", "verify", "build_leaderboard", "build_references") if getattr(args, m)]
+    if len(modes) > 1:
+        raise UsageError(f"--{modes[0].replace('_', '-')} and --{modes[1].replace('_', '-')} are exclusive; "
+                         "accepted: one mode per call")
+    if modes:
+        {"leaderboard": _leaderboard, "verify": _verify, "build_leaderboard": _build,
+         "build_references": _references}[modes[0]](args)
+        return
     records = evaluate(args)
     mode = "free start" if args.free_start else "fixed start"
     print(f"policy={args.policy} scenario={args.scenario} ({mode}), {len(records)} episode(s)")

@@ -1,4 +1,8 @@
-"""Policy names → factories; ``evaluate.py --policy NAME`` and the leaderboard use this table."""
+"""Policy names → factories; ``evaluate.py --policy NAME`` and the leaderboard use this table.
+
+Besides the registered names, ``package.module:Class`` loads any importable ``Policy`` subclass, so an
+outside policy needs no edit to the project.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ from typing import Any
 
 from baselines.policies.base import Policy
 
-__all__ = ["POLICIES", "make_policy"]
+__all__ = ["POLICIES", "make_policy", "policy_class"]
 
 # name -> "module:Class"; imported lazily so optional dependencies load only when used.
 POLICIES: dict[str, str] = {
@@ -21,9 +25,28 @@ POLICIES: dict[str, str] = {
 }
 
 
+def policy_class(name: str) -> type[Policy]:
+    """The ``Policy`` subclass registered as ``name``, or named ``package.module:Class``.
+
+    Raises:
+        ValueError: (one line, naming ``name``) unknown name, module that does not import, missing
+            class, or a class that is not a ``Policy`` subclass.
+    """
+    target = POLICIES.get(name, name)
+    if ":" not in target:
+        raise ValueError(f"policy={name!r} is invalid; accepted: {sorted(POLICIES)} or package.module:Class")
+    module, _, attr = target.partition(":")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except ImportError as err:
+        raise ValueError(f"policy={name!r} does not import: {type(err).__name__}: {err}") from err
+    except AttributeError as err:
+        raise ValueError(f"policy={name!r} is invalid: module {module!r} has no attribute {attr!r}") from err
+    if not (isinstance(obj, type) and issubclass(obj, Policy)):
+        raise ValueError(f"policy={name!r} is invalid: {target} is not a subclass of baselines.policies.base.Policy")
+    return obj
+
+
 def make_policy(name: str, **kwargs: Any) -> Policy:
-    """Instantiate the policy registered as ``name`` with ``kwargs``."""
-    if name not in POLICIES:
-        raise ValueError(f"policy={name!r} is invalid; accepted: {sorted(POLICIES)}")
-    module, cls = POLICIES[name].split(":")
-    return getattr(importlib.import_module(module), cls)(**kwargs)
+    """Instantiate the policy ``name`` (registered, or ``package.module:Class``) with ``kwargs``."""
+    return policy_class(name)(**kwargs)

@@ -10,29 +10,16 @@ with the suite version and never recomputed on the fly.
 from __future__ import annotations
 
 import json
-import platform
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from baselines.evaluation.provenance import package_versions
 from baselines.leaderboard.jobs import Job, job_key, job_of, run_jobs
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["REFERENCES_DIR", "generate", "load_references", "package_versions", "reference_jobs"]
+__all__ = ["REFERENCES_DIR", "generate", "load_references", "policy_kwargs", "reference_jobs"]
 
 REFERENCES_DIR = Path(__file__).resolve().parent / "references"
-_PACKAGES = ("pe_env", "numpy", "scipy", "casadi", "gymnasium", "pettingzoo", "torch", "stable-baselines3")
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of Python and of the packages that can move a result (absent ones omitted)."""
-    out = {"python": platform.python_version()}
-    for name in _PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            continue
-    return out
 
 
 def policy_kwargs(suite: Suite, task: str, policy: str) -> dict[str, Any]:

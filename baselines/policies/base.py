@@ -6,6 +6,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
 __all__ = ["Policy"]
@@ -15,10 +16,14 @@ class Policy(ABC):
     """A team policy: reset with the env's privileged information, then act on observations.
 
     Subclasses set ``name`` and implement ``act``. Planners override ``reset`` (to plan) and, for
-    the free-start problem, ``initial_positions``.
+    the free-start problem, ``initial_positions``. ``track`` is the leaderboard track the policy
+    competes in: "learned" (acts on the agents' own observations only, the default), "heuristic"
+    (hand-written rules on the observations) or "privileged" (reads ``env.privileged``, e.g. the
+    targets' laws, beyond what ``reset`` passes to every policy).
     """
 
     name: str = "policy"
+    track: str = "learned"
 
     def initial_positions(self, info: PrivilegedInfo) -> np.ndarray | None:
         """Where the agents should start, for the free-start problem; None to keep the env's draw.
@@ -30,6 +35,9 @@ class Policy(ABC):
             (N, 2) positions in km inside the arena, or None.
         """
         return None
+
+    def check_config(self, config: PEConfig) -> None:  # noqa: B027 (optional hook)
+        """Raise ValueError, naming why, when this policy cannot play ``config`` (e.g. a model's N, M, P)."""
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:  # noqa: B027 (optional hook)
         """Start an episode whose laws and start positions are ``info``; ``seed`` seeds any randomness."""

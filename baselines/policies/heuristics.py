@@ -116,6 +116,7 @@ class GreedyPolicy(Policy):
     """
 
     name = "greedy"
+    track = "heuristic"
 
     def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8,
                  leash: bool = True) -> None:

@@ -138,6 +138,8 @@ def assign_targets(cfg: PEConfig, x0: np.ndarray, xi0: np.ndarray) -> np.ndarray
 class PlannedPolicy(Policy):
     """A policy that replays a plan xs (T+1, N, 2): action = planned velocity / max_speed of the current step."""
 
+    track = "privileged"  # plans from the targets' laws and the observers' schedule
+
     def __init__(self) -> None:
         self._xs: np.ndarray | None = None
         self._cfg: PEConfig | None = None
@@ -523,8 +525,9 @@ class OraclePolicy(PlannedPolicy):
 
         def stage(label: str, k: int, state: tuple) -> tuple | None:
             """One IPOPT solve at alphas[k] from ``state`` = (x, lam_x, lam_g); None when it failed."""
-            bar.update(1)
             alpha, (x, lam_x, lam_g) = self.alphas[k], state
+            bar.set_description(f"oracle: {label} start, stage {k + 1}/{len(self.alphas)} (α {_alpha_label(alpha)})")
+            bar.update(1)
             solver = nlp.cold if lam_x is None else nlp.warm
             kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
             p = np.concatenate([alpha, world])
@@ -566,6 +569,9 @@ class OraclePolicy(PlannedPolicy):
                 if out is None:
                     break
                 state = out[:3]
+        # Continuations that stop early or merge leave planned stages unrun: the bar ends at what ran.
+        bar.total = bar.n
+        bar.set_description("oracle: done")
         bar.close()
         best = run.best
         ok = sum(s.endswith(_CONVERGED) for s in run.statuses)

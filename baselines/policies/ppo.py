@@ -129,6 +129,15 @@ class PPOPolicy(Policy):
         self._actor, self._cfg, _ = load_run(run, self._which)
         self._run = str(run)
 
+    def check_config(self, config: PEConfig) -> None:
+        if self._cfg is None:
+            return
+        trained = self._cfg
+        shape = (trained.n_agents, trained.n_targets, trained.n_observers)
+        if shape != (config.n_agents, config.n_targets, config.n_observers):
+            raise ValueError(f"the model in {self._run} was trained with (N, M, P) = {shape}; "
+                             f"this game has {(config.n_agents, config.n_targets, config.n_observers)}")
+
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
         cfg = info.config
         if self._actor is None:
@@ -137,11 +146,8 @@ class PPOPolicy(Policy):
                 raise ValueError(f"no shipped ppo model for scenario {cfg.name!r}; pass model=RUN_DIR "
                                  f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
             self._load(run)
+        self.check_config(cfg)
         trained = self._cfg
-        shape = (trained.n_agents, trained.n_targets, trained.n_observers)
-        if shape != (cfg.n_agents, cfg.n_targets, cfg.n_observers):
-            raise ValueError(f"the model in {self._run} was trained with (N, M, P) = {shape}; "
-                             f"this game has {(cfg.n_agents, cfg.n_targets, cfg.n_observers)}")
         if trained.to_dict() | {"name": cfg.name} != cfg.to_dict():
             warnings.warn(f"the game differs from the one {self._run} was trained on ({trained.name!r})",
                           stacklevel=2)

@@ -14,6 +14,7 @@ class StationaryPolicy(Policy):
     """Every agent stays where it is (zero velocity)."""
 
     name = "stationary"
+    track = "heuristic"
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         return np.zeros((obs.shape[0], 2), dtype=np.float32)
@@ -23,6 +24,7 @@ class RandomPolicy(Policy):
     """I.i.d. uniform actions in [-1, 1]², from a generator seeded at reset."""
 
     name = "random"
+    track = "heuristic"
 
     def __init__(self) -> None:
         self._rng = np.random.default_rng()

@@ -1,0 +1,343 @@
+"""Build the leaderboard from the entries and the shipped references: LEADERBOARD.md, leaderboard.json, figures.
+
+Everything is a function of the input files (entries, references, suite) and the fixed bootstrap
+seed, so the same inputs give byte-identical outputs. Aggregates use the ranked tasks only: those on
+which the oracle's mean J is at least ``rank_min_gap`` × greedy's below greedy's; the other tasks are
+shown in raw J.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.leaderboard import stats
+from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
+from baselines.leaderboard.references import load_references
+from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
+
+__all__ = ["BOOTSTRAP", "Method", "build", "write_reference_entries"]
+
+# Published tables: rliable's default replicate counts; the seed is part of the output.
+BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
+TRACKS = ("learned", "heuristic", "privileged")
+SHIPPED_PPO = "ppo"
+_METRICS = ("J_hard", "energy", "m_bar", "n_bar")
+_README_MARKS = ("<!-- leaderboard:top -->", "<!-- /leaderboard:top -->")
+
+
+@dataclass
+class Method:
+    """One entry's data and statistics."""
+
+    name: str
+    file: str
+    entry: dict[str, Any]
+    j: dict[str, np.ndarray] = field(default_factory=dict)  # task -> (runs, episodes) hard J
+    parts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # task -> metric -> (runs, episodes)
+    ranked: bool = False
+    aggregates: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def track(self) -> str:
+        return self.entry["method"]["track"]
+
+    @property
+    def runs(self) -> int:
+        return int(self.entry["evaluation"]["runs"])
+
+    @property
+    def unit(self) -> str:
+        return "runs" if self.runs > 1 else "episodes"
+
+    @property
+    def status(self) -> str:
+        ev, m = self.entry["evaluation"], self.entry["method"]
+        flags = [f for f, on in (("reference", m.get("reference", False)), ("partial", ev["partial"]),
+                                 ("provisional", ev["provisional"])) if on]
+        return ", ".join(flags) or "self-reported"
+
+
+def _method(path: Path) -> Method:
+    entry = load_entry(path)
+    m = Method(entry["method"]["name"], path.name, entry)
+    for task in entry["evaluation"]["tasks"]:
+        recs = sorted((e for e in entry["episodes"] if e["task"] == task), key=lambda e: (e["run"], e["seed"]))
+        m.parts[task] = {k: np.array([e[k] for e in recs], dtype=float).reshape(m.runs, -1) for k in _METRICS}
+        m.j[task] = m.parts[task]["J_hard"]
+    return m
+
+
+def _ranking(suite: Suite, refs: dict[str, Any]) -> tuple[dict[str, dict[str, float]], list[str], dict[str, str]]:
+    """Reference means per task, the ranked tasks, and why each other task is not ranked."""
+    zero, one = suite.anchors
+    means = {t: {p: float(np.mean([r["J_hard"] for r in refs["policies"][p][t]])) for p in suite.references}
+             for t in suite.tasks}
+    ranked, unranked = [], {}
+    for t in suite.tasks:
+        gap = means[t][zero] - means[t][one]
+        if gap >= suite.rank_min_gap * means[t][zero]:
+            ranked.append(t)
+        else:
+            unranked[t] = (f"the oracle's mean J {means[t][one]:.2f} is {100 * gap / means[t][zero]:.1f} % below "
+                           f"greedy's {means[t][zero]:.2f} (needs {100 * suite.rank_min_gap:.0f} %)")
+    return means, ranked, unranked
+
+
+def _units(m: Method, tasks: list[str], means: dict[str, dict[str, float]], anchors: tuple[str, str]) -> list:
+    """Per ranked task, the method's score units: run means (several runs) or episodes (one run)."""
+    out = []
+    for t in tasks:
+        s = stats.normalised(m.j[t], means[t][anchors[0]], means[t][anchors[1]])
+        out.append(s.mean(axis=1) if m.runs > 1 else s[0])
+    return out
+
+
+def _run_scores(m: Method, tasks: list[str], means: dict[str, dict[str, float]], anchors: tuple[str, str]) -> list:
+    return [stats.normalised(m.j[t].mean(axis=1), means[t][anchors[0]], means[t][anchors[1]]) for t in tasks]
+
+
+def _r(x: float, nd: int = 6) -> float:
+    """Rounded for the tables and JSON, so last-bit differences between BLAS builds do not show."""
+    return float(round(float(x), nd))
+
+
+def _analyse(methods: list[Method], suite: Suite, means: dict, ranked: list[str]) -> None:
+    boot = BOOTSTRAP
+    by_name = {m.name: m for m in methods}
+    for m in methods:
+        m.ranked = all(t in m.j for t in ranked)
+        per_task = {}
+        for t in m.j:
+            s = stats.normalised(m.j[t], means[t][suite.anchors[0]], means[t][suite.anchors[1]])
+            per_task[t] = {"score": _r(s.mean()), **{f"{k}_mean": _r(v.mean()) for k, v in m.parts[t].items()},
+                           "J_hard_sd": _r(m.j[t].std(ddof=1)), "episodes": int(m.j[t].size),
+                           "ranked": t in ranked}
+        m.aggregates = {"per_task": per_task}
+        if not m.ranked:
+            continue
+        point, ci = stats.interval_estimates(_units(m, ranked, means, suite.anchors), boot["reps"], boot["seed"])
+        m.aggregates.update({name: {"point": _r(point[i]), "ci": [_r(ci[0, i]), _r(ci[1, i])]}
+                             for i, name in enumerate(stats.AGGREGATES)})
+        m.aggregates["ci_unit"] = m.unit
+        for other in (suite.anchors[0], SHIPPED_PPO):
+            if other in by_name and by_name[other].ranked and other != m.name:
+                x = _run_scores(m, ranked, means, suite.anchors)
+                y = _run_scores(by_name[other], ranked, means, suite.anchors)
+                p, pci = stats.poi_interval(x, y, boot["poi_reps"], boot["seed"])
+                m.aggregates[f"P(>{other})"] = {"point": _r(p), "ci": [_r(pci[0]), _r(pci[1])]}
+
+
+def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
+    if not agg:
+        return "–"
+    lo, hi = agg["ci"]
+    return f"{agg['point']:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str]) -> str:
+    boot = BOOTSTRAP
+    seeds = ", ".join(f"{t} {suite.task(t).test.first}–{suite.task(t).test.last}" for t in suite.tasks)
+    lines = [
+        f"# Leaderboard: {suite.name}",
+        "",
+        "Generated by `python evaluate.py --build-leaderboard` from `leaderboard/entries/` and the suite's shipped",
+        f"references; do not edit. Suite `{suite.name}` (sha256 `{suite.sha256[:16]}…`, env v{suite.env_version}).",
+        "",
+        "**Score** (plain number, not ×100): per task s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle), hard J",
+        "(eq. 10, lower is better), means over the task's **test seeds** "
+        f"({seeds}); greedy = 0, oracle = 1, above 1 allowed.",
+        f"**Ranked tasks** (in the aggregates): {', '.join(ranked)}.",
+    ]
+    for t, why in unranked.items():
+        lines.append(f"**Not ranked**: `{t}`, shown in raw J only: {why}.")
+    lines += [
+        "",
+        f"Aggregates over the ranked tasks: IQM, mean and optimality gap (γ = 1) with "
+        f"{100 * boot['confidence']:.0f} % stratified",
+        f"percentile bootstrap intervals ({boot['reps']} replicates, seed {boot['seed']}; rliable's bootstrap "
+        "for runs × tasks, the same resampling per task for episodes). **CI unit** says what is resampled: training",
+        "runs (learned methods, each run's mean score per task) or episodes (one-run policies). P(>X): probability",
+        f"of improvement over X, per task the Mann–Whitney statistic of run scores, averaged ({boot['poi_reps']} "
+        "replicates).",
+        "",
+    ]
+    for track in TRACKS:
+        rows = sorted((m for m in methods if m.track == track and m.ranked),
+                      key=lambda m: (-m.aggregates["IQM"]["point"], m.name))
+        if not rows:
+            continue
+        lines += [f"## Track: {track}", "",
+                  "| rank | method | IQM [95 % CI] | mean [95 % CI] | optimality gap [95 % CI] | P(>greedy) | P(>ppo) "
+                  "| CI unit | runs × episodes | status | commit |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for k, m in enumerate(rows, 1):
+            a = m.aggregates
+            eps = sum(a["per_task"][t]["episodes"] for t in ranked) // m.runs
+            lines.append(f"| {k} | {m.name} | {_fmt(a['IQM'])} | {_fmt(a['mean'])} | {_fmt(a['optimality_gap'])} | "
+                         f"{_fmt(a.get('P(>greedy)'), 2)} | {_fmt(a.get('P(>ppo)'), 2)} | {a['ci_unit']} | "
+                         f"{m.runs} × {eps} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
+        lines.append("")
+    partial = [m for m in methods if not m.ranked]
+    if partial:
+        lines += ["## Partial entries (not ranked)", "", "| method | track | tasks |", "|---|---|---|"]
+        lines += [f"| {m.name} | {m.track} | {', '.join(m.j)} |" for m in partial]
+        lines.append("")
+    lines += ["## Per task", "",
+              "Score s (means over all runs' test episodes), raw hard J̄ ± sd over episodes, energy E (W·h), "
+              "mean missed targets m̄ and detections n̄.", ""]
+    for t in suite.tasks:
+        tag = "ranked" if t in ranked else "not ranked: raw J only"
+        lines += [f"### {t} ({tag}; test seeds {suite.task(t).test.first}–{suite.task(t).test.last})", "",
+                  "| method | track | s | J̄ ± sd | E | m̄ | n̄ |", "|---|---|---|---|---|---|---|"]
+        rows = sorted((m for m in methods if t in m.j),
+                      key=lambda m: (m.aggregates["per_task"][t]["J_hard_mean"], m.name))
+        for m in rows:
+            p = m.aggregates["per_task"][t]
+            score = f"{p['score']:.3f}" if t in ranked else "–"
+            lines.append(f"| {m.name} | {m.track} | {score} | {p['J_hard_mean']:.2f} ± {p['J_hard_sd']:.2f} | "
+                         f"{p['energy_mean']:.2f} | {p['m_bar_mean']:.3f} | {p['n_bar_mean']:.3f} |")
+        lines.append("")
+    lines += ["## Figures", "", "![Interval estimates](leaderboard/figures/interval_estimates.png)", "",
+              "![Performance profile](leaderboard/figures/performance_profile.png)", "",
+              "![Per-task J](leaderboard/figures/per_task_J.png)", ""]
+    return "\n".join(lines)
+
+
+def _top_rows(methods: list[Method]) -> str:
+    rows = sorted((m for m in methods if m.ranked), key=lambda m: (-m.aggregates["IQM"]["point"], m.name))
+    out = ["| method | track | IQM [95 % CI] | CI unit |", "|---|---|---|---|"]
+    out += [f"| {m.name} | {m.track} | {_fmt(m.aggregates['IQM'])} | {m.aggregates['ci_unit']} |" for m in rows]
+    return "\n".join(out)
+
+
+def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    save = {"metadata": {"Software": None}, "dpi": 120}
+    agg = sorted((m for m in methods if m.ranked), key=lambda m: m.aggregates["IQM"]["point"])
+    colors = {m.name: plt.cm.tab10(i % 10) for i, m in enumerate(sorted(methods, key=lambda m: m.name))}
+    fig, axes = plt.subplots(1, 3, figsize=(11, 0.45 * len(agg) + 1.4), sharey=True)
+    for ax, name in zip(axes, stats.AGGREGATES):
+        for y, m in enumerate(agg):
+            a = m.aggregates[name]
+            ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
+            ax.plot([a["point"]], [y], "k|", ms=12)
+        ax.set_title(name.replace("_", " "), fontsize=10)
+        ax.axvline(0 if name != "optimality_gap" else 1, color="0.7", lw=0.8, ls=":")
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_xlabel("oracle-normalised score")
+    axes[0].set_yticks(range(len(agg)), [f"{m.name} ({m.unit})" for m in agg])
+    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "interval_estimates.png", **save)
+    plt.close(fig)
+
+    taus = np.linspace(-1.0, 1.5, 101)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for m in agg:
+        prof = stats.performance_profile(_units(m, ranked, means, suite.anchors), taus)
+        ax.plot(taus, prof, color=colors[m.name], label=f"{m.name} ({m.unit})")
+    ax.set_xlabel("oracle-normalised score τ")
+    ax.set_ylabel("fraction of units with score > τ")
+    ax.set_title(f"Performance profile, ranked tasks of {suite.name}", fontsize=10)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "performance_profile.png", **save)
+    plt.close(fig)
+
+    tasks = list(suite.tasks)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 0.32 * len(methods) + 1.8))
+    for ax, t in zip(axes, tasks):
+        rows = sorted((m for m in methods if t in m.j), key=lambda m: -m.aggregates["per_task"][t]["J_hard_mean"])
+        for y, m in enumerate(rows):
+            p = m.aggregates["per_task"][t]
+            ax.barh(y, p["J_hard_mean"], xerr=p["J_hard_sd"], color=colors[m.name], alpha=0.8, ecolor="0.3")
+        ax.set_yticks(range(len(rows)), [m.name for m in rows], fontsize=8)
+        for ref, ls in ((suite.anchors[0], "--"), (suite.anchors[1], ":")):
+            ax.axvline(means[t][ref], color="k", ls=ls, lw=0.8)
+        ax.set_title(f"{t} ({'ranked' if t in ranked else 'not ranked'})", fontsize=10)
+        ax.set_xlabel("hard J, mean ± sd over test episodes")
+    fig.suptitle("Raw J per task (dashed: greedy, dotted: oracle)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "per_task_J.png", **save)
+    plt.close(fig)
+
+
+def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_SUITE) -> list[Path]:
+    """Write one entry file per suite reference policy from the shipped references."""
+    suite = load_suite(suite_name)
+    refs = load_references(suite)
+    entries_dir = Path(entries_dir)
+    entries_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for policy in suite.references:
+        entry = reference_entry(suite, policy, refs["policies"][policy], refs["versions"])
+        path = entries_dir / f"{policy}.json"
+        path.write_text(json.dumps(entry, indent=1, sort_keys=True) + "\n")
+        paths.append(path)
+    return paths
+
+
+def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = None,
+          suite_name: str = DEFAULT_SUITE) -> dict[str, Any]:
+    """Write ``LEADERBOARD.md``, ``leaderboard.json`` and ``leaderboard/figures/*.png`` under ``out``.
+
+    Args:
+        entries_dir: folder of entry files (``*.json``); every one is validated first.
+        out: output folder.
+        readme: a README whose ``<!-- leaderboard:top -->`` block gets the ranked rows, or None.
+        suite_name: the suite.
+
+    Returns:
+        The leaderboard.json payload.
+    """
+    suite = load_suite(suite_name)
+    refs = load_references(suite)
+    files = sorted(Path(entries_dir).glob("*.json"))
+    if not files:
+        raise EntryError(f"no entry files (*.json) in {entries_dir}")
+    methods = [_method(p) for p in files]
+    names = [m.name for m in methods]
+    if len(set(names)) != len(names):
+        raise EntryError(f"method names must be unique across {entries_dir}: {sorted(names)}")
+    means, ranked, unranked = _ranking(suite, refs)
+    _analyse(methods, suite, means, ranked)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "suite": suite.name, "suite_sha256": suite.sha256, "env_version": suite.env_version,
+        "score": suite.raw["score"], "bootstrap": BOOTSTRAP, "ranked_tasks": ranked, "unranked_tasks": unranked,
+        "test_seeds": {t: [suite.task(t).test.first, suite.task(t).test.last] for t in suite.tasks},
+        "reference_means": {t: {p: _r(v) for p, v in d.items()} for t, d in means.items()},
+        "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
+                     "ranked": m.ranked, "method": m.entry["method"], "training": m.entry["training"],
+                     "evaluation": m.entry["evaluation"], **m.aggregates} for m in methods],
+        "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
+                     "references": refs["policies"]},
+    }
+    (out / "leaderboard.json").write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
+    (out / "LEADERBOARD.md").write_text(_markdown(suite, methods, means, ranked, unranked))
+    _figures(methods, suite, means, ranked, out / "leaderboard" / "figures")
+    if readme is not None:
+        _update_readme(Path(readme), _top_rows(methods))
+    return payload
+
+
+def _update_readme(path: Path, table: str) -> None:
+    text = path.read_text()
+    start, end = _README_MARKS
+    if start not in text or end not in text:
+        raise EntryError(f"{path} has no {start} … {end} block for the leaderboard's top rows")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    path.write_text(f"{head}{start}\n{table}\n{end}{tail}")
