@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -141,6 +142,11 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
     gamma = float(ppo_kw.get("gamma", 0.99))
     reward = str(hp.get("reward", "team"))
+    if args.mode == "centralised" and reward != "team":
+        # The hyperparameter block serves both modes; a per-agent reward has no meaning for one team agent.
+        warnings.warn(f"reward={reward!r} is a shared-mode setting; the centralised policy trains on the team reward",
+                      stacklevel=2)
+        reward = "team"
     env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma, reward)
     for key in ("learning_rate", "clip_range"):
         if key in ppo_kw:

@@ -6,7 +6,8 @@
 # claims: each agent sees how much closer it is to each target than its nearest teammate
 # (baselines.training.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
 # baselines.training.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.training.warmstart.BCSpec).
-# The shipped recipe (random, paper, and small with a 30-step rollout and 2M steps) is one block, anchored.
+# The shipped recipe is one block, anchored: random, paper, and small (rollouts of two 30-step episodes, 2M steps).
+# reward, agent_ids, sort_targets and claims apply to the shared mode only.
 random: &recipe
   n_envs: 32
   n_timesteps: 8.0e+6
