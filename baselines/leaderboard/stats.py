@@ -17,7 +17,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from scipy.stats import mannwhitneyu, trim_mean
 
 __all__ = ["AGGREGATES", "aggregates", "interval_estimates", "normalised", "performance_profile", "poi_interval",
            "probability_of_improvement"]
@@ -33,7 +32,11 @@ def normalised(j: np.ndarray, j_greedy: float, j_oracle: float) -> np.ndarray:
 # Units lie on the last axis of each task's array, so one definition serves a point estimate ((n,) per
 # task) and a whole bootstrap ((reps, n) per task).
 def _iqm(tasks: Scores) -> np.ndarray:
-    return trim_mean(np.concatenate(tasks, axis=-1), 0.25, axis=-1)
+    # scipy.stats.trim_mean(x, 0.25) (rliable's aggregate_iqm): drop int(n/4) units at each end, average the rest;
+    # written out because scipy's per-call overhead dominates 50 000 bootstrap calls.
+    pooled = np.sort(np.concatenate(tasks, axis=-1), axis=-1)
+    cut = int(0.25 * pooled.shape[-1])
+    return pooled[..., cut:pooled.shape[-1] - cut].mean(axis=-1)
 
 
 def _mean(tasks: Scores) -> np.ndarray:
@@ -90,11 +93,15 @@ def interval_estimates(tasks: Scores, reps: int, seed: int) -> tuple[np.ndarray,
 
 
 def probability_of_improvement(x: Scores, y: Scores) -> float:
-    """P(X > Y): per task the Mann–Whitney U statistic over n_x n_y pairs (ties count ½), averaged over tasks."""
+    """P(X > Y): per task the Mann–Whitney U statistic over n_x n_y pairs (ties count ½), averaged over tasks.
+
+    The pair count is the U statistic's definition (``scipy.stats.mannwhitneyu(x, y).statistic / (n_x n_y)``,
+    rliable's ``probability_of_improvement``), written out to be cheap inside a bootstrap.
+    """
     probs = []
     for tx, ty in zip(x, y):
-        tx, ty = np.asarray(tx, dtype=float), np.asarray(ty, dtype=float)
-        probs.append(mannwhitneyu(tx, ty, alternative="greater").statistic / (tx.size * ty.size))
+        dx, dy = np.asarray(tx, dtype=float)[:, None], np.asarray(ty, dtype=float)[None, :]
+        probs.append(((dx > dy) + 0.5 * (dx == dy)).mean())
     return float(np.mean(probs))
 
 
@@ -102,11 +109,9 @@ def poi_interval(x: Scores, y: Scores, reps: int, seed: int) -> tuple[float, np.
     """P(X > Y) and its 95 % interval, X and Y resampled independently within each task."""
     rng = np.random.default_rng(seed)
     point = probability_of_improvement(x, y)
-    draws = []
-    for _ in range(reps):
-        bx = [t[rng.integers(0, t.size, t.size)] for t in map(np.asarray, x)]
-        by = [t[rng.integers(0, t.size, t.size)] for t in map(np.asarray, y)]
-        draws.append(probability_of_improvement(bx, by))
+    x, y = [np.asarray(t, dtype=float) for t in x], [np.asarray(t, dtype=float) for t in y]
+    draws = [probability_of_improvement([t[rng.integers(0, t.size, t.size)] for t in x],
+                                        [t[rng.integers(0, t.size, t.size)] for t in y]) for _ in range(reps)]
     return point, np.percentile(draws, [2.5, 97.5])
 
 
