@@ -227,10 +227,20 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     colors = {m.name: plt.cm.tab10(i % 10) for i, m in enumerate(sorted(methods, key=lambda m: m.name))}
     fig, axes = plt.subplots(1, 3, figsize=(11, 0.45 * len(agg) + 1.4), sharey=True)
     for ax, name in zip(axes, stats.AGGREGATES):
+        # A fixed window around [greedy, oracle]: far-off rows (random actions) would squash the rest; they
+        # are marked at the edge with their value.
+        lo, hi = (-0.25, 2.5) if name == "optimality_gap" else (-1.5, 1.5)
         for y, m in enumerate(agg):
             a = m.aggregates[name]
-            ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-            ax.plot([a["point"]], [y], "k|", ms=12)
+            ci = np.clip(a["ci"], lo, hi)
+            ax.plot(ci, [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
+            if lo <= a["point"] <= hi:
+                ax.plot([a["point"]], [y], "k|", ms=12)
+            else:
+                edge = lo if a["point"] < lo else hi
+                ax.annotate(f"{a['point']:.1f}", (edge, y), xytext=(3 if edge == lo else -3, 4),
+                            textcoords="offset points", ha="left" if edge == lo else "right", fontsize=7)
+        ax.set_xlim(lo, hi)
         ax.set_title(name.replace("_", " "), fontsize=10)
         ax.axvline(0 if name != "optimality_gap" else 1, color="0.7", lw=0.8, ls=":")
         ax.grid(axis="x", alpha=0.3)

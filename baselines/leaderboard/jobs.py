@@ -126,7 +126,7 @@ def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[st
 
 def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "process", address: str | None = None,
              on_record: Callable[[dict[str, Any]], None] | None = None, desc: str = "episodes") -> list[dict[str, Any]]:
-    """Run ``jobs`` and return their records sorted by (task, run, seed).
+    """Run ``jobs`` and return their records sorted by (policy, task, run, seed).
 
     Args:
         jobs: the episodes, dispatched in this order (the result's order does not depend on it).
@@ -148,7 +148,7 @@ def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "pr
         records.append(rec)
         if on_record is not None:
             on_record(rec)
-    return sorted(records, key=job_key)
+    return sorted(records, key=lambda r: (r["policy"], *job_key(r)))
 
 
 def job_of(task: str, policy: str, kwargs: dict[str, Any], run: int, seed: int, suite: str) -> Job:
