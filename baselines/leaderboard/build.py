@@ -17,7 +17,7 @@ import numpy as np
 
 from baselines.leaderboard import stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
-from baselines.leaderboard.references import load_references
+from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
 __all__ = ["BOOTSTRAP", "Method", "build", "write_reference_entries"]
@@ -70,22 +70,6 @@ def _method(path: Path) -> Method:
         m.parts[task] = {k: np.array([e[k] for e in recs], dtype=float).reshape(m.runs, -1) for k in _METRICS}
         m.j[task] = m.parts[task]["J_hard"]
     return m
-
-
-def _ranking(suite: Suite, refs: dict[str, Any]) -> tuple[dict[str, dict[str, float]], list[str], dict[str, str]]:
-    """Reference means per task, the ranked tasks, and why each other task is not ranked."""
-    zero, one = suite.anchors
-    means = {t: {p: float(np.mean([r["J_hard"] for r in refs["policies"][p][t]])) for p in suite.references}
-             for t in suite.tasks}
-    ranked, unranked = [], {}
-    for t in suite.tasks:
-        gap = means[t][zero] - means[t][one]
-        if gap >= suite.rank_min_gap * means[t][zero]:
-            ranked.append(t)
-        else:
-            unranked[t] = (f"the oracle's mean J {means[t][one]:.2f} is {100 * gap / means[t][zero]:.1f} % below "
-                           f"greedy's {means[t][zero]:.2f} (needs {100 * suite.rank_min_gap:.0f} %)")
-    return means, ranked, unranked
 
 
 def _units(m: Method, tasks: list[str], means: dict[str, dict[str, float]], anchors: tuple[str, str]) -> list:
@@ -320,7 +304,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise EntryError(f"method names must be unique across {entries_dir}: {sorted(names)}")
-    means, ranked, unranked = _ranking(suite, refs)
+    means, ranked, unranked = ranking(suite, refs)
     _analyse(methods, suite, means, ranked)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,7 @@ from typing import Any
 
 from baselines.evaluation.provenance import git_commit, package_versions
 from baselines.leaderboard.jobs import RECORD_FIELDS, Job, job_key, job_of, run_jobs
+from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
 __all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entry", "run_models", "validate_entry",
@@ -183,7 +184,7 @@ def _evaluation_block(suite: Suite, tasks: list[str], runs: int, provisional: bo
     return {"suite": suite.name, "suite_sha256": suite.sha256, "env_version": suite.env_version, "seed_set": "test",
             "tasks": list(tasks), "runs": runs, "deterministic": True,
             "checkpoint_rule": CHECKPOINT_RULE if has_models else "none (no trained model)",
-            "partial": sorted(tasks) != sorted(suite.tasks), "provisional": provisional,
+            "partial": not set(ranking(suite, load_references(suite))[1]) <= set(tasks), "provisional": provisional,
             "pe_env_version": package_versions().get("pe_env", "unknown"), "package_versions": package_versions()}
 
 

@@ -13,11 +13,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from baselines.evaluation.provenance import package_versions
 from baselines.leaderboard.jobs import Job, job_key, job_of, run_jobs
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["REFERENCES_DIR", "generate", "load_references", "policy_kwargs", "reference_jobs"]
+__all__ = ["REFERENCES_DIR", "generate", "load_references", "policy_kwargs", "ranking", "reference_jobs"]
 
 REFERENCES_DIR = Path(__file__).resolve().parent / "references"
 
@@ -120,3 +122,22 @@ def load_references(suite: Suite) -> dict[str, Any]:
         raise ValueError(f"references {path} were made for another content of {suite.name} "
                          f"(sha256 {data['suite_sha256']}, suite {suite.sha256})")
     return data
+
+
+def ranking(suite: Suite, refs: dict[str, Any]) -> tuple[dict[str, dict[str, float]], list[str], dict[str, str]]:
+    """Reference means of hard J per task and policy, the ranked tasks, and why each other task is not ranked.
+
+    A task is ranked when the oracle's mean J is at least ``suite.rank_min_gap`` × greedy's below greedy's.
+    """
+    zero, one = suite.anchors
+    means = {t: {p: float(np.mean([r["J_hard"] for r in refs["policies"][p][t]])) for p in suite.references}
+             for t in suite.tasks}
+    ranked, unranked = [], {}
+    for t in suite.tasks:
+        gap = means[t][zero] - means[t][one]
+        if gap >= suite.rank_min_gap * means[t][zero]:
+            ranked.append(t)
+        else:
+            unranked[t] = (f"the oracle's mean J {means[t][one]:.2f} is {100 * gap / means[t][zero]:.1f} % below "
+                           f"greedy's {means[t][zero]:.2f} (needs {100 * suite.rank_min_gap:.0f} %)")
+    return means, ranked, unranked

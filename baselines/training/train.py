@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from baselines.cli import parse_args
+from baselines.cli import UsageError, parse_args, parse_json_object, prepare_out, run_cli
 from baselines.leaderboard.suite import load_suite
 from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
 from baselines.training.sb3_vec_env import SlotFeatures
@@ -47,32 +47,39 @@ class TrainArgs:
                 "the team (joint observation and action, Gymnasium wrapper)", "choices": list(MODES)})
     total_timesteps: int | None = field(default=None, metadata={
         "help": "SB3 timesteps (slot-steps: agent-steps in shared mode, team-steps in centralised); "
-                "default n_timesteps of the hyperparameter file"})
+                "default n_timesteps of the hyperparameter file", "min": 1})
     n_envs: int | None = field(default=None, metadata={
-        "help": "number of game copies B (shared mode trains B·N slots); default from the hyperparameter file"})
-    seed: int = field(default=0, metadata={"help": "training seed S: copy i starts from seed S + i"})
+        "help": "number of game copies B (shared mode trains B·N slots); default from the hyperparameter file",
+        "min": 1})
+    seed: int = field(default=0, metadata={"help": "training seed S: copy i starts from seed S + i", "min": 0})
     device: str = field(default="cpu", metadata={"help": "torch device"})
     hyperparams: str | None = field(default=None, metadata={
         "help": "YAML file of hyperparameters keyed by scenario; default baselines/training/hyperparams/ppo.yml"})
     out: str | None = field(default=None, metadata={
-        "help": "run directory; default runs/ppo_<scenario>_<mode>_seed<S>"})
-    eval_freq: int = field(default=1_000_000, metadata={"help": "evaluate every this many timesteps (0: never)"})
-    eval_episodes: int = field(default=20, metadata={"help": f"evaluation episodes (seeds {EVAL_SEED} upward)"})
-    checkpoint_freq: int = field(default=5_000_000, metadata={"help": "checkpoint every this many timesteps"})
+        "help": "run directory (new or empty, or with --overwrite); default runs/ppo_<scenario>_<mode>_seed<S>"})
+    overwrite: bool = field(default=False, metadata={"help": "clear a non-empty --out directory first"})
+    eval_freq: int = field(default=1_000_000, metadata={
+        "help": "evaluate every this many timesteps (0: never)", "min": 0})
+    eval_episodes: int = field(default=20, metadata={
+        "help": f"evaluation episodes (seeds {EVAL_SEED} upward)", "min": 1})
+    checkpoint_freq: int = field(default=5_000_000, metadata={
+        "help": "checkpoint every this many timesteps", "min": 1})
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
     references: str = field(default="greedy,greedy-avoid", metadata={
         "help": "comma-separated policies whose mean J on the evaluation seeds is drawn on the curve ('' for "
                 "none); add oracle for its line (about a minute per episode on a 2-core CPU)"})
     ship: bool = field(default=False, metadata={
-        "help": "copy the run's model files to baselines/models/<scenario> (the packaged model)"})
+        "help": "replace the model files in baselines/models/<scenario> (the packaged model) with the run's"})
     progress_bar: bool = field(default=True, metadata={"help": "show SB3's progress bar"})
-    verbose: int = field(default=0, metadata={"help": "SB3 verbosity"})
+    verbose: int = field(default=0, metadata={"help": "SB3 verbosity", "choices": [0, 1, 2]})
 
 
 def load_hyperparams(path: str | Path | None, scenario: str) -> dict[str, Any]:
     """The hyperparameter block of ``scenario`` from a zoo-style YAML file."""
     file = Path(path) if path else DEFAULT_HYPERPARAMS
     table = yaml.safe_load(file.read_text())
+    if not isinstance(table, dict):
+        raise ValueError(f"{file} is not a mapping; accepted: a YAML mapping of scenario names to blocks")
     if scenario not in table:
         raise ValueError(f"scenario={scenario!r} has no entry in {file}; accepted: {sorted(table)}")
     return dict(table[scenario])
@@ -131,7 +138,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     if args.mode not in MODES:
         raise ValueError(f"mode={args.mode!r} is invalid; accepted: {MODES}")
     hp = load_hyperparams(args.hyperparams, args.scenario)
-    n_envs = int(args.n_envs or hp["n_envs"])
+    n_envs = int(hp["n_envs"] if args.n_envs is None else args.n_envs)
     if n_envs < 1:
         raise ValueError(f"n_envs={n_envs} is invalid; accepted: an integer >= 1")
     load_suite().check_training_seeds(args.seed, n_envs)
@@ -283,19 +290,57 @@ def plot_curve(history: list[dict[str, Any]], refs: dict[str, dict[str, Any]], p
     plt.close(fig)
 
 
+def _prepare_run(args: TrainArgs) -> Path:
+    """Check ``args`` before any work starts (UsageError naming the flag); the new or cleared run directory."""
+    try:
+        hp = load_hyperparams(args.hyperparams, args.scenario)
+    except OSError as err:
+        raise UsageError(f"--hyperparams={args.hyperparams!r} cannot be read ({err.strerror}); accepted: a YAML "
+                         "file of hyperparameter blocks keyed by scenario") from None
+    except (yaml.YAMLError, ValueError, TypeError) as err:
+        raise UsageError(f"--hyperparams={args.hyperparams!r}: {' '.join(str(err).split())}") from None
+    if args.config:
+        try:
+            make_config(args.scenario, **parse_json_object(args.config, "--config"))
+        except (TypeError, ValueError) as err:
+            raise UsageError(f"--config={args.config!r}: {err}") from None
+    suite = load_suite()
+    n_envs = hp["n_envs"] if args.n_envs is None else args.n_envs
+    try:
+        suite.check_training_seeds(args.seed, n_envs)
+    except ValueError as err:
+        raise UsageError(f"--seed={args.seed} with {n_envs} game copies (--n-envs): {err}") from None
+    dev = suite.seed_sets["dev"]
+    if not 1 <= args.eval_episodes <= dev.last - EVAL_SEED + 1:
+        raise UsageError(f"--eval-episodes={args.eval_episodes} is invalid; accepted: an integer in "
+                         f"[1, {dev.last - EVAL_SEED + 1}] (the evaluation plays the suite's dev seeds "
+                         f"{EVAL_SEED}..{dev.last})")
+    import torch
+
+    try:
+        torch.device(args.device)
+    except RuntimeError:
+        raise UsageError(f"--device={args.device!r} is not a torch device; accepted: e.g. cpu, cuda, cuda:0") from None
+    # Last, so that a refused flag never costs the user the contents of --out.
+    return prepare_out(args.out or f"runs/ppo_{args.scenario}_{args.mode}_seed{args.seed}", args.overwrite)
+
+
 def train(args: TrainArgs) -> Path:
     """Train, evaluate and write the run directory; returns its path.
 
     The run directory holds config.json, args.json, hyperparams.json, model.zip, vecnormalize.pkl,
     best_model.zip, best_vecnormalize.pkl, evaluations.json, checkpoints/, tb/ (TensorBoard) and
     training_curve.png.
+
+    Raises:
+        UsageError: an argument is refused (before any work starts), naming its flag; among them an
+            ``out`` that is a file, or a non-empty directory without ``overwrite``.
     """
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
-    run_dir = Path(args.out or f"runs/ppo_{args.scenario}_{args.mode}_seed{args.seed}")
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = _prepare_run(args)
     model, env, cfg, hp = build_model(args, run_dir)
-    total = int(float(args.total_timesteps or hp["n_timesteps"]))
+    total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
     features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"])
     bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
     (run_dir / "config.json").write_text(cfg.to_json())
@@ -346,17 +391,28 @@ def finish_run(run_dir: str | Path, references: list[str]) -> None:
 
 
 def ship(run_dir: Path, dest: Path) -> None:
-    """Copy a run's small files (best model, its statistics, config, args, evaluations, curve) to ``dest``."""
+    """Replace ``dest``'s model files with a run's small files (best model, statistics, config, args, curve).
+
+    Prints what it replaces first. The old files go even where the run lacks one, so that ``dest``
+    never mixes two runs.
+    """
+    old = [name for name in SHIPPED_FILES if (dest / name).is_file()]
+    print(f"replacing {dest} (files: {', '.join(old)})" if old else f"shipping to {dest} (new)")
     dest.mkdir(parents=True, exist_ok=True)
+    for name in old:
+        (dest / name).unlink()
     for name in SHIPPED_FILES:
         if (run_dir / name).is_file():
             shutil.copy2(run_dir / name, dest / name)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of ``train.py``."""
-    args = parse_args(TrainArgs, argv)
-    run_dir = train(args)
+    """Entry point of ``train.py``: a refused argument ends in one line on stderr and exit code 2."""
+    run_cli("train.py", lambda: _report(train(parse_args(TrainArgs, argv))))
+
+
+def _report(run_dir: Path) -> None:
+    """Print the run directory, the training time and the final and best evaluation J."""
     hist = json.loads((run_dir / "evaluations.json").read_text())
     last = hist["history"][-1] if hist["history"] else None
     msg = f"run directory: {run_dir} ({hist['train_seconds']:.0f} s of training)"
