@@ -47,7 +47,8 @@ class EvalArgs:
     leaderboard: bool = field(default=False, metadata={
         "help": "evaluate --policy on the suite's test seeds and write the leaderboard entry --out ENTRY.json"})
     tasks: str | None = field(default=None, metadata={
-        "help": "comma-separated suite tasks (--leaderboard: leaving out a ranked task makes a partial entry, not ranked; --verify: only these)"})
+        "help": "comma-separated suite tasks (--leaderboard: leaving out a ranked task makes a partial entry, "
+                "not ranked; --verify: only these)"})
     name: str | None = field(default=None, metadata={"help": "method name in the entry (default: --policy)"})
     description: str = field(default="", metadata={"help": "method description in the entry"})
     url: str = field(default="", metadata={"help": "method URL (code or paper) in the entry"})
