@@ -132,9 +132,9 @@ def test_statistics_match_rliable_and_scipy():
     _, ci_r = stats.interval_estimates(ragged, reps=4000, seed=1)
     assert np.all(ci[0] <= point) and np.all(point <= ci[1])
     assert np.allclose(ci[:, 1], ci_r[:, 1], atol=0.1)  # the mean weighs tasks equally either way
-    state = np.random.get_state()
+    state = np.random.get_state()  # noqa: NPY002 (checking that the global RNG is untouched)
     stats.interval_estimates(cols, reps=100, seed=3)
-    assert np.array_equal(np.random.get_state()[1], state[1])  # the caller's global RNG is left alone
+    assert np.array_equal(np.random.get_state()[1], state[1])  # noqa: NPY002
 
 
 # --- entries, verify, outside policies
