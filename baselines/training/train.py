@@ -292,13 +292,17 @@ def plot_curve(history: list[dict[str, Any]], refs: dict[str, dict[str, Any]], p
 
 def _prepare_run(args: TrainArgs) -> Path:
     """Check ``args`` before any work starts (UsageError naming the flag); the new or cleared run directory."""
+    file = args.hyperparams or str(DEFAULT_HYPERPARAMS)
     try:
-        hp = load_hyperparams(args.hyperparams, args.scenario)
+        hp = load_hyperparams(file, args.scenario)
     except OSError as err:
-        raise UsageError(f"--hyperparams={args.hyperparams!r} cannot be read ({err.strerror}); accepted: a YAML "
-                         "file of hyperparameter blocks keyed by scenario") from None
-    except (yaml.YAMLError, ValueError, TypeError) as err:
-        raise UsageError(f"--hyperparams={args.hyperparams!r}: {' '.join(str(err).split())}") from None
+        raise UsageError(f"--hyperparams={file!r} cannot be read ({err.strerror}); accepted: a YAML file of "
+                         "hyperparameter blocks keyed by scenario") from None
+    except yaml.YAMLError as err:
+        raise UsageError(f"--hyperparams={file!r} is not valid YAML ({' '.join(str(err).split())}); accepted: a "
+                         "YAML file of hyperparameter blocks keyed by scenario") from None
+    except (ValueError, TypeError) as err:
+        raise UsageError(f"--hyperparams={file!r}: {err}") from None
     if args.config:
         try:
             make_config(args.scenario, **parse_json_object(args.config, "--config"))
