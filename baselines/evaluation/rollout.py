@@ -6,14 +6,16 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from baselines.evaluation.provenance import git_commit, package_versions
 from baselines.policies.base import Policy
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
 
-__all__ = ["EpisodeRecord", "run_episode", "write_metrics"]
+__all__ = ["EpisodeRecord", "run_episode", "summarise", "write_metrics"]
 
 
 @dataclass
@@ -120,6 +122,31 @@ def run_episode(
 
 
 def write_metrics(records: list[EpisodeRecord], path: str | Path, extra: dict | None = None) -> None:
-    """Write ``metrics.json``: {"episodes": [per-episode metrics], **extra}."""
-    payload = {**(extra or {}), "episodes": [r.metrics() for r in records]}
+    """Write ``metrics.json``.
+
+    Its keys: ``**extra``, "pe_env_version", "git_commit", "summary" (see ``summarise``) and
+    "episodes" (the per-episode metrics).
+    """
+    episodes = [r.metrics() for r in records]
+    payload = {**(extra or {}), "pe_env_version": package_versions().get("pe_env", "unknown"),
+               "git_commit": git_commit(), "summary": summarise(episodes), "episodes": episodes}
     Path(path).write_text(json.dumps(payload, indent=2))
+
+
+def summarise(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float | int | None]]:
+    """{metric: {"mean", "std" (ddof=1; None with one episode), "n"}} over the episodes' numeric metrics.
+
+    A metric counts when every episode has a number for it (bools and strings are not); the seed
+    is left out, being a label.
+    """
+    names = [k for k in (episodes[0] if episodes else {}) if k != "seed" and all(_numeric(e.get(k)) for e in episodes)]
+    out: dict[str, dict[str, float | int | None]] = {}
+    for name in names:
+        values = np.array([e[name] for e in episodes], dtype=float)
+        out[name] = {"mean": float(values.mean()), "std": float(values.std(ddof=1)) if len(values) > 1 else None,
+                     "n": len(values)}
+    return out
+
+
+def _numeric(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
