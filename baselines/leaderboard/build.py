@@ -157,14 +157,15 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
             continue
         lines += [f"## Track: {track}", "",
                   "| rank | method | IQM [95 % CI] | mean [95 % CI] | optimality gap [95 % CI] | P(>greedy) | P(>ppo) "
-                  "| CI unit | runs × episodes | status | commit |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| CI unit | runs × episodes | privileged info | status | commit |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for k, m in enumerate(rows, 1):
             a = m.aggregates
             eps = sum(a["per_task"][t]["episodes"] for t in ranked) // m.runs
             lines.append(f"| {k} | {m.name} | {_fmt(a['IQM'])} | {_fmt(a['mean'])} | {_fmt(a['optimality_gap'])} | "
                          f"{_fmt(a.get('P(>greedy)'), 2)} | {_fmt(a.get('P(>ppo)'), 2)} | {a['ci_unit']} | "
-                         f"{m.runs} × {eps} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
+                         f"{m.runs} × {eps} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
+                         f"{m.status} | `{m.entry['method']['code_commit'][:10]}` |")
         lines.append("")
     partial = [m for m in methods if not m.ranked]
     if partial:

@@ -166,7 +166,7 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
     entry = {
         "schema_version": 1,
         "method": {"name": name or policy, "track": cls.track, "description": description, "url": url,
-                   "code_commit": git_commit(), "uses_privileged_info": cls.track == "privileged",
+                   "code_commit": git_commit(), "uses_privileged_info": cls.uses_privileged_info,
                    "policy": policy, "policy_kwargs": kwargs},
         "training": training if training is not None else _training_block(arts),
         "evaluation": _evaluation_block(suite, tasks, runs, provisional, bool(models)),
@@ -209,7 +209,7 @@ def reference_entry(suite: Suite, policy: str, records: dict[str, list[dict[str,
     return {
         "schema_version": 1,
         "method": {"name": policy, "track": cls.track, "description": doc, "url": "", "code_commit": git_commit(),
-                   "uses_privileged_info": cls.track == "privileged", "policy": policy, "policy_kwargs": {},
+                   "uses_privileged_info": cls.uses_privileged_info, "policy": policy, "policy_kwargs": {},
                    "task_kwargs": task_kwargs, "reference": True},
         "training": None, "evaluation": ev, "episodes": episodes, "artefacts": [],
     }

@@ -17,13 +17,15 @@ class Policy(ABC):
 
     Subclasses set ``name`` and implement ``act``. Planners override ``reset`` (to plan) and, for
     the free-start problem, ``initial_positions``. ``track`` is the leaderboard track the policy
-    competes in: "learned" (acts on the agents' own observations only, the default), "heuristic"
-    (hand-written rules on the observations) or "privileged" (reads ``env.privileged``, e.g. the
-    targets' laws, beyond what ``reset`` passes to every policy).
+    competes in: "learned" (trained, acting on the agents' own observations; the default),
+    "heuristic" (hand-written rules) or "privileged" (planners). ``uses_privileged_info`` says whether
+    ``act`` depends on the ``PrivilegedInfo`` given to ``reset`` (the targets' laws, the observers'
+    schedule) beyond what the observations carry; the leaderboard shows it beside every entry.
     """
 
     name: str = "policy"
     track: str = "learned"
+    uses_privileged_info: bool = False
 
     def initial_positions(self, info: PrivilegedInfo) -> np.ndarray | None:
         """Where the agents should start, for the free-start problem; None to keep the env's draw.

@@ -117,6 +117,7 @@ class GreedyPolicy(Policy):
 
     name = "greedy"
     track = "heuristic"
+    uses_privileged_info = True  # leads and intercepts each target from its law (33)
 
     def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8,
                  leash: bool = True) -> None:
@@ -280,7 +281,7 @@ class GreedyAvoidPolicy(GreedyPolicy):
                              (x.shape[0], h, ahead.quadrature_points))
         xi_q, s_q, b_q = exogenous(ahead, tq, a, b, c)  # (N, H, Q, 1, 2), (N, H, Q, P, 2)
         parts = step_integrals(ahead, xs[:, :, :-1, None], vs[:, :, :, None], xi_q[:, None], s_q[:, None],
-                               b_q[:, None])  # (N, C, H)
+                               b_q[:, None], smooth=False)  # (N, C, H); the score uses the hard parts only
         # Time to close the gap at full speed, capped by the time the game has left after the look-ahead.
         gap = np.maximum(np.linalg.norm(xs[:, :, -1] - xi[:, None, -1], axis=-1) - cfg.agent_range, 0.0)
         t_close = np.minimum(gap / cfg.max_speed, max(cfg.tf - t - cfg.dt * h, 0.0))

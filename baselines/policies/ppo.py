@@ -7,6 +7,7 @@ import pickle
 import warnings
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -95,16 +96,23 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     model_file, norm_file = (run / f for f in names[which])
     if not model_file.is_file():
         raise ValueError(f"model={str(run)!r} is not a train.py run directory: {model_file.name} is missing")
-    args = json.loads((run / "args.json").read_text())
-    cfg = PEConfig(**json.loads((run / "config.json").read_text()))
-    model = PPO.load(model_file, device=device)
+    args = _load_file(run / "args.json", lambda p: json.loads(p.read_text()))
+    cfg = _load_file(run / "config.json", lambda p: PEConfig(**json.loads(p.read_text())))
+    model = _load_file(model_file, lambda p: PPO.load(p, device=device))
     normalize = None
     if norm_file.is_file():
-        with norm_file.open("rb") as f:
-            normalize = pickle.load(f).normalize_obs
+        normalize = _load_file(norm_file, lambda p: pickle.loads(p.read_bytes()).normalize_obs)
     features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False),
                             args.get("claims", False))
     return TeamActor(model, normalize, args["mode"], features), cfg, args
+
+
+def _load_file(path: Path, load: Callable[[Path], Any]) -> Any:
+    """``load(path)``; ValueError naming the file when it is missing or damaged."""
+    try:
+        return load(path)
+    except Exception as err:  # a damaged file fails with whatever its reader (zip, pickle, JSON, torch) raises
+        raise ValueError(f"{path} cannot be loaded ({type(err).__name__}: {err})") from err
 
 
 class PPOPolicy(Policy):
@@ -130,8 +138,13 @@ class PPOPolicy(Policy):
         self._run = str(run)
 
     def check_config(self, config: PEConfig) -> None:
-        if self._cfg is None:
-            return
+        # Without model=, the model to check is the scenario's shipped one, so load it now rather than at reset.
+        if self._actor is None:
+            run = shipped_model_dir(config.name)
+            if not run.is_dir():
+                raise ValueError(f"no shipped ppo model for scenario {config.name!r}; pass model=RUN_DIR "
+                                 f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
+            self._load(run)
         trained = self._cfg
         shape = (trained.n_agents, trained.n_targets, trained.n_observers)
         if shape != (config.n_agents, config.n_targets, config.n_observers):
@@ -140,12 +153,6 @@ class PPOPolicy(Policy):
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
         cfg = info.config
-        if self._actor is None:
-            run = shipped_model_dir(cfg.name)
-            if not run.is_dir():
-                raise ValueError(f"no shipped ppo model for scenario {cfg.name!r}; pass model=RUN_DIR "
-                                 f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
-            self._load(run)
         self.check_config(cfg)
         trained = self._cfg
         if trained.to_dict() | {"name": cfg.name} != cfg.to_dict():

@@ -1,0 +1,154 @@
+"""Leaderboard evaluation cost: references, one learned method's runs, the oracle references, Ray's start-up.
+
+Run: ``python benchmarks/bench_leaderboard.py [--workers K] [--models RUN ...] [--sections ...] [--quick]``.
+Wall times of whole evaluations over the suite's test seeds on this machine, with ``--workers`` local
+processes (default: all cores):
+
+- ``references``: every non-oracle reference policy on every task and test seed (target ≤ 5 min);
+- ``learned``: one learned method's runs (``--models``, default the shipped PPO entry's five) on its
+  tasks (target ≤ 10 min);
+- ``oracle``: the oracle references' cost, read from the shipped references file (they are not re-run);
+- ``ray``: Ray's start-up (``ray.init`` and a first task) and the same jobs on Ray and on processes.
+
+``--quick`` (CI) plays 2 seeds per task and one run, and skips nothing. Results go to
+``benchmarks/results/bench_leaderboard.json`` and the table in ``docs/results.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from datetime import date
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from report import save  # noqa: E402
+
+from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
+from baselines.leaderboard.references import load_references, reference_jobs  # noqa: E402
+from baselines.leaderboard.suite import load_suite  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("references", "learned", "oracle", "ray")
+SHIPPED_PPO = ROOT / "leaderboard" / "models" / "ppo"
+
+
+def bench_references(workers: int, seeds: int | None) -> dict:
+    suite = load_suite()
+    policies = [p for p in suite.references if p != "oracle"]
+    jobs = reference_jobs(suite, policies=policies, seeds=seeds)
+    t0 = time.perf_counter()
+    run_jobs(jobs, workers=workers, desc="non-oracle references")
+    return {"episodes": len(jobs), "wall_s": time.perf_counter() - t0, "policies": policies, "target_s": 300}
+
+
+def bench_learned(workers: int, models: list[str], seeds: int | None) -> dict:
+    suite = load_suite()
+    jobs = []
+    for run, model in enumerate(models):
+        for task in suite.tasks:
+            path = Path(model) / task
+            if not path.is_dir():
+                continue
+            jobs += [job_of(task, "ppo", {"model": str(path)}, run, s, suite.name)
+                     for s in list(suite.task(task).test.seeds)[:seeds]]
+    t0 = time.perf_counter()
+    run_jobs(jobs, workers=workers, desc="learned runs")
+    return {"runs": len(models), "episodes": len(jobs), "wall_s": time.perf_counter() - t0, "target_s": 600}
+
+
+def bench_oracle() -> dict:
+    suite = load_suite()
+    refs = load_references(suite)
+    out = {}
+    for task in suite.tasks:
+        recs = refs["policies"]["oracle"][task]
+        out[task] = {"episodes": len(recs), "cpu_s": refs["wall_s"]["oracle"][task],
+                     "per_episode_s": refs["wall_s"]["oracle"][task] / len(recs)}
+    return out
+
+
+def bench_ray(workers: int, seeds: int) -> dict:
+    import ray
+
+    suite = load_suite()
+    jobs = [job_of("small", "greedy", {}, 0, s, suite.name) for s in list(suite.task("small").test.seeds)[:seeds]]
+    t0 = time.perf_counter()
+    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    ray.get(ray.remote(lambda: 0).remote())
+    start = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_jobs(jobs, workers=workers, backend="ray", desc="ray")
+    on_ray = time.perf_counter() - t0
+    ray.shutdown()
+    t0 = time.perf_counter()
+    run_jobs(jobs, workers=workers, desc="processes")
+    return {"startup_s": start, "jobs": len(jobs), "ray_s": on_ray, "process_s": time.perf_counter() - t0,
+            "ray_version": ray.__version__}
+
+
+def render(r: dict) -> str:
+    """The docs table of a results dict."""
+    lines = [f"Measured {r['date']} on {r['machine']}, `{r['command']}` ({r['workers']} worker processes):", "",
+             "| what | episodes | wall time | target |", "|---|---|---|---|"]
+    if "references" in r:
+        x = r["references"]
+        lines.append(f"| non-oracle references ({', '.join(x['policies'])}), every task and test seed | "
+                     f"{x['episodes']} | {x['wall_s']:.0f} s | ≤ {x['target_s']} s |")
+    if "learned" in r:
+        x = r["learned"]
+        lines.append(f"| one learned method (PPO), {x['runs']} runs on its tasks | {x['episodes']} | "
+                     f"{x['wall_s']:.0f} s | ≤ {x['target_s']} s |")
+    if "oracle" in r:
+        for task, x in r["oracle"].items():
+            lines.append(f"| oracle references, {task} (from the references file; CPU-s of one worker) | "
+                         f"{x['episodes']} | {x['cpu_s']:.0f} s ({x['per_episode_s']:.1f} s per episode) | – |")
+    if "ray" in r:
+        x = r["ray"]
+        lines.append(f"| Ray {x['ray_version']} start-up (`ray.init` + first task) | – | {x['startup_s']:.1f} s | – |")
+        lines.append(f"| {x['jobs']} greedy episodes on `small`: Ray / processes | {x['jobs']} | "
+                     f"{x['ray_s']:.1f} s / {x['process_s']:.1f} s | – |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--models", action="append", default=None, help="a learned method's run directories")
+    parser.add_argument("--sections", default=",".join(SECTIONS))
+    parser.add_argument("--quick", action="store_true", help="2 seeds per task, one run (CI)")
+    a = parser.parse_args()
+    sections = [s for s in a.sections.split(",") if s]
+    bad = [s for s in sections if s not in SECTIONS]
+    if bad or a.workers < 1:
+        parser.error(f"--sections={a.sections!r} / --workers={a.workers} is invalid; accepted: a subset of "
+                     f"{','.join(SECTIONS)} and workers >= 1")
+    seeds = 2 if a.quick else None
+    models = a.models or sorted(str(p) for p in SHIPPED_PPO.glob("seed*") if p.is_dir())
+    if a.quick:
+        models = models[:1]
+    results = {"date": date.today().isoformat(), "workers": a.workers, "quick": a.quick,
+               "machine": f"{os.cpu_count()}-core {platform.machine()} ({platform.python_version()})",
+               "command": "python benchmarks/bench_leaderboard.py " + " ".join(sys.argv[1:])}
+    if "references" in sections:
+        results["references"] = bench_references(a.workers, seeds)
+    if "learned" in sections:
+        if not models:
+            parser.error(f"no learned runs: pass --models or ship {SHIPPED_PPO}")
+        results["learned"] = bench_learned(a.workers, models, seeds)
+    if "oracle" in sections:
+        results["oracle"] = bench_oracle()
+    if "ray" in sections:
+        results["ray"] = bench_ray(a.workers, 4 if a.quick else 40)
+    table = render(results)
+    print(table)
+    if not a.quick:
+        print(f"saved {save('bench_leaderboard', results, table)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""Docs tables from benchmark results: each script saves ``benchmarks/results/<name>.json`` and renders it.
+
+``python benchmarks/report.py`` re-renders every saved result into its ``<!-- bench:<name> -->`` block of
+``docs/results.md``, so the measured tables in the docs always come from a results file.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+DOC = HERE.parent / "docs" / "results.md"
+
+
+def save(name: str, results: dict[str, Any], markdown: str, doc: Path = DOC) -> Path:
+    """Write ``results`` to ``results/<name>.json`` and ``markdown`` into the doc's ``bench:<name>`` block."""
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    write_block(doc, name, markdown)
+    return path
+
+
+def write_block(doc: Path, name: str, markdown: str) -> None:
+    """Replace the text between ``<!-- bench:name -->`` and ``<!-- /bench:name -->`` in ``doc`` (appended if absent)."""
+    start, end = f"<!-- bench:{name} -->", f"<!-- /bench:{name} -->"
+    text = doc.read_text() if doc.exists() else ""
+    if start in text and end in text:
+        head, rest = text.split(start, 1)
+        text = f"{head}{start}\n{markdown.strip()}\n{end}{rest.split(end, 1)[1]}"
+    else:
+        text = f"{text.rstrip()}\n\n{start}\n{markdown.strip()}\n{end}\n"
+    doc.write_text(text)
+
+
+def main() -> None:
+    """Re-render every ``results/<name>.json`` whose script ``<name>.py`` defines ``render(results)``."""
+    for path in sorted(RESULTS.glob("*.json")):
+        script = HERE / f"{path.stem}.py"
+        spec = importlib.util.spec_from_file_location(path.stem, script)
+        if spec is None or spec.loader is None or not script.exists():
+            print(f"{path.name}: no script {script.name}; skipped", file=sys.stderr)
+            continue
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        if not hasattr(module, "render"):
+            print(f"{path.name}: {script.name} has no render(); skipped", file=sys.stderr)
+            continue
+        write_block(DOC, path.stem, module.render(json.loads(path.read_text())))
+        print(f"rendered {path.name} into {DOC}")
+
+
+if __name__ == "__main__":
+    main()
