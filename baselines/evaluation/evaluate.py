@@ -114,15 +114,16 @@ def _policy(args: EvalArgs, cfg: PEConfig) -> Policy:
         model = Path(args.model[0])
         if not model.is_dir():
             raise UsageError(f"--model={args.model[0]!r} is not a directory; accepted: a train.py run directory")
+    # Without --model, what fails to load or to fit the game is the policy's own (e.g. shipped) model.
+    flag = f"--model={args.model[0]!r}" if args.model else f"--policy={args.policy!r}"
     try:
         policy = make_policy(args.policy, **({"model": args.model[0]} if args.model else {}))
-    except Exception as err:  # a model file that does not load: name it, whatever the loader raised
-        raise UsageError(f"--model={args.model[0] if args.model else None!r}: cannot load "
-                         f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
+    except Exception as err:  # a model file that does not load: the loaders' messages name the file
+        raise UsageError(f"{flag}: cannot load ({type(err).__name__}: {' '.join(str(err).split())})") from None
     try:
         policy.check_config(cfg)
     except ValueError as err:
-        raise UsageError(f"--model={args.model[0] if args.model else None!r}: {err}") from None
+        raise UsageError(f"{flag}: {' '.join(str(err).split())}") from None
     return policy
 
 
