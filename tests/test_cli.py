@@ -1,0 +1,169 @@
+"""evaluate.py and train.py: a bad input ends in one line naming the flag (exit code 2, no traceback),
+--out is never overwritten silently, and metrics.json carries a summary and its provenance."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines.evaluation.provenance import package_versions
+
+ROOT = Path(__file__).resolve().parents[1]
+# Small enough that a case wrongly accepted finishes in seconds, in a temporary folder, instead of training for hours.
+TRAIN_FAST = ("--scenario", "small", "--total-timesteps", "256", "--n-envs", "2", "--eval-freq", "0",
+              "--references", "", "--no-progress-bar")
+EVAL_FAST = ("--policy", "stationary", "--scenario", "small")
+requires_rl = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
+                                 reason="train.py and ppo need the rl extra")
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, script, *args], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                          check=False)
+
+
+def _assert_usage_error(res: subprocess.CompletedProcess, *names: str) -> None:
+    lines = res.stderr.splitlines()
+    assert res.returncode == 2, res.stderr
+    assert len(lines) == 1 and lines[0].strip(), res.stderr
+    assert "Traceback" not in res.stderr
+    for name in names:
+        assert name in lines[0], lines[0]
+
+
+@pytest.fixture
+def paths(tmp_path: Path) -> dict[str, str]:
+    """Placeholders in the cases: a file, a non-empty directory, a missing path, a hyperparameter file without
+    the scenario and a path for --out that a refused call must not create."""
+    (tmp_path / "file.txt").write_text("x")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("x")
+    (tmp_path / "hp.yml").write_text("other: {n_envs: 2, n_timesteps: 256}\n")
+    return {"<file>": str(tmp_path / "file.txt"), "<full>": str(tmp_path / "full"),
+            "<missing>": str(tmp_path / "nope"), "<hp>": str(tmp_path / "hp.yml"), "<new>": str(tmp_path / "new")}
+
+
+@pytest.mark.parametrize(("args", "flag"), [
+    (("--config", "not json"), "--config"),
+    (("--config", "[1,2]"), "--config"),
+    (("--config", '{"n_agents": 0}'), "--config"),
+    (("--seed", "-1"), "--seed"),
+    (("--episodes", "0"), "--episodes"),
+    (("--episodes", "-3"), "--episodes"),
+    (("--policy", "greedy", "--model", "<full>"), "--model"),
+    (("--policy", "greedy", "--free-start"), "--free-start"),
+    (("--policy", "nosuch"), "--policy"),
+    (("--out", "<file>"), "--out"),
+    (("--out", "<full>"), "--out"),
+])
+def test_evaluate_refuses_bad_input_in_one_line(paths, args, flag):
+    res = _run("evaluate.py", *EVAL_FAST, *(paths.get(a, a) for a in args))
+    _assert_usage_error(res, flag)
+    assert (Path(paths["<full>"]) / "keep.txt").is_file()
+
+
+@requires_rl
+@pytest.mark.parametrize(("args", "flag"), [
+    (("--config", "not json"), "--config"),
+    (("--config", "[1,2]"), "--config"),
+    (("--config", '{"n_agents": 0}'), "--config"),
+    (("--seed", "-1"), "--seed"),
+    (("--seed", "9999"), "--seed"),  # copies 9999 and 10000: the second is a dev seed
+    (("--total-timesteps", "0"), "--total-timesteps"),
+    (("--total-timesteps", "-5"), "--total-timesteps"),
+    (("--n-envs", "0"), "--n-envs"),
+    (("--eval-episodes", "0"), "--eval-episodes"),
+    (("--out", "<file>"), "--out"),
+    (("--out", "<full>"), "--out"),
+    (("--hyperparams", "<missing>"), "--hyperparams"),
+    (("--hyperparams", "<hp>"), "--hyperparams"),
+    (("--scenario", "nope"), "--scenario"),
+    (("--mode", "nope"), "--mode"),
+    (("--device", "nope"), "--device"),
+])
+def test_train_refuses_bad_input_in_one_line_before_any_work(paths, args, flag):
+    res = _run("train.py", *TRAIN_FAST, "--out", paths["<new>"], *(paths.get(a, a) for a in args))
+    _assert_usage_error(res, flag)
+    assert not Path(paths["<new>"]).exists()
+    assert (Path(paths["<full>"]) / "keep.txt").is_file()
+
+
+def test_evaluate_out_is_cleared_only_with_overwrite_and_metrics_json_has_summary_and_provenance(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "stale.txt").write_text("from an earlier run")
+    _assert_usage_error(_run("evaluate.py", *EVAL_FAST, "--episodes", "2", "--out", str(out)), "--out", "--overwrite")
+    assert (out / "stale.txt").is_file()
+    res = _run("evaluate.py", *EVAL_FAST, "--episodes", "2", "--out", str(out), "--overwrite")
+    assert res.returncode == 0, res.stderr
+    assert not (out / "stale.txt").exists()
+    payload = json.loads((out / "metrics.json").read_text())
+    assert payload["policy"] == "stationary" and len(payload["episodes"]) == 2
+    assert payload["pe_env_version"] == package_versions()["pe_env"]
+    assert re.fullmatch(r"[0-9a-f]{40}(-dirty)?", payload["git_commit"]), payload["git_commit"]
+    j = [e["J_hard"] for e in payload["episodes"]]
+    assert payload["summary"]["J_hard"] == pytest.approx({"mean": np.mean(j), "std": np.std(j, ddof=1), "n": 2})
+    assert "seed" not in payload["summary"] and set(payload["summary"]) >= {"J_smooth", "energy", "m_bar", "n_bar"}
+
+
+def test_summary_std_is_null_with_one_episode():
+    from baselines.evaluation.rollout import summarise
+
+    summary = summarise([{"seed": 0, "J_hard": 3.0, "converged": True, "status": "ok"}])
+    assert summary == {"J_hard": {"mean": 3.0, "std": None, "n": 1}}
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory) -> Path:
+    """A tiny train.py run on 'small', written over a non-empty --out with --overwrite."""
+    run = tmp_path_factory.mktemp("train") / "run"
+    run.mkdir()
+    (run / "stale.txt").write_text("from an earlier run")
+    _assert_usage_error(_run("train.py", *TRAIN_FAST, "--out", str(run)), "--out", "--overwrite")
+    assert (run / "stale.txt").is_file()
+    res = _run("train.py", *TRAIN_FAST, "--out", str(run), "--overwrite")
+    assert res.returncode == 0, res.stderr
+    return run
+
+
+@requires_rl
+def test_train_out_is_cleared_only_with_overwrite(trained_run):
+    assert not (trained_run / "stale.txt").exists()
+    assert (trained_run / "best_model.zip").is_file() and (trained_run / "evaluations.json").is_file()
+
+
+@requires_rl
+def test_evaluate_names_a_missing_or_corrupt_model_file_and_a_model_for_another_game(trained_run, tmp_path):
+    ppo = ("--policy", "ppo", "--scenario", "small")
+    _assert_usage_error(_run("evaluate.py", *ppo, "--model", str(tmp_path / "nope")), "--model")
+    broken = tmp_path / "broken"
+    shutil.copytree(trained_run, broken)
+    data = (broken / "best_model.zip").read_bytes()
+    (broken / "best_model.zip").write_bytes(data[: len(data) // 2])
+    _assert_usage_error(_run("evaluate.py", *ppo, "--model", str(broken)), "--model", "best_model.zip")
+    _assert_usage_error(_run("evaluate.py", "--policy", "ppo", "--scenario", "random", "--model", str(trained_run)),
+                        "--model", "(N, M, P)")
+
+
+@requires_rl
+def test_ship_says_what_it_replaces_and_leaves_no_file_of_the_old_model(tmp_path, capsys):
+    from baselines.training.train import ship
+
+    run, dest = tmp_path / "run", tmp_path / "models" / "small"
+    run.mkdir()
+    (run / "best_model.zip").write_text("new")
+    ship(run, dest)
+    assert "shipping to" in capsys.readouterr().out
+    (dest / "training_curve.png").write_text("old")
+    ship(run, dest)
+    printed = capsys.readouterr().out
+    assert f"replacing {dest}" in printed and "best_model.zip" in printed and "training_curve.png" in printed
+    assert (dest / "best_model.zip").read_text() == "new" and not (dest / "training_curve.png").exists()
