@@ -82,12 +82,16 @@ def bench_ray(workers: int, seeds: int) -> dict:
     ray.get(ray.remote(lambda: 0).remote())
     start = time.perf_counter() - t0
     t0 = time.perf_counter()
-    run_jobs(jobs, workers=workers, backend="ray", desc="ray")
-    on_ray = time.perf_counter() - t0
+    run_jobs(jobs, workers=workers, backend="ray", desc="ray, cold workers")
+    cold = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_jobs(jobs, workers=workers, backend="ray", desc="ray, warm workers")
+    warm = time.perf_counter() - t0
     ray.shutdown()
     t0 = time.perf_counter()
     run_jobs(jobs, workers=workers, desc="processes")
-    return {"startup_s": start, "jobs": len(jobs), "ray_s": on_ray, "process_s": time.perf_counter() - t0,
+    return {"startup_s": start, "jobs": len(jobs), "ray_cold_s": cold, "ray_warm_s": warm,
+            "process_s": time.perf_counter() - t0,
             "ray_version": ray.__version__}
 
 
@@ -110,8 +114,8 @@ def render(r: dict) -> str:
     if "ray" in r:
         x = r["ray"]
         lines.append(f"| Ray {x['ray_version']} start-up (`ray.init` + first task) | – | {x['startup_s']:.1f} s | – |")
-        lines.append(f"| {x['jobs']} greedy episodes on `small`: Ray / processes | {x['jobs']} | "
-                     f"{x['ray_s']:.1f} s / {x['process_s']:.1f} s | – |")
+        lines.append(f"| greedy on `small`: Ray, first call (workers start) / Ray, again / processes | {x['jobs']} | "
+                     f"{x['ray_cold_s']:.1f} s / {x['ray_warm_s']:.1f} s / {x['process_s']:.1f} s | – |")
     return "\n".join(lines)
 
 
