@@ -82,6 +82,10 @@ def prepare_out(path: str, overwrite: bool, flag: str = "--out") -> Path:
         if not overwrite:
             raise UsageError(f"{flag}={path!r} is a non-empty directory; accepted: a new or empty directory, "
                              "or pass --overwrite to clear it first")
+        here = Path.cwd().resolve()
+        if (out / ".git").exists() or out.resolve() in (here, *here.parents):
+            raise UsageError(f"{flag}={path!r} holds the working directory or a git checkout; --overwrite clears "
+                             "only an output folder")
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     return out
