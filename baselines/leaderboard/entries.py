@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import platform
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -97,7 +99,7 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
     runs = [a for a in artefacts if (a["path"] / "args.json").is_file() and (a["path"] / "evaluations.json").is_file()]
     if not runs or len(runs) != len(artefacts):
         return None
-    steps, walls, seeds, hyper = {}, [], set(), {}
+    steps, walls, seeds, hyper, modes = {}, [], set(), {}, set()
     for a in runs:
         args = json.loads((a["path"] / "args.json").read_text())
         ev = json.loads((a["path"] / "evaluations.json").read_text())
@@ -105,13 +107,15 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
         steps[key] = int(ev["total_timesteps"])
         walls.append({"run": a["run"], "task": key, "seconds": round(float(ev["train_seconds"]), 1)})
         seeds.add(int(args["seed"]))
+        modes.add(args["mode"])
         hp_file = a["path"] / "hyperparams.json"
         if hp_file.is_file():
             hyper[key] = json.loads(hp_file.read_text())
     versions = {k: v for k, v in package_versions().items() if k in ("torch", "stable-baselines3", "python")}
-    return {"algorithm": "PPO (parameter-shared)", "framework": "stable-baselines3", "framework_versions": versions,
-            "agent_steps_per_run": steps, "wall_time_s_per_run": walls, "hardware": "2-core x86_64 CPU, 1 torch thread",
-            "hyperparameters": hyper, "training_seeds": sorted(seeds)}
+    hardware = f"{os.cpu_count()}-core {platform.machine()} CPU, 1 torch thread (the machine that made the entry)"
+    return {"algorithm": f"PPO ({', '.join(sorted(modes))} mode)", "framework": "stable-baselines3 (train.py)",
+            "framework_versions": versions, "agent_steps_per_run": steps, "wall_time_s_per_run": walls,
+            "hardware": hardware, "hyperparameters": hyper, "training_seeds": sorted(seeds)}
 
 
 def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[str] | None = None,
@@ -189,8 +193,6 @@ def _evaluation_block(suite: Suite, tasks: list[str], runs: int, provisional: bo
 
 
 def _relative(path: Path, base: Path) -> str:
-    import os
-
     return Path(os.path.relpath(path, base)).as_posix()
 
 
