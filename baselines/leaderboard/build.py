@@ -93,8 +93,9 @@ def _r(x: float, nd: int = 6) -> float:
 def _analyse(methods: list[Method], suite: Suite, means: dict, ranked: list[str]) -> None:
     boot = BOOTSTRAP
     by_name = {m.name: m for m in methods}
-    for m in methods:
+    for m in methods:  # every method's coverage first: the comparisons below read the others'
         m.ranked = all(t in m.j for t in ranked)
+    for m in methods:
         per_task = {}
         for t in m.j:
             s = stats.normalised(m.j[t], means[t][suite.anchors[0]], means[t][suite.anchors[1]])
@@ -112,6 +113,9 @@ def _analyse(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
             if other in by_name and by_name[other].ranked and other != m.name:
                 x = _run_scores(m, ranked, means, suite.anchors)
                 y = _run_scores(by_name[other], ranked, means, suite.anchors)
+                if m.runs == 1 and by_name[other].runs == 1:  # one task mean each: nothing to resample
+                    m.aggregates[f"P(>{other})"] = {"point": _r(stats.probability_of_improvement(x, y)), "ci": None}
+                    continue
                 p, pci = stats.poi_interval(x, y, boot["poi_reps"], boot["seed"])
                 m.aggregates[f"P(>{other})"] = {"point": _r(p), "ci": [_r(pci[0]), _r(pci[1])]}
 
@@ -119,6 +123,8 @@ def _analyse(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
 def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
     if not agg:
         return "–"
+    if agg["ci"] is None:
+        return f"{agg['point']:.{nd}f}"
     lo, hi = agg["ci"]
     return f"{agg['point']:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
 
@@ -147,7 +153,7 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
         "for runs × tasks, the same resampling per task for episodes). **CI unit** says what is resampled: training",
         "runs (learned methods, each run's mean score per task) or episodes (one-run policies). P(>X): probability",
         f"of improvement over X, per task the Mann–Whitney statistic of run scores, averaged ({boot['poi_reps']} "
-        "replicates).",
+        "replicates); between two one-run policies it compares task means and has no interval.",
         "",
     ]
     for track in TRACKS:
@@ -239,10 +245,12 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     taus = np.linspace(-1.0, 1.5, 101)
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for m in agg:
-        prof = stats.performance_profile(_units(m, ranked, means, suite.anchors), taus)
-        ax.plot(taus, prof, color=colors[m.name], label=f"{m.name} ({m.unit})")
-    ax.set_xlabel("oracle-normalised score τ")
-    ax.set_ylabel("fraction of units with score > τ")
+        # Episodes of every run for every method, so the curves compare like with like.
+        episodes = [stats.normalised(m.j[t], *(means[t][a] for a in suite.anchors)).ravel() for t in ranked]
+        ax.plot(taus, stats.performance_profile(episodes, taus), color=colors[m.name],
+                label=f"{m.name} ({m.runs} run{'s' if m.runs > 1 else ''})")
+    ax.set_xlabel("oracle-normalised score τ of an episode")
+    ax.set_ylabel("fraction of test episodes with score > τ")
     ax.set_title(f"Performance profile, ranked tasks of {suite.name}", fontsize=10)
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
     ax.grid(alpha=0.3)
