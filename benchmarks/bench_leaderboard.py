@@ -109,13 +109,16 @@ def render(r: dict) -> str:
                      f"{x['wall_s']:.0f} s | ≤ {x['target_s']} s |")
     if "oracle" in r:
         for task, x in r["oracle"].items():
-            lines.append(f"| oracle references, {task} (from the references file; CPU-s of one worker) | "
+            lines.append(f"| oracle references, {task} (per-episode wall times summed, from the references file) | "
                          f"{x['episodes']} | {x['cpu_s']:.0f} s ({x['per_episode_s']:.1f} s per episode) | – |")
     if "ray" in r:
         x = r["ray"]
         lines.append(f"| Ray {x['ray_version']} start-up (`ray.init` + first task) | – | {x['startup_s']:.1f} s | – |")
         lines.append(f"| greedy on `small`: Ray, first call (workers start) / Ray, again / processes | {x['jobs']} | "
                      f"{x['ray_cold_s']:.1f} s / {x['ray_warm_s']:.1f} s / {x['process_s']:.1f} s | – |")
+    if "oracle" in r:
+        lines += ["", "The oracle references ran once, with 2 workers while PPO training shared the two cores, so "
+                  "their times are upper bounds; they are not re-run by this script."]
     return "\n".join(lines)
 
 
