@@ -153,17 +153,15 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
                          f"{len(models)}; pass --provisional to enter it as provisional")
     out = Path(out)
     base = out.resolve().parent
-    arts = run_models(models, tasks)
-    for a in arts:
-        a["path"] = a["path"].resolve()
+    runs_found = run_models(models, tasks)
+    artefacts = [{"run": a["run"], "task": a["task"], "path": _relative(a["path"].resolve(), base),
+                  "sha256": hash_dir(a["path"])} for a in runs_found]
     kwargs = dict(policy_kwargs or {})
     jobs = []
     for run in range(runs):
         for task in tasks:
-            kw = dict(kwargs)
-            model = _model_for([{**a, "path": str(a["path"])} for a in arts], base, run, task)
-            if model is not None:
-                kw["model"] = model
+            model = _model_for(artefacts, base, run, task)
+            kw = {**kwargs, "model": model} if model is not None else kwargs
             jobs.extend(job_of(task, policy, kw, run, s, suite.name) for s in suite.task(task).test.seeds)
     records = run_jobs(jobs, workers=workers, backend=backend, address=address, desc=f"{policy} episodes")
     episodes = [{k: r[k] for k in ("task", "run", "seed", *RECORD_FIELDS)} for r in records]
@@ -172,11 +170,10 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
         "method": {"name": name or policy, "track": cls.track, "description": description, "url": url,
                    "code_commit": git_commit(), "uses_privileged_info": cls.uses_privileged_info,
                    "policy": policy, "policy_kwargs": kwargs},
-        "training": training if training is not None else _training_block(arts),
+        "training": training if training is not None else _training_block(runs_found),
         "evaluation": _evaluation_block(suite, tasks, runs, provisional, bool(models)),
         "episodes": episodes,
-        "artefacts": [{"run": a["run"], "task": a["task"], "path": _relative(a["path"], base),
-                       "sha256": hash_dir(a["path"])} for a in arts],
+        "artefacts": artefacts,
     }
     validate_entry(entry, base)
     out.parent.mkdir(parents=True, exist_ok=True)
