@@ -141,7 +141,9 @@ class PursuitEvasionEnv(ParallelEnv):
     coefficients and initial positions, and the observer and boresight laws.
 
     ## Version history
-    * v0: initial release.
+    ``pe_env.ENV_VERSION``; any change that can move J bumps it (and the benchmark suite's version).
+
+    * v0: initial release (benchmark suite ``pe-bench-v1``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": f"pursuit_evasion_v{ENV_VERSION}", "is_parallelizable": True,
