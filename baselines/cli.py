@@ -12,7 +12,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["UsageError", "parse_args", "parse_json_object", "prepare_out", "run_cli"]
+from pe_env.config import PEConfig, make_config
+
+__all__ = ["UsageError", "parse_args", "parse_config", "parse_json_object", "prepare_out", "run_cli"]
 
 T = TypeVar("T")
 
@@ -89,6 +91,15 @@ def prepare_out(path: str, overwrite: bool, flag: str = "--out") -> Path:
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def parse_config(scenario: str, text: str | None, flag: str = "--config") -> PEConfig:
+    """The scenario's config with the JSON object ``text`` of overrides; UsageError naming ``flag`` otherwise."""
+    overrides = parse_json_object(text, flag) if text else {}
+    try:
+        return make_config(scenario, **overrides)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"{flag}={text!r}: {err}") from None
 
 
 def parse_json_object(text: str, flag: str) -> dict[str, Any]:

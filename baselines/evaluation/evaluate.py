@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from baselines.cli import UsageError, parse_args, parse_json_object, prepare_out, run_cli
+from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
 from baselines.evaluation.registry import POLICIES, make_policy, policy_class
 from baselines.evaluation.rollout import EpisodeRecord, run_episode, write_metrics
 from baselines.leaderboard.jobs import BACKENDS
 from baselines.leaderboard.suite import DEFAULT_SUITE, load_suite
 from baselines.policies.base import Policy
-from pe_env.config import SCENARIOS, PEConfig, make_config
+from pe_env.config import SCENARIOS, PEConfig
 
 __all__ = ["EvalArgs", "evaluate", "format_table", "main"]
 
@@ -84,14 +84,6 @@ def format_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def _config(args: EvalArgs) -> PEConfig:
-    overrides = parse_json_object(args.config, "--config") if args.config else {}
-    try:
-        return make_config(args.scenario, **overrides)
-    except (TypeError, ValueError) as err:
-        raise UsageError(f"--config={args.config!r}: {err}") from None
-
-
 def _takes_model(cls: type[Policy]) -> bool:
     return "model" in inspect.signature(cls.__init__).parameters
 
@@ -129,7 +121,7 @@ def _policy(args: EvalArgs, cfg: PEConfig) -> Policy:
 
 def evaluate(args: EvalArgs) -> list[EpisodeRecord]:
     """Run ``args.policy`` for ``args.episodes`` episodes; write files under ``args.out`` if set."""
-    cfg = _config(args)
+    cfg = parse_config(args.scenario, args.config)
     policy = _policy(args, cfg)
     out = prepare_out(args.out, args.overwrite) if args.out else None
     records = []

@@ -84,7 +84,9 @@ def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str
     elif json.loads(versions.read_text()) != package_versions():
         raise ValueError(f"cache {cache} was started with other package versions ({versions.read_text()}); "
                          "use a new cache directory")
-    todo = [j for j in reference_jobs(suite, tasks, policies) if j.seed not in _read_cache(cache, j.task, j.policy)]
+    jobs = reference_jobs(suite, tasks, policies)
+    done = {(t, p): set(_read_cache(cache, t, p)) for t, p in {(j.task, j.policy) for j in jobs}}
+    todo = [j for j in jobs if j.seed not in done[j.task, j.policy]]
 
     def append(rec: dict[str, Any]) -> None:
         with _cache_file(cache, rec["task"], rec["policy"]).open("a") as fh:

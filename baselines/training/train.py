@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from baselines.cli import UsageError, parse_args, parse_json_object, prepare_out, run_cli
+from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
 from baselines.leaderboard.suite import load_suite
 from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
 from baselines.training.sb3_vec_env import SlotFeatures
-from pe_env.config import SCENARIOS, PEConfig, make_config
+from pe_env.config import SCENARIOS, PEConfig
 
 __all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "train"]
 
@@ -142,8 +142,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     if n_envs < 1:
         raise ValueError(f"n_envs={n_envs} is invalid; accepted: an integer >= 1")
     load_suite().check_training_seeds(args.seed, n_envs)
-    overrides = json.loads(args.config) if args.config else {}
-    cfg = make_config(args.scenario, **overrides)
+    cfg = parse_config(args.scenario, args.config)
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
                             bool(hp.get("claims", False)))
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
@@ -303,11 +302,7 @@ def _prepare_run(args: TrainArgs) -> Path:
                          "YAML file of hyperparameter blocks keyed by scenario") from None
     except (ValueError, TypeError) as err:
         raise UsageError(f"--hyperparams={file!r}: {err}") from None
-    if args.config:
-        try:
-            make_config(args.scenario, **parse_json_object(args.config, "--config"))
-        except (TypeError, ValueError) as err:
-            raise UsageError(f"--config={args.config!r}: {err}") from None
+    parse_config(args.scenario, args.config)
     suite = load_suite()
     n_envs = hp["n_envs"] if args.n_envs is None else args.n_envs
     try:
