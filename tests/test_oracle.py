@@ -175,11 +175,14 @@ def test_bad_input_and_solver_failure():
         Transcription(make_config("small", n_agents=65))
     with pytest.raises(RuntimeError, match="before reset"):
         OraclePolicy().act(np.zeros((2, 3), np.float32), 0.0)
-    # A forced IPOPT failure (no CPU time at all): the documented fallback replays the best executed start.
-    pol = OraclePolicy(**{**FAST, "ipopt_options": {"max_cpu_time": 1e-9}})
+    # A forced IPOPT failure (HSL's MA57 is not in CasADi's IPOPT build, so every stage ends Invalid_Option;
+    # a CPU-time cap is no use here: IPOPT may still take an improving step):
+    # the documented fallback replays the best executed start.
+    pol = OraclePolicy(**{**FAST, "ipopt_options": {"linear_solver": "ma57"}})
     rec, _ = run_episode(CFG, pol, seed=6)
     m = rec.metrics()
     assert m["solver_status"].startswith("fallback") and m["best"].endswith("/start")
+    assert "Invalid_Option" in m["stage_statuses"]
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)  # actions travel as float32
 
 
