@@ -72,6 +72,14 @@ class TrainArgs:
         "help": "replace the model files in baselines/models/<scenario> (the packaged model) with the run's"})
     progress_bar: bool = field(default=True, metadata={"help": "show SB3's progress bar"})
     verbose: int = field(default=0, metadata={"help": "SB3 verbosity", "choices": [0, 1, 2]})
+    backend: str = field(default="sb3", metadata={
+        "help": "sb3: Stable-Baselines3 on this machine; rllib: RLlib PPO with one shared policy, on Ray "
+                "(needs the rllib extra, in its own virtual env: baselines.training.rllib)",
+        "choices": ["sb3", "rllib"]})
+    num_env_runners: int = field(default=1, metadata={
+        "help": "rllib: Ray actors sampling episodes (0: sample in the learner's process)", "min": 0})
+    address: str | None = field(default=None, metadata={
+        "help": "rllib: Ray cluster to join (e.g. auto, or ray://HOST:10001); default a local Ray on this machine"})
 
 
 def load_hyperparams(path: str | Path | None, scenario: str) -> dict[str, Any]:
@@ -335,6 +343,10 @@ def train(args: TrainArgs) -> Path:
         UsageError: an argument is refused (before any work starts), naming its flag; among them an
             ``out`` that is a file, or a non-empty directory without ``overwrite``.
     """
+    if args.backend == "rllib":
+        from baselines.training.rllib import train_rllib
+
+        return train_rllib(args)
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     run_dir = _prepare_run(args)
