@@ -117,7 +117,8 @@ class BatchedPursuitEvasion:
 
     def state(self) -> np.ndarray:
         """(B, S) float32 global states."""
-        return encode_state(self.config, self.t, self._x, *self._world(self._now()))
+        xi, xi_dot, s, bk = self._world(self._now())
+        return encode_state(self.config, self.t, self._x, xi, xi_dot, 2.0 * self._a, s, bk)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, dict[str, np.ndarray]]:
         """Advance every copy by one control step.

@@ -110,7 +110,7 @@ class PursuitEvasionEnv(ParallelEnv):
     | boresight         | 2P       | b_k                              | 1    | ±1                    |
 
     Pairs are laid out (x, y). ``state()`` returns the global state: t, every x_i, ξ_j, dξ_j/dt,
-    s_k and b_k (``state_space``). The exact bounds are in ``pe_env.observation``
+    d²ξ_j/dt² = 2a_j, s_k and b_k (``state_space``). The exact bounds are in ``pe_env.observation``
     (``observation_slots(config)``; ``slot_slice(slots, name)`` finds a slot).
 
     ## Reward
@@ -143,7 +143,8 @@ class PursuitEvasionEnv(ParallelEnv):
     ## Version history
     ``pe_env.ENV_VERSION``; any change that can move J bumps it (and the benchmark suite's version).
 
-    * v0: initial release (benchmark suite ``pe-bench-v1``).
+    * v0: initial release (benchmark suite ``pe-bench-v1``). ``state()`` later gained the targets'
+      accelerations (for centralised critics); J, observations and actions are unchanged, so v0 stands.
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": f"pursuit_evasion_v{ENV_VERSION}", "is_parallelizable": True,
@@ -244,7 +245,7 @@ class PursuitEvasionEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         t, xi, xi_dot, s, bk = self._world_now()
-        return encode_state(self.config, t, self._x, xi, xi_dot, s, bk)
+        return encode_state(self.config, t, self._x, xi, xi_dot, 2.0 * self.privileged.target_a, s, bk)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

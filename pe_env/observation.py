@@ -59,11 +59,14 @@ def state_slots(cfg: PEConfig) -> list[Slot]:
     """The global state layout, in order."""
     n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
     s = cfg.observer_path_radius
+    # dξ/dt is linear in t and bounded by target_speed_bound at t0 and tf, so |2a| ≤ 2 bound / (tf − t0).
+    acc = 2.0 * cfg.target_speed_bound / abs(cfg.tf - cfg.t0)
     return [
         Slot("time", 1, min(cfg.t0, cfg.tf), max(cfg.t0, cfg.tf), "h", "t"),
         Slot("agent_pos", 2 * n, -cfg.arena_half, cfg.arena_half, "km", "x_i"),
         Slot("target_pos", 2 * m, -cfg.target_bound, cfg.target_bound, "km", "ξ_j"),
         Slot("target_vel", 2 * m, -cfg.target_speed_bound, cfg.target_speed_bound, "km/h", "dξ_j/dt"),
+        Slot("target_acc", 2 * m, -acc, acc, "km/h²", "d²ξ_j/dt²"),
         Slot("observer_pos", 2 * p, -s, s, "km", "s_k"),
         Slot("boresight", 2 * p, -1.0, 1.0, "1", "b_k"),
     ]
@@ -135,10 +138,14 @@ def _fill(out: np.ndarray, slots: list[Slot], values: list[np.ndarray]) -> np.nd
 
 
 def encode_state(
-    cfg: PEConfig, t: np.ndarray, x: np.ndarray, xi: np.ndarray, xi_dot: np.ndarray, s: np.ndarray,
-    bk: np.ndarray,
+    cfg: PEConfig, t: np.ndarray, x: np.ndarray, xi: np.ndarray, xi_dot: np.ndarray, xi_ddot: np.ndarray,
+    s: np.ndarray, bk: np.ndarray,
 ) -> np.ndarray:
-    """Global state laid out as ``state_slots``; arguments as ``encode_observations``; (..., S) float32."""
+    """Global state laid out as ``state_slots``; (..., S) float32.
+
+    Arguments as ``encode_observations``, plus ``xi_ddot`` (..., M, 2): the targets' accelerations
+    2 a_j in km/h² (second derivative of eq. 33), constant over an episode.
+    """
     slots = state_slots(cfg)
     out = np.empty(x.shape[:-2] + (sum(sl.size for sl in slots),), dtype=np.float32)
-    return _fill(out, slots, [np.asarray(t, dtype=float)[..., None, None], x, xi, xi_dot, s, bk])
+    return _fill(out, slots, [np.asarray(t, dtype=float)[..., None, None], x, xi, xi_dot, xi_ddot, s, bk])
