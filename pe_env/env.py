@@ -23,6 +23,8 @@ __all__ = ["ENV_VERSION", "PursuitEvasionEnv", "check_actions", "reset_options",
 ENV_VERSION = 0
 
 _OPTION_KEYS = ("initial_positions", "target_a", "target_b", "target_c")
+# A step of length zero: reset's infos, so that they carry the step infos' keys (TorchRL builds its specs from them).
+_NO_STEP = StepParts(energy=0.0, missed_hard=0.0, detect_hard=0.0, missed_smooth=0.0, detect_smooth=0.0)
 
 
 def check_actions(actions: np.ndarray, n_agents: int) -> np.ndarray:
@@ -119,7 +121,8 @@ class PursuitEvasionEnv(ParallelEnv):
     (``"hard"``: eqs. 1–4; ``"smooth"``: eqs. 27–30). m and n are integrated by the midpoint rule on
     ``quadrature_points`` sub-intervals per step. ``infos[agent]`` holds the step's ``energy``,
     ``missed_hard``, ``detect_hard``, ``missed_smooth``, ``detect_smooth`` (integrals in h),
-    ``cost_hard`` and ``cost_smooth`` (∫ L dt with each indicator), and ``t``.
+    ``cost_hard`` and ``cost_smooth`` (∫ L dt with each indicator), and ``t``, all Python floats.
+    ``reset()``'s infos carry the same keys, the integrals 0 and ``t`` = t0.
 
     ## Starting state
     t = t0. Targets: the configured coefficients (``target_model="fixed"``) or fresh random
@@ -144,7 +147,8 @@ class PursuitEvasionEnv(ParallelEnv):
     ``pe_env.ENV_VERSION``; any change that can move J bumps it (and the benchmark suite's version).
 
     * v0: initial release (benchmark suite ``pe-bench-v1``). ``state()`` later gained the targets'
-      accelerations (for centralised critics); J, observations and actions are unchanged, so v0 stands.
+      accelerations (for centralised critics), and ``reset()``'s infos the step infos' keys (zeros, not
+      ``t`` alone); J, observations and actions are unchanged, so v0 stands.
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": f"pursuit_evasion_v{ENV_VERSION}", "is_parallelizable": True,
@@ -204,7 +208,14 @@ class PursuitEvasionEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.reset()
         obs = self._observe()
-        return obs, {agent: {"t": self.t} for agent in self.agents}
+        info = self._info(_NO_STEP)
+        return obs, {agent: dict(info) for agent in self.agents}
+
+    def _info(self, parts: StepParts) -> dict[str, float]:
+        """One agent's infos after a step with integrals ``parts`` (``step_info``) and ``t``."""
+        info = {k: float(v) for k, v in step_info(self.config, parts).items()}
+        info["t"] = self.t
+        return info
 
     def _world_now(self) -> tuple[np.ndarray, ...]:
         return tuple(arr[self._k] for arr in self._obs_world)
@@ -229,8 +240,7 @@ class PursuitEvasionEnv(ParallelEnv):
         k = self._k
         self._x, _, parts = advance(self.config, self._x, act, *(arr[k] for arr in self._quad_world))
         self._k += 1
-        info = {k: float(v) for k, v in step_info(self.config, parts).items()}
-        info["t"] = self.t
+        info = self._info(parts)
         reward = -info["cost_hard" if self.config.indicator == "hard" else "cost_smooth"]
         done = self._k >= self.config.n_steps
         agents = self.agents

@@ -188,3 +188,33 @@ def test_fuzz_no_nan_and_inside_spaces():
                 assert all(math.isfinite(v) for v in infos[agent].values())
             assert env.state_space.contains(env.state())
             assert np.all(np.abs(env.positions) <= env.config.arena_half + 1e-12)
+
+
+def _key_types(info: dict) -> dict[str, type]:
+    return {k: type(v) for k, v in info.items()}
+
+
+def test_reset_infos_carry_the_step_infos_keys_and_types():
+    # TorchRL's PettingZooWrapper builds its info specs from reset's infos and then fills them from step's.
+    par = pe_env.parallel_env("small")
+    _, reset_infos = par.reset(seed=0)
+    _, _, _, _, step_infos = par.step({a: np.full(2, 0.5, np.float32) for a in par.agents})
+    assert reset_infos.keys() == step_infos.keys() == set(par.possible_agents)
+    for agent in par.possible_agents:
+        assert _key_types(reset_infos[agent]) == _key_types(step_infos[agent])
+        assert reset_infos[agent]["t"] == par.config.t0 and step_infos[agent]["t"] > par.config.t0
+        assert all(v == 0.0 for k, v in reset_infos[agent].items() if k != "t")
+    assert step_infos["agent_0"]["energy"] > 0.0
+
+    aec = pe_env.env("small")
+    aec.reset(seed=0)
+    at_reset = {a: _key_types(aec.infos[a]) for a in aec.possible_agents}
+    for _agent in aec.possible_agents:  # one full cycle: the parallel step runs at the last agent
+        aec.step(np.zeros(2, np.float32))
+    assert aec.infos["agent_0"]["t"] > par.config.t0
+    assert at_reset == {a: _key_types(aec.infos[a]) for a in aec.possible_agents}
+
+    gym_env = JointPursuitEvasionEnv("small")
+    _, info0 = gym_env.reset(seed=0)
+    _, _, _, _, info1 = gym_env.step(np.zeros(gym_env.action_space.shape, np.float32))
+    assert _key_types(info0) == _key_types(info1) and set(info0) == set(step_infos["agent_0"])
