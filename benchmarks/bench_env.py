@@ -1,18 +1,22 @@
-"""Env-steps per second with random actions: our ParallelEnv and batched env vs MPE2's simple_tag_v3.
+"""Env-steps per second with random actions: our ParallelEnv and batched env vs MPE2's simple_tag_v4.
 
-Run: ``python benchmarks/bench_env.py [--seconds 3] [--rounds 3]``. Every measurement runs in this one
-process, interleaved over rounds; the best round of each is reported (the machine is shared and noisy).
-Rates are per CPU second of this process (numpy runs single-threaded here: OPENBLAS/OMP threads are
-not used by elementwise ufuncs).
+Run: ``python benchmarks/bench_env.py [--seconds 3] [--rounds 3] [--quick] [--out DIR]``. Every
+measurement runs in this one process, interleaved over rounds; the best round of each is reported (the
+machine is shared and noisy). Rates are per CPU second of this process (numpy runs single-threaded
+here: OPENBLAS/OMP threads are not used by elementwise ufuncs).
 Peak memory of the B = 1024 batched env is measured with tracemalloc (numpy reports its buffers).
 Each configuration runs twice, in two child processes: with glibc's default allocator settings and with
 its trim/mmap thresholds raised (see TUNED_MALLOC); peer and pe_env share the process in both.
+
+Results go to ``benchmarks/results/bench_env.json`` and the table in ``docs/results.md``; ``--out DIR``
+writes ``DIR/bench_env.json`` only. ``--quick`` (CI) measures each case for a fraction of a second.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import resource
 import subprocess
@@ -20,11 +24,21 @@ import sys
 import time
 import tracemalloc
 from collections.abc import Callable
+from importlib.metadata import version
+from pathlib import Path
 
 import numpy as np
 
-import pe_env
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from report import provenance, publish  # noqa: E402
+
+import pe_env  # noqa: E402
+
+PEER = "MPE2 simple_tag_v4 (peer)"
+LABELS = ("glibc defaults", "tuned malloc")
+# The guide's targets, as multiples of the peer's rate.
+TARGETS = {"pe_env ParallelEnv, paper": 4, "pe_env batched B=1024, paper": 100}
 
 def _rate(step: Callable[[], int], seconds: float) -> float:
     """Env-steps per CPU second of repeated ``step()`` calls (each returns the env-steps it made).
@@ -71,9 +85,10 @@ def batched_stepper(scenario: str, num_envs: int, smooth_infos: bool = True) -> 
 
 
 def mpe_stepper() -> Callable[[], int]:
-    from mpe2 import simple_tag_v3
+    # simple_tag_v4 takes v3's arguments; what it adds (partial observability, curriculum) is off by default.
+    from mpe2 import simple_tag_v4
 
-    env = simple_tag_v3.parallel_env(num_good=1, num_adversaries=3, num_obstacles=2, continuous_actions=True)
+    env = simple_tag_v4.parallel_env(num_good=1, num_adversaries=3, num_obstacles=2, continuous_actions=True)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
 
@@ -103,53 +118,88 @@ def batched_peak_mb(scenario: str, num_envs: int, steps: int = 50) -> float:
 TUNED_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(256 * 2**20), "MALLOC_TRIM_THRESHOLD_": str(1024 * 2**20)}
 
 
-def measure(seconds: float, rounds: int) -> dict[str, float]:
+def measure(seconds: float, rounds: int, peak_steps: int) -> dict[str, float]:
     """Best env-steps per CPU second of every case, interleaved over rounds, in this process."""
     cases = {
-        "MPE2 simple_tag_v3 (peer)": mpe_stepper(),
+        PEER: mpe_stepper(),
         "pe_env ParallelEnv, paper": parallel_stepper("paper"),
         "pe_env batched B=1, paper": batched_stepper("paper", 1),
         "pe_env batched B=64, paper": batched_stepper("paper", 64),
         "pe_env batched B=1024, paper": batched_stepper("paper", 1024),
-        "  same, smooth_infos=False": batched_stepper("paper", 1024, smooth_infos=False),
+        "pe_env batched B=1024, smooth_infos=False": batched_stepper("paper", 1024, smooth_infos=False),
     }
     best = dict.fromkeys(cases, 0.0)
     for _ in range(rounds):
         for name, step in cases.items():
             best[name] = max(best[name], _rate(step, seconds))
-    best["peak_mb"] = batched_peak_mb("paper", 1024)
+    best["peak_mb"] = batched_peak_mb("paper", 1024, peak_steps)
     best["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return best
+
+
+def run_child(label: str, seconds: float, rounds: int, peak_steps: int) -> dict[str, float]:
+    """``measure`` in a child process with ``label``'s allocator settings; its stderr is the error if it fails."""
+    extra = TUNED_MALLOC if label == "tuned malloc" else {}
+    proc = subprocess.run([sys.executable, __file__, "--child", "--seconds", str(seconds), "--rounds", str(rounds),
+                           "--peak-steps", str(peak_steps)], env={**os.environ, **extra}, capture_output=True,
+                          text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"bench_env.py: the {label!r} child process failed (exit code {proc.returncode}):\n"
+                         f"{proc.stderr.strip()}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def render(r: dict) -> str:
+    """The docs table of a results dict."""
+    labels, runs = list(LABELS), r["runs"]
+    load = " ".join(f"{v:.2f}" for v in r["load_average"])
+    lines = [f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`, "
+             f"mpe2 {r['versions']['mpe2']}; env-steps per CPU second of the process, best of {r['rounds']} "
+             f"interleaved rounds of {r['seconds']:g} s:", "",
+             "| case (random actions) | " + " | ".join(f"{lab}: steps/s | × MPE2" for lab in labels) + " |",
+             "|---|" + "---|---|" * len(labels)]
+    for name in r["cases"]:
+        cells = " | ".join(f"{runs[lab][name]:,.0f} | {runs[lab][name] / runs[lab][r['peer']]:.1f}" for lab in labels)
+        lines.append(f"| {name} | {cells} |")
+    lines.append("")
+    lines += [f"- {lab}: peak traced memory of the B = 1024 batched env {runs[lab]['peak_mb']:.1f} MB (process max "
+              f"RSS {runs[lab]['max_rss_mb']:.0f} MB; target < 500 MB)." for lab in labels]
+    for name, target in TARGETS.items():
+        ratios = [runs[lab][name] / runs[lab][r["peer"]] for lab in labels]
+        met = "met" if max(ratios) >= target else "**not met**"
+        lines.append(f"- {name}: " + ", ".join(f"{x:.1f}× ({lab})" for x, lab in zip(ratios, labels))
+                     + f" the peer; target ≥ {target}×: {met}.")
+    lines.append(f"- tuned malloc: `{' '.join(f'{k}={v}' for k, v in r['tuned_malloc'].items())}`.")
+    return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=3.0, help="seconds per measurement")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the best is kept")
+    parser.add_argument("--peak-steps", type=int, default=50, help="steps of the batched env's memory measurement")
+    parser.add_argument("--quick", action="store_true", help="0.1 s per measurement, one round, 5 steps (CI)")
+    parser.add_argument("--out", default=None, help="directory for bench_env.json (default: benchmarks/results "
+                        "and the docs' table)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.quick:
+        args.seconds, args.rounds, args.peak_steps = 0.1, 1, 5
+    if not (math.isfinite(args.seconds) and args.seconds > 0) or args.rounds < 1 or args.peak_steps < 1:
+        parser.error(f"--seconds={args.seconds} / --rounds={args.rounds} / --peak-steps={args.peak_steps} is "
+                     "invalid; accepted: seconds > 0, rounds >= 1, peak steps >= 1")
     if args.child:
-        print(json.dumps(measure(args.seconds, args.rounds)))
+        print(json.dumps(measure(args.seconds, args.rounds, args.peak_steps)))
         return
-    runs = {}
-    for label, extra in (("glibc defaults", {}), ("tuned malloc", TUNED_MALLOC)):
-        out = subprocess.run([sys.executable, __file__, "--child", "--seconds", str(args.seconds),
-                              "--rounds", str(args.rounds)], env={**os.environ, **extra},
-                             capture_output=True, text=True, check=True).stdout
-        runs[label] = json.loads(out.strip().splitlines()[-1])
-    labels = list(runs)
-    names = [k for k in runs[labels[0]] if k not in ("peak_mb", "max_rss_mb")]
-    peer = "MPE2 simple_tag_v3 (peer)"
-    head = "".join(f" | {lab + ': steps/s':>24} | {'× MPE2':>6}" for lab in labels)
-    print(f"| {'case (random actions)':<30}{head} |")
-    print("|" + "---|" * (1 + 2 * len(labels)))
-    for name in names:
-        cells = "".join(f" | {runs[lab][name]:>24,.0f} | {runs[lab][name] / runs[lab][peer]:>6.1f}" for lab in labels)
-        print(f"| {name.strip():<30}{cells} |")
-    for lab in labels:
-        print(f"\n{lab}: batched B=1024 peak traced memory {runs[lab]['peak_mb']:.1f} MB, "
-              f"process max RSS {runs[lab]['max_rss_mb']:.0f} MB")
-    print(f"tuned malloc: {' '.join(f'{k}={v}' for k, v in TUNED_MALLOC.items())}")
+    results = {**provenance("bench_env.py", sys.argv[1:]), "quick": args.quick, "seconds": args.seconds,
+               "rounds": args.rounds, "peer": PEER, "tuned_malloc": TUNED_MALLOC,
+               "versions": {"mpe2": version("mpe2"), "pe_env": pe_env.__version__, "numpy": np.__version__},
+               "runs": {lab: run_child(lab, args.seconds, args.rounds, args.peak_steps) for lab in LABELS}}
+    # The results file sorts its keys; the table keeps the cases in the order they were measured.
+    results["cases"] = [k for k in results["runs"][LABELS[0]] if k not in ("peak_mb", "max_rss_mb")]
+    table = render(results)
+    print(table)
+    publish("bench_env", results, table, args.out, args.quick)
 
 
 if __name__ == "__main__":

@@ -1,14 +1,19 @@
 """Docs tables from benchmark results: each script saves ``benchmarks/results/<name>.json`` and renders it.
 
 ``python benchmarks/report.py`` re-renders every saved result into its ``<!-- bench:<name> -->`` block of
-``docs/results.md``, so the measured tables in the docs always come from a results file.
+``docs/results.md``, so the measured tables in the docs always come from a results file. A run with
+``--out DIR`` (CI, trials) writes ``DIR/<name>.json`` only and leaves the repo's results and docs alone.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import platform
+import shlex
 import sys
+from datetime import date
 from pathlib import Path
 from typing import Any
 
@@ -17,12 +22,37 @@ RESULTS = HERE / "results"
 DOC = HERE.parent / "docs" / "results.md"
 
 
+def provenance(script: str, argv: list[str]) -> dict[str, Any]:
+    """Date, machine, load average at the start and command line of a benchmark run, for its results file."""
+    return {"date": date.today().isoformat(), "load_average": [round(v, 2) for v in os.getloadavg()],
+            "machine": f"{os.cpu_count()}-core {platform.machine()} ({platform.python_version()})",
+            "command": shlex.join(["python", f"benchmarks/{script}", *argv])}
+
+
 def save(name: str, results: dict[str, Any], markdown: str, doc: Path = DOC) -> Path:
     """Write ``results`` to ``results/<name>.json`` and ``markdown`` into the doc's ``bench:<name>`` block."""
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"
     path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     write_block(doc, name, markdown)
+    return path
+
+
+def publish(name: str, results: dict[str, Any], markdown: str, out: str | None, quick: bool) -> Path | None:
+    """Save a script's results: to ``out/<name>.json`` only if ``out`` is given, else with :func:`save`.
+
+    A quick run without ``out`` is not saved: its numbers are a smoke test, not a measurement, and
+    must not replace the docs' table.
+    """
+    if out is not None:
+        path = Path(out) / f"{name}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    elif quick:
+        return None
+    else:
+        path = save(name, results, markdown)
+    print(f"saved {path}")
     return path
 
 
