@@ -15,6 +15,7 @@ from baselines.policies.base import Policy
 from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
+from pe_env.observation import state_slots
 from pe_env.privileged import PrivilegedInfo
 
 __all__ = ["MODES", "PPOPolicy", "TeamActor", "batched_hard_j", "load_run", "shipped_model_dir"]
@@ -36,25 +37,41 @@ class TeamActor:
         mode: "shared" (one slot per agent) or "centralised" (one slot per team, joint obs/action).
         features: shared mode's map from observations (B, N, D) to slot inputs (B, N, D'), as the
             training VecEnv's ``SlotFeatures``; None for the raw observations.
+        critic_dim: S, the width of the global state a centralised critic was trained on
+            (``PEVecEnv(critic_state=True)``). Its actor never reads it, so it is fed zeros: the
+            actions depend on the agents' own observations only.
+
+    With ``features.prev_action`` the actor remembers its last actions; ``reset()`` clears them at
+    the start of an episode.
     """
 
     def __init__(self, model, normalize: Callable[[np.ndarray], np.ndarray] | None, mode: str,
-                 features: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 features: SlotFeatures | None = None, critic_dim: int = 0) -> None:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is invalid; accepted: {MODES}")
         self.model, self.normalize, self.mode, self.features = model, normalize, mode, features
+        self.critic_dim = int(critic_dim)
+        self._prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the previous actions (a new episode starts)."""
+        self._prev = None
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
         if self.mode == "shared":
-            x = (self.features(obs) if self.features else obs).reshape(b * n, -1)
+            x = (self.features(obs, self._prev) if self.features else obs).reshape(b * n, -1)
+            if self.critic_dim:
+                x = np.concatenate([x, np.zeros((b * n, self.critic_dim), np.float32)], axis=-1)
         else:
             x = obs.reshape(b, -1)
         if self.normalize is not None:
             x = self.normalize(x)
         act, _ = self.model.predict(x, deterministic=True)
-        return np.clip(act.reshape(b, n, 2), -1.0, 1.0)
+        act = np.clip(act.reshape(b, n, 2), -1.0, 1.0)
+        self._prev = act.astype(np.float32)
+        return act
 
 
 def batched_hard_j(actor: Callable[[np.ndarray], np.ndarray], cfg: PEConfig, seed: int, episodes: int) -> np.ndarray:
@@ -68,6 +85,8 @@ def batched_hard_j(actor: Callable[[np.ndarray], np.ndarray], cfg: PEConfig, see
     """
     env = BatchedPursuitEvasion(cfg, episodes, smooth_infos=False)
     obs = env.reset(seed=seed)
+    if isinstance(actor, TeamActor):
+        actor.reset()
     j = np.zeros(episodes)
     for _ in range(cfg.n_steps):
         obs, _, _, info = env.step(actor(obs))
@@ -103,8 +122,9 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     if norm_file.is_file():
         normalize = _load_file(norm_file, lambda p: pickle.loads(p.read_bytes()).normalize_obs)
     features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False),
-                            args.get("claims", False))
-    return TeamActor(model, normalize, args["mode"], features), cfg, args
+                            args.get("claims", False), args.get("prev_action", False))
+    critic_dim = sum(sl.size for sl in state_slots(cfg)) if args.get("critic", "own") == "state" else 0
+    return TeamActor(model, normalize, args["mode"], features, critic_dim), cfg, args
 
 
 def _load_file(path: Path, load: Callable[[Path], Any]) -> Any:
@@ -158,6 +178,7 @@ class PPOPolicy(Policy):
         if trained.to_dict() | {"name": cfg.name} != cfg.to_dict():
             warnings.warn(f"the game differs from the one {self._run} was trained on ({trained.name!r})",
                           stacklevel=2)
+        self._actor.reset()
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         if self._actor is None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -18,7 +19,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.core import running_cost
-from pe_env.observation import observation_slots, slot_slice
+from pe_env.observation import observation_slots, slot_bounds, slot_slice, state_slots
 
 REWARDS = ("team", "difference")
 
@@ -161,7 +162,8 @@ class SlotFeatures:
     """The policy input of every agent built from the env's observations (shared mode).
 
     Order: the observation (target blocks in the ``sort_targets`` order), then the M target claims
-    (``target_claims``, same target order) if ``claims``, then the one-hot agent index if ``agent_ids``.
+    (``target_claims``, same target order) if ``claims``, then the agent's previous action (zeros at
+    the first step) if ``prev_action``, then the one-hot agent index if ``agent_ids``.
 
     Args:
         cfg: the game.
@@ -169,22 +171,28 @@ class SlotFeatures:
         sort_targets: the order of the target blocks (``sort_targets``): "index" (as observed),
             "nearest" or "assigned"; False and True mean "index" and "nearest".
         claims: append the target claims.
+        prev_action: append the agent's previous action in [-1, 1]: one step of memory, so a
+            policy can hold a plan (a heading, a speed) from step to step.
     """
 
     def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool | str = False,
-                 claims: bool = False) -> None:
+                 claims: bool = False, prev_action: bool = False) -> None:
         order = {False: "index", True: "nearest"}.get(sort_targets, sort_targets) \
             if isinstance(sort_targets, (bool, np.bool_)) else sort_targets
         if order not in TARGET_ORDERS:
             raise ValueError(f"sort_targets={sort_targets!r} is invalid; accepted: {TARGET_ORDERS} or a bool")
         self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), order, bool(claims)
+        self.prev_action = bool(prev_action)
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """(..., N, D) observations → (..., N, D') float32 policy inputs."""
+    def __call__(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> np.ndarray:
+        """(..., N, D) observations (and (..., N, 2) previous actions, None: zeros) → (..., N, D') float32."""
         if self.sort_targets != "index":
             obs = sort_targets(self.cfg, obs, self.sort_targets)
         if self.claims:
             obs = np.concatenate([obs, target_claims(self.cfg, obs)], axis=-1)
+        if self.prev_action:
+            prev = np.zeros(obs.shape[:-1] + (2,), np.float32) if prev_action is None else prev_action
+            obs = np.concatenate([obs, np.asarray(prev, np.float32)], axis=-1)
         return add_agent_ids(obs) if self.agent_ids else obs
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -194,6 +202,9 @@ class SlotFeatures:
             c = np.full(self.cfg.n_targets, claims_bound(self.cfg), np.float32)
             lows.append(-c)
             highs.append(c)
+        if self.prev_action:
+            lows.append(-np.ones(2, np.float32))
+            highs.append(np.ones(2, np.float32))
         if self.agent_ids:
             lows.append(np.zeros(self.cfg.n_agents, np.float32))
             highs.append(np.ones(self.cfg.n_agents, np.float32))
@@ -219,6 +230,12 @@ class PEVecEnv(VecEnv):
     ``smooth_infos``).
     The copies are then reset automatically. ``seed(s)`` seeds copy i with s + i at the next reset.
 
+    With ``critic_state``, every slot's input is ``[features, env.state() of its copy]`` for a
+    centralised critic (``baselines.training.mappo.CentralCriticPolicy``, whose actor reads only the
+    first ``actor_dim`` entries). ``set_cost(alpha)`` switches the reward to the smooth surrogate
+    (27)–(30) at steepness α, paid as the team reward (the per-agent parts are hard counts), and
+    ``set_cost(None)`` back to the hard cost; the episode records stay hard (``J_hard``).
+
     Args:
         config: the game.
         num_copies: B, the number of game copies.
@@ -229,11 +246,13 @@ class PEVecEnv(VecEnv):
         render_mode: None or "rgb_array" (renders copy 0).
         smooth_infos: also integrate the smooth-indicator parts (for ``J_smooth`` in the episode-end
             infos); off by default since it doubles the cost of a step and the reward does not use it.
+        prev_action: append each agent's previous action to its input (``SlotFeatures``).
+        critic_state: append the copy's global state to every slot's input (see above).
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False, reward: str = "team", render_mode: str | None = None,
-                 smooth_infos: bool = False) -> None:
+                 smooth_infos: bool = False, prev_action: bool = False, critic_state: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
         if reward not in REWARDS:
@@ -243,14 +262,23 @@ class PEVecEnv(VecEnv):
         self.config, self.reward = config, reward
         self.batched = BatchedPursuitEvasion(config, num_copies, smooth_infos=smooth_infos,
                                              agent_parts=reward == "difference")
+        self._smooth_infos = bool(smooth_infos)
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
-        self.features = SlotFeatures(config, agent_ids, sort_targets, claims)
+        self.features = SlotFeatures(config, agent_ids, sort_targets, claims, prev_action)
         self.render_mode = render_mode
+        self.critic_state = bool(critic_state)
         low, high = self.features.bounds(self.batched.obs_low, self.batched.obs_high)
+        self.actor_dim = low.size
+        if self.critic_state:
+            s_low, s_high = slot_bounds(state_slots(config))
+            low, high = np.concatenate([low, s_low]), np.concatenate([high, s_high])
         obs_space = gym.spaces.Box(low, high, dtype=np.float32)
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._seed: int | None = None
+        self._alpha: float | None = None
+        self._hard_config = config
+        self._prev = np.zeros((self.num_copies, self.n_agents, 2), np.float32)
         self._actions: np.ndarray | None = None
         self._renderer = None
         super().__init__(self.num_copies * self.n_agents, obs_space, act_space)
@@ -261,7 +289,26 @@ class PEVecEnv(VecEnv):
 
     def _slots(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, D) → (B·N, D') slot observations."""
-        return self.features(obs).reshape(self.num_envs, -1)
+        x = self.features(obs, self._prev)
+        if self.critic_state:
+            state = np.repeat(self.batched.state()[:, None, :], self.n_agents, axis=1)
+            x = np.concatenate([x, state], axis=-1)
+        return x.reshape(self.num_envs, -1)
+
+    @property
+    def alpha(self) -> float | None:
+        """The smooth reward's steepness α, or None when the reward is the hard cost."""
+        return self._alpha
+
+    def set_cost(self, alpha: float | None) -> None:
+        """Pay the smooth cost (27)–(30) at steepness ``alpha`` (> 0) from the next step, or the hard cost (None)."""
+        if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
+            raise ValueError(f"alpha={alpha!r} is invalid; accepted: a finite number > 0, or None for the hard cost")
+        self._alpha = None if alpha is None else float(alpha)
+        # The batched env integrates the smooth parts at config.alpha; the reward here picks the indicator.
+        cfg = self._hard_config
+        self.batched.config = cfg if alpha is None else replace(cfg, alpha=float(alpha))
+        self.batched.smooth_infos = alpha is not None or self._smooth_infos
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed copy i with ``seed + i`` at the next reset; returns the seed of every slot's copy."""
@@ -275,6 +322,7 @@ class PEVecEnv(VecEnv):
         obs = self.batched.reset(seed=self._seed)
         seeds = [None] * self.num_copies if self._seed is None else [self._seed + i for i in range(self.num_copies)]
         self._seed = None
+        self._prev[:] = 0.0
         self._reset_stats()
         self.reset_infos = [{"t": self.config.t0, "copy_seed": seeds[k // self.n_agents]}
                             for k in range(self.num_envs)]
@@ -298,13 +346,17 @@ class PEVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
         obs, reward, truncated, info = self.batched.step(self._actions)
+        self._prev = self._actions.astype(np.float32)
         self._actions = None
         self._ret += reward
         self._j_hard += info["cost_hard"]
-        if "cost_smooth" in info:
+        if "cost_smooth" in info and self._smooth_infos:
             self._j_smooth += info["cost_smooth"]
         n = self.n_agents
-        rewards = slot_rewards(self.config, self.reward, reward, info).astype(np.float32)
+        if self._alpha is None:
+            rewards = slot_rewards(self.config, self.reward, reward, info).astype(np.float32)
+        else:
+            rewards = slot_rewards(self.config, "team", -info["cost_smooth"], info).astype(np.float32)
         dones = np.full(self.num_envs, truncated, dtype=bool)
         t = float(self.batched.t[0])
         infos: list[dict[str, Any]] = [{"t": t, "cost_hard": float(c)} for c in np.repeat(info["cost_hard"], n)]
@@ -318,7 +370,7 @@ class PEVecEnv(VecEnv):
                 inf["TimeLimit.truncated"] = True
                 inf["episode"] = {"r": float(self._ret[c]), "l": length, "t": wall}
                 inf["J_hard"] = float(self._j_hard[c])
-                if self.batched.smooth_infos:
+                if self._smooth_infos:
                     inf["J_smooth"] = float(self._j_smooth[c])
             slot_obs = self.reset()
         return slot_obs, rewards, dones, infos

@@ -34,7 +34,9 @@ SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args
                  "evaluations.json", "training_curve.png")
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 # Keys of a hyperparameter block that are not PPO's own arguments.
-_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc")
+_ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc",
+             "prev_action", "critic", "curriculum")
+CRITICS = ("own", "state")
 
 
 @dataclass
@@ -115,18 +117,24 @@ def _policy_kwargs(raw: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: SlotFeatures,
-                   norm: dict[str, Any], gamma: float, reward: str = "team"):
-    """The training VecEnv (B copies, seeds S + i), wrapped in VecNormalize; ``reward`` as ``PEVecEnv``'s."""
+                   norm: dict[str, Any], gamma: float, reward: str = "team", critic_state: bool = False):
+    """The training VecEnv (B copies, seeds S + i), wrapped in VecNormalize.
+
+    ``reward`` and ``critic_state`` (each slot's input ends with its copy's global state) as ``PEVecEnv``'s.
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
     if mode == "shared":
         from baselines.training.sb3_vec_env import PEVecEnv
 
         venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets,
-                        claims=features.claims, reward=reward)
+                        claims=features.claims, reward=reward, prev_action=features.prev_action,
+                        critic_state=critic_state)
     else:
-        if reward != "team":
-            raise ValueError(f"reward={reward!r} needs mode='shared'; the centralised policy has one team reward")
+        if reward != "team" or critic_state or features.prev_action:
+            raise ValueError(f"reward={reward!r}, critic_state={critic_state}, prev_action={features.prev_action} "
+                             "is invalid for mode='centralised'; accepted: reward='team', critic 'own', no "
+                             "prev_action (the team policy already sees everything)")
         from stable_baselines3.common.env_util import make_vec_env
 
         from pe_env import GYM_ID
@@ -151,8 +159,16 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
         raise ValueError(f"n_envs={n_envs} is invalid; accepted: an integer >= 1")
     load_suite().check_training_seeds(args.seed, n_envs)
     cfg = parse_config(args.scenario, args.config)
+    shared = args.mode == "shared"
+    critic = str(hp.get("critic", "own"))
+    if critic not in CRITICS:
+        raise ValueError(f"critic={critic!r} is invalid; accepted: {CRITICS}")
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
-                            bool(hp.get("claims", False)))
+                            bool(hp.get("claims", False)), bool(hp.get("prev_action", False)) and shared)
+    if not shared and (critic != "own" or hp.get("curriculum")):
+        warnings.warn("critic, curriculum and prev_action are shared-mode settings; the centralised policy ignores "
+                      "them", stacklevel=2)
+        critic = "own"
     ppo_kw = {k: v for k, v in hp.items() if k not in _ENV_KEYS}
     gamma = float(ppo_kw.get("gamma", 0.99))
     reward = str(hp.get("reward", "team"))
@@ -161,20 +177,35 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
         warnings.warn(f"reward={reward!r} is a shared-mode setting; the centralised policy trains on the team reward",
                       stacklevel=2)
         reward = "team"
-    env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma, reward)
+    env = make_train_env(cfg, args.mode, n_envs, args.seed, features, dict(hp.get("normalize", {})), gamma, reward,
+                         critic_state=critic == "state")
     for key in ("learning_rate", "clip_range"):
         if key in ppo_kw:
             ppo_kw[key] = _schedule(ppo_kw[key])
     ppo_kw["policy_kwargs"] = _policy_kwargs(ppo_kw.get("policy_kwargs"))
-    model = PPO(hp.get("policy", "MlpPolicy"), env, seed=args.seed, device=args.device, verbose=args.verbose,
+    policy = hp.get("policy", "MlpPolicy")
+    if critic == "state":
+        from baselines.training.mappo import CentralCriticPolicy
+
+        policy = CentralCriticPolicy
+        ppo_kw["policy_kwargs"]["actor_dim"] = env.venv.actor_dim
+    model = PPO(policy, env, seed=args.seed, device=args.device, verbose=args.verbose,
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
     resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets,
-                "claims": features.claims, "reward": reward}
+                "claims": features.claims, "reward": reward, "prev_action": features.prev_action, "critic": critic}
+    if shared and hp.get("curriculum"):
+        from baselines.training.curriculum import CurriculumSpec
+
+        resolved["curriculum"] = asdict(CurriculumSpec.from_dict(dict(hp["curriculum"])))
+    else:
+        resolved.pop("curriculum", None)
     return model, env, cfg, resolved
 
 
 def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_dir: Path, env):
     from stable_baselines3.common.callbacks import BaseCallback
+
+    critic_dim = env.observation_space.shape[0] - env.venv.actor_dim if args.mode == "shared" else 0
 
     class HardJEval(BaseCallback):
         """Every ``eval_freq`` timesteps: hard J on the evaluation seeds; keep the best model."""
@@ -185,7 +216,7 @@ def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_d
             self._next = 0
 
         def evaluate(self) -> None:
-            actor = TeamActor(self.model, env.normalize_obs, args.mode, features)
+            actor = TeamActor(self.model, env.normalize_obs, args.mode, features, critic_dim)
             j = batched_hard_j(actor, cfg, EVAL_SEED, args.eval_episodes)
             rec = {"timesteps": int(self.num_timesteps), "wall_s": time.perf_counter() - self._t0,
                    "J_mean": float(j.mean()), "J_std": float(j.std()), "J": j.tolist()}
@@ -224,8 +255,9 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
     """
     from baselines.training.warmstart import BCSpec, Demonstrations, behaviour_clone, collect_demonstrations
 
-    if args.mode != "shared":
-        raise ValueError("bc needs mode='shared' (the demonstrations are per-agent slots)")
+    if args.mode != "shared" or features.prev_action or hp.get("critic", "own") != "own":
+        raise ValueError("bc needs mode='shared', no prev_action and critic 'own' (the demonstrations are the "
+                         "per-agent observations)")
     spec = BCSpec(**hp["bc"])
     first = args.seed + hp["n_envs"]
     rounds = spec.dagger_iterations + 1
@@ -352,19 +384,25 @@ def train(args: TrainArgs) -> Path:
     run_dir = _prepare_run(args)
     model, env, cfg, hp = build_model(args, run_dir)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
-    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"])
+    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"])
     bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
     (run_dir / "config.json").write_text(cfg.to_json())
     (run_dir / "args.json").write_text(json.dumps({**asdict(args), "total_timesteps": total,
                                                    "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
-                                                   "sort_targets": hp["sort_targets"], "claims": hp["claims"]},
+                                                   "sort_targets": hp["sort_targets"], "claims": hp["claims"],
+                                                   "prev_action": hp["prev_action"], "critic": hp["critic"]},
                                                   indent=2))
     (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
     evaluator = _eval_callback(cfg, args, features, run_dir, env)
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
+    callbacks = [evaluator, ckpt]
+    if "curriculum" in hp:
+        from baselines.training.curriculum import CurriculumSpec, curriculum_callback
+
+        callbacks.insert(0, curriculum_callback(CurriculumSpec(**hp["curriculum"]), total))
     t0 = time.perf_counter()
-    model.learn(total_timesteps=total, callback=CallbackList([evaluator, ckpt]), progress_bar=args.progress_bar,
+    model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=args.progress_bar,
                 tb_log_name="ppo")
     train_s = time.perf_counter() - t0
     model.save(run_dir / "model.zip")
@@ -374,7 +412,8 @@ def train(args: TrainArgs) -> Path:
         env.save(run_dir / "best_vecnormalize.pkl")
     (run_dir / "evaluations.json").write_text(json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
-        "warm_start": bc_stats, "references": {}}, indent=2))
+        "warm_start": bc_stats, "references": {},
+        "curriculum": callbacks[0].history if "curriculum" in hp else None}, indent=2))
     finish_run(run_dir, [n for n in args.references.split(",") if n])
     env.close()
     if args.ship:
