@@ -166,7 +166,8 @@ def render(r: dict) -> str:
               f"RSS {runs[lab]['max_rss_mb']:.0f} MB; target < 500 MB)." for lab in labels]
     for name, target in TARGETS.items():
         ratios = [runs[lab][name] / runs[lab][r["peer"]] for lab in labels]
-        met = "met" if max(ratios) >= target else "**not met**"
+        met = [lab for lab, x in zip(labels, ratios) if x >= target]
+        met = f"met with {' and '.join(met)}" if met else "**not met**"
         lines.append(f"- {name}: " + ", ".join(f"{x:.1f}× ({lab})" for x, lab in zip(ratios, labels))
                      + f" the peer; target ≥ {target}×: {met}.")
     lines.append(f"- tuned malloc: `{' '.join(f'{k}={v}' for k, v in r['tuned_malloc'].items())}`.")
