@@ -1,25 +1,39 @@
-"""PPO training throughput (agent-steps/s): our VecEnv vs MPE2's simple_spread_v3 through SuperSuit.
+"""PPO training throughput (agent-steps/s): our VecEnv vs MPE2's simple_spread_v4 through SuperSuit.
 
-Run: ``python benchmarks/bench_train.py [--copies 16] [--iterations 4] [--rounds 3]``. All sides run
-SB3 PPO with the same settings (MlpPolicy, n_steps, batch_size, n_epochs) and the same number of slots
+Run: ``python benchmarks/bench_train.py [--copies 16] [--iterations 4] [--rounds 3] [--quick] [--out DIR]``.
+All sides run SB3 PPO with the same settings (MlpPolicy, n_steps, batch_size, n_epochs) and the same number of slots
 (copies × 4 agents; simple_spread with N = 4, continuous actions), in this one process, interleaved over
 rounds; the best round of each is reported (the machine is shared and noisy). One slot-step is one
 agent-step. Ours runs twice: plain (team reward, raw observations) and with the shipped recipe's
 inputs and reward (``baselines/training/hyperparams/ppo.yml``). SuperSuit's SB3 VecEnv has no ``seed``
 method, so ``PPO(..., seed=0)`` fails on it: the peer is built without a seed (ours with ``seed=0``).
+
+Results go to ``benchmarks/results/bench_train.json`` and the table in ``docs/results.md``; ``--out DIR``
+writes ``DIR/bench_train.json`` only. ``--quick`` (CI) runs one short round on 2 copies.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from importlib.metadata import version
+from pathlib import Path
 
 import torch
 
-import pe_env
-from baselines.training.sb3_vec_env import PEVecEnv
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from report import provenance, publish  # noqa: E402
+
+import pe_env  # noqa: E402
+from baselines.training.sb3_vec_env import PEVecEnv  # noqa: E402
 
 N_AGENTS = 4
+OURS, PEER, RECIPE = "pe_env PEVecEnv (random scenario)", "MPE2 simple_spread_v4 + SuperSuit", \
+    "pe_env PEVecEnv, shipped recipe"
+# The guide's target: our training throughput at least this multiple of the peer's.
+TARGET = 4
 
 
 def ours(copies: int):
@@ -33,10 +47,11 @@ def ours_recipe(copies: int):
 
 
 def simple_spread(copies: int):
+    # simple_spread_v4 takes v3's arguments; what it adds (partial observability, curriculum) is off by default.
     import supersuit as ss
-    from mpe2 import simple_spread_v3
+    from mpe2 import simple_spread_v4
 
-    par = simple_spread_v3.parallel_env(N=N_AGENTS, continuous_actions=True)
+    par = simple_spread_v4.parallel_env(N=N_AGENTS, continuous_actions=True)
     venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(par), copies, num_cpus=0,
                                  base_class="stable_baselines3")
     return venv, {}
@@ -57,6 +72,26 @@ def rate(build, copies: int, iterations: int, ppo_kw: dict) -> float:
     return out
 
 
+def render(r: dict) -> str:
+    """The docs table of a results dict."""
+    p, best = r["ppo"], r["agent_steps_per_s"]
+    load = " ".join(f"{v:.2f}" for v in r["load_average"])
+    lines = [f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`: "
+             f"SB3 {r['versions']['stable_baselines3']} PPO, MlpPolicy, n_steps {p['n_steps']}, batch "
+             f"{p['batch_size']}, {p['n_epochs']} epochs, {r['slots']} slots ({r['copies']} copies × {N_AGENTS} "
+             f"agents) on every side, {r['iterations']} timed iterations, best of {r['rounds']} interleaved "
+             f"rounds, one process, 1 torch thread; mpe2 {r['versions']['mpe2']}, SuperSuit "
+             f"{r['versions']['supersuit']}:", "",
+             "| environment | agent-steps/s | × peer |", "|---|---|---|"]
+    for name in (OURS, RECIPE, PEER):
+        lines.append(f"| {name} | {best[name]:,.0f} | {best[name] / best[PEER]:.2f} |")
+    ratio = {name: best[name] / best[PEER] for name in (OURS, RECIPE)}
+    met = "met" if min(ratio.values()) >= TARGET else "**not met**"
+    lines += ["", f"Ratio to the peer: {ratio[OURS]:.2f} (team reward, raw observations), {ratio[RECIPE]:.2f} with "
+              f"the shipped recipe's inputs and reward; target ≥ {TARGET}×: {met}."]
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--copies", type=int, default=16, help="game copies per side (slots = 4 × copies)")
@@ -65,23 +100,32 @@ def main() -> None:
     parser.add_argument("--n-steps", type=int, default=128)
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--n-epochs", type=int, default=4)
+    parser.add_argument("--quick", action="store_true", help="2 copies, one round of one iteration of 16 steps (CI)")
+    parser.add_argument("--out", default=None, help="directory for bench_train.json (default: benchmarks/results "
+                        "and the docs' table)")
     a = parser.parse_args()
+    if a.quick:
+        a.copies, a.iterations, a.rounds, a.n_steps, a.batch_size, a.n_epochs = 2, 1, 1, 16, 64, 1
+    ints = {"--copies": a.copies, "--iterations": a.iterations, "--rounds": a.rounds, "--n-steps": a.n_steps,
+            "--batch-size": a.batch_size, "--n-epochs": a.n_epochs}
+    for flag, val in ints.items():
+        if val < 1:
+            parser.error(f"argument {flag}: invalid value {val}; accepted: an integer >= 1")
     torch.set_num_threads(1)
     ppo_kw = {"n_steps": a.n_steps, "batch_size": a.batch_size, "n_epochs": a.n_epochs, "device": "cpu"}
-    sides = {"pe_env PEVecEnv (random scenario)": ours, "MPE2 simple_spread_v3 + SuperSuit": simple_spread,
-             "pe_env PEVecEnv, shipped recipe": ours_recipe}
+    sides = {OURS: ours, PEER: simple_spread, RECIPE: ours_recipe}
     best = dict.fromkeys(sides, 0.0)
     for _ in range(a.rounds):
         for name, build in sides.items():
             best[name] = max(best[name], rate(build, a.copies, a.iterations, ppo_kw))
-    slots = a.copies * N_AGENTS
-    print(f"SB3 PPO throughput, {slots} slots ({a.copies} copies × {N_AGENTS} agents), n_steps={a.n_steps}, "
-          f"batch_size={a.batch_size}, n_epochs={a.n_epochs}, best of {a.rounds} rounds, 1 torch thread")
-    print(f"{'environment':<40} {'agent-steps/s':>14}")
-    for name, r in best.items():
-        print(f"{name:<40} {r:>14.0f}")
-    ours_r, peer_r, recipe_r = best.values()
-    print(f"ratio ours / peer: {ours_r / peer_r:.2f}; shipped recipe / peer: {recipe_r / peer_r:.2f}")
+    results = {**provenance("bench_train.py", sys.argv[1:]), "quick": a.quick, "copies": a.copies,
+               "slots": a.copies * N_AGENTS, "iterations": a.iterations, "rounds": a.rounds,
+               "ppo": {k: v for k, v in ppo_kw.items() if k != "device"}, "agent_steps_per_s": best,
+               "ratio_to_peer": {name: best[name] / best[PEER] for name in (OURS, RECIPE)},
+               "versions": {m: version(m) for m in ("mpe2", "supersuit", "stable_baselines3", "torch")}}
+    table = render(results)
+    print(table)
+    publish("bench_train", results, table, a.out, a.quick)
 
 
 if __name__ == "__main__":
