@@ -20,6 +20,7 @@ POLICIES: dict[str, str] = {
     "oracle": "baselines.policies.oracle:OraclePolicy",
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
+    "rllib": "baselines.policies.rllib:RLlibPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",
 }

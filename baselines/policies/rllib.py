@@ -1,0 +1,93 @@
+"""The ``rllib`` policy: the shared PPO module of a ``train.py --backend rllib`` run, loaded from its run directory.
+
+Needs ``ray[rllib]`` (the ``rllib`` extra, in its own virtual env: it pins an older gymnasium).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from baselines.policies.base import Policy
+from pe_env.config import PEConfig
+from pe_env.privileged import PrivilegedInfo
+
+__all__ = ["MODULE_ID", "ModuleActor", "RLlibPolicy", "module_dir"]
+
+# The one policy every agent maps to (parameter sharing).
+MODULE_ID = "shared"
+_MODULE_DIRS = {"best": Path("best_module"),
+                "final": Path("checkpoint") / "learner_group" / "learner" / "rl_module" / MODULE_ID}
+
+
+def module_dir(run_dir: str | Path, which: str = "best") -> Path:
+    """Where a run keeps its RLModule: "best" (best on the evaluation seeds) or "final" (the algorithm checkpoint's)."""
+    if which not in _MODULE_DIRS:
+        raise ValueError(f"which={which!r} is invalid; accepted: {sorted(_MODULE_DIRS)}")
+    return Path(run_dir) / _MODULE_DIRS[which]
+
+
+class ModuleActor:
+    """Maps a batch of teams' observations to an RLlib module's deterministic actions.
+
+    Args:
+        module: a torch RLModule (the run's shared one); every agent's observation goes through it.
+    """
+
+    def __init__(self, module) -> None:
+        self.module = module
+        self._dist = module.get_inference_action_dist_cls()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
+        import torch
+
+        b, n, d = obs.shape
+        with torch.no_grad():
+            out = self.module.forward_inference({"obs": torch.as_tensor(obs.reshape(b * n, d), dtype=torch.float32)})
+            act = self._dist.from_logits(out["action_dist_inputs"]).to_deterministic().sample().numpy()
+        # The Gaussian's mean can leave the box, and the env refuses actions outside [-1, 1].
+        return np.clip(act.reshape(b, n, 2), -1.0, 1.0)
+
+
+class RLlibPolicy(Policy):
+    """A PPO team policy trained with RLlib (one module shared by the agents), deterministic actions.
+
+    Args:
+        model: a run directory written by ``train.py --backend rllib``.
+        which: "best" or "final" module of the run (see ``module_dir``).
+    """
+
+    name = "rllib"
+    track = "learned"
+
+    def __init__(self, model: str, which: str = "best") -> None:
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
+        run = Path(model)
+        path = module_dir(run, which)
+        if not path.is_dir():
+            raise ValueError(f"model={str(run)!r} is not a train.py --backend rllib run directory: "
+                             f"{path.relative_to(run)} is missing")
+        self._run = str(run)
+        self._cfg = PEConfig(**json.loads((run / "config.json").read_text()))
+        self._actor = ModuleActor(RLModule.from_checkpoint(path))
+
+    def check_config(self, config: PEConfig) -> None:
+        trained = (self._cfg.n_agents, self._cfg.n_targets, self._cfg.n_observers)
+        shape = (config.n_agents, config.n_targets, config.n_observers)
+        if trained != shape:
+            raise ValueError(f"the model in {self._run} was trained with (N, M, P) = {trained}; this game has {shape}")
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        cfg = info.config
+        self.check_config(cfg)
+        if self._cfg.to_dict() | {"name": cfg.name} != cfg.to_dict():
+            warnings.warn(f"the game differs from the one {self._run} was trained on ({self._cfg.name!r})",
+                          stacklevel=2)
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        return self._actor(np.asarray(obs, dtype=np.float32)[None])[0]

@@ -1,0 +1,209 @@
+"""``train.py --backend rllib``: PPO on Ray RLlib's new API stack, one policy shared by every agent.
+
+The env reaches RLlib unmodified through ``ParallelPettingZooEnv``. Seeds as the SB3 path's: game copy
+i of the run (over every env runner) starts from seed S + i and continues its own generator; the
+evaluation plays the dev seeds with the deterministic policy (``batched_hard_j``). Hyperparameters come
+from the same YAML block as SB3's where RLlib has the same knob (``rllib_settings``); the SB3-only
+features (VecNormalize, observation features, per-agent credit, warm start) are not applied and
+``hyperparams.json`` lists them. Needs the ``rllib`` extra, in its own virtual env (ray[rllib] pins
+an older gymnasium).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+from baselines.cli import UsageError, parse_config
+from baselines.policies.ppo import batched_hard_j
+from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir
+from baselines.training.train import EVAL_SEED, TrainArgs, _prepare_run, finish_run, load_hyperparams
+from pe_env.config import PEConfig
+from pe_env.env import PursuitEvasionEnv
+
+__all__ = ["SeededCopyEnv", "build_algo", "rllib_settings", "train_rllib"]
+
+# Keys of an SB3 hyperparameter block that the RLlib path has no counterpart for.
+_NOT_APPLIED = ("normalize", "agent_ids", "sort_targets", "claims", "reward", "bc", "policy", "log_std_init")
+
+
+class SeededCopyEnv(ParallelPettingZooEnv):
+    """pe_env as RLlib steps it: one game copy, whose first reset uses the run's seed for that copy.
+
+    ``env_config``: ``config`` (a PEConfig dict), ``seed`` (S) and ``copies_per_runner`` (B/K). RLlib
+    would seed env runner w's copy i with S + w + i, which overlap across runners; copy
+    (w − 1)·B/K + i of the run takes S + (w − 1)·B/K + i instead, as SB3's copies do.
+    """
+
+    def __init__(self, env_config: Any) -> None:
+        super().__init__(PursuitEvasionEnv(PEConfig(**env_config["config"])))
+        # Worker 0 is the local runner: it samples only when there are no remote ones.
+        copy = (max(env_config.worker_index, 1) - 1) * env_config["copies_per_runner"] + env_config.vector_index
+        self._first_seed: int | None = env_config["seed"] + copy
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        first, self._first_seed = self._first_seed, None
+        return super().reset(seed=first if first is not None else seed, options=options)
+
+
+def _start(value: Any) -> float:
+    """A float, or the start value of the zoo's "lin_X"."""
+    return float(value[4:]) if isinstance(value, str) and value.startswith("lin_") else float(value)
+
+
+def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_env_runners: int) -> dict[str, Any]:
+    """RLlib's PPO settings from an SB3 hyperparameter block.
+
+    One iteration collects ``n_steps`` steps of each of the ``n_envs`` game copies (n_steps·n_envs
+    env-steps, N agent-steps each), as one SB3 rollout does; the copies are split evenly over the env
+    runners. ``total_timesteps`` counts agent-steps, as SB3's shared mode does.
+
+    Raises:
+        UsageError: ``n_envs`` is not a multiple of ``num_env_runners``.
+    """
+    n_envs, runners = int(hp["n_envs"]), max(num_env_runners, 1)
+    if n_envs % runners:
+        raise UsageError(f"--n-envs={n_envs} is invalid with --num-env-runners={num_env_runners}; accepted: a "
+                         "multiple of the number of env runners (each runs the same number of game copies)")
+    batch = int(hp.get("n_steps", 2048)) * n_envs
+    env_steps = math.ceil(total_timesteps / n_agents)
+    lr = hp.get("learning_rate", 3e-4)
+    net = (hp.get("policy_kwargs") or {}).get("net_arch", [64, 64])
+    return {
+        "iterations": max(1, math.ceil(env_steps / batch)), "copies_per_runner": n_envs // runners,
+        "rollout_fragment_length": int(hp.get("n_steps", 2048)), "train_batch_size_per_learner": batch,
+        # RLlib caps a minibatch (agent-steps) at the train batch's env-steps.
+        "minibatch_size": min(int(hp.get("batch_size", 64)), batch),
+        "num_epochs": int(hp.get("n_epochs", 10)), "gamma": float(hp.get("gamma", 0.99)),
+        "lambda_": float(hp.get("gae_lambda", 0.95)), "clip_param": _start(hp.get("clip_range", 0.2)),
+        "entropy_coeff": float(hp.get("ent_coef", 0.0)), "vf_loss_coeff": float(hp.get("vf_coef", 0.5)),
+        "grad_clip": float(hp.get("max_grad_norm", 0.5)),
+        # "lin_X": piecewise linear from X at the first env-step to 0 at the last, as SB3's schedule.
+        "lr": [[0, _start(lr)], [env_steps, 0.0]] if isinstance(lr, str) and lr.startswith("lin_") else float(lr),
+        "fcnet_hiddens": list(net["pi"] if isinstance(net, dict) else net),
+        "fcnet_activation": (hp.get("policy_kwargs") or {}).get("activation_fn", "tanh"),
+        "not_applied": sorted(k for k in hp if k in _NOT_APPLIED),
+    }
+
+
+def build_algo(cfg: PEConfig, settings: dict[str, Any], seed: int, num_env_runners: int):
+    """The RLlib PPO algorithm for ``settings`` (``rllib_settings``); Ray must be initialised."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    s = settings
+    model = DefaultModelConfig(fcnet_hiddens=s["fcnet_hiddens"], fcnet_activation=s["fcnet_activation"])
+    config = (
+        PPOConfig()
+        # normalize_actions (RLlib's default) maps the Gaussian's sample into the Box and clips it there.
+        .environment(SeededCopyEnv, env_config={"config": cfg.to_dict(), "seed": seed,
+                                                "copies_per_runner": s["copies_per_runner"]},
+                     normalize_actions=True)
+        .framework("torch")
+        .env_runners(num_env_runners=num_env_runners, num_envs_per_env_runner=s["copies_per_runner"],
+                     rollout_fragment_length=s["rollout_fragment_length"])
+        .multi_agent(policies={MODULE_ID}, policy_mapping_fn=lambda agent_id, *args, **kwargs: MODULE_ID)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: RLModuleSpec(model_config=model)}))
+        .training(train_batch_size_per_learner=s["train_batch_size_per_learner"], minibatch_size=s["minibatch_size"],
+                  num_epochs=s["num_epochs"], gamma=s["gamma"], lambda_=s["lambda_"], clip_param=s["clip_param"],
+                  entropy_coeff=s["entropy_coeff"], vf_loss_coeff=s["vf_loss_coeff"], grad_clip=s["grad_clip"],
+                  lr=s["lr"],
+                  # SB3 does not clip the value loss; RLlib's default (10) would, on returns of order 100.
+                  vf_clip_param=float("inf"))
+        .debugging(seed=seed)
+    )
+    return config.build_algo()
+
+
+def _check(args: TrainArgs) -> None:
+    """Refuse the flags the RLlib path does not take, naming them."""
+    if args.mode != "shared":
+        raise UsageError(f"--mode={args.mode!r} is invalid with --backend rllib; accepted: shared (one policy for "
+                         "every agent)")
+    if args.ship:
+        raise UsageError("--ship is invalid with --backend rllib; accepted: --backend sb3 (the packaged models are "
+                         "SB3's)")
+    if args.device != "cpu":
+        raise UsageError(f"--device={args.device!r} is invalid with --backend rllib; accepted: cpu")
+
+
+def train_rllib(args: TrainArgs) -> Path:
+    """Train with RLlib, evaluate on the dev seeds and write the run directory; returns its path.
+
+    The run directory holds config.json, args.json, hyperparams.json (RLlib's settings), evaluations.json
+    (as SB3's, plus each iteration's mean training return per team: RLlib's episode return sums the
+    agents'), best_module/ (the RLModule best on the evaluation seeds), checkpoint/ (the final algorithm),
+    checkpoints/ (every ``checkpoint_freq`` agent-steps) and training_curve.png.
+
+    Raises:
+        UsageError: an argument is refused (before any work starts), naming its flag.
+    """
+    import ray
+    import torch
+
+    _check(args)
+    run_dir = _prepare_run(replace(args, out=args.out or f"runs/rllib_{args.scenario}_seed{args.seed}"))
+    hp = load_hyperparams(args.hyperparams, args.scenario)
+    if args.n_envs is not None:
+        hp["n_envs"] = args.n_envs
+    cfg = parse_config(args.scenario, args.config)
+    total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
+    settings = rllib_settings(hp, cfg.n_agents, total, args.num_env_runners)
+    (run_dir / "config.json").write_text(cfg.to_json())
+    (run_dir / "args.json").write_text(json.dumps({**asdict(args), "out": str(run_dir), "total_timesteps": total,
+                                                   "n_envs": int(hp["n_envs"])}, indent=2))
+    (run_dir / "hyperparams.json").write_text(json.dumps(settings, indent=2))
+    torch.set_num_threads(1)
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=args.address, include_dashboard=False, log_to_driver=args.verbose > 0)
+    algo = build_algo(cfg, settings, args.seed, args.num_env_runners)
+    history: list[dict[str, Any]] = []
+    returns: list[dict[str, float]] = []
+    t0 = time.perf_counter()
+
+    def evaluate(steps: int) -> None:
+        j = batched_hard_j(ModuleActor(algo.get_module(MODULE_ID)), cfg, EVAL_SEED, args.eval_episodes)
+        history.append({"timesteps": steps, "wall_s": time.perf_counter() - t0, "J_mean": float(j.mean()),
+                        "J_std": float(j.std()), "J": j.tolist()})
+        if history[-1]["J_mean"] <= min(h["J_mean"] for h in history):
+            algo.get_module(MODULE_ID).save_to_path(module_dir(run_dir, "best"))
+
+    steps, next_eval, next_ckpt = 0, 0, args.checkpoint_freq
+    for it in range(settings["iterations"]):
+        if args.eval_freq > 0 and steps >= next_eval:
+            evaluate(steps)
+            next_eval += args.eval_freq
+        result = algo.train()
+        # Agent-steps, SB3's shared-mode timesteps: every agent acts at every env-step.
+        steps = int(result["env_runners"]["num_env_steps_sampled_lifetime"]) * cfg.n_agents
+        runners = result["env_runners"]
+        returns.append({"iteration": it + 1, "timesteps": steps, "wall_s": time.perf_counter() - t0,
+                        "team_return_mean": float(runners.get("episode_return_mean", math.nan)) / cfg.n_agents,
+                        "episodes": int(runners.get("num_episodes", 0))})
+        if args.verbose:
+            print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
+                  f"{returns[-1]['team_return_mean']:.2f}")
+        if steps >= next_ckpt:
+            algo.save_to_path(run_dir / "checkpoints" / f"iter_{it + 1:05d}")
+            next_ckpt += args.checkpoint_freq
+    train_s = time.perf_counter() - t0
+    if not history or history[-1]["timesteps"] != steps:
+        evaluate(steps)
+    algo.save_to_path(run_dir / "checkpoint")
+    (run_dir / "evaluations.json").write_text(json.dumps({
+        "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": steps, "history": history,
+        "train_returns": returns, "warm_start": {}, "references": {}}, indent=2))
+    algo.stop()
+    if started:
+        ray.shutdown()
+    finish_run(run_dir, [n for n in args.references.split(",") if n])
+    return run_dir

@@ -1,0 +1,75 @@
+"""RLlib's PPO (new API stack) on pe_env through ParallelPettingZooEnv, and its run directory's round trip.
+
+ray[rllib] pins an older gymnasium, so these run in their own virtual env (``.ci/run`` builds
+``.venv-rllib``) and skip in the main one.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray.rllib")
+
+from ray.rllib.env.env_context import EnvContext  # noqa: E402
+
+import pe_env  # noqa: E402
+from baselines.cli import UsageError  # noqa: E402
+from baselines.evaluation.registry import make_policy  # noqa: E402
+from baselines.evaluation.rollout import run_episode  # noqa: E402
+from baselines.training.rllib import SeededCopyEnv, rllib_settings, train_rllib  # noqa: E402
+from baselines.training.train import EVAL_SEED, TrainArgs  # noqa: E402
+
+EVAL_EPISODES = 2
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    # One iteration: 2 copies × 60 steps = 120 env-steps = 240 agent-steps, sampled by one remote env runner.
+    # The Gaussian's samples leave [-1, 1] often and the env refuses those: the iteration passing shows the clip.
+    args = TrainArgs(scenario="small", backend="rllib", n_envs=2, total_timesteps=240, num_env_runners=1,
+                     eval_episodes=EVAL_EPISODES, references="", out=str(tmp_path_factory.mktemp("rllib") / "run"))
+    return train_rllib(args)
+
+
+def test_one_iteration_writes_a_run_directory(run_dir):
+    assert {"config.json", "args.json", "hyperparams.json", "evaluations.json", "training_curve.png", "best_module",
+            "checkpoint"} <= {p.name for p in run_dir.iterdir()}
+    ev = json.loads((run_dir / "evaluations.json").read_text())
+    assert [h["timesteps"] for h in ev["history"]] == [0, 240]
+    (it,) = ev["train_returns"]
+    # Four whole 30-step episodes (two per copy); per team, each step costs something, so the return is negative.
+    assert it["episodes"] == 4 and it["timesteps"] == 240 and it["team_return_mean"] < 0
+    assert json.loads((run_dir / "hyperparams.json").read_text())["train_batch_size_per_learner"] == 120
+
+
+@pytest.mark.parametrize(("which", "index"), [("best", None), ("final", -1)])
+def test_checkpoint_round_trip_through_the_policy(run_dir, which, index):
+    ev = json.loads((run_dir / "evaluations.json").read_text())["history"]
+    expected = min(ev, key=lambda h: h["J_mean"]) if index is None else ev[index]
+    policy = make_policy("rllib", model=str(run_dir), which=which)
+    cfg = pe_env.make_config("small")
+    j = [run_episode(cfg, policy, EVAL_SEED + k)[0].metrics()["J_hard"] for k in range(EVAL_EPISODES)]
+    np.testing.assert_allclose(j, expected["J"], rtol=1e-9)
+
+
+def test_copies_take_the_runs_seeds_across_env_runners():
+    cfg = pe_env.make_config("small")
+    ctx = EnvContext({"config": cfg.to_dict(), "seed": 7, "copies_per_runner": 3}, worker_index=2, vector_index=1)
+    obs, _ = SeededCopyEnv(ctx).reset(seed=123)  # RLlib's seed for this copy would be 7 + 2 + 1
+    expected, _ = pe_env.parallel_env("small").reset(seed=7 + 3 + 1)
+    for agent, value in expected.items():
+        np.testing.assert_array_equal(obs[agent], value)
+
+
+def test_settings_follow_the_sb3_block_and_refuse_uneven_runners():
+    hp = {"n_envs": 4, "n_steps": 60, "batch_size": 1000, "learning_rate": "lin_5e-4", "clip_range": 0.2}
+    s = rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=2)
+    assert s["train_batch_size_per_learner"] == 240 and s["iterations"] == 10 and s["copies_per_runner"] == 2
+    assert s["lr"] == [[0, 5e-4], [2400, 0.0]] and s["minibatch_size"] == 240
+    with pytest.raises(UsageError, match="--num-env-runners=3"):
+        rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=3)
+    with pytest.raises(UsageError, match="--mode='centralised'"):
+        train_rllib(TrainArgs(scenario="small", backend="rllib", mode="centralised"))
