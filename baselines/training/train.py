@@ -37,6 +37,7 @@ DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml
 _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc",
              "prev_action", "critic", "curriculum")
 CRITICS = ("own", "state")
+RECIPES_KEY = "recipes"
 
 
 @dataclass
@@ -57,6 +58,9 @@ class TrainArgs:
     device: str = field(default="cpu", metadata={"help": "torch device"})
     hyperparams: str | None = field(default=None, metadata={
         "help": "YAML file of hyperparameters keyed by scenario; default baselines/training/hyperparams/ppo.yml"})
+    recipe: str | None = field(default=None, metadata={
+        "help": "a recipe of the hyperparameter file's 'recipes' mapping, applied over the scenario's block "
+                "(shipped: mappo, mappo_curriculum, mappo_memory)"})
     out: str | None = field(default=None, metadata={
         "help": "run directory (new or empty, or with --overwrite); default runs/ppo_<scenario>_<mode>_seed<S>"})
     overwrite: bool = field(default=False, metadata={"help": "clear a non-empty --out directory first"})
@@ -84,15 +88,21 @@ class TrainArgs:
         "help": "rllib: Ray cluster to join (e.g. auto, or ray://HOST:10001); default a local Ray on this machine"})
 
 
-def load_hyperparams(path: str | Path | None, scenario: str) -> dict[str, Any]:
-    """The hyperparameter block of ``scenario`` from a zoo-style YAML file."""
+def load_hyperparams(path: str | Path | None, scenario: str, recipe: str | None = None) -> dict[str, Any]:
+    """The hyperparameter block of ``scenario`` from a zoo-style YAML file, with a recipe's keys over it.
+
+    Recipes live under the file's top-level ``recipes`` mapping (name → keys that replace the block's).
+    """
     file = Path(path) if path else DEFAULT_HYPERPARAMS
     table = yaml.safe_load(file.read_text())
     if not isinstance(table, dict):
         raise ValueError(f"{file} is not a mapping; accepted: a YAML mapping of scenario names to blocks")
+    recipes = table.pop(RECIPES_KEY, None) or {}
     if scenario not in table:
         raise ValueError(f"scenario={scenario!r} has no entry in {file}; accepted: {sorted(table)}")
-    return dict(table[scenario])
+    if recipe is not None and recipe not in recipes:
+        raise ValueError(f"recipe={recipe!r} has no entry under {RECIPES_KEY!r} in {file}; accepted: {sorted(recipes)}")
+    return {**table[scenario], **(recipes[recipe] if recipe else {})}
 
 
 def _schedule(value: Any) -> Any:
@@ -153,7 +163,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     torch.set_num_threads(1)
     if args.mode not in MODES:
         raise ValueError(f"mode={args.mode!r} is invalid; accepted: {MODES}")
-    hp = load_hyperparams(args.hyperparams, args.scenario)
+    hp = load_hyperparams(args.hyperparams, args.scenario, args.recipe)
     n_envs = int(hp["n_envs"] if args.n_envs is None else args.n_envs)
     if n_envs < 1:
         raise ValueError(f"n_envs={n_envs} is invalid; accepted: an integer >= 1")
@@ -333,7 +343,7 @@ def _prepare_run(args: TrainArgs) -> Path:
     """Check ``args`` before any work starts (UsageError naming the flag); the new or cleared run directory."""
     file = args.hyperparams or str(DEFAULT_HYPERPARAMS)
     try:
-        hp = load_hyperparams(file, args.scenario)
+        hp = load_hyperparams(file, args.scenario, args.recipe)
     except OSError as err:
         raise UsageError(f"--hyperparams={file!r} cannot be read ({err.strerror}); accepted: a YAML file of "
                          "hyperparameter blocks keyed by scenario") from None

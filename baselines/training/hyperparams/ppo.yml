@@ -7,7 +7,9 @@
 # (baselines.training.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
 # baselines.training.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.training.warmstart.BCSpec).
 # The shipped recipe is one block, anchored: random, paper, and small (rollouts of two 30-step episodes, 2M steps).
-# reward, agent_ids, sort_targets and claims apply to the shared mode only.
+# reward, agent_ids, sort_targets and claims apply to the shared mode only, as do the recipe keys below
+# (critic: own or state, the centralised critic of baselines.training.mappo; prev_action: each agent's previous
+# action in its input; curriculum: baselines.training.curriculum.CurriculumSpec, the smooth-cost schedule).
 random: &recipe
   n_envs: 32
   n_timesteps: 8.0e+6
@@ -33,3 +35,11 @@ small:
   <<: *recipe
   n_steps: 60
   n_timesteps: 2.0e+6
+
+# train.py --recipe NAME: one of these applied over the scenario's block (issue 10's methods).
+recipes:
+  mappo: {critic: state}
+  mappo_curriculum:
+    critic: state
+    curriculum: {alpha_start: 1.0, alpha_end: 100.0, smooth_fraction: 0.5}
+  mappo_memory: {critic: state, prev_action: true}
