@@ -1,6 +1,6 @@
 """Leaderboard evaluation cost: references, one learned method's runs, the oracle references, Ray's start-up.
 
-Run: ``python benchmarks/bench_leaderboard.py [--workers K] [--models RUN ...] [--sections ...] [--quick]``.
+Run: ``python benchmarks/bench_leaderboard.py [--workers K] [--models RUN ...] [--sections ...] [--quick] [--out DIR]``.
 Wall times of whole evaluations over the suite's test seeds on this machine, with ``--workers`` local
 processes (default: all cores):
 
@@ -10,23 +10,22 @@ processes (default: all cores):
 - ``oracle``: the oracle references' cost, read from the shipped references file (they are not re-run);
 - ``ray``: Ray's start-up (``ray.init`` and a first task) and the same jobs on Ray and on processes.
 
-``--quick`` (CI) plays 2 seeds per task and one run, and skips nothing. Results go to
-``benchmarks/results/bench_leaderboard.json`` and the table in ``docs/results.md``.
+``--quick`` (CI) plays one seed of the ``small`` task and one run, and skips no section. Results go to
+``benchmarks/results/bench_leaderboard.json`` and the table in ``docs/results.md``; ``--out DIR`` writes
+``DIR/bench_leaderboard.json`` only.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
-from datetime import date
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import save  # noqa: E402
+from report import provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import load_references, reference_jobs  # noqa: E402
@@ -37,20 +36,20 @@ SECTIONS = ("references", "learned", "oracle", "ray")
 SHIPPED_PPO = ROOT / "leaderboard" / "models" / "ppo"
 
 
-def bench_references(workers: int, seeds: int | None) -> dict:
+def bench_references(workers: int, seeds: int | None, tasks: list[str] | None) -> dict:
     suite = load_suite()
     policies = [p for p in suite.references if p != "oracle"]
-    jobs = reference_jobs(suite, policies=policies, seeds=seeds)
+    jobs = reference_jobs(suite, tasks=tasks, policies=policies, seeds=seeds)
     t0 = time.perf_counter()
     run_jobs(jobs, workers=workers, desc="non-oracle references")
     return {"episodes": len(jobs), "wall_s": time.perf_counter() - t0, "policies": policies, "target_s": 300}
 
 
-def bench_learned(workers: int, models: list[str], seeds: int | None) -> dict:
+def bench_learned(workers: int, models: list[str], seeds: int | None, tasks: list[str] | None) -> dict:
     suite = load_suite()
     jobs = []
     for run, model in enumerate(models):
-        for task in suite.tasks:
+        for task in tasks or suite.tasks:
             path = Path(model) / task
             if not path.is_dir():
                 continue
@@ -126,35 +125,36 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--models", action="append", default=None, help="a learned method's run directories")
-    parser.add_argument("--sections", default=",".join(SECTIONS))
-    parser.add_argument("--quick", action="store_true", help="2 seeds per task, one run (CI)")
+    parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
+    parser.add_argument("--quick", action="store_true", help="one seed of the small task, one run (CI)")
+    parser.add_argument("--out", default=None, help="directory for bench_leaderboard.json (default: "
+                        "benchmarks/results and the docs' table)")
     a = parser.parse_args()
     sections = [s for s in a.sections.split(",") if s]
     bad = [s for s in sections if s not in SECTIONS]
-    if bad or a.workers < 1:
-        parser.error(f"--sections={a.sections!r} / --workers={a.workers} is invalid; accepted: a subset of "
-                     f"{','.join(SECTIONS)} and workers >= 1")
-    seeds = 2 if a.quick else None
+    if bad or not sections:
+        parser.error(f"argument --sections: invalid value {a.sections!r}; accepted: a comma-separated subset of "
+                     f"{','.join(SECTIONS)}")
+    if a.workers < 1:
+        parser.error(f"argument --workers: invalid value {a.workers}; accepted: an integer >= 1")
+    seeds, tasks = (1, ["small"]) if a.quick else (None, None)
     models = a.models or sorted(str(p) for p in SHIPPED_PPO.glob("seed*") if p.is_dir())
     if a.quick:
         models = models[:1]
-    results = {"date": date.today().isoformat(), "workers": a.workers, "quick": a.quick,
-               "machine": f"{os.cpu_count()}-core {platform.machine()} ({platform.python_version()})",
-               "command": "python benchmarks/bench_leaderboard.py " + " ".join(sys.argv[1:])}
+    results = {**provenance("bench_leaderboard.py", sys.argv[1:]), "workers": a.workers, "quick": a.quick}
     if "references" in sections:
-        results["references"] = bench_references(a.workers, seeds)
+        results["references"] = bench_references(a.workers, seeds, tasks)
     if "learned" in sections:
         if not models:
             parser.error(f"no learned runs: pass --models or ship {SHIPPED_PPO}")
-        results["learned"] = bench_learned(a.workers, models, seeds)
+        results["learned"] = bench_learned(a.workers, models, seeds, tasks)
     if "oracle" in sections:
         results["oracle"] = bench_oracle()
     if "ray" in sections:
         results["ray"] = bench_ray(a.workers, 4 if a.quick else 40)
     table = render(results)
     print(table)
-    if not a.quick:
-        print(f"saved {save('bench_leaderboard', results, table)}")
+    publish("bench_leaderboard", results, table, a.out, a.quick)
 
 
 if __name__ == "__main__":

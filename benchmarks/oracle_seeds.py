@@ -5,6 +5,7 @@ already in the output file are skipped. The file has the layout of ``evaluate.py
 ``benchmarks/score_ppo.py --oracle-metrics FILE`` reads it.
 
 ``python benchmarks/oracle_seeds.py --scenario random --seed 20000 --episodes 50 --out runs/oracle_random_20000``
+(``--quick``, for CI: 2 episodes of the two-agent ``small`` scenario).
 """
 
 from __future__ import annotations
@@ -27,7 +28,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=20_000, help="first seed")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--out", required=True, help="directory; metrics.json is written there")
+    parser.add_argument("--quick", action="store_true", help="2 episodes of the small scenario (CI)")
     a = parser.parse_args()
+    if a.quick:
+        a.scenario, a.episodes = "small", 2
+    if a.episodes < 1 or a.seed < 0:
+        parser.error(f"--episodes={a.episodes} / --seed={a.seed} is invalid; accepted: episodes >= 1, seed >= 0")
     path = Path(a.out) / "metrics.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     done = json.loads(path.read_text())["episodes"] if path.exists() else []

@@ -1,0 +1,128 @@
+"""Every script in benchmarks/ runs its --quick mode into a temporary folder, so none can rot unnoticed.
+
+Each script runs in a subprocess with its output directory in pytest's tmp dir (never the repo's
+``benchmarks/results/``), and its results JSON must hold the expected sections with finite numbers.
+Quick numbers are a smoke test: nothing here asserts a speed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCH = ROOT / "benchmarks"
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(BENCH / script), *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600, check=False)
+
+
+def _numbers(x: Any) -> list[float]:
+    """Every number in a JSON value (bools are flags, not measurements)."""
+    if isinstance(x, bool):
+        return []
+    if isinstance(x, (int, float)):
+        return [float(x)]
+    if isinstance(x, dict):
+        return [n for v in x.values() for n in _numbers(v)]
+    if isinstance(x, list):
+        return [n for v in x for n in _numbers(v)]
+    return []
+
+
+def _assert_finite(x: Any) -> None:
+    nums = _numbers(x)
+    assert nums, f"no numbers in {x!r}"
+    assert all(math.isfinite(n) for n in nums), x
+
+
+def _repo_results() -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((BENCH / "results").glob("*.json"))}
+
+
+def _check_env(r: dict) -> None:
+    assert set(r["runs"]) == {"glibc defaults", "tuned malloc"} and r["peer"] in r["cases"]
+    for run in r["runs"].values():
+        assert all(run[c] > 0 for c in r["cases"]) and run["peak_mb"] > 0
+    assert r["versions"]["mpe2"]
+
+
+def _check_train(r: dict) -> None:
+    assert len(r["agent_steps_per_s"]) == 3 and all(v > 0 for v in r["agent_steps_per_s"].values())
+
+
+def _check_oracle(r: dict) -> None:
+    assert len(r["paper"]) == 3 and len(r["ivp"]) == 1 and len(r["random"]["rows"]) == 1
+    assert [row["n"] for row in r["scaling"]] == [2]
+    assert all(row["J_hard"] > 0 for row in r["paper"] + r["ivp"] + r["scaling"])
+
+
+def _check_seeds(r: dict) -> None:
+    assert r["scenario"] == "small" and [e["seed"] for e in r["episodes"]] == [20000, 20001]
+    assert all(e["J_hard"] > 0 for e in r["episodes"])
+
+
+def _check_score(r: dict) -> None:
+    assert set(r["J_hard"]) == {"ppo", "greedy", "oracle"}
+    assert all(len(v["episodes"]) == 4 for v in r["J_hard"].values())
+    assert r["score"]["episodes"] + r["score"]["skipped"] == 4
+
+
+def _check_leaderboard(r: dict) -> None:
+    # Quick: the four non-oracle references and one PPO run on one seed of `small`.
+    assert r["references"]["episodes"] == 4 and r["learned"]["episodes"] == 1 and r["ray"]["jobs"] == 4
+
+
+# script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
+QUICK = [
+    ("bench_env.py", (), "bench_env.json", ("runs",), _check_env),
+    ("bench_train.py", (), "bench_train.json", ("agent_steps_per_s", "ratio_to_peer"), _check_train),
+    ("bench_oracle.py", (), "results.json", ("paper", "ivp", "random", "scaling"), _check_oracle),
+    ("oracle_seeds.py", (), "metrics.json", ("episodes",), _check_seeds),
+    ("score_ppo.py", (), "score_ppo.json", ("J_hard", "score"), _check_score),
+    ("bench_leaderboard.py", ("--workers", "1"), "bench_leaderboard.json", ("references", "learned", "oracle", "ray"),
+     _check_leaderboard),
+]
+# Scripts in benchmarks/ that this file does not run, and why.
+NOT_HERE = {"report.py": "the library every script saves through",
+            "bench_recipes.py": "it trains PPO runs; its quick run is tested with the recipes"}
+
+
+def test_every_script_is_covered() -> None:
+    """A new benchmark script must get a quick run here (or a reason in NOT_HERE)."""
+    assert {p.name for p in BENCH.glob("*.py")} - set(NOT_HERE) == {q[0] for q in QUICK}
+
+
+@pytest.mark.parametrize(("script", "args", "name", "sections", "check"), QUICK, ids=[q[0] for q in QUICK])
+def test_quick(script: str, args: tuple[str, ...], name: str, sections: tuple[str, ...],
+               check: Callable[[dict], None], tmp_path: Path) -> None:
+    before = _repo_results()
+    res = _run(script, "--quick", "--out", str(tmp_path), *args)
+    assert res.returncode == 0, res.stderr[-3000:]
+    results = json.loads((tmp_path / name).read_text())
+    for section in sections:
+        assert section in results, f"{script}: no section {section!r} in {sorted(results)}"
+        _assert_finite(results[section])
+    check(results)
+    assert _repo_results() == before, f"{script} --quick --out changed benchmarks/results/"
+
+
+@pytest.mark.parametrize(("script", "accepted"), [("bench_oracle.py", "paper,ivp,random,scaling"),
+                                                  ("bench_leaderboard.py", "references,learned,oracle,ray")])
+def test_unknown_section_is_an_error(script: str, accepted: str, tmp_path: Path) -> None:
+    res = _run(script, "--sections", "paper,nonsense", "--out", str(tmp_path))
+    assert res.returncode == 2, res.stderr
+    line = res.stderr.strip().splitlines()[-1]
+    assert "--sections" in line and "nonsense" in line and accepted in line, line
+    assert "Traceback" not in res.stderr
+    assert not any(tmp_path.iterdir()), "an unknown section wrote a results file"
