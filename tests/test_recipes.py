@@ -98,6 +98,18 @@ def test_curriculum_schedule_is_the_yaml_block(tmp_path):
     assert ev["curriculum"][-1]["alpha"] is None and ev["curriculum"][0]["alpha"] == 2.0
 
 
+def test_recipes_of_the_shipped_file_apply_over_the_block():
+    from baselines.cli import UsageError
+    from baselines.training.train import _prepare_run, load_hyperparams
+
+    base = load_hyperparams(None, "random")
+    cur = load_hyperparams(None, "random", "mappo_curriculum")
+    assert cur["critic"] == "state" and CurriculumSpec.from_dict(cur["curriculum"]).alpha_end == 100.0
+    assert {k: v for k, v in cur.items() if k not in ("critic", "curriculum")} == base
+    with pytest.raises(UsageError, match=r"--recipe='nope'.*accepted: \['mappo'"):
+        _prepare_run(TrainArgs(scenario="random", recipe="nope"))
+
+
 def test_recipe_round_trip_and_equal_seeds_give_equal_training(tmp_path):
     hp = _hyperparams(tmp_path)
     runs = [train(TrainArgs(scenario="small", hyperparams=hp, eval_freq=0, references="", seed=s,

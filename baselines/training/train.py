@@ -351,7 +351,8 @@ def _prepare_run(args: TrainArgs) -> Path:
         raise UsageError(f"--hyperparams={file!r} is not valid YAML ({' '.join(str(err).split())}); accepted: a "
                          "YAML file of hyperparameter blocks keyed by scenario") from None
     except (ValueError, TypeError) as err:
-        raise UsageError(f"--hyperparams={file!r}: {err}") from None
+        flag = f"--recipe={args.recipe!r}" if str(err).startswith("recipe=") else f"--hyperparams={file!r}"
+        raise UsageError(f"{flag}: {err}") from None
     parse_config(args.scenario, args.config)
     suite = load_suite()
     n_envs = hp["n_envs"] if args.n_envs is None else args.n_envs
