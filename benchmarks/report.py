@@ -31,9 +31,7 @@ def provenance(script: str, argv: list[str]) -> dict[str, Any]:
 
 def save(name: str, results: dict[str, Any], markdown: str, doc: Path = DOC) -> Path:
     """Write ``results`` to ``results/<name>.json`` and ``markdown`` into the doc's ``bench:<name>`` block."""
-    RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / f"{name}.json"
-    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    path = _write_json(RESULTS / f"{name}.json", results)
     write_block(doc, name, markdown)
     return path
 
@@ -45,14 +43,18 @@ def publish(name: str, results: dict[str, Any], markdown: str, out: str | None, 
     must not replace the docs' table.
     """
     if out is not None:
-        path = Path(out) / f"{name}.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+        path = _write_json(Path(out) / f"{name}.json", results)
     elif quick:
         return None
     else:
         path = save(name, results, markdown)
     print(f"saved {path}")
+    return path
+
+
+def _write_json(path: Path, results: dict[str, Any]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     return path
 
 
