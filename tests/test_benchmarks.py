@@ -95,7 +95,8 @@ QUICK = [
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
-            "bench_recipes.py": "it trains PPO runs; its quick run is tested with the recipes"}
+            "bench_recipes.py": "it trains PPO runs through train.py, minutes rather than seconds",
+            "bench_rllib.py": "it needs ray[rllib], which lives in its own venv, never in the test install"}
 
 
 def test_every_script_is_covered() -> None:
