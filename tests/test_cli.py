@@ -88,6 +88,10 @@ def test_evaluate_refuses_bad_input_in_one_line(paths, args, flag):
     (("--scenario", "nope"), "--scenario"),
     (("--mode", "nope"), "--mode"),
     (("--device", "nope"), "--device"),
+    (("--backend", "nope"), "--backend"),
+    (("--num-env-runners", "-1"), "--num-env-runners"),
+    # Without ray[rllib]: where to get it; with it: the mode RLlib does not train. Both name --backend.
+    (("--backend", "rllib", "--mode", "centralised"), "--backend"),
 ])
 def test_train_refuses_bad_input_in_one_line_before_any_work(paths, args, flag):
     res = _run("train.py", *TRAIN_FAST, "--out", paths["<new>"], *(paths.get(a, a) for a in args))

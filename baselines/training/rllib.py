@@ -18,9 +18,14 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
-
 from baselines.cli import UsageError, parse_config
+
+try:
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+except ImportError as err:  # train.py imports this module only for --backend rllib
+    raise UsageError(f"--backend rllib needs ray[rllib] ({type(err).__name__}: {err}); accepted: a virtual env with "
+                     "the rllib extra (python -m venv .venv-rllib && . .venv-rllib/bin/activate && pip install "
+                     "torch==2.13.0 && pip install -e \".[rllib]\")") from None
 from baselines.policies.ppo import batched_hard_j
 from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir
 from baselines.training.train import EVAL_SEED, TrainArgs, _prepare_run, finish_run, load_hyperparams
