@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 
 from baselines.evaluation.registry import POLICIES, make_policy
 from baselines.evaluation.rollout import run_episode
-from baselines.policies.oracle import OraclePolicy, Transcription, execute_plan, score_plan
+from baselines.policies.oracle import FastOraclePolicy, OraclePolicy, Transcription, execute_plan, score_plan
 from baselines.policies.oracle_paper import OraclePaperPolicy, el_acceleration, integrate_el
 from pe_env import core, make_config
 from pe_env.env import PursuitEvasionEnv
@@ -169,6 +169,10 @@ def test_bad_input_and_solver_failure():
         OraclePolicy(continue_tol=-0.1)
     with pytest.raises(ValueError, match="n_random"):
         OraclePolicy(n_random=-1)
+    with pytest.raises(ValueError, match="workers"):
+        OraclePolicy(workers=0)
+    with pytest.raises(ValueError, match="opt_level"):
+        OraclePolicy(opt_level=4)
     with pytest.raises(ValueError, match="objective"):
         OraclePaperPolicy(objective="median")
     with pytest.raises(ValueError, match="n_agents"):
@@ -192,3 +196,48 @@ def test_paper_solution_as_oracle_start():
     m = rec.metrics()
     assert m["n_starts"] == 1 and m["best"].startswith("paper")
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-2)
+
+
+def test_clipped_multipliers_keep_the_hessian_exact_at_kkt_points():
+    """max(λ, 0) in the speed constraints' curvature: the exact Hessian for λ >= 0, convexified for λ < 0."""
+    exact, clipped = Transcription(CFG, compiled=False), Transcription(CFG, compiled=False, clip_multipliers=True)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1.0, 1.0, exact.n)
+    p = np.concatenate([[1.0, 1.0, 3.0], exact.world(*(rng.normal(size=(CFG.n_targets, 2)) for _ in range(3)))])
+    lam = rng.uniform(0.0, 1.0, exact.ng)
+
+    def hess(nlp, lam_g):
+        return np.asarray(ca.densify(nlp.cold.get_function("nlp_hess_l")(x, p, 1.0, lam_g)))
+
+    assert np.array_equal(hess(exact, lam), hess(clipped, lam))
+    neg = lam.copy()
+    neg[::2] *= -1.0
+    assert np.array_equal(hess(clipped, neg), hess(exact, np.maximum(neg, 0.0)))
+    assert not np.allclose(hess(exact, neg), hess(clipped, neg))
+
+
+def test_plan_does_not_depend_on_workers():
+    """Starts and continued chains solved in 2 worker processes give the plan of one process, bit for bit."""
+    kw = {**FAST, "starts": ("assign", "random"), "n_random": 2, "clip_multipliers": True}
+    one = OraclePolicy(**kw)
+    two = OraclePolicy(**kw, workers=2)
+    try:
+        for seed in (3, 4):
+            m1, m2 = (run_episode(CFG, pol, seed=seed)[0].metrics() for pol in (one, two))
+            assert np.array_equal(one.plan, two.plan), seed
+            assert m1["stage_statuses"] == m2["stage_statuses"] and m1["J_hard"] == m2["J_hard"]
+    finally:
+        two.close()
+
+
+def test_fast_oracle_on_16_agents():
+    """The large game (N = M = 16, P = 4) at a reduced horizon and iteration cap: it runs, executes its plan."""
+    cfg = make_config("large", tf=0.05)
+    pol = FastOraclePolicy(starts=("greedy",), alphas=(1.0, (1.0, 1.0, 10.0)), max_iter=3, stage_iter=2,
+                           progress=False, ipopt_options={"print_level": 0})
+    assert pol.ipopt_options == {"mumps_pivot_order": 5, "print_level": 0}
+    rec, _ = run_episode(cfg, pol, seed=0)
+    m = rec.metrics()
+    assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)
+    assert m["J_hard"] <= run_episode(cfg, make_policy("greedy"), seed=0)[0].metrics()["J_hard"] + 1e-9
+    assert m["ipopt_iterations"] <= 3 + 2 and not m["solver_status"].startswith("partial")

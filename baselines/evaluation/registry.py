@@ -18,6 +18,7 @@ POLICIES: dict[str, str] = {
     "stationary": "baselines.policies.simple:StationaryPolicy",
     "random": "baselines.policies.simple:RandomPolicy",
     "oracle": "baselines.policies.oracle:OraclePolicy",
+    "oracle-fast": "baselines.policies.oracle:FastOraclePolicy",
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",

@@ -30,11 +30,13 @@ says so; a plan is never returned without its executed score.
 from __future__ import annotations
 
 import hashlib
+import multiprocessing as mp
 import os
 import shutil
 import subprocess
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,8 +52,8 @@ from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["DEFAULT_ALPHAS", "OraclePolicy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions",
-           "score_plan"]
+__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "FastOraclePolicy", "OraclePolicy", "PlannedPolicy", "Transcription",
+           "execute_plan", "plan_actions", "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
@@ -62,6 +64,10 @@ _USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded
 # schedule in the README.
 DEFAULT_ALPHAS = (1.0, (1.0, 1.0, 3.0), (1.0, 1.0, 10.0), (3.0, 1.0, 30.0), (10.0, 1.0, 100.0), (30.0, 3.0, 100.0),
                   (100.0, 3.0, 100.0))
+# The settings of ``FastOraclePolicy``: the same NLP, solved about 8x faster (docs/results.md). Not the
+# defaults of ``OraclePolicy``, whose plans are frozen in the pe-bench-v1 references.
+FAST_SETTINGS: dict[str, Any] = {"clip_multipliers": True, "opt_level": 3, "threads": 1,
+                                 "ipopt_options": {"mumps_pivot_order": 5}}  # 5: METIS, 4x faster than auto
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 # gcc -O0 compiles about 15 k SX instructions a second; beyond this the compile outlasts the time it saves.
 _COMPILE_MAX_INSTRUCTIONS = 400_000
@@ -178,7 +184,7 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("PE_ENV_CACHE", Path.home() / ".cache" / "pe_env")) / "oracle"
 
 
-def compile_functions(funcs: list[ca.Function], compiler: str = "gcc") -> list[ca.Function] | None:
+def compile_functions(funcs: list[ca.Function], compiler: str = "gcc", opt_level: int = 0) -> list[ca.Function] | None:
     """The same Functions as C code compiled to a shared library (cached on disk by a hash of the code).
 
     CasADi's SX virtual machine spends most of an IPOPT iteration evaluating the per-step Hessian;
@@ -189,6 +195,9 @@ def compile_functions(funcs: list[ca.Function], compiler: str = "gcc") -> list[c
     Args:
         funcs: CasADi Functions (any names, unique).
         compiler: the C compiler's command.
+        opt_level: the compiler's optimisation level, 0..3 (``-O0``..``-O3``; part of the cache key).
+            Higher levels take several times longer to compile (once) and evaluate about twice as fast;
+            without fast-math they compute the same numbers bitwise.
 
     Returns:
         The compiled Functions in the same order (``ca.external``), or None when no compiler is found
@@ -203,12 +212,15 @@ def compile_functions(funcs: list[ca.Function], compiler: str = "gcc") -> list[c
         cg.generate(tmp + os.sep)
         src = Path(tmp, "oracle_step.c").read_bytes()
         cache = _cache_dir()
-        lib = cache / f"oracle_{hashlib.sha256(src).hexdigest()[:24]}.so"
+        flag = f"-O{opt_level}"
+        # -O0 libraries keep the key of the source alone (the caches built before levels existed).
+        key = src if opt_level == 0 else src + flag.encode()
+        lib = cache / f"oracle_{hashlib.sha256(key).hexdigest()[:24]}.so"
         if not lib.exists():
             cache.mkdir(parents=True, exist_ok=True)
             part = cache / f"{lib.name}.{os.getpid()}.part"
             try:
-                subprocess.run([compiler, "-O0", "-fPIC", "-shared", str(Path(tmp, "oracle_step.c")), "-o", str(part)],
+                subprocess.run([compiler, flag, "-fPIC", "-shared", str(Path(tmp, "oracle_step.c")), "-o", str(part)],
                                check=True, capture_output=True, timeout=600)
             except (subprocess.SubprocessError, OSError):
                 part.unlink(missing_ok=True)
@@ -226,12 +238,19 @@ class Transcription:
     boresights). The Hessian of the Lagrangian is exact and assembled from the mapped (4N)² per-step
     Hessians plus the speed constraints' constant ones; the gradient likewise from the per-step ones.
     With ``compiled`` (and a C compiler on the PATH) the per-step cost, gradient and Hessian are
-    compiled C (``compile_functions``, cached on disk) instead of CasADi's SX virtual machine, for
-    steps of at most ``_COMPILE_MAX_INSTRUCTIONS``; ``self.compiled`` says which one runs.
+    compiled C (``compile_functions`` at ``opt_level``, cached on disk) instead of CasADi's SX virtual
+    machine, for steps of at most ``_COMPILE_MAX_INSTRUCTIONS``; ``self.compiled`` says which one runs.
+
+    With ``clip_multipliers`` the speed constraints enter the Hessian with their multipliers clipped at
+    zero, max(λ, 0) ∇²g. They are upper bounds, so λ >= 0 at every KKT point and the Hessian there is
+    the exact one; between KKT points IPOPT's estimates of λ can be negative, and −|λ| 2/dt² (about
+    −2.6e5 |λ| at 10 s steps) makes the Hessian indefinite: IPOPT then regularises it by 1e3 to 1e20
+    and creeps (150 iterations where 11 converge, measured in docs/results.md).
     """
 
     def __init__(self, cfg: PEConfig, ipopt_options: dict[str, Any] | None = None, threads: int = 1,
-                 max_iter: int = 150, stage_iter: int = 150, compiled: bool = True) -> None:
+                 max_iter: int = 150, stage_iter: int = 150, compiled: bool = True, opt_level: int = 0,
+                 clip_multipliers: bool = False) -> None:
         N, M, P, Q, T = cfg.n_agents, cfg.n_targets, cfg.n_observers, cfg.quadrature_points, cfg.n_steps
         if N > _MAX_AGENTS:
             raise ValueError(f"n_agents={N} is too large for the oracle; accepted: 1..{_MAX_AGENTS}")
@@ -264,7 +283,7 @@ class Transcription:
         step_h = ca.Function("oracle_step_h", [z_col, w_col, al], [ca.densify(hess_step)])
         self.compiled = False
         if compiled and step_h.n_instructions() <= _COMPILE_MAX_INSTRUCTIONS:
-            funcs = compile_functions([step_fg, step_h])
+            funcs = compile_functions([step_fg, step_h], opt_level=opt_level)
             if funcs is not None:
                 (step_fg, step_h), self.compiled = funcs, True
 
@@ -306,7 +325,8 @@ class Transcription:
         S_g = sp.csc_matrix((c_val, (inv[src.size:], c_src)), shape=(uniq.size, ng))
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
         Hblocks = step_h.map(T, *mode)(Zk, Wk, pv[:3])
-        nz = lam_f * ca.mtimes(ca.DM(S_f), ca.vec(Hblocks)) + ca.mtimes(ca.DM(S_g), lam_g)
+        lam_h = ca.fmax(lam_g, 0) if clip_multipliers else lam_g
+        nz = lam_f * ca.mtimes(ca.DM(S_f), ca.vec(Hblocks)) + ca.mtimes(ca.DM(S_g), lam_h)
         hess_sp = ca.Sparsity.triplet(n, n, u_rows.tolist(), u_cols.tolist())
         hess_lag = ca.Function("nlp_hess_l", [xv, pv, lam_f, lam_g], [ca.MX(hess_sp, nz)])
 
@@ -337,7 +357,9 @@ class Transcription:
         """
         grad = np.asarray(self._grad_f(x, p)[1]).ravel() + np.asarray(self._jac_g(x, p).T @ lam_g).ravel()
         h = self.cfg.arena_half
-        at_lo, at_hi = x <= -h + 1e-7, x >= h - 1e-7
+        # Within 1 mm of a wall counts as on it: IPOPT's interior iterates stop about μ/λ_x inside
+        # (1e-7 km measured), where a 1e-7 tolerance turned the wall's multiplier into a residual of 0.8.
+        at_lo, at_hi = x <= -h + 1e-6, x >= h - 1e-6
         # A bound multiplier can absorb a push outwards only: grad > 0 at the lower, < 0 at the upper bound.
         grad = np.where(at_lo & (grad > 0), 0.0, grad)
         grad = np.where(at_hi & (grad < 0), 0.0, grad)
@@ -345,6 +367,79 @@ class Transcription:
 
 
 # --- the policy --------------------------------------------------------------------------------
+
+
+@dataclass
+class _Problem:
+    """One episode's NLP data shared by every stage: the schedule, the world, bounds (picklable)."""
+
+    alphas: np.ndarray
+    world: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+    ubg: float
+
+    def p(self, k: int) -> np.ndarray:
+        """The NLP parameter vector of stage k."""
+        return np.concatenate([self.alphas[k], self.world])
+
+
+@dataclass
+class _StageOut:
+    """What one IPOPT stage returned (``error`` set when IPOPT or CasADi raised)."""
+
+    label: str
+    k: int
+    alpha: str
+    status: str = ""
+    iterations: int = 0
+    x: np.ndarray | None = None
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    f: float = np.nan
+    error: str | None = None
+
+
+def _run_chain(nlp: Transcription, solve: _Problem, ks: tuple[int, ...], state: tuple,
+               on_stage: Any = None) -> list[_StageOut]:
+    """Stages ``ks`` in turn from ``state`` = (label, x, lam_x, lam_g), each warm-started from the last.
+
+    The chain ends at the first stage that raised, failed or returned a non-finite point.
+    """
+    label, x, lam_x, lam_g = state
+    outs = []
+    for k in ks:
+        out = _StageOut(label, k, _alpha_label(solve.alphas[k]))
+        outs.append(out)
+        solver = nlp.cold if lam_x is None else nlp.warm
+        kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
+        try:
+            sol = solver(x0=x, p=solve.p(k), lbx=solve.lbx, ubx=solve.ubx, lbg=-np.inf, ubg=solve.ubg, **kwargs)
+            stats = solver.stats()
+        except RuntimeError as err:
+            out.error = str(err).splitlines()[0][:60]
+        else:
+            out.status, out.iterations = stats.get("return_status", "unknown"), int(stats.get("iter_count", 0))
+            out.x, out.lam_x = np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel()
+            out.lam_g, out.f = np.asarray(sol["lam_g"]).ravel(), float(sol["f"])
+        if on_stage is not None:
+            on_stage(out)
+        if out.error is not None or out.status not in _USABLE or not np.all(np.isfinite(out.x)):
+            break
+        x, lam_x, lam_g = out.x, out.lam_x, out.lam_g
+    return outs
+
+
+_WORKER_NLP: dict[str, Transcription] = {}  # a worker process's NLPs, built once per (config, settings)
+
+
+def _remote_chain(cfg: PEConfig, settings: tuple, solve: _Problem, ks: tuple[int, ...],
+                  state: tuple) -> list[_StageOut]:
+    """``_run_chain`` in a worker process, with that process's own (cached) NLP of ``cfg``."""
+    key = repr((cfg, settings))
+    if key not in _WORKER_NLP:
+        _WORKER_NLP[key] = Transcription(cfg, *settings)
+    return _run_chain(_WORKER_NLP[key], solve, ks, state)
 
 
 @dataclass
@@ -395,6 +490,13 @@ class OraclePolicy(PlannedPolicy):
             CasADi's virtual machine without one, ``solve_info()["compiled"]`` says which ran).
         threads: CasADi threads evaluating the per-step cost and Hessian maps.
         seed: default seed of the random starts (``reset``'s seed wins when given).
+        opt_level: gcc optimisation level 0..3 of the compiled derivatives (same numbers, see
+            ``compile_functions``).
+        clip_multipliers: the speed constraints' curvature enters the Hessian as max(λ, 0) ∇²g (exact
+            at every KKT point; see ``Transcription``).
+        workers: processes solving the starts (phase 1) and the continued chains (phase 2) side by
+            side; 1 solves here. The plan is the same for every value (each chain is solved alone,
+            the results are combined in a fixed order). The pool lives until ``close()``.
     """
 
     name = "oracle"
@@ -404,7 +506,8 @@ class OraclePolicy(PlannedPolicy):
                  starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
                  n_continue: int = 2, continue_tol: float = 0.05, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
-                 seed: int = 0, compiled: bool = True) -> None:
+                 seed: int = 0, compiled: bool = True, opt_level: int = 0, clip_multipliers: bool = False,
+                 workers: int = 1) -> None:
         super().__init__()
         try:
             sched = np.array([np.broadcast_to(np.asarray(a, dtype=float), (3,)) for a in alphas])
@@ -419,9 +522,11 @@ class OraclePolicy(PlannedPolicy):
             raise ValueError(f"starts={starts!r} is invalid; accepted: a non-empty subset of {self._START_KINDS}")
         for key, val, lo in (("n_random", n_random, 0), ("n_continue", n_continue, 1), ("max_iter", max_iter, 1),
                              ("stage_iter", stage_iter, 1),
-                             ("threads", threads, 1)):
+                             ("threads", threads, 1), ("workers", workers, 1)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{key}={val!r} is invalid; accepted: an integer >= {lo}")
+        if isinstance(opt_level, bool) or opt_level not in (0, 1, 2, 3):
+            raise ValueError(f"opt_level={opt_level!r} is invalid; accepted: 0, 1, 2 or 3")
         self.alphas, self.starts, self.n_random = sched, tuple(starts), int(n_random)
         if not np.isfinite(continue_tol) or continue_tol < 0:
             raise ValueError(f"continue_tol={continue_tol!r} is invalid; accepted: a number >= 0")
@@ -429,6 +534,8 @@ class OraclePolicy(PlannedPolicy):
         self.continue_tol = float(continue_tol)
         self.ipopt_options, self.progress, self.seed = dict(ipopt_options or {}), progress, seed
         self.threads, self.compiled = int(threads), bool(compiled)
+        self.opt_level, self.clip_multipliers = int(opt_level), bool(clip_multipliers)
+        self.workers, self._pool = int(workers), None
         self._nlp: Transcription | None = None
         self._free_plan: tuple[tuple[bytes, ...], np.ndarray, dict[str, Any]] | None = None
 
@@ -459,7 +566,7 @@ class OraclePolicy(PlannedPolicy):
         """The (cached) NLP of ``cfg``; built once per config."""
         if self._nlp is None or self._nlp.cfg != cfg:
             self._nlp = Transcription(cfg, self.ipopt_options, self.threads, self.max_iter, self.stage_iter,
-                                      self.compiled)
+                                      self.compiled, self.opt_level, self.clip_multipliers)
         return self._nlp
 
     def _start_plans(self, info: PrivilegedInfo, fixed_start: np.ndarray | None,
@@ -504,6 +611,38 @@ class OraclePolicy(PlannedPolicy):
                 kept.append((f, label, state))
         return kept
 
+    def _settings(self) -> tuple:
+        """What a worker process needs to build this policy's NLP (picklable)."""
+        return (self.ipopt_options, self.threads, self.max_iter, self.stage_iter, self.compiled, self.opt_level,
+                self.clip_multipliers)
+
+    def _chains(self, cfg: PEConfig, chains: list[tuple[tuple[int, ...], tuple]], solve: _Problem,
+                on_stage: Any) -> list[list[_StageOut]]:
+        """Run every chain (stage indices, start state) here or on the worker pool; results in input order."""
+        if self.workers == 1 or len(chains) == 1:
+            nlp = self.transcription(cfg)
+            return [_run_chain(nlp, solve, ks, state, on_stage) for ks, state in chains]
+        if self._pool is None:
+            # spawn, not fork: the parent may run threads (torch, OpenMP) that a fork would copy mid-lock.
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        futures = [self._pool.submit(_remote_chain, cfg, self._settings(), solve, ks, state) for ks, state in chains]
+        outs = []
+        for fut in futures:
+            outs.append(fut.result())
+            for out in outs[-1]:
+                on_stage(out)
+        return outs
+
+    def close(self) -> None:
+        """Stop the worker processes (``workers`` > 1); a later solve starts new ones."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A process pool does not pickle; a copy starts its own when it first solves.
+        return {**self.__dict__, "_pool": None}
+
     def _solve(self, info: PrivilegedInfo, fixed_start: np.ndarray | None, seed: int) -> tuple[np.ndarray, dict]:
         t_start = time.perf_counter()
         cfg = info.config
@@ -519,57 +658,54 @@ class OraclePolicy(PlannedPolicy):
             free[:2 * cfg.n_agents] = False
         ubg = cfg.max_speed**2 * (1.0 - 1e-6)  # a hair inside the disc: the env never has to project
         world = nlp.world(a, b, c)
+        solve = _Problem(self.alphas, world, lbx, ubx, ubg)
         run = _Run()
         n_cont = min(self.n_continue, len(plans))
         bar = tqdm(total=len(plans) + n_cont * (len(self.alphas) - 1), desc="oracle stages",
                    disable=not self.progress, leave=False)
 
-        def stage(label: str, k: int, state: tuple) -> tuple | None:
-            """One IPOPT solve at alphas[k] from ``state`` = (x, lam_x, lam_g); None when it failed."""
-            alpha, (x, lam_x, lam_g) = self.alphas[k], state
-            bar.set_description(f"oracle: {label} start, stage {k + 1}/{len(self.alphas)} (α {_alpha_label(alpha)})")
+        def on_stage(out: _StageOut) -> None:
+            bar.set_description(f"oracle: {out.label} start, stage {out.k + 1}/{len(self.alphas)} (α {out.alpha})")
             bar.update(1)
-            solver = nlp.cold if lam_x is None else nlp.warm
-            kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
-            p = np.concatenate([alpha, world])
-            alpha = _alpha_label(alpha)
-            try:
-                sol = solver(x0=x, p=p, lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=ubg, **kwargs)
-                stats = solver.stats()
-            except RuntimeError as err:  # IPOPT or CasADi raised: keep what we have, say so
-                run.statuses.append(f"{label}@{alpha}:error:{str(err).splitlines()[0][:60]}")
+
+        def account(out: _StageOut) -> tuple | None:
+            """Record one stage's outcome; its (x, lam_x, lam_g, f) when usable, else None."""
+            if out.error is not None:  # IPOPT or CasADi raised: keep what we have, say so
+                run.statuses.append(f"{out.label}@{out.alpha}:error:{out.error}")
                 return None
-            status = stats.get("return_status", "unknown")
-            run.iterations += int(stats.get("iter_count", 0))
-            run.statuses.append(f"{label}@{alpha}:{status}")
-            xn = np.asarray(sol["x"]).ravel()
-            if status not in _USABLE or not np.all(np.isfinite(xn)):
+            run.iterations += out.iterations
+            run.statuses.append(f"{out.label}@{out.alpha}:{out.status}")
+            if out.status not in _USABLE or not np.all(np.isfinite(out.x)):
                 return None  # a failed stage ends this start; its earlier candidates stand
-            lam_g = np.asarray(sol["lam_g"]).ravel()
-            xs = execute_plan(cfg, xn.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
+            xs = execute_plan(cfg, out.x.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
             jh, js = score_plan(cfg, xs, a, b, c)
-            if k == 0:
+            if out.k == 0:
                 run.stage1_smooth = min(run.stage1_smooth, js)
-            if run.offer(_Candidate(xs, jh, js, label=f"{label}@{alpha}")):
-                run.el_residual = nlp.el_residual(xn, p, lam_g, free)
-            return xn, np.asarray(sol["lam_x"]).ravel(), lam_g, float(sol["f"])
+            if run.offer(_Candidate(xs, jh, js, label=f"{out.label}@{out.alpha}")):
+                run.el_residual = nlp.el_residual(out.x, solve.p(out.k), out.lam_g, free)
+            return out.x, out.lam_x, out.lam_g, out.f
 
         # Phase 1: the first stage from every start. Phase 2: continuation from the best surrogate optima.
-        firsts = []
+        # Each chain of stages is solved on its own (here or on a worker); accounting runs afterwards in
+        # the order of the starts, so the plan does not depend on ``workers``.
+        starts = []
         for label, xs0 in plans:
             run.offer(_Candidate(xs0, *score_plan(cfg, xs0, a, b, c), label=f"{label}/start"))
             x = np.clip(xs0.ravel(), -h, h)
             if fixed_start is not None:
                 x[:2 * cfg.n_agents] = lbx[:2 * cfg.n_agents]
-            out = stage(label, 0, (x, None, None))
+            starts.append(((0,), (label, x, None, None)))
+        firsts = []
+        for chain in self._chains(cfg, starts, solve, on_stage):
+            out = account(chain[0])
             if out is not None:
-                firsts.append((out[3], label, out[:3]))
-        for _, label, state in self._to_continue(firsts, n_cont):
-            for k in range(1, len(self.alphas)):
-                out = stage(label, k, state)
-                if out is None:
+                firsts.append((out[3], chain[0].label, out[:3]))
+        later = tuple(range(1, len(self.alphas)))
+        conts = [(later, (label, *state)) for _, label, state in self._to_continue(firsts, n_cont)]
+        for chain in self._chains(cfg, conts, solve, on_stage) if later else []:
+            for out in chain:
+                if account(out) is None:
                     break
-                state = out[:3]
         # Continuations that stop early or merge leave planned stages unrun: the bar ends at what ran.
         bar.total = bar.n
         bar.set_description("oracle: done")
@@ -625,3 +761,18 @@ def _greedy_plan(info: PrivilegedInfo, fixed_start: np.ndarray | None) -> np.nda
         obs, *_ = env.step(dict(zip(env.possible_agents, act)))
         xs.append(env.positions)
     return np.stack(xs)
+
+
+class FastOraclePolicy(OraclePolicy):
+    """``OraclePolicy`` with ``FAST_SETTINGS`` as its defaults; keyword arguments override them.
+
+    The speed constraints' curvature enters the Hessian with multipliers clipped at zero, MUMPS
+    orders by METIS, and the derivatives are compiled at -O3 (about 25 s once per config, cached).
+    ``ipopt_options`` given here are merged over the preset's.
+    """
+
+    name = "oracle-fast"
+
+    def __init__(self, **kwargs: Any) -> None:
+        ipopt = {**FAST_SETTINGS["ipopt_options"], **(kwargs.pop("ipopt_options", None) or {})}
+        super().__init__(**{**FAST_SETTINGS, **kwargs, "ipopt_options": ipopt})
