@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -65,13 +66,14 @@ def _finished(run: Path) -> bool:
 
 
 def train_one(run: Path, scenario: str, recipe: str, seed: int, timesteps: int, eval_freq: int,
-              n_envs: int | None) -> float:
+              n_envs: int | None, episodes: int) -> float:
     """Train one run in a child ``train.py`` (log in ``run.log`` beside it); its training seconds."""
     if _finished(run):
         return json.loads((run / "evaluations.json").read_text())["train_seconds"]
     cmd = [sys.executable, str(ROOT / "train.py"), "--scenario", scenario, "--seed", str(seed), "--out", str(run),
            "--overwrite", "--total-timesteps", str(timesteps), "--eval-freq", str(eval_freq),
-           "--checkpoint-freq", str(10 * timesteps), "--references", "", "--no-progress-bar"]
+           "--checkpoint-freq", str(10 * timesteps), "--references", "", "--no-progress-bar",
+           "--eval-episodes", str(episodes)]
     if recipe != BASELINE:
         cmd += ["--recipe", recipe]
     if n_envs is not None:
@@ -239,14 +241,14 @@ def main(argv: list[str] | None = None) -> None:
     n_envs, test_seeds, episodes = None, None, 20
     if a.quick:
         a.scenario, recipes, seeds, a.timesteps, a.eval_freq, n_envs, test_seeds, episodes = (
-            "small", recipes[:2], seeds[:1], 480, 240, 2, 4, 20)
+            "small", recipes[:2], seeds[:1], 480, 240, 2, 4, 4)
         a.root = tempfile.mkdtemp(prefix="bench_recipes_")
     root = Path(a.root)
     jobs = [(r, s) for r in recipes for s in seeds]
     t0 = time.perf_counter()
     with ThreadPoolExecutor(a.parallel) as pool:
         futures = {pool.submit(train_one, run_dir(root, a.scenario, r, s), a.scenario, r, s, a.timesteps,
-                               a.eval_freq, n_envs): (r, s) for r, s in jobs}
+                               a.eval_freq, n_envs, episodes): (r, s) for r, s in jobs}
         for f in futures:
             print(f"{futures[f][0]} seed {futures[f][1]}: {f.result():.0f} s of training", flush=True)
     results = {**provenance("bench_recipes.py", argv_used), "quick": a.quick, "timesteps": a.timesteps,
@@ -256,6 +258,8 @@ def main(argv: list[str] | None = None) -> None:
 
     results["dev_episodes"] = episodes
     results["references_dev"] = dev_references(make_config(a.scenario), ["greedy", "greedy-avoid"], episodes)
+    if a.quick:
+        shutil.rmtree(root)
     print(render(results))
     if publish("bench_recipes", results, render(results), a.out, a.quick) and a.out is None:
         plot(results, FIGURE)

@@ -78,6 +78,13 @@ def _check_score(r: dict) -> None:
     assert r["score"]["episodes"] + r["score"]["skipped"] == 4
 
 
+def _check_recipes(r: dict) -> None:
+    assert list(r["recipes"]) == ["baseline", "mappo"] and r["task"] == "small"
+    for rec in r["recipes"].values():
+        assert len(rec["runs"]) == 1 and rec["runs"][0]["curve"][0][0] == 0
+    assert r["recipes"]["mappo"]["P_beats_baseline"][0] in (0.0, 0.5, 1.0)
+
+
 def _check_leaderboard(r: dict) -> None:
     # Quick: the four non-oracle references and one PPO run on one seed of `small`.
     assert r["references"]["episodes"] == 4 and r["learned"]["episodes"] == 1 and r["ray"]["jobs"] == 4
@@ -90,12 +97,12 @@ QUICK = [
     ("bench_oracle.py", (), "results.json", ("paper", "ivp", "random", "scaling"), _check_oracle),
     ("oracle_seeds.py", (), "metrics.json", ("episodes",), _check_seeds),
     ("score_ppo.py", (), "score_ppo.json", ("J_hard", "score"), _check_score),
+    ("bench_recipes.py", (), "bench_recipes.json", ("recipes", "references_test"), _check_recipes),
     ("bench_leaderboard.py", ("--workers", "1"), "bench_leaderboard.json", ("references", "learned", "oracle", "ray"),
      _check_leaderboard),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
-            "bench_recipes.py": "it trains PPO runs through train.py, minutes rather than seconds",
             "bench_rllib.py": "it needs ray[rllib], which lives in its own venv, never in the test install"}
 
 
