@@ -98,11 +98,27 @@ def test_scores(run: Path, task: str, seeds: int | None) -> np.ndarray:
     return batched_hard_j(actor, t.config, t.test.first, seeds or t.test.count)
 
 
-def dev_references(cfg, names: list[str], episodes: int) -> dict[str, float]:
-    """Mean hard J of reference policies on the dev seeds the training curves use."""
-    from baselines.training.train import reference_scores
+def dev_references(cfg, names: list[str], episodes: int) -> dict[str, Any]:
+    """Mean hard J of reference policies on the dev seeds the training curves use.
 
-    return {n: r["J_mean"] for n, r in reference_scores(cfg, names, episodes).items() if "J_mean" in r}
+    The heuristics are played here. The oracle (about a minute an episode) is taken from the shipped model's
+    ``evaluations.json`` (``train.finish_run``'s references) when that file scored the same dev seeds and its
+    greedy J matches the one played here, i.e. the same episodes; its entry says so.
+    """
+    from baselines.policies.ppo import shipped_model_dir
+    from baselines.training.train import EVAL_SEED, reference_scores
+
+    out: dict[str, Any] = {n: r["J_mean"] for n, r in reference_scores(cfg, names, episodes).items() if "J_mean" in r}
+    shipped = shipped_model_dir(cfg.name) / "evaluations.json"
+    if shipped.is_file():
+        ev = json.loads(shipped.read_text())
+        refs = ev.get("references", {})
+        same = (ev.get("eval_seed") == EVAL_SEED and len(refs.get("oracle", {}).get("J", [])) == episodes
+                and abs(refs.get("greedy", {}).get("J_mean", np.nan) - out.get("greedy", np.nan)) < 1e-9)
+        if same:
+            out["oracle"] = refs["oracle"]["J_mean"]
+            out["oracle_source"] = str(shipped.relative_to(ROOT))
+    return out
 
 
 def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], test_seeds: int | None) -> dict[str, Any]:
@@ -165,8 +181,10 @@ def plot(results: dict[str, Any], path: Path) -> None:
         bx.plot(np.full(len(sc), k), sc, "o", color=c, alpha=0.7)
         bx.errorbar(k + 0.2, rec["mean"], yerr=np.abs(np.array(rec["mean_ci"])[:, None] - rec["mean"]), fmt="s",
                     color=c, capsize=3)
-    for (name, j), c in zip(results.get("references_dev", {}).items(), ("k", "tab:green")):
-        ax.axhline(j, color=c, ls="--", lw=1, label=f"{name} ({j:.1f})")
+    for name, c in (("greedy", "k"), ("greedy-avoid", "tab:green"), ("oracle", "tab:red")):
+        j = results.get("references_dev", {}).get(name)
+        if j is not None:
+            ax.axhline(j, color=c, ls="--", lw=1, label=f"{name} ({j:.1f})")
     ax.set_xlabel("agent-steps")
     ax.set_ylabel(f"hard J, {results['dev_episodes']} dev seeds (lower is better)")
     ax.set_title(f"'{results['task']}': evaluation during training (band: min–max over seeds)", fontsize=9)
@@ -203,8 +221,12 @@ def render(results: dict[str, Any]) -> str:
         lines.append(f"| {name} | {len(rec['runs'])} | {js} | {rec['mean']:.3f} [{rec['mean_ci'][0]:.3f}, "
                      f"{rec['mean_ci'][1]:.3f}] | {rec['IQM']:.3f} [{rec['IQM_ci'][0]:.3f}, {rec['IQM_ci'][1]:.3f}] "
                      f"| {poi_s} | {np.mean([r['train_seconds'] for r in rec['runs']]):.0f} |")
+    dev = results.get("references_dev", {})
+    dev_s = ", ".join(f"{n} {dev[n]:.2f}" for n in ("greedy", "greedy-avoid", "oracle") if n in dev)
+    src = f" (the oracle's from `{dev['oracle_source']}`, same seeds)" if "oracle_source" in dev else ""
     lines += ["", f"greedy-avoid scores {normalised(ref['greedy-avoid'], ref['greedy'], ref['oracle']):.3f} on "
-              "the same seeds. Figure: `docs/img/ppo_recipes.png`."]
+              f"the same test seeds. On the {results['dev_episodes']} dev seeds of the curves: {dev_s}{src}. "
+              "Figure: `docs/img/ppo_recipes.png`."]
     return "\n".join(lines)
 
 
