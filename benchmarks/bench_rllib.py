@@ -80,7 +80,9 @@ def render(r: dict) -> str:
              f"interleaved rounds, 1 torch thread in the learner; ray {r['versions']['ray']}, SB3 "
              f"{r['versions']['stable_baselines3']}, torch {r['versions']['torch']}:", "",
              "| path | env-steps/s | × SB3 | start-up (s) |", "|---|---|---|---|"]
-    for name, row in r["rows"].items():
+    # SB3 first, then RLlib by runners: the results file stores the rows sorted by name.
+    for name in sorted(r["rows"], key=lambda name: (name != SB3, name)):
+        row = r["rows"][name]
         lines.append(f"| {name} | {row['env_steps_per_s']:,.0f} | {row['env_steps_per_s'] / base:.2f} | "
                      f"{row['startup_s']:.0f} |")
     return "\n".join(lines)
