@@ -9,7 +9,8 @@ batched ``PEVecEnv``, one process); RLlib is ``baselines.training.rllib.build_al
 ``ParallelPettingZooEnv`` per game copy, the copies split over the env runners, the learner in the driver).
 Each rate is the timed iterations after one warm-up iteration (rollout + update), the best of interleaved
 rounds (the machine is shared and noisy); RLlib's start-up (``ray.init`` and building the algorithm, the
-best round's) is reported apart. One env-step moves every agent once.
+best round's) is reported apart, and so is RLlib's sampling alone (one rollout of every runner, in
+parallel). One env-step moves every agent once.
 
 Results go to ``benchmarks/results/bench_rllib.json`` and the table in ``docs/results.md``; ``--out DIR``
 writes ``DIR/bench_rllib.json`` only. ``--quick`` (CI) runs one iteration on ``small`` with 2 copies.
@@ -42,7 +43,8 @@ def sb3_rate(args: TrainArgs, iterations: int) -> dict[str, float]:
     model.learn(per_iter * iterations, reset_num_timesteps=False)
     seconds = time.perf_counter() - t0
     env.close()
-    return {"env_steps_per_s": per_iter * iterations / cfg.n_agents / seconds, "startup_s": 0.0}
+    return {"env_steps_per_s": per_iter * iterations / cfg.n_agents / seconds, "startup_s": 0.0,
+            "sample_env_steps_per_s": None}
 
 
 def rllib_rate(args: TrainArgs, runners: int, iterations: int) -> dict[str, float]:
@@ -65,9 +67,14 @@ def rllib_rate(args: TrainArgs, runners: int, iterations: int) -> dict[str, floa
     for _ in range(iterations):
         steps += int(algo.train()["env_runners"]["num_env_steps_sampled"])
     seconds = time.perf_counter() - t0
+    # Sampling alone (every runner one rollout, in parallel): the part more runners can speed up.
+    t0 = time.perf_counter()
+    batches = algo.env_runner_group.foreach_env_runner(lambda runner: runner.sample(), local_env_runner=runners == 0)
+    sampled = sum(len(episode) for batch in batches for episode in batch)
+    sample_rate = sampled / (time.perf_counter() - t0)
     algo.stop()
     ray.shutdown()
-    return {"env_steps_per_s": steps / seconds, "startup_s": startup}
+    return {"env_steps_per_s": steps / seconds, "startup_s": startup, "sample_env_steps_per_s": sample_rate}
 
 
 def render(r: dict) -> str:
@@ -79,11 +86,13 @@ def render(r: dict) -> str:
              f"per iteration, {r['iterations']} timed iterations after a warm-up one, best of {r['rounds']} "
              f"interleaved rounds, 1 torch thread in the learner; ray {r['versions']['ray']}, SB3 "
              f"{r['versions']['stable_baselines3']}, torch {r['versions']['torch']}:", "",
-             "| path | env-steps/s | × SB3 | start-up (s) |", "|---|---|---|---|"]
+             "| path | env-steps/s | × SB3 | sampling alone (env-steps/s) | start-up (s) |",
+             "|---|---|---|---|---|"]
     # SB3 first, then RLlib by runners: the results file stores the rows sorted by name.
     for name in sorted(r["rows"], key=lambda name: (name != SB3, name)):
         row = r["rows"][name]
-        lines.append(f"| {name} | {row['env_steps_per_s']:,.0f} | {row['env_steps_per_s'] / base:.2f} | "
+        sample = "—" if row.get("sample_env_steps_per_s") is None else f"{row['sample_env_steps_per_s']:,.0f}"
+        lines.append(f"| {name} | {row['env_steps_per_s']:,.0f} | {row['env_steps_per_s'] / base:.2f} | {sample} | "
                      f"{row['startup_s']:.0f} |")
     return "\n".join(lines)
 
