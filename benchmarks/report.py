@@ -1,8 +1,9 @@
 """Docs tables from benchmark results: each script saves ``benchmarks/results/<name>.json`` and renders it.
 
 ``python benchmarks/report.py`` re-renders every saved result into its ``<!-- bench:<name> -->`` block of
-``docs/results.md``, so the measured tables in the docs always come from a results file. A run with
-``--out DIR`` (CI, trials) writes ``DIR/<name>.json`` only and leaves the repo's results and docs alone.
+``docs/results.md``, so the measured tables in the docs always come from a results file. A script whose
+tables sit in several places of the docs renders a dict {block name: markdown} instead of one string. A run
+with ``--out DIR`` (CI, trials) writes ``DIR/<name>.json`` only and leaves the repo's results and docs alone.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
+Markdown = str | dict[str, str]  # one block's text, or {block name: text} for a script with several blocks
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 DOC = HERE.parent / "docs" / "results.md"
@@ -29,14 +32,14 @@ def provenance(script: str, argv: list[str]) -> dict[str, Any]:
             "command": shlex.join(["python", f"benchmarks/{script}", *argv])}
 
 
-def save(name: str, results: dict[str, Any], markdown: str, doc: Path = DOC) -> Path:
-    """Write ``results`` to ``results/<name>.json`` and ``markdown`` into the doc's ``bench:<name>`` block."""
+def save(name: str, results: dict[str, Any], markdown: Markdown, doc: Path = DOC) -> Path:
+    """Write ``results`` to ``results/<name>.json`` and ``markdown`` into the doc's ``bench:<name>`` block(s)."""
     path = _write_json(RESULTS / f"{name}.json", results)
-    write_block(doc, name, markdown)
+    write_blocks(doc, name, markdown)
     return path
 
 
-def publish(name: str, results: dict[str, Any], markdown: str, out: str | None, quick: bool) -> Path | None:
+def publish(name: str, results: dict[str, Any], markdown: Markdown, out: str | None, quick: bool) -> Path | None:
     """Save a script's results: to ``out/<name>.json`` only if ``out`` is given, else with :func:`save`.
 
     A quick run without ``out`` is not saved: its numbers are a smoke test, not a measurement, and
@@ -70,6 +73,12 @@ def write_block(doc: Path, name: str, markdown: str) -> None:
     doc.write_text(text)
 
 
+def write_blocks(doc: Path, name: str, markdown: Markdown) -> None:
+    """Write one script's rendering: a string into block ``name``, a dict into each of its blocks."""
+    for block, text in ({name: markdown} if isinstance(markdown, str) else markdown).items():
+        write_block(doc, block, text)
+
+
 def main() -> None:
     """Re-render every ``results/<name>.json`` whose script ``<name>.py`` defines ``render(results)``."""
     for path in sorted(RESULTS.glob("*.json")):
@@ -83,7 +92,7 @@ def main() -> None:
         if not hasattr(module, "render"):
             print(f"{path.name}: {script.name} has no render(); skipped", file=sys.stderr)
             continue
-        write_block(DOC, path.stem, module.render(json.loads(path.read_text())))
+        write_blocks(DOC, path.stem, module.render(json.loads(path.read_text())))
         print(f"rendered {path.name} into {DOC}")
 
 

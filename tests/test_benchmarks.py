@@ -90,6 +90,20 @@ def _check_leaderboard(r: dict) -> None:
     assert r["references"]["episodes"] == 4 and r["learned"]["episodes"] == 1 and r["ray"]["jobs"] == 4
 
 
+def _check_references(r: dict) -> None:
+    # Quick: the variants on two seeds of `small`; the references and the PPO entry are read whole.
+    tasks = [t["task"] for t in r["references"]["tasks"]]
+    assert tasks == ["paper", "random", "small", "large"], tasks
+    for t in r["references"]["tasks"]:
+        by = {p["policy"]: p for p in t["policies"]}
+        assert set(by) == {"stationary", "random", "greedy", "greedy-avoid", "oracle"}
+        assert by["greedy"]["vs_greedy"][1] == by["greedy"]["episodes"]  # greedy ties itself on every seed
+        assert by["oracle"]["J_hard_mean"] < by["greedy"]["J_hard_mean"] < by["random"]["J_hard_mean"]
+    assert [(t["task"], t["seeds"]) for t in r["variants"]] == [("small", [20000, 20001])]
+    assert all(sum(v["vs_greedy"]) == v["episodes"] == 2 for v in r["variants"][0]["variants"])
+    assert {t["task"]: t["runs"] for t in r["ppo"]["tasks"]} == {"paper": 5, "random": 5, "small": 5}
+
+
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
 QUICK = [
     ("bench_env.py", (), "bench_env.json", ("runs",), _check_env),
@@ -100,6 +114,7 @@ QUICK = [
     ("bench_recipes.py", (), "bench_recipes.json", ("recipes", "references_test"), _check_recipes),
     ("bench_leaderboard.py", ("--workers", "1"), "bench_leaderboard.json", ("references", "learned", "oracle", "ray"),
      _check_leaderboard),
+    ("bench_references.py", (), "bench_references.json", ("references", "variants", "ppo"), _check_references),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
@@ -126,7 +141,8 @@ def test_quick(script: str, args: tuple[str, ...], name: str, sections: tuple[st
 
 
 @pytest.mark.parametrize(("script", "accepted"), [("bench_oracle.py", "paper,ivp,random,scaling"),
-                                                  ("bench_leaderboard.py", "references,learned,oracle,ray")])
+                                                  ("bench_leaderboard.py", "references,learned,oracle,ray"),
+                                                  ("bench_references.py", "references,variants,ppo")])
 def test_unknown_section_is_an_error(script: str, accepted: str, tmp_path: Path) -> None:
     res = _run(script, "--sections", "paper,nonsense", "--out", str(tmp_path))
     assert res.returncode == 2, res.stderr
@@ -134,3 +150,21 @@ def test_unknown_section_is_an_error(script: str, accepted: str, tmp_path: Path)
     assert "--sections" in line and "nonsense" in line and accepted in line, line
     assert "Traceback" not in res.stderr
     assert not any(tmp_path.iterdir()), "an unknown section wrote a results file"
+
+
+def test_render_into_several_blocks(tmp_path: Path) -> None:
+    """A script's dict rendering fills each of its blocks in place, leaves the text around them, and repeats."""
+    sys.path.insert(0, str(BENCH))
+    from report import write_blocks
+
+    doc = tmp_path / "results.md"
+    doc.write_text("# R\n\n<!-- bench:a -->\nold\n<!-- /bench:a -->\n\nkept\n\n"
+                   "<!-- bench:a_b -->\n<!-- /bench:a_b -->\n")
+    write_blocks(doc, "a", {"a": "| x |", "a_b": "two"})
+    once = doc.read_text()
+    assert once == ("# R\n\n<!-- bench:a -->\n| x |\n<!-- /bench:a -->\n\nkept\n\n"
+                    "<!-- bench:a_b -->\ntwo\n<!-- /bench:a_b -->\n")
+    write_blocks(doc, "a", {"a": "| x |", "a_b": "two"})
+    assert doc.read_text() == once
+    write_blocks(doc, "a", "one string")
+    assert "<!-- bench:a -->\none string\n<!-- /bench:a -->" in doc.read_text() and "two" in doc.read_text()
