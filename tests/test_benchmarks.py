@@ -67,6 +67,11 @@ def _check_oracle(r: dict) -> None:
     assert all(row["J_hard"] > 0 for row in r["paper"] + r["ivp"] + r["scaling"])
 
 
+def _check_oracle_fast(r: dict) -> None:
+    assert r["workers"]["same_plan"] and r["random"]["n"] == 2 and len(r["large"]["rows"]) == 1
+    assert r["random"]["max_planned_gap"] < 1e-3 * r["random"]["fast_mean"]
+
+
 def _check_seeds(r: dict) -> None:
     assert r["scenario"] == "small" and [e["seed"] for e in r["episodes"]] == [20000, 20001]
     assert all(e["J_hard"] > 0 for e in r["episodes"])
@@ -109,6 +114,8 @@ QUICK = [
     ("bench_env.py", (), "bench_env.json", ("runs",), _check_env),
     ("bench_train.py", (), "bench_train.json", ("agent_steps_per_s", "ratio_to_peer"), _check_train),
     ("bench_oracle.py", (), "results.json", ("paper", "ivp", "random", "scaling"), _check_oracle),
+    ("bench_oracle_fast.py", (), "bench_oracle_fast.json", ("profile", "random", "paper", "workers", "large", "arena"),
+     _check_oracle_fast),
     ("oracle_seeds.py", (), "metrics.json", ("episodes",), _check_seeds),
     ("score_ppo.py", (), "score_ppo.json", ("J_hard", "score"), _check_score),
     ("bench_recipes.py", (), "bench_recipes.json", ("recipes", "references_test"), _check_recipes),

@@ -246,11 +246,15 @@ class Transcription:
     the exact one; between KKT points IPOPT's estimates of λ can be negative, and −|λ| 2/dt² (about
     −2.6e5 |λ| at 10 s steps) makes the Hessian indefinite: IPOPT then regularises it by 1e3 to 1e20
     and creeps (150 iterations where 11 converge, measured in docs/results.md).
+
+    With ``hessian_points`` (fewer than the env's quadrature points) the Hessian is that of the cost
+    integrated at that many of the points: a model of the curvature, several times cheaper at large N,
+    while the objective, the gradient and hence every KKT point stay the env's.
     """
 
     def __init__(self, cfg: PEConfig, ipopt_options: dict[str, Any] | None = None, threads: int = 1,
                  max_iter: int = 150, stage_iter: int = 150, compiled: bool = True, opt_level: int = 0,
-                 clip_multipliers: bool = False) -> None:
+                 clip_multipliers: bool = False, hessian_points: int | None = None) -> None:
         N, M, P, Q, T = cfg.n_agents, cfg.n_targets, cfg.n_observers, cfg.quadrature_points, cfg.n_steps
         if N > _MAX_AGENTS:
             raise ValueError(f"n_agents={N} is too large for the oracle; accepted: 1..{_MAX_AGENTS}")
@@ -267,15 +271,24 @@ class Transcription:
         b_q = np.array([w_col[Q * (M + P) * 2 + i] for i in range(Q * P * 2)], dtype=object).reshape(Q, P, 2)
         x_k, v = z[0], (z[1] - z[0]) / cfg.dt
         tau = core.quadrature_times(cfg, 0.0)  # offsets of the quadrature points inside a step, h
-        x_q = x_k[None] + v[None] * tau[:, None, None]
-        zc = core.coverage_margins(x_q, xi_q, cfg.agent_range)
-        g1, g2 = core.sector_margins(x_q, s_q, b_q, cfg.observer_range, cfg.observer_aperture)
-        w_q = cfg.dt / Q
-        missed = w_q * core.missed_smooth(zc, a_cover).sum()  # ∫ m dt, eq. (29), midpoint rule
-        detect = w_q * core.detections_smooth(g1, g2, a_range, a_angle).sum()  # ∫ n dt, eq. (30)
         energy = cfg.power_coeff * cfg.dt * (v * v).sum()  # eqs. (7)–(9), exact for a constant velocity
-        cost = core.running_cost(cfg, energy, missed, detect)  # eqs. (10)–(12)
+
+        def step_cost(q: np.ndarray) -> ca.SX:
+            """The step's cost (10)–(12) with the counts integrated at the quadrature points q only."""
+            x_q = x_k[None] + v[None] * tau[q, None, None]
+            zc = core.coverage_margins(x_q, xi_q[q], cfg.agent_range)
+            g1, g2 = core.sector_margins(x_q, s_q[q], b_q[q], cfg.observer_range, cfg.observer_aperture)
+            w_q = cfg.dt / len(q)
+            missed = w_q * core.missed_smooth(zc, a_cover).sum()  # ∫ m dt, eq. (29), midpoint rule
+            detect = w_q * core.detections_smooth(g1, g2, a_range, a_angle).sum()  # ∫ n dt, eq. (30)
+            return core.running_cost(cfg, energy, missed, detect)  # eqs. (10)–(12)
+
+        cost = step_cost(np.arange(Q))
         hess_step, grad_step = ca.hessian(cost, z_col)
+        if hessian_points is not None and hessian_points < Q:
+            # The midpoints of hessian_points equal sub-intervals, rounded down to the env's points.
+            q = ((np.arange(hessian_points) + 0.5) * Q // hessian_points).astype(int)
+            hess_step = ca.hessian(step_cost(q), z_col)[0]
         # The objective stays SX (CasADi differentiates it once, for the final multipliers); the
         # functions IPOPT calls every iteration may be compiled, which have no derivatives.
         step = ca.Function("oracle_step", [z_col, w_col, al], [cost])
@@ -398,6 +411,8 @@ class _StageOut:
     lam_g: np.ndarray | None = None
     f: float = np.nan
     error: str | None = None
+    wall: float = 0.0  # seconds in IPOPT, function evaluations included
+    evals: dict[str, float] = field(default_factory=dict)  # seconds in each NLP function (CasADi's t_wall_*)
 
 
 def _run_chain(nlp: Transcription, solve: _Problem, ks: tuple[int, ...], state: tuple,
@@ -413,12 +428,15 @@ def _run_chain(nlp: Transcription, solve: _Problem, ks: tuple[int, ...], state: 
         outs.append(out)
         solver = nlp.cold if lam_x is None else nlp.warm
         kwargs = {"lam_x0": lam_x, "lam_g0": lam_g} if lam_x is not None else {}
+        t0 = time.perf_counter()
         try:
             sol = solver(x0=x, p=solve.p(k), lbx=solve.lbx, ubx=solve.ubx, lbg=-np.inf, ubg=solve.ubg, **kwargs)
             stats = solver.stats()
         except RuntimeError as err:
             out.error = str(err).splitlines()[0][:60]
         else:
+            out.wall = time.perf_counter() - t0
+            out.evals = {k[7:]: float(v) for k, v in stats.items() if k.startswith("t_wall_nlp_")}
             out.status, out.iterations = stats.get("return_status", "unknown"), int(stats.get("iter_count", 0))
             out.x, out.lam_x = np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel()
             out.lam_g, out.f = np.asarray(sol["lam_g"]).ravel(), float(sol["f"])
@@ -457,6 +475,8 @@ class _Run:
     statuses: list[str] = field(default_factory=list)
     iterations: int = 0
     el_residual: float = np.nan
+    ipopt_s: float = 0.0
+    evals: dict[str, float] = field(default_factory=dict)
 
     def offer(self, cand: _Candidate) -> bool:
         if self.best is None or cand.j_hard < self.best.j_hard:
@@ -494,6 +514,8 @@ class OraclePolicy(PlannedPolicy):
             ``compile_functions``).
         clip_multipliers: the speed constraints' curvature enters the Hessian as max(λ, 0) ∇²g (exact
             at every KKT point; see ``Transcription``).
+        hessian_points: the Hessian models the cost at this many of the env's quadrature points
+            (None: all; see ``Transcription``); the objective and gradient always use all.
         workers: processes solving the starts (phase 1) and the continued chains (phase 2) side by
             side; 1 solves here. The plan is the same for every value (each chain is solved alone,
             the results are combined in a fixed order). The pool lives until ``close()``.
@@ -507,7 +529,7 @@ class OraclePolicy(PlannedPolicy):
                  n_continue: int = 2, continue_tol: float = 0.05, max_iter: int = 150, stage_iter: int = 150,
                  ipopt_options: dict[str, Any] | None = None, progress: bool = True, threads: int = 2,
                  seed: int = 0, compiled: bool = True, opt_level: int = 0, clip_multipliers: bool = False,
-                 workers: int = 1) -> None:
+                 hessian_points: int | None = None, workers: int = 1) -> None:
         super().__init__()
         try:
             sched = np.array([np.broadcast_to(np.asarray(a, dtype=float), (3,)) for a in alphas])
@@ -525,6 +547,9 @@ class OraclePolicy(PlannedPolicy):
                              ("threads", threads, 1), ("workers", workers, 1)):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < lo:
                 raise ValueError(f"{key}={val!r} is invalid; accepted: an integer >= {lo}")
+        if hessian_points is not None and (isinstance(hessian_points, bool)
+                                           or not isinstance(hessian_points, (int, np.integer)) or hessian_points < 1):
+            raise ValueError(f"hessian_points={hessian_points!r} is invalid; accepted: None or an integer >= 1")
         if isinstance(opt_level, bool) or opt_level not in (0, 1, 2, 3):
             raise ValueError(f"opt_level={opt_level!r} is invalid; accepted: 0, 1, 2 or 3")
         self.alphas, self.starts, self.n_random = sched, tuple(starts), int(n_random)
@@ -535,6 +560,7 @@ class OraclePolicy(PlannedPolicy):
         self.ipopt_options, self.progress, self.seed = dict(ipopt_options or {}), progress, seed
         self.threads, self.compiled = int(threads), bool(compiled)
         self.opt_level, self.clip_multipliers = int(opt_level), bool(clip_multipliers)
+        self.hessian_points = None if hessian_points is None else int(hessian_points)
         self.workers, self._pool = int(workers), None
         self._nlp: Transcription | None = None
         self._free_plan: tuple[tuple[bytes, ...], np.ndarray, dict[str, Any]] | None = None
@@ -565,8 +591,7 @@ class OraclePolicy(PlannedPolicy):
     def transcription(self, cfg: PEConfig) -> Transcription:
         """The (cached) NLP of ``cfg``; built once per config."""
         if self._nlp is None or self._nlp.cfg != cfg:
-            self._nlp = Transcription(cfg, self.ipopt_options, self.threads, self.max_iter, self.stage_iter,
-                                      self.compiled, self.opt_level, self.clip_multipliers)
+            self._nlp = Transcription(cfg, *self._settings())
         return self._nlp
 
     def _start_plans(self, info: PrivilegedInfo, fixed_start: np.ndarray | None,
@@ -614,7 +639,7 @@ class OraclePolicy(PlannedPolicy):
     def _settings(self) -> tuple:
         """What a worker process needs to build this policy's NLP (picklable)."""
         return (self.ipopt_options, self.threads, self.max_iter, self.stage_iter, self.compiled, self.opt_level,
-                self.clip_multipliers)
+                self.clip_multipliers, self.hessian_points)
 
     def _chains(self, cfg: PEConfig, chains: list[tuple[tuple[int, ...], tuple]], solve: _Problem,
                 on_stage: Any) -> list[list[_StageOut]]:
@@ -648,6 +673,7 @@ class OraclePolicy(PlannedPolicy):
         cfg = info.config
         a, b, c = info.target_a, info.target_b, info.target_c
         nlp = self.transcription(cfg)
+        build_s = time.perf_counter() - t_start  # building the NLP (and compiling it) the first time
         rng = np.random.default_rng(seed)
         plans, notes = self._start_plans(info, fixed_start, rng)
         h, n = cfg.arena_half, nlp.n
@@ -674,6 +700,9 @@ class OraclePolicy(PlannedPolicy):
                 run.statuses.append(f"{out.label}@{out.alpha}:error:{out.error}")
                 return None
             run.iterations += out.iterations
+            run.ipopt_s += out.wall
+            for name, sec in out.evals.items():
+                run.evals[name] = run.evals.get(name, 0.0) + sec
             run.statuses.append(f"{out.label}@{out.alpha}:{out.status}")
             if out.status not in _USABLE or not np.all(np.isfinite(out.x)):
                 return None  # a failed stage ends this start; its earlier candidates stand
@@ -725,6 +754,9 @@ class OraclePolicy(PlannedPolicy):
             "ipopt_iterations": run.iterations, "n_starts": len(plans), "best": best.label,
             "solver_status": status, "stage_statuses": ";".join(run.statuses), "notes": ";".join(notes),
             "oracle_time": time.perf_counter() - t_start, "compiled": nlp.compiled,
+            # Where the time went (seconds, summed over stages; with workers, CPU-side sums, not wall):
+            # IPOPT calls in all, and the NLP functions inside them (nlp_hess_l, nlp_grad_f, nlp_f, ...).
+            "build_s": build_s, "ipopt_s": run.ipopt_s, **{f"eval_{k}_s": v for k, v in sorted(run.evals.items())},
         }
         return best.xs, meta
 
