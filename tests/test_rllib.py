@@ -65,10 +65,12 @@ def test_copies_take_the_runs_seeds_across_env_runners():
 
 
 def test_settings_follow_the_sb3_block_and_refuse_uneven_runners():
-    hp = {"n_envs": 4, "n_steps": 60, "batch_size": 1000, "learning_rate": "lin_5e-4", "clip_range": 0.2}
+    hp = {"n_envs": 4, "n_steps": 60, "batch_size": 1000, "learning_rate": "lin_5e-4", "clip_range": 0.2,
+          "reward": "difference", "policy_kwargs": {"net_arch": {"pi": [32], "vf": [32]}, "log_std_init": -1.0}}
     s = rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=2)
     assert s["train_batch_size_per_learner"] == 240 and s["iterations"] == 10 and s["copies_per_runner"] == 2
-    assert s["lr"] == [[0, 5e-4], [2400, 0.0]] and s["minibatch_size"] == 240
+    assert s["lr"] == [[0, 5e-4], [2400, 0.0]] and s["minibatch_size"] == 240 and s["fcnet_hiddens"] == [32]
+    assert s["not_applied"] == ["policy_kwargs.log_std_init", "reward"]
     with pytest.raises(UsageError, match="--num-env-runners=3"):
         rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=3)
     with pytest.raises(UsageError, match="--mode='centralised'"):

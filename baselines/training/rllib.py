@@ -34,8 +34,10 @@ from pe_env.env import PursuitEvasionEnv
 
 __all__ = ["SeededCopyEnv", "build_algo", "rllib_settings", "train_rllib"]
 
-# Keys of an SB3 hyperparameter block that the RLlib path has no counterpart for.
-_NOT_APPLIED = ("normalize", "agent_ids", "sort_targets", "claims", "reward", "bc", "policy", "log_std_init")
+# Keys of an SB3 hyperparameter block that rllib_settings maps; any other is listed as not applied.
+_APPLIED = ("n_envs", "n_timesteps", "policy", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
+            "learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm")
+_APPLIED_POLICY_KWARGS = ("net_arch", "activation_fn")
 
 
 class SeededCopyEnv(ParallelPettingZooEnv):
@@ -79,7 +81,8 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
     batch = int(hp.get("n_steps", 2048)) * n_envs
     env_steps = math.ceil(total_timesteps / n_agents)
     lr = hp.get("learning_rate", 3e-4)
-    net = (hp.get("policy_kwargs") or {}).get("net_arch", [64, 64])
+    policy_kwargs = hp.get("policy_kwargs") or {}
+    net = policy_kwargs.get("net_arch", [64, 64])
     return {
         "iterations": max(1, math.ceil(env_steps / batch)), "copies_per_runner": n_envs // runners,
         "rollout_fragment_length": int(hp.get("n_steps", 2048)), "train_batch_size_per_learner": batch,
@@ -91,9 +94,11 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
         "grad_clip": float(hp.get("max_grad_norm", 0.5)),
         # "lin_X": piecewise linear from X at the first env-step to 0 at the last, as SB3's schedule.
         "lr": [[0, _start(lr)], [env_steps, 0.0]] if isinstance(lr, str) and lr.startswith("lin_") else float(lr),
+        # RLlib's value network (not shared) repeats the policy's sizes.
         "fcnet_hiddens": list(net["pi"] if isinstance(net, dict) else net),
-        "fcnet_activation": (hp.get("policy_kwargs") or {}).get("activation_fn", "tanh"),
-        "not_applied": sorted(k for k in hp if k in _NOT_APPLIED),
+        "fcnet_activation": policy_kwargs.get("activation_fn", "tanh"),
+        "not_applied": sorted([k for k in hp if k not in _APPLIED and k != "policy_kwargs"]
+                              + [f"policy_kwargs.{k}" for k in policy_kwargs if k not in _APPLIED_POLICY_KWARGS]),
     }
 
 
