@@ -61,6 +61,7 @@ def paths(tmp_path: Path) -> dict[str, str]:
     (("--policy", "greedy", "--model", "<full>"), "--model"),
     (("--policy", "greedy", "--free-start"), "--free-start"),
     (("--policy", "nosuch"), "--policy"),
+    (("--policy", "rllib"), "model=RUN_DIR"),  # no shipped RLlib model: it says what to pass
     (("--out", "<file>"), "--out"),
     (("--out", "<full>"), "--out"),
 ])

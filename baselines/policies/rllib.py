@@ -57,16 +57,25 @@ class RLlibPolicy(Policy):
     """A PPO team policy trained with RLlib (one module shared by the agents), deterministic actions.
 
     Args:
-        model: a run directory written by ``train.py --backend rllib``.
+        model: a run directory written by ``train.py --backend rllib`` (required: no model is shipped).
         which: "best" or "final" module of the run (see ``module_dir``).
+
+    Raises:
+        ValueError: no ``model``, ray[rllib] missing, or not such a run directory.
     """
 
     name = "rllib"
     track = "learned"
 
-    def __init__(self, model: str, which: str = "best") -> None:
-        from ray.rllib.core.rl_module.rl_module import RLModule
-
+    def __init__(self, model: str | None = None, which: str = "best") -> None:
+        if model is None:
+            raise ValueError("the rllib policy needs model=RUN_DIR (evaluate.py --model), a train.py --backend "
+                             "rllib run directory; none is shipped")
+        try:
+            from ray.rllib.core.rl_module.rl_module import RLModule
+        except ImportError as err:
+            raise ValueError(f"the rllib policy needs ray[rllib] ({type(err).__name__}: {err}): run it in the "
+                             "virtual env with the rllib extra (docs/rllib.md)") from None
         run = Path(model)
         path = module_dir(run, which)
         if not path.is_dir():
