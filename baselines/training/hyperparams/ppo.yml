@@ -43,3 +43,7 @@ recipes:
     critic: state
     curriculum: {alpha_start: 1.0, alpha_end: 100.0, smooth_fraction: 0.5}
   mappo_memory: {critic: state, prev_action: true}
+  # Steeper and shorter: the first quarter of training on the surrogate from α 10, then the hard cost.
+  mappo_curriculum_sharp:
+    critic: state
+    curriculum: {alpha_start: 10.0, alpha_end: 100.0, smooth_fraction: 0.25}
