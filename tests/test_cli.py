@@ -91,6 +91,8 @@ def test_evaluate_refuses_bad_input_in_one_line(paths, args, flag):
     (("--device", "nope"), "--device"),
     (("--backend", "nope"), "--backend"),
     (("--num-env-runners", "-1"), "--num-env-runners"),
+    (("--num-env-runners", "2"), "--num-env-runners"),  # an RLlib flag given to the SB3 path
+    (("--recipe", "nope"), "--recipe"),
     # Without ray[rllib]: where to get it; with it: the mode RLlib does not train. Both name --backend.
     (("--backend", "rllib", "--mode", "centralised"), "--backend"),
 ])

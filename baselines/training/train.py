@@ -390,6 +390,9 @@ def train(args: TrainArgs) -> Path:
         from baselines.training.rllib import train_rllib
 
         return train_rllib(args)
+    if args.num_env_runners != 1 or args.address is not None:
+        raise UsageError(f"--num-env-runners={args.num_env_runners} / --address={args.address!r} is invalid with "
+                         "--backend sb3; accepted: these flags with --backend rllib only")
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     run_dir = _prepare_run(args)
