@@ -32,6 +32,7 @@ from baselines.training.sb3_vec_env import PEVecEnv  # noqa: E402
 N_AGENTS = 4
 OURS, PEER, RECIPE = "pe_env PEVecEnv (random scenario)", "MPE2 simple_spread_v4 + SuperSuit", \
     "pe_env PEVecEnv, shipped recipe"
+MAPPO = "pe_env PEVecEnv, mappo recipe (centralised critic)"
 # The guide's target: our training throughput at least this multiple of the peer's.
 TARGET = 4
 
@@ -44,6 +45,15 @@ def ours_recipe(copies: int):
     """The shipped training recipe's inputs and reward: assigned target order, agent index, difference reward."""
     return PEVecEnv(pe_env.make_config("random"), copies, agent_ids=True, sort_targets="assigned",
                     reward="difference"), {"seed": 0}
+
+
+def ours_mappo(copies: int):
+    """The mappo recipe: the shipped recipe's inputs plus env.state() per slot, read by the critic only."""
+    from baselines.training.mappo import CentralCriticPolicy
+
+    venv = PEVecEnv(pe_env.make_config("random"), copies, agent_ids=True, sort_targets="assigned",
+                    reward="difference", critic_state=True)
+    return venv, {"seed": 0, "policy": CentralCriticPolicy, "policy_kwargs": {"actor_dim": venv.actor_dim}}
 
 
 def simple_spread(copies: int):
@@ -61,8 +71,8 @@ def rate(build, copies: int, iterations: int, ppo_kw: dict) -> float:
     """Agent-steps per second of ``iterations`` PPO iterations (rollout + update), after one warm-up."""
     from stable_baselines3 import PPO
 
-    venv, seed_kw = build(copies)
-    model = PPO("MlpPolicy", venv, **ppo_kw, **seed_kw)
+    venv, kw = build(copies)
+    model = PPO(kw.pop("policy", "MlpPolicy"), venv, **ppo_kw, **kw)
     per_iter = model.n_steps * venv.num_envs
     model.learn(per_iter)
     t0 = time.perf_counter()
@@ -83,12 +93,14 @@ def render(r: dict) -> str:
              f"rounds, one process, 1 torch thread; mpe2 {r['versions']['mpe2']}, SuperSuit "
              f"{r['versions']['supersuit']}:", "",
              "| environment | agent-steps/s | × peer |", "|---|---|---|"]
-    for name in (OURS, RECIPE, PEER):
+    ours_sides = [name for name in (OURS, RECIPE, MAPPO) if name in best]
+    for name in (*ours_sides, PEER):
         lines.append(f"| {name} | {best[name]:,.0f} | {best[name] / best[PEER]:.2f} |")
-    ratio = {name: best[name] / best[PEER] for name in (OURS, RECIPE)}
+    ratio = {name: best[name] / best[PEER] for name in ours_sides}
     met = "met" if min(ratio.values()) >= TARGET else "**not met**"
+    mappo = f", {ratio[MAPPO]:.2f} with the mappo recipe's" if MAPPO in ratio else ""
     lines += ["", f"Ratio to the peer: {ratio[OURS]:.2f} (team reward, raw observations), {ratio[RECIPE]:.2f} with "
-              f"the shipped recipe's inputs and reward; target ≥ {TARGET}×: {met}."]
+              f"the shipped recipe's inputs and reward{mappo}; target ≥ {TARGET}×: {met}."]
     return "\n".join(lines)
 
 
@@ -113,7 +125,7 @@ def main() -> None:
             parser.error(f"argument {flag}: invalid value {val}; accepted: an integer >= 1")
     torch.set_num_threads(1)
     ppo_kw = {"n_steps": a.n_steps, "batch_size": a.batch_size, "n_epochs": a.n_epochs, "device": "cpu"}
-    sides = {OURS: ours, PEER: simple_spread, RECIPE: ours_recipe}
+    sides = {OURS: ours, PEER: simple_spread, RECIPE: ours_recipe, MAPPO: ours_mappo}
     best = dict.fromkeys(sides, 0.0)
     for _ in range(a.rounds):
         for name, build in sides.items():
@@ -121,7 +133,7 @@ def main() -> None:
     results = {**provenance("bench_train.py", sys.argv[1:]), "quick": a.quick, "copies": a.copies,
                "slots": a.copies * N_AGENTS, "iterations": a.iterations, "rounds": a.rounds,
                "ppo": {k: v for k, v in ppo_kw.items() if k != "device"}, "agent_steps_per_s": best,
-               "ratio_to_peer": {name: best[name] / best[PEER] for name in (OURS, RECIPE)},
+               "ratio_to_peer": {name: best[name] / best[PEER] for name in (OURS, RECIPE, MAPPO)},
                "versions": {m: version(m) for m in ("mpe2", "supersuit", "stable_baselines3", "torch")}}
     table = render(results)
     print(table)
