@@ -36,7 +36,7 @@ from report import provenance, publish  # noqa: E402
 
 from baselines.evaluation.registry import make_policy  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
-from baselines.policies.oracle import FastOraclePolicy, OraclePolicy  # noqa: E402
+from baselines.policies.oracle import LARGE_SETTINGS, FastOraclePolicy, OraclePolicy  # noqa: E402
 from pe_env import make_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,11 +44,7 @@ SECTIONS = ("profile", "random", "paper", "workers", "large", "arena")
 # The default oracle as the pe-bench-v1 suite runs it (its references were made with these).
 OLD = {"threads": 1, "progress": False}
 FAST = {"progress": False}
-# At N = 16 the dense 64 x 64 per-step Hessian dominates: model it at 2 of the 10 quadrature points
-# (-O0: the -O3 compile of its 0.28 M instructions takes minutes), four stages with iteration caps.
-LARGE = {"progress": False, "starts": ("greedy",), "hessian_points": 2, "opt_level": 0,
-         "alphas": (1.0, (1.0, 1.0, 10.0), (10.0, 1.0, 100.0), (100.0, 3.0, 100.0)), "max_iter": 12,
-         "stage_iter": 8}
+LARGE = {"progress": False, **LARGE_SETTINGS}
 _KEEP = ("J_hard", "J_hard_planned", "J_smooth", "el_residual", "ipopt_iterations", "best", "solver_status",
          "build_s", "ipopt_s", "eval_nlp_hess_l_s", "eval_nlp_grad_f_s", "eval_nlp_f_s", "compiled")
 

@@ -9,7 +9,14 @@ from scipy.integrate import solve_ivp
 
 from baselines.evaluation.registry import POLICIES, make_policy
 from baselines.evaluation.rollout import run_episode
-from baselines.policies.oracle import FastOraclePolicy, OraclePolicy, Transcription, execute_plan, score_plan
+from baselines.policies.oracle import (
+    LARGE_SETTINGS,
+    FastOraclePolicy,
+    OraclePolicy,
+    Transcription,
+    execute_plan,
+    score_plan,
+)
 from baselines.policies.oracle_paper import OraclePaperPolicy, el_acceleration, integrate_el
 from pe_env import core, make_config
 from pe_env.env import PursuitEvasionEnv
@@ -230,14 +237,31 @@ def test_plan_does_not_depend_on_workers():
         two.close()
 
 
+def test_hessian_points_change_the_hessian_only():
+    """A Hessian modelled at fewer quadrature points: objective and gradient (hence KKT points) unchanged."""
+    full, coarse = Transcription(CFG, compiled=False), Transcription(CFG, compiled=False, hessian_points=2)
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-1.0, 1.0, full.n)
+    p = np.concatenate([[1.0, 1.0, 3.0], full.world(*(rng.normal(size=(CFG.n_targets, 2)) for _ in range(3)))])
+    for a, b in zip(full._grad_f(x, p), coarse._grad_f(x, p)):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
+    lam = rng.uniform(0.0, 1.0, full.ng)
+    h_full, h_coarse = (np.asarray(ca.densify(t.cold.get_function("nlp_hess_l")(x, p, 1.0, lam)))
+                        for t in (full, coarse))
+    # A different Hessian, yet a model of the same one (energy and constraint curvature are exact in both).
+    assert not np.allclose(h_full, h_coarse)
+    assert np.abs(h_full - h_coarse).max() < 0.5 * np.abs(h_full).max()
+
+
 def test_fast_oracle_on_16_agents():
     """The large game (N = M = 16, P = 4) at a reduced horizon and iteration cap: it runs, executes its plan."""
     cfg = make_config("large", tf=0.05)
-    pol = FastOraclePolicy(starts=("greedy",), alphas=(1.0, (1.0, 1.0, 10.0)), max_iter=3, stage_iter=2,
-                           progress=False, ipopt_options={"print_level": 0})
+    # The VM: compiling even the coarse Hessian takes longer than this whole test.
+    pol = FastOraclePolicy(**{**LARGE_SETTINGS, "max_iter": 3, "stage_iter": 2, "compiled": False}, progress=False,
+                           ipopt_options={"print_level": 0})
     assert pol.ipopt_options == {"mumps_pivot_order": 5, "print_level": 0}
     rec, _ = run_episode(cfg, pol, seed=0)
     m = rec.metrics()
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)
     assert m["J_hard"] <= run_episode(cfg, make_policy("greedy"), seed=0)[0].metrics()["J_hard"] + 1e-9
-    assert m["ipopt_iterations"] <= 3 + 2 and not m["solver_status"].startswith("partial")
+    assert m["ipopt_iterations"] <= 3 + 3 * 2 and not m["solver_status"].startswith("partial")

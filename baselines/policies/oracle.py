@@ -52,8 +52,8 @@ from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "FastOraclePolicy", "OraclePolicy", "PlannedPolicy", "Transcription",
-           "execute_plan", "plan_actions", "score_plan"]
+__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_SETTINGS", "FastOraclePolicy", "OraclePolicy", "PlannedPolicy",
+           "Transcription", "execute_plan", "plan_actions", "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
@@ -68,6 +68,12 @@ DEFAULT_ALPHAS = (1.0, (1.0, 1.0, 3.0), (1.0, 1.0, 10.0), (3.0, 1.0, 30.0), (10.
 # defaults of ``OraclePolicy``, whose plans are frozen in the pe-bench-v1 references.
 FAST_SETTINGS: dict[str, Any] = {"clip_multipliers": True, "opt_level": 3, "threads": 1,
                                  "ipopt_options": {"mumps_pivot_order": 5}}  # 5: METIS, 4x faster than auto
+# ``FastOraclePolicy(**LARGE_SETTINGS)`` for N >= 16 (measured on `large` in docs/results.md): the dense
+# (4N)² per-step Hessian dominates, so it models the cost at 2 of the quadrature points (-O0: an -O3
+# compile of its 0.28 M instructions at N = 16 takes minutes); the greedy start, four stages, capped.
+LARGE_SETTINGS: dict[str, Any] = {"starts": ("greedy",), "hessian_points": 2, "opt_level": 0,
+                                  "alphas": (1.0, (1.0, 1.0, 10.0), (10.0, 1.0, 100.0), (100.0, 3.0, 100.0)),
+                                  "max_iter": 12, "stage_iter": 8}
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 # gcc -O0 compiles about 15 k SX instructions a second; beyond this the compile outlasts the time it saves.
 _COMPILE_MAX_INSTRUCTIONS = 400_000
