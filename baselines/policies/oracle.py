@@ -25,6 +25,11 @@ executed with ``core.apply_action`` and scored with ``core.trajectory_parts`` + 
 the plan kept is the one with the lowest executed hard J. If IPOPT fails on a stage (or raises), that
 stage is skipped, the best feasible candidate so far is kept and ``solve_info()["solver_status"]``
 says so; a plan is never returned without its executed score.
+
+``FastOraclePolicy`` ("oracle-fast") solves the same NLP with ``FAST_SETTINGS``: the speed constraints'
+curvature with clipped multipliers, MUMPS ordered by METIS, derivatives compiled at -O3 (about 10x
+faster per episode, docs/oracles.md). ``workers=K`` solves the starts and the continued chains in K
+processes with the same plan.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ _USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded
 # schedule in the README.
 DEFAULT_ALPHAS = (1.0, (1.0, 1.0, 3.0), (1.0, 1.0, 10.0), (3.0, 1.0, 30.0), (10.0, 1.0, 100.0), (30.0, 3.0, 100.0),
                   (100.0, 3.0, 100.0))
-# The settings of ``FastOraclePolicy``: the same NLP, solved about 8x faster (docs/results.md). Not the
+# The settings of ``FastOraclePolicy``: the same NLP, solved about 10x faster (docs/oracles.md). Not the
 # defaults of ``OraclePolicy``, whose plans are frozen in the pe-bench-v1 references.
 FAST_SETTINGS: dict[str, Any] = {"clip_multipliers": True, "opt_level": 3, "threads": 1,
                                  "ipopt_options": {"mumps_pivot_order": 5}}  # 5: METIS, 4x faster than auto
@@ -251,7 +256,7 @@ class Transcription:
     zero, max(λ, 0) ∇²g. They are upper bounds, so λ >= 0 at every KKT point and the Hessian there is
     the exact one; between KKT points IPOPT's estimates of λ can be negative, and −|λ| 2/dt² (about
     −2.6e5 |λ| at 10 s steps) makes the Hessian indefinite: IPOPT then regularises it by 1e3 to 1e20
-    and creeps (150 iterations where 11 converge, measured in docs/results.md).
+    and creeps (150 iterations where 11 converge, measured in docs/oracles.md).
 
     With ``hessian_points`` (fewer than the env's quadrature points) the Hessian is that of the cost
     integrated at that many of the points: a model of the curvature, several times cheaper at large N,
@@ -442,7 +447,7 @@ def _run_chain(nlp: Transcription, solve: _Problem, ks: tuple[int, ...], state: 
             out.error = str(err).splitlines()[0][:60]
         else:
             out.wall = time.perf_counter() - t0
-            out.evals = {k[7:]: float(v) for k, v in stats.items() if k.startswith("t_wall_nlp_")}
+            out.evals = {name[7:]: float(v) for name, v in stats.items() if name.startswith("t_wall_nlp_")}
             out.status, out.iterations = stats.get("return_status", "unknown"), int(stats.get("iter_count", 0))
             out.x, out.lam_x = np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel()
             out.lam_g, out.f = np.asarray(sol["lam_g"]).ravel(), float(sol["f"])
