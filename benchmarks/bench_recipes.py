@@ -3,7 +3,8 @@
 Run: ``python benchmarks/bench_recipes.py [--scenario random] [--recipes baseline,mappo,...] [--seeds 0,100,200]
 [--timesteps N] [--parallel K] [--root runs/recipes] [--quick] [--out DIR]``.
 
-Each (recipe, training seed) is one ``train.py`` run in ``ROOT/<scenario>/<recipe>/seed<S>``; finished runs are
+A recipe is a name, or ``NAME@STEPS`` for a budget other than ``--timesteps`` (to see whether more steps
+help). Each (recipe, training seed) is one ``train.py`` run in ``ROOT/<scenario>/<recipe>/seed<S>``; finished runs are
 kept, so an interrupted comparison resumes where it stopped. ``baseline`` is the shipped recipe
 (``hyperparams/ppo.yml``), the others are its ``recipes`` entries. Every run's dev-selected best model
 (``best_model.zip``) then plays the suite's test seeds of the task, and its oracle-normalised score
@@ -53,6 +54,12 @@ def recipes_available() -> list[str]:
     from baselines.training.train import DEFAULT_HYPERPARAMS, RECIPES_KEY
 
     return [BASELINE, *yaml.safe_load(DEFAULT_HYPERPARAMS.read_text()).get(RECIPES_KEY, {})]
+
+
+def parse_recipe(spec: str, timesteps: int) -> tuple[str, int]:
+    """(recipe name, agent-steps) of ``NAME`` (``timesteps`` steps) or ``NAME@STEPS``."""
+    name, _, steps = spec.partition("@")
+    return name, int(steps) if steps else timesteps
 
 
 def run_dir(root: Path, scenario: str, recipe: str, seed: int) -> Path:
@@ -206,7 +213,8 @@ def plot(results: dict[str, Any], path: Path) -> None:
 def render(results: dict[str, Any]) -> str:
     """The docs table of a results file."""
     ref = results["references_test"]
-    lines = [f"PPO recipes on `{results['task']}` ({results['timesteps']:,} agent-steps per run; scores on "
+    lines = [f"PPO recipes on `{results['task']}` ({results['timesteps']:,} agent-steps per run unless the recipe "
+             f"says @steps; scores on "
              f"{results['test_seeds']} test seeds, s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle) with greedy "
              f"{ref['greedy']:.2f}, oracle {ref['oracle']:.2f}; best model on the dev seeds; intervals: 95 % "
              f"bootstrap over runs, {results['bootstrap']['reps']:,} replicates, seed {results['bootstrap']['seed']}; "
@@ -246,9 +254,13 @@ def main(argv: list[str] | None = None) -> None:
     a = parser.parse_args(argv)
     argv_used = sys.argv[1:] if argv is None else argv
     recipes = [r for r in a.recipes.split(",") if r]
-    bad = [r for r in recipes if r not in known]
+    try:
+        bad = [r for r in recipes if parse_recipe(r, 1)[0] not in known or parse_recipe(r, 1)[1] < 1]
+    except ValueError:
+        bad = recipes
     if bad or not recipes:
-        parser.error(f"--recipes={a.recipes!r} is invalid; accepted: a comma-separated subset of {known}")
+        parser.error(f"--recipes={a.recipes!r} is invalid; accepted: a comma-separated subset of {known}, each "
+                     "optionally NAME@STEPS (an integer >= 1)")
     suite = load_suite()
     if a.scenario not in suite.tasks:
         parser.error(f"--scenario={a.scenario!r} is invalid; accepted: one of {sorted(suite.tasks)}")
@@ -266,11 +278,11 @@ def main(argv: list[str] | None = None) -> None:
             "small", recipes[:2], seeds[:1], 480, 240, 2, 4, 4)
         a.root = tempfile.mkdtemp(prefix="bench_recipes_")
     root = Path(a.root)
-    jobs = [(r, s) for r in recipes for s in seeds]
+    jobs = [(r, *parse_recipe(r, a.timesteps), s) for r in recipes for s in seeds]
     t0 = time.perf_counter()
     with ThreadPoolExecutor(a.parallel) as pool:
-        futures = {pool.submit(train_one, run_dir(root, a.scenario, r, s), a.scenario, r, s, a.timesteps,
-                               a.eval_freq, n_envs, episodes): (r, s) for r, s in jobs}
+        futures = {pool.submit(train_one, run_dir(root, a.scenario, spec, s), a.scenario, name, s, steps,
+                               a.eval_freq, n_envs, episodes): (spec, s) for spec, name, steps, s in jobs}
         for f in futures:
             print(f"{futures[f][0]} seed {futures[f][1]}: {f.result():.0f} s of training", flush=True)
     results = {**provenance("bench_recipes.py", argv_used), "quick": a.quick, "timesteps": a.timesteps,
