@@ -45,6 +45,8 @@ from baselines.training.train import load_hyperparams  # noqa: E402
 BASELINE = "baseline"
 REPS, BOOT_SEED = 20_000, 0
 FIGURE = ROOT / "docs" / "img" / "ppo_recipes.png"
+# The references are black lines told apart by their dashes, so no colour is shared with a recipe.
+REFERENCE_STYLES = (("greedy", "--"), ("greedy-avoid", ":"), ("oracle", "-."))
 
 
 def recipes_available() -> list[str]:
@@ -188,18 +190,18 @@ def plot(results: dict[str, Any], path: Path) -> None:
         bx.plot(np.full(len(sc), k), sc, "o", color=c, alpha=0.7)
         bx.errorbar(k + 0.2, rec["mean"], yerr=np.abs(np.array(rec["mean_ci"])[:, None] - rec["mean"]), fmt="s",
                     color=c, capsize=3)
-    for name, c in (("greedy", "k"), ("greedy-avoid", "tab:green"), ("oracle", "tab:red")):
+    for name, ls in REFERENCE_STYLES:
         j = results.get("references_dev", {}).get(name)
         if j is not None:
-            ax.axhline(j, color=c, ls="--", lw=1, label=f"{name} ({j:.1f})")
+            ax.axhline(j, color="k", ls=ls, lw=1, label=f"{name} ({j:.1f})")
     ax.set_xlabel("agent-steps")
     ax.set_ylabel(f"hard J, {results['dev_episodes']} dev seeds (lower is better)")
     ax.set_title(f"'{results['task']}': evaluation during training (band: min–max over seeds)", fontsize=9)
     ax.legend(fontsize=7)
     ref = results["references_test"]
     g, o = ref["greedy"], ref["oracle"]
-    for name, c in (("greedy", "k"), ("greedy-avoid", "tab:green"), ("oracle", "tab:red")):
-        bx.axhline(float(normalised(ref[name], g, o)), color=c, ls="--", lw=1, label=name)
+    for name, ls in REFERENCE_STYLES:
+        bx.axhline(float(normalised(ref[name], g, o)), color="k", ls=ls, lw=1, label=name)
     bx.set_xticks(range(len(names)), names, rotation=20, fontsize=7)
     bx.set_ylabel("s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle)")
     bx.set_title(f"{results['test_seeds']} test seeds: runs (dots), mean and 95 % CI over runs", fontsize=9)
