@@ -58,7 +58,9 @@ def _check_env(r: dict) -> None:
 
 
 def _check_train(r: dict) -> None:
-    assert len(r["agent_steps_per_s"]) == 3 and all(v > 0 for v in r["agent_steps_per_s"].values())
+    # ours plain, the shipped recipe, the mappo recipe, and the SuperSuit + MPE2 peer
+    assert len(r["agent_steps_per_s"]) == 4 and all(v > 0 for v in r["agent_steps_per_s"].values())
+    assert len(r["ratio_to_peer"]) == 3
 
 
 def _check_oracle(r: dict) -> None:
