@@ -12,7 +12,9 @@ Run: ``python benchmarks/bench_oracle_fast.py [--sections profile,random,paper,w
 - ``workers``: the fast oracle with ``workers`` = 1 and 2 on one ``random`` seed (same plan);
 - ``large``: N = M = 16, P = 4, seeds 0–4, the fast oracle with ``LARGE`` against greedy;
 - ``arena``: the paper's problem with the arena widened to 8 km, then also without the speed limit
-  and on a twice finer grid (the SPEC reference's looser problem).
+  and on a twice finer grid (the SPEC reference's looser problem);
+- ``scaling``: N = M = 4, 8, 16, 32 (P = 2, 2, 4, 4, L = 4 sqrt(N / 4) km, S = R = 0.75 L, seed 0),
+  the fast oracle (``LARGE_SETTINGS`` from N = 16, -O0 at N = 8) against greedy.
 
 Times are wall seconds on this shared machine (one core per episode unless ``workers``); every J is
 the env's executed hard return. Results go to ``benchmarks/results/bench_oracle_fast.json`` and the
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -40,7 +43,7 @@ from baselines.policies.oracle import LARGE_SETTINGS, FastOraclePolicy, OraclePo
 from pe_env import make_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("profile", "random", "paper", "workers", "large", "arena")
+SECTIONS = ("profile", "random", "paper", "workers", "large", "arena", "scaling")
 # The default oracle as the pe-bench-v1 suite runs it (its references were made with these).
 OLD = {"threads": 1, "progress": False}
 FAST = {"progress": False}
@@ -159,6 +162,22 @@ def bench_arena(quick: bool) -> dict:
     return out
 
 
+def bench_scaling(quick: bool) -> dict:
+    rows = []
+    for n in (2,) if quick else (4, 8, 16, 32):
+        p, L = (2 if n <= 8 else 4), 4.0 * math.sqrt(n / 4)
+        cfg = make_config("random", n_agents=n, n_targets=n, n_observers=p, workspace_size=L,
+                          observer_path_radius=0.75 * L, observer_range=0.75 * L)
+        # -O3 only where its compile is short (N = 4); the coarse Hessian from N = 16.
+        settings = {**FAST, **(LARGE_SETTINGS if n >= 16 else {} if n <= 4 else {"opt_level": 0})}
+        g = run_episode(cfg, make_policy("greedy"), 0)[0].metrics()["J_hard"]
+        row = {"n": n, "p": p, "L": L, "greedy": g,
+               "fast": _episode(cfg, lambda s=settings: FastOraclePolicy(**s), 0)}
+        rows.append(row)
+        print(f"N={n}: fast {row['fast']['J_hard']:.2f} greedy {g:.2f} ({row['fast']['wall_s']:.1f} s)", flush=True)
+    return {"rows": rows}
+
+
 def _cell(x: Any, fmt: str = ".2f") -> str:
     return "–" if x is None else format(x, fmt)
 
@@ -223,6 +242,18 @@ def render(r: dict) -> str:
                   "no speed limit, 400 steps):", "", "| problem | J hard | wall s |", "|---|---|---|"]
         for name, m in ar.items():
             lines.append(f"| {name} | {m['J_hard']:.2f} | {m['wall_s']:.1f} |")
+        lines.append("")
+    sc = r.get("scaling")
+    if sc:
+        lines += ["Scaling, `random` targets, fixed start, seed 0 (wall time includes building the NLP, and "
+                  "compiling it where its library was not cached yet):", "",
+                  "| N = M | P | L km | greedy | `oracle-fast` | × greedy | NLP build s | wall s | IPOPT iterations |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for row in sc["rows"]:
+            m = row["fast"]
+            lines.append(f"| {row['n']} | {row['p']} | {row['L']:.2f} | {row['greedy']:.2f} | {m['J_hard']:.2f} | "
+                         f"{m['J_hard'] / row['greedy']:.3f} | {m['build_s']:.1f} | {m['wall_s']:.1f} | "
+                         f"{m['ipopt_iterations']} |")
     return "\n".join(lines).rstrip()
 
 
