@@ -149,13 +149,15 @@ def bench_large(quick: bool) -> dict:
             "wall_max": float(max(r["fast"]["wall_s"] for r in rows))}
 
 
+ARENA_CASES = {"env arena (4 km)": {}, "arena 8 km": {"arena_size": 8.0},
+               "arena 8 km, no speed limit": {"arena_size": 8.0, "max_speed": 1000.0},
+               "arena 8 km, no speed limit, dt / 2": {"arena_size": 8.0, "max_speed": 1000.0, "dt": 1.0 / 720}}
+
+
 def bench_arena(quick: bool) -> dict:
     base = "small" if quick else "paper"
-    cases = {"env arena (4 km)": {}, "arena 8 km": {"arena_size": 8.0},
-             "arena 8 km, no speed limit": {"arena_size": 8.0, "max_speed": 1000.0},
-             "arena 8 km, no speed limit, dt / 2": {"arena_size": 8.0, "max_speed": 1000.0, "dt": 1.0 / 720}}
     out = {}
-    for name, kw in list(cases.items())[:2] if quick else cases.items():
+    for name, kw in list(ARENA_CASES.items())[:2] if quick else ARENA_CASES.items():
         cfg = make_config(base, **kw)
         out[name] = {"config": kw, **_episode(cfg, lambda: FastOraclePolicy(**FAST), 0, True)}
         print(f"{name}: {out[name]['J_hard']:.2f} ({out[name]['wall_s']:.1f} s)", flush=True)
@@ -227,7 +229,8 @@ def render(r: dict) -> str:
                   f"same plan: {wk['same_plan']}.", ""]
     lg = r.get("large")
     if lg:
-        lines += [f"`large` (N = M = 16, P = 4), fixed start, `oracle-fast` with `{lg['settings']}`:", "",
+        lines += [f"`large` (N = M = 16, P = 4), fixed start, `oracle-fast` with "
+                  f"`{json.dumps(lg['settings'], sort_keys=True)}`:", "",
                   "| seed | greedy | `oracle-fast` | × greedy | wall s | IPOPT iterations |",
                   "|---|---|---|---|---|---|"]
         for row in lg["rows"]:
@@ -240,7 +243,8 @@ def render(r: dict) -> str:
     if ar:
         lines += ["Paper scenario, free start, `oracle-fast` on looser problems (the SPEC's reference: no arena, "
                   "no speed limit, 400 steps):", "", "| problem | J hard | wall s |", "|---|---|---|"]
-        for name, m in ar.items():
+        for name in (n for n in ARENA_CASES if n in ar):  # the results file's keys are sorted
+            m = ar[name]
             lines.append(f"| {name} | {m['J_hard']:.2f} | {m['wall_s']:.1f} |")
         lines.append("")
     sc = r.get("scaling")
