@@ -27,9 +27,9 @@ stage is skipped, the best feasible candidate so far is kept and ``solve_info()[
 says so; a plan is never returned without its executed score.
 
 ``FastOraclePolicy`` ("oracle-fast") solves the same NLP with ``FAST_SETTINGS``: the speed constraints'
-curvature with clipped multipliers, MUMPS ordered by METIS, derivatives compiled at -O3 (about 10x
-faster per episode, docs/oracles.md). ``workers=K`` solves the starts and the continued chains in K
-processes with the same plan.
+curvature with clipped multipliers, MUMPS ordered by METIS, derivatives compiled at -O3, one more
+continuation stage (about 8x faster per episode, docs/oracles.md). ``workers=K`` solves the starts and
+the continued chains in K processes with the same plan.
 """
 
 from __future__ import annotations
@@ -69,9 +69,12 @@ _USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded
 # schedule in the README.
 DEFAULT_ALPHAS = (1.0, (1.0, 1.0, 3.0), (1.0, 1.0, 10.0), (3.0, 1.0, 30.0), (10.0, 1.0, 100.0), (30.0, 3.0, 100.0),
                   (100.0, 3.0, 100.0))
-# The settings of ``FastOraclePolicy``: the same NLP, solved about 10x faster (docs/oracles.md). Not the
+# The settings of ``FastOraclePolicy``: the same NLP, solved about 8x faster (docs/oracles.md). Not the
 # defaults of ``OraclePolicy``, whose plans are frozen in the pe-bench-v1 references.
+# One stage beyond the default schedule, (300, 10, 300): the kept plan is the best of every stage, so it
+# can only lower J (paper free start 24.53 -> 24.00, +2.5 s).
 FAST_SETTINGS: dict[str, Any] = {"clip_multipliers": True, "opt_level": 3, "threads": 1,
+                                 "alphas": (*DEFAULT_ALPHAS, (300.0, 10.0, 300.0)),
                                  "ipopt_options": {"mumps_pivot_order": 5}}  # 5: METIS, 4x faster than auto
 # ``FastOraclePolicy(**LARGE_SETTINGS)`` for N >= 16 (measured on `large` in docs/results.md): the dense
 # (4N)² per-step Hessian dominates, so it models the cost at 2 of the quadrature points (-O0: an -O3
@@ -810,7 +813,8 @@ class FastOraclePolicy(OraclePolicy):
     """``OraclePolicy`` with ``FAST_SETTINGS`` as its defaults; keyword arguments override them.
 
     The speed constraints' curvature enters the Hessian with multipliers clipped at zero, MUMPS
-    orders by METIS, and the derivatives are compiled at -O3 (about 25 s once per config, cached).
+    orders by METIS, the derivatives are compiled at -O3 (about 25 s once per config, cached), and
+    the continuation has one stage more, (300, 10, 300).
     ``ipopt_options`` given here are merged over the preset's.
     """
 
