@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import provenance, publish  # noqa: E402
+from report import parse_sections, provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import load_references, reference_jobs  # noqa: E402
@@ -130,11 +130,7 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="directory for bench_leaderboard.json (default: "
                         "benchmarks/results and the docs' table)")
     a = parser.parse_args()
-    sections = [s for s in a.sections.split(",") if s]
-    bad = [s for s in sections if s not in SECTIONS]
-    if bad or not sections:
-        parser.error(f"argument --sections: invalid value {a.sections!r}; accepted: a comma-separated subset of "
-                     f"{','.join(SECTIONS)}")
+    sections = parse_sections(parser, a.sections, SECTIONS)
     if a.workers < 1:
         parser.error(f"argument --workers: invalid value {a.workers}; accepted: an integer >= 1")
     seeds, tasks = (1, ["small"]) if a.quick else (None, None)

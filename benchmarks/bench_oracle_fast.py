@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import provenance, publish  # noqa: E402
+from report import parse_sections, provenance, publish  # noqa: E402
 
 from baselines.evaluation.registry import make_policy  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
@@ -270,11 +270,7 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="directory for bench_oracle_fast.json (default: "
                         "benchmarks/results and the docs' table)")
     a = parser.parse_args()
-    sections = [s for s in a.sections.split(",") if s]
-    bad = [s for s in sections if s not in SECTIONS]
-    if bad or not sections:
-        parser.error(f"argument --sections: invalid value {a.sections!r}; accepted: a comma-separated subset of "
-                     f"{','.join(SECTIONS)}")
+    sections = parse_sections(parser, a.sections, SECTIONS)
     for flag, val, lo in (("--seeds", a.seeds, 1), ("--old-seeds", a.old_seeds, 0)):
         if val < lo:
             parser.error(f"argument {flag}: invalid value {val}; accepted: an integer >= {lo}")

@@ -29,7 +29,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from report import provenance, publish  # noqa: E402
+from report import parse_sections, provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import REFERENCES_DIR, load_references, ranking  # noqa: E402
@@ -223,11 +223,7 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="directory for bench_references.json (default: "
                         "benchmarks/results and the docs' tables)")
     a = parser.parse_args()
-    sections = [s for s in a.sections.split(",") if s]
-    bad = [s for s in sections if s not in SECTIONS]
-    if bad or not sections:
-        parser.error(f"argument --sections: invalid value {a.sections!r}; accepted: a comma-separated subset of "
-                     f"{','.join(SECTIONS)}")
+    sections = parse_sections(parser, a.sections, SECTIONS)
     if a.workers < 1:
         parser.error(f"argument --workers: invalid value {a.workers}; accepted: an integer >= 1")
     results: dict[str, Any] = {**provenance("bench_references.py", sys.argv[1:]), "workers": a.workers,

@@ -8,6 +8,7 @@ with ``--out DIR`` (CI, trials) writes ``DIR/<name>.json`` only and leaves the r
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import json
 import os
@@ -30,6 +31,15 @@ def provenance(script: str, argv: list[str]) -> dict[str, Any]:
     return {"date": date.today().isoformat(), "load_average": [round(v, 2) for v in os.getloadavg()],
             "machine": f"{os.cpu_count()}-core {platform.machine()} ({platform.python_version()})",
             "command": shlex.join(["python", f"benchmarks/{script}", *argv])}
+
+
+def parse_sections(parser: argparse.ArgumentParser, value: str, known: tuple[str, ...] | list[str]) -> list[str]:
+    """The sections named by ``--sections`` (comma-separated); an unknown or empty one ends in ``parser.error``."""
+    sections = [s for s in value.split(",") if s]
+    if not sections or any(s not in known for s in sections):
+        parser.error(f"argument --sections: invalid value {value!r}; accepted: a comma-separated subset of "
+                     f"{','.join(known)}")
+    return sections
 
 
 def save(name: str, results: dict[str, Any], markdown: Markdown, doc: Path = DOC) -> Path:
