@@ -265,3 +265,19 @@ def test_fast_oracle_on_16_agents():
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)
     assert m["J_hard"] <= run_episode(cfg, make_policy("greedy"), seed=0)[0].metrics()["J_hard"] + 1e-9
     assert m["ipopt_iterations"] <= 3 + 3 * 2 and not m["solver_status"].startswith("partial")
+
+
+def test_fast_oracle_picks_the_large_settings_by_game_size():
+    pol = FastOraclePolicy(max_iter=7)
+    assert pol.starts != LARGE_SETTINGS["starts"] and pol.max_iter == 7
+    pol._size(make_config("large"))
+    assert pol.starts == LARGE_SETTINGS["starts"] and pol.hessian_points == 2 and pol.stage_iter == 8
+    assert pol.max_iter == 7  # an explicit argument wins over the preset
+    pol._size(make_config("small"))
+    assert pol.hessian_points is None and pol.opt_level == 3
+    fixed = FastOraclePolicy(large=False)
+    fixed._size(make_config("large"))
+    assert fixed.hessian_points is None
+    assert FastOraclePolicy(large=True).starts == LARGE_SETTINGS["starts"]
+    with pytest.raises(ValueError, match="large"):
+        FastOraclePolicy(large="yes")

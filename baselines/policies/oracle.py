@@ -57,8 +57,8 @@ from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_SETTINGS", "FastOraclePolicy", "OraclePolicy", "PlannedPolicy",
-           "Transcription", "execute_plan", "plan_actions", "score_plan"]
+__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_AGENTS", "LARGE_SETTINGS", "FastOraclePolicy", "OraclePolicy",
+           "PlannedPolicy", "Transcription", "execute_plan", "plan_actions", "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
@@ -82,6 +82,7 @@ FAST_SETTINGS: dict[str, Any] = {"clip_multipliers": True, "opt_level": 3, "thre
 LARGE_SETTINGS: dict[str, Any] = {"starts": ("greedy",), "hessian_points": 2, "opt_level": 0,
                                   "alphas": (1.0, (1.0, 1.0, 10.0), (10.0, 1.0, 100.0), (100.0, 3.0, 100.0)),
                                   "max_iter": 12, "stage_iter": 8}
+LARGE_AGENTS = 16  # FastOraclePolicy's large="auto" adds LARGE_SETTINGS from this many agents
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 # gcc -O0 compiles about 15 k SX instructions a second; beyond this the compile outlasts the time it saves.
 _COMPILE_MAX_INSTRUCTIONS = 400_000
@@ -816,10 +817,42 @@ class FastOraclePolicy(OraclePolicy):
     orders by METIS, the derivatives are compiled at -O3 (about 25 s once per config, cached), and
     the continuation has one stage more, (300, 10, 300).
     ``ipopt_options`` given here are merged over the preset's.
+
+    Args:
+        large: add ``LARGE_SETTINGS`` under the keyword arguments: True, False, or "auto" (default):
+            for games of at least ``LARGE_AGENTS`` agents, chosen when an episode starts, so that
+            ``evaluate.py --policy oracle-fast --scenario large`` runs in seconds rather than hours.
+        **kwargs: ``OraclePolicy`` arguments.
     """
 
     name = "oracle-fast"
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, large: bool | str = "auto", **kwargs: Any) -> None:
+        if large not in (True, False, "auto"):
+            raise ValueError(f"large={large!r} is invalid; accepted: True, False or 'auto'")
+        self._large, self._kwargs, self._preset = large, dict(kwargs), None
+        self._configure(large is True)
+
+    def _configure(self, large: bool) -> None:
+        """(Re)build the settings with or without ``LARGE_SETTINGS`` when that choice changes."""
+        if self._preset == large:
+            return
+        if self._preset is not None:
+            self.close()
+        kwargs = dict(self._kwargs)
         ipopt = {**FAST_SETTINGS["ipopt_options"], **(kwargs.pop("ipopt_options", None) or {})}
-        super().__init__(**{**FAST_SETTINGS, **kwargs, "ipopt_options": ipopt})
+        OraclePolicy.__init__(self, **{**FAST_SETTINGS, **(LARGE_SETTINGS if large else {}), **kwargs,
+                                       "ipopt_options": ipopt})
+        self._preset = large
+
+    def _size(self, cfg: PEConfig) -> None:
+        if self._large == "auto":
+            self._configure(cfg.n_agents >= LARGE_AGENTS)
+
+    def initial_positions(self, info: PrivilegedInfo) -> np.ndarray:
+        self._size(info.config)
+        return super().initial_positions(info)
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        self._size(info.config)
+        super().reset(info, seed)
