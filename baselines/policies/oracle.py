@@ -299,11 +299,13 @@ class Transcription:
             return core.running_cost(cfg, energy, missed, detect)  # eqs. (10)–(12)
 
         cost = step_cost(np.arange(Q))
-        hess_step, grad_step = ca.hessian(cost, z_col)
         if hessian_points is not None and hessian_points < Q:
-            # The midpoints of hessian_points equal sub-intervals, rounded down to the env's points.
+            # The midpoints of hessian_points equal sub-intervals, rounded down to the env's points. Only
+            # the full cost's gradient is needed (ca.hessian's is this same ca.gradient), not its Hessian.
             q = ((np.arange(hessian_points) + 0.5) * Q // hessian_points).astype(int)
-            hess_step = ca.hessian(step_cost(q), z_col)[0]
+            grad_step, hess_step = ca.gradient(cost, z_col), ca.hessian(step_cost(q), z_col)[0]
+        else:
+            hess_step, grad_step = ca.hessian(cost, z_col)
         # The objective stays SX (CasADi differentiates it once, for the final multipliers); the
         # functions IPOPT calls every iteration may be compiled, which have no derivatives.
         step = ca.Function("oracle_step", [z_col, w_col, al], [cost])
