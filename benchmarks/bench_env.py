@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import provenance, publish  # noqa: E402
+from report import measured, provenance, publish  # noqa: E402
 
 import pe_env  # noqa: E402
 
@@ -152,8 +152,7 @@ def run_child(label: str, seconds: float, rounds: int, peak_steps: int) -> dict[
 def render(r: dict) -> str:
     """The docs table of a results dict."""
     labels, runs = list(LABELS), r["runs"]
-    load = " ".join(f"{v:.2f}" for v in r["load_average"])
-    lines = [f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`, "
+    lines = [f"{measured(r)}, "
              f"mpe2 {r['versions']['mpe2']}; env-steps per CPU second of the process, best of {r['rounds']} "
              f"interleaved rounds of {r['seconds']:g} s:", "",
              "| case (random actions) | " + " | ".join(f"{lab}: steps/s | × MPE2" for lab in labels) + " |",

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import provenance, publish  # noqa: E402
+from report import measured, provenance, publish  # noqa: E402
 
 from baselines.training.train import TrainArgs, build_model, load_hyperparams  # noqa: E402
 from pe_env.config import make_config  # noqa: E402
@@ -79,9 +79,8 @@ def rllib_rate(args: TrainArgs, runners: int, iterations: int) -> dict[str, floa
 
 def render(r: dict) -> str:
     """The docs table of a results dict."""
-    load = " ".join(f"{v:.2f}" for v in r["load_average"])
     base = r["rows"][SB3]["env_steps_per_s"]
-    lines = [f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`: "
+    lines = [f"{measured(r)}: "
              f"PPO on `{r['scenario']}` ({r['n_agents']} agents), {r['n_envs']} game copies × {r['n_steps']} steps "
              f"per iteration, {r['iterations']} timed iterations after a warm-up one, best of {r['rounds']} "
              f"interleaved rounds, 1 torch thread in the learner; ray {r['versions']['ray']}, SB3 "

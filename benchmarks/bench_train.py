@@ -24,7 +24,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import provenance, publish  # noqa: E402
+from report import measured, provenance, publish  # noqa: E402
 
 import pe_env  # noqa: E402
 from baselines.training.sb3_vec_env import PEVecEnv  # noqa: E402
@@ -85,8 +85,7 @@ def rate(build, copies: int, iterations: int, ppo_kw: dict) -> float:
 def render(r: dict) -> str:
     """The docs table of a results dict."""
     p, best = r["ppo"], r["agent_steps_per_s"]
-    load = " ".join(f"{v:.2f}" for v in r["load_average"])
-    lines = [f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`: "
+    lines = [f"{measured(r)}: "
              f"SB3 {r['versions']['stable_baselines3']} PPO, MlpPolicy, n_steps {p['n_steps']}, batch "
              f"{p['batch_size']}, {p['n_epochs']} epochs, {r['slots']} slots ({r['copies']} copies × {N_AGENTS} "
              f"agents) on every side, {r['iterations']} timed iterations, best of {r['rounds']} interleaved "

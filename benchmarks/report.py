@@ -33,6 +33,12 @@ def provenance(script: str, argv: list[str]) -> dict[str, Any]:
             "command": shlex.join(["python", f"benchmarks/{script}", *argv])}
 
 
+def measured(r: dict[str, Any]) -> str:
+    """The opening of a docs table: when, where and how a results dict was measured (from :func:`provenance`)."""
+    load = " ".join(f"{v:.2f}" for v in r["load_average"])
+    return f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`"
+
+
 def parse_sections(parser: argparse.ArgumentParser, value: str, known: tuple[str, ...] | list[str]) -> list[str]:
     """The sections named by ``--sections`` (comma-separated); an unknown or empty one ends in ``parser.error``."""
     sections = [s for s in value.split(",") if s]
