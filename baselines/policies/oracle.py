@@ -431,6 +431,11 @@ class _StageOut:
     wall: float = 0.0  # seconds in IPOPT, function evaluations included
     evals: dict[str, float] = field(default_factory=dict)  # seconds in each NLP function (CasADi's t_wall_*)
 
+    @property
+    def usable(self) -> bool:
+        """Whether a later stage can start from this one and its point can be scored."""
+        return self.error is None and self.status in _USABLE and bool(np.all(np.isfinite(self.x)))
+
 
 def _run_chain(nlp: Transcription, solve: _Problem, ks: tuple[int, ...], state: tuple,
                on_stage: Any = None) -> list[_StageOut]:
@@ -459,7 +464,7 @@ def _run_chain(nlp: Transcription, solve: _Problem, ks: tuple[int, ...], state: 
             out.lam_g, out.f = np.asarray(sol["lam_g"]).ravel(), float(sol["f"])
         if on_stage is not None:
             on_stage(out)
-        if out.error is not None or out.status not in _USABLE or not np.all(np.isfinite(out.x)):
+        if not out.usable:
             break
         x, lam_x, lam_g = out.x, out.lam_x, out.lam_g
     return outs
@@ -721,7 +726,7 @@ class OraclePolicy(PlannedPolicy):
             for name, sec in out.evals.items():
                 run.evals[name] = run.evals.get(name, 0.0) + sec
             run.statuses.append(f"{out.label}@{out.alpha}:{out.status}")
-            if out.status not in _USABLE or not np.all(np.isfinite(out.x)):
+            if not out.usable:
                 return None  # a failed stage ends this start; its earlier candidates stand
             xs = execute_plan(cfg, out.x.reshape(cfg.n_steps + 1, cfg.n_agents, 2))
             jh, js = score_plan(cfg, xs, a, b, c)
