@@ -51,11 +51,9 @@ REFERENCE_STYLES = (("greedy", "--"), ("greedy-avoid", ":"), ("oracle", "-."))
 
 def recipes_available() -> list[str]:
     """``baseline`` and every recipe of the shipped hyperparameter file."""
-    import yaml
+    from baselines.training.train import recipe_names
 
-    from baselines.training.train import DEFAULT_HYPERPARAMS, RECIPES_KEY
-
-    return [BASELINE, *yaml.safe_load(DEFAULT_HYPERPARAMS.read_text()).get(RECIPES_KEY, {})]
+    return [BASELINE, *recipe_names()]
 
 
 def parse_recipe(spec: str, timesteps: int) -> tuple[str, int]:

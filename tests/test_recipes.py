@@ -69,7 +69,7 @@ def test_smooth_cost_pays_the_surrogate_at_the_set_alpha():
     act = np.full((2 * SMALL.n_agents, 2), -0.4, np.float32)
     _, rew, _, _ = venv.step(act)
     xs = np.stack([x0, venv.batched.positions], axis=1)  # (B, 2, N, 2)
-    cfg = venv._hard_config
+    cfg = venv.config
     parts = trajectory_parts(cfg, xs, venv.batched._a, venv.batched._b, venv.batched._c, alpha=7.0)
     _, smooth = step_costs(cfg, parts)
     np.testing.assert_allclose(rew.reshape(2, -1), np.repeat(-smooth, SMALL.n_agents, axis=1), rtol=1e-5)

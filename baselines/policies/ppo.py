@@ -18,9 +18,14 @@ from pe_env.config import PEConfig
 from pe_env.observation import state_slots
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["MODES", "PPOPolicy", "TeamActor", "batched_hard_j", "load_run", "shipped_model_dir"]
+__all__ = ["MODES", "PPOPolicy", "TeamActor", "batched_hard_j", "critic_width", "load_run", "shipped_model_dir"]
 
 MODES = ("shared", "centralised")
+
+
+def critic_width(cfg: PEConfig, critic: str) -> int:
+    """S, the width of the global state appended to each slot for a ``critic: state`` recipe; 0 for ``own``."""
+    return sum(sl.size for sl in state_slots(cfg)) if critic == "state" else 0
 
 
 def shipped_model_dir(scenario: str) -> Path:
@@ -123,8 +128,7 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
         normalize = _load_file(norm_file, lambda p: pickle.loads(p.read_bytes()).normalize_obs)
     features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False),
                             args.get("claims", False), args.get("prev_action", False))
-    critic_dim = sum(sl.size for sl in state_slots(cfg)) if args.get("critic", "own") == "state" else 0
-    return TeamActor(model, normalize, args["mode"], features, critic_dim), cfg, args
+    return TeamActor(model, normalize, args["mode"], features, critic_width(cfg, args.get("critic", "own"))), cfg, args
 
 
 def _load_file(path: Path, load: Callable[[Path], Any]) -> Any:

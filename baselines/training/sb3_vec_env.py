@@ -277,7 +277,6 @@ class PEVecEnv(VecEnv):
         act_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._seed: int | None = None
         self._alpha: float | None = None
-        self._hard_config = config
         self._prev = np.zeros((self.num_copies, self.n_agents, 2), np.float32)
         self._actions: np.ndarray | None = None
         self._renderer = None
@@ -295,18 +294,13 @@ class PEVecEnv(VecEnv):
             x = np.concatenate([x, state], axis=-1)
         return x.reshape(self.num_envs, -1)
 
-    @property
-    def alpha(self) -> float | None:
-        """The smooth reward's steepness α, or None when the reward is the hard cost."""
-        return self._alpha
-
     def set_cost(self, alpha: float | None) -> None:
         """Pay the smooth cost (27)–(30) at steepness ``alpha`` (> 0) from the next step, or the hard cost (None)."""
         if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
             raise ValueError(f"alpha={alpha!r} is invalid; accepted: a finite number > 0, or None for the hard cost")
         self._alpha = None if alpha is None else float(alpha)
-        # The batched env integrates the smooth parts at config.alpha; the reward here picks the indicator.
-        cfg = self._hard_config
+        # The batched env integrates the smooth parts at its config's alpha; the reward here picks the indicator.
+        cfg = self.config
         self.batched.config = cfg if alpha is None else replace(cfg, alpha=float(alpha))
         self.batched.smooth_infos = alpha is not None or self._smooth_infos
 

@@ -21,11 +21,11 @@ import yaml
 
 from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
 from baselines.leaderboard.suite import load_suite
-from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, shipped_model_dir
+from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, critic_width, shipped_model_dir
 from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.config import SCENARIOS, PEConfig
 
-__all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "train"]
+__all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "recipe_names", "train"]
 
 # The default suite's seed sets: training copies draw from ``train``, model selection uses ``dev``.
 EVAL_SEED = load_suite().seed_sets["dev"].first
@@ -38,6 +38,12 @@ _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_
              "prev_action", "critic", "curriculum")
 CRITICS = ("own", "state")
 RECIPES_KEY = "recipes"
+
+
+def recipe_names(path: str | Path | None = None) -> list[str]:
+    """The recipes of a hyperparameter file (default: the shipped one), in file order."""
+    table = yaml.safe_load((Path(path) if path else DEFAULT_HYPERPARAMS).read_text())
+    return list((table or {}).get(RECIPES_KEY, None) or {})
 
 
 @dataclass
@@ -60,7 +66,7 @@ class TrainArgs:
         "help": "YAML file of hyperparameters keyed by scenario; default baselines/training/hyperparams/ppo.yml"})
     recipe: str | None = field(default=None, metadata={
         "help": "a recipe of the hyperparameter file's 'recipes' mapping, applied over the scenario's block "
-                "(shipped: mappo, mappo_curriculum, mappo_memory)"})
+                f"(shipped: {', '.join(recipe_names())})"})
     out: str | None = field(default=None, metadata={
         "help": "run directory (new or empty, or with --overwrite); default runs/ppo_<scenario>_<mode>_seed<S>"})
     overwrite: bool = field(default=False, metadata={"help": "clear a non-empty --out directory first"})
@@ -212,10 +218,10 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     return model, env, cfg, resolved
 
 
-def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_dir: Path, env):
+def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_dir: Path, env, critic: str):
     from stable_baselines3.common.callbacks import BaseCallback
 
-    critic_dim = env.observation_space.shape[0] - env.venv.actor_dim if args.mode == "shared" else 0
+    critic_dim = critic_width(cfg, critic)
 
     class HardJEval(BaseCallback):
         """Every ``eval_freq`` timesteps: hard J on the evaluation seeds; keep the best model."""
@@ -407,14 +413,16 @@ def train(args: TrainArgs) -> Path:
                                                    "prev_action": hp["prev_action"], "critic": hp["critic"]},
                                                   indent=2))
     (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
-    evaluator = _eval_callback(cfg, args, features, run_dir, env)
+    evaluator = _eval_callback(cfg, args, features, run_dir, env, hp["critic"])
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
     callbacks = [evaluator, ckpt]
+    curriculum = None
     if "curriculum" in hp:
         from baselines.training.curriculum import CurriculumSpec, curriculum_callback
 
-        callbacks.insert(0, curriculum_callback(CurriculumSpec(**hp["curriculum"]), total))
+        curriculum = curriculum_callback(CurriculumSpec(**hp["curriculum"]), total)
+        callbacks.insert(0, curriculum)  # before the evaluation, so each rollout's cost is set first
     t0 = time.perf_counter()
     model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=args.progress_bar,
                 tb_log_name="ppo")
@@ -427,7 +435,7 @@ def train(args: TrainArgs) -> Path:
     (run_dir / "evaluations.json").write_text(json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
         "warm_start": bc_stats, "references": {},
-        "curriculum": callbacks[0].history if "curriculum" in hp else None}, indent=2))
+        "curriculum": None if curriculum is None else curriculum.history}, indent=2))
     finish_run(run_dir, [n for n in args.references.split(",") if n])
     env.close()
     if args.ship:
