@@ -14,17 +14,10 @@ from typing import Any
 
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 __all__ = ["CentralCriticPolicy", "SplitMlpExtractor"]
-
-
-def _mlp(in_dim: int, sizes: list[int], activation_fn: type[nn.Module]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for size in sizes:
-        layers += [nn.Linear(in_dim, size), activation_fn()]
-        in_dim = size
-    return nn.Sequential(*layers)
 
 
 class SplitMlpExtractor(nn.Module):
@@ -44,8 +37,9 @@ class SplitMlpExtractor(nn.Module):
             raise ValueError(f"actor_dim={actor_dim} is invalid; accepted: an integer in [1, {feature_dim - 1}]")
         self.actor_dim = actor_dim
         pi, vf = list(net_arch.get("pi", [])), list(net_arch.get("vf", []))
-        self.policy_net = _mlp(actor_dim, pi, activation_fn)
-        self.value_net = _mlp(feature_dim, vf, activation_fn)
+        # SB3's own layer builder (output_dim 0: hidden layers only), as its MlpExtractor builds them.
+        self.policy_net = nn.Sequential(*create_mlp(actor_dim, 0, pi, activation_fn))
+        self.value_net = nn.Sequential(*create_mlp(feature_dim, 0, vf, activation_fn))
         self.latent_dim_pi = pi[-1] if pi else actor_dim
         self.latent_dim_vf = vf[-1] if vf else feature_dim
 
