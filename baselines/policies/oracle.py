@@ -754,9 +754,8 @@ class OraclePolicy(PlannedPolicy):
         later = tuple(range(1, len(self.alphas)))
         conts = [(later, (label, *state)) for _, label, state in self._to_continue(firsts, n_cont)]
         for chain in self._chains(cfg, conts, solve, on_stage) if later else []:
-            for out in chain:
-                if account(out) is None:
-                    break
+            for out in chain:  # a chain already ends at its first unusable stage
+                account(out)
         # Continuations that stop early or merge leave planned stages unrun: the bar ends at what ran.
         bar.total = bar.n
         bar.set_description("oracle: done")
