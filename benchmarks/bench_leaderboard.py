@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import parse_sections, provenance, publish  # noqa: E402
+from report import check_at_least, parse_sections, provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import load_references, reference_jobs  # noqa: E402
@@ -131,8 +131,7 @@ def main() -> None:
                         "benchmarks/results and the docs' table)")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
-    if a.workers < 1:
-        parser.error(f"argument --workers: invalid value {a.workers}; accepted: an integer >= 1")
+    check_at_least(parser, {"--workers": a.workers})
     seeds, tasks = (1, ["small"]) if a.quick else (None, None)
     models = a.models or sorted(str(p) for p in SHIPPED_PPO.glob("seed*") if p.is_dir())
     if a.quick:

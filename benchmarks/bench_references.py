@@ -29,7 +29,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from report import parse_sections, provenance, publish  # noqa: E402
+from report import check_at_least, parse_sections, provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import REFERENCES_DIR, load_references, ranking  # noqa: E402
@@ -224,8 +224,7 @@ def main() -> None:
                         "benchmarks/results and the docs' tables)")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
-    if a.workers < 1:
-        parser.error(f"argument --workers: invalid value {a.workers}; accepted: an integer >= 1")
+    check_at_least(parser, {"--workers": a.workers})
     results: dict[str, Any] = {**provenance("bench_references.py", sys.argv[1:]), "workers": a.workers,
                                "quick": a.quick}
     if "references" in sections:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import measured, provenance, publish  # noqa: E402
+from report import check_at_least, measured, provenance, publish  # noqa: E402
 
 from baselines.training.train import TrainArgs, build_model, load_hyperparams  # noqa: E402
 from pe_env.config import make_config  # noqa: E402
@@ -116,10 +116,8 @@ def main() -> None:
         parser.error(f"argument --runners: invalid value {a.runners!r}; accepted: comma-separated integers >= 0")
     hp = load_hyperparams(None, a.scenario)
     n_envs = int(hp["n_envs"] if a.n_envs is None else a.n_envs)
-    for flag, val, low in (("--n-envs", n_envs, 1), ("--iterations", a.iterations, 1), ("--rounds", a.rounds, 1),
-                           ("--runners", min(runners), 0)):
-        if val < low:
-            parser.error(f"argument {flag}: invalid value {val}; accepted: integers >= {low}")
+    check_at_least(parser, {"--n-envs": n_envs, "--iterations": a.iterations, "--rounds": a.rounds})
+    check_at_least(parser, {"--runners": min(runners)}, low=0)
     args = TrainArgs(scenario=a.scenario, n_envs=n_envs, progress_bar=False)
     sides = {SB3: lambda: sb3_rate(args, a.iterations)}
     for k in runners:

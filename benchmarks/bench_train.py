@@ -24,7 +24,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import measured, provenance, publish  # noqa: E402
+from report import check_at_least, measured, provenance, publish  # noqa: E402
 
 import pe_env  # noqa: E402
 from baselines.training.sb3_vec_env import PEVecEnv  # noqa: E402
@@ -117,11 +117,8 @@ def main() -> None:
     a = parser.parse_args()
     if a.quick:
         a.copies, a.iterations, a.rounds, a.n_steps, a.batch_size, a.n_epochs = 2, 1, 1, 16, 64, 1
-    ints = {"--copies": a.copies, "--iterations": a.iterations, "--rounds": a.rounds, "--n-steps": a.n_steps,
-            "--batch-size": a.batch_size, "--n-epochs": a.n_epochs}
-    for flag, val in ints.items():
-        if val < 1:
-            parser.error(f"argument {flag}: invalid value {val}; accepted: an integer >= 1")
+    check_at_least(parser, {"--copies": a.copies, "--iterations": a.iterations, "--rounds": a.rounds,
+                            "--n-steps": a.n_steps, "--batch-size": a.batch_size, "--n-epochs": a.n_epochs})
     torch.set_num_threads(1)
     ppo_kw = {"n_steps": a.n_steps, "batch_size": a.batch_size, "n_epochs": a.n_epochs, "device": "cpu"}
     sides = {OURS: ours, PEER: simple_spread, RECIPE: ours_recipe, MAPPO: ours_mappo}

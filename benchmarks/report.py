@@ -39,6 +39,13 @@ def measured(r: dict[str, Any]) -> str:
     return f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`"
 
 
+def check_at_least(parser: argparse.ArgumentParser, values: dict[str, int], low: int = 1) -> None:
+    """End in ``parser.error`` naming the first flag of ``values`` ({flag: value}) whose value is below ``low``."""
+    for flag, value in values.items():
+        if value < low:
+            parser.error(f"argument {flag}: invalid value {value}; accepted: an integer >= {low}")
+
+
 def parse_sections(parser: argparse.ArgumentParser, value: str, known: tuple[str, ...] | list[str]) -> list[str]:
     """The sections named by ``--sections`` (comma-separated); an unknown or empty one ends in ``parser.error``."""
     sections = [s for s in value.split(",") if s]
