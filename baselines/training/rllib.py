@@ -78,14 +78,15 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
     if n_envs % runners:
         raise UsageError(f"--n-envs={n_envs} is invalid with --num-env-runners={num_env_runners}; accepted: a "
                          "multiple of the number of env runners (each runs the same number of game copies)")
-    batch = int(hp.get("n_steps", 2048)) * n_envs
+    n_steps = int(hp.get("n_steps", 2048))
+    batch = n_steps * n_envs
     env_steps = math.ceil(total_timesteps / n_agents)
     lr = hp.get("learning_rate", 3e-4)
     policy_kwargs = hp.get("policy_kwargs") or {}
     net = policy_kwargs.get("net_arch", [64, 64])
     return {
         "iterations": max(1, math.ceil(env_steps / batch)), "copies_per_runner": n_envs // runners,
-        "rollout_fragment_length": int(hp.get("n_steps", 2048)), "train_batch_size_per_learner": batch,
+        "rollout_fragment_length": n_steps, "train_batch_size_per_learner": batch,
         # RLlib caps a minibatch (agent-steps) at the train batch's env-steps.
         "minibatch_size": min(int(hp.get("batch_size", 64)), batch),
         "num_epochs": int(hp.get("n_epochs", 10)), "gamma": float(hp.get("gamma", 0.99)),
@@ -192,10 +193,9 @@ def train_rllib(args: TrainArgs) -> Path:
         if args.eval_freq > 0 and steps >= next_eval:
             evaluate(steps)
             next_eval += args.eval_freq
-        result = algo.train()
+        runners = algo.train()["env_runners"]
         # Agent-steps, SB3's shared-mode timesteps: every agent acts at every env-step.
-        steps = int(result["env_runners"]["num_env_steps_sampled_lifetime"]) * cfg.n_agents
-        runners = result["env_runners"]
+        steps = int(runners["num_env_steps_sampled_lifetime"]) * cfg.n_agents
         returns.append({"iteration": it + 1, "timesteps": steps, "wall_s": time.perf_counter() - t0,
                         "team_return_mean": float(runners.get("episode_return_mean", math.nan)) / cfg.n_agents,
                         "episodes": int(runners.get("num_episodes", 0))})
