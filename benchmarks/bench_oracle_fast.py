@@ -170,8 +170,9 @@ def bench_scaling(quick: bool) -> dict:
         p, L = (2 if n <= 8 else 4), 4.0 * math.sqrt(n / 4)
         cfg = make_config("random", n_agents=n, n_targets=n, n_observers=p, workspace_size=L,
                           observer_path_radius=0.75 * L, observer_range=0.75 * L)
-        # -O3 only where its compile is short (N = 4); the coarse Hessian from N = 16.
-        settings = {**FAST, **(LARGE_SETTINGS if n >= 16 else {} if n <= 4 else {"opt_level": 0})}
+        # -O3 only where its compile is short (N = 4); from LARGE_AGENTS (16) the policy's large="auto"
+        # adds LARGE_SETTINGS (the coarse Hessian, -O0) itself.
+        settings = {**FAST, **({} if n <= 4 else {"opt_level": 0})}
         g = run_episode(cfg, make_policy("greedy"), 0)[0].metrics()["J_hard"]
         row = {"n": n, "p": p, "L": L, "greedy": g,
                "fast": _episode(cfg, lambda s=settings: FastOraclePolicy(**s), 0)}
