@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import parse_sections, provenance, publish  # noqa: E402
+from report import check_at_least, parse_sections, provenance, publish  # noqa: E402
 
 from baselines.evaluation.registry import make_policy  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
@@ -272,9 +272,8 @@ def main() -> None:
                         "benchmarks/results and the docs' table)")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
-    for flag, val, lo in (("--seeds", a.seeds, 1), ("--old-seeds", a.old_seeds, 0)):
-        if val < lo:
-            parser.error(f"argument {flag}: invalid value {val}; accepted: an integer >= {lo}")
+    check_at_least(parser, {"--seeds": a.seeds})
+    check_at_least(parser, {"--old-seeds": a.old_seeds}, 0)
     seeds, old_seeds = (2, 1) if a.quick else (a.seeds, min(a.old_seeds, a.seeds))
     results: dict[str, Any] = {**provenance("bench_oracle_fast.py", sys.argv[1:]), "quick": a.quick}
     for name in sections:
