@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import measured, provenance, publish  # noqa: E402
+from report import add_output_args, measured, provenance, publish  # noqa: E402
 
 import pe_env  # noqa: E402
 
@@ -178,9 +178,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="seconds per measurement")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the best is kept")
     parser.add_argument("--peak-steps", type=int, default=50, help="steps of the batched env's memory measurement")
-    parser.add_argument("--quick", action="store_true", help="0.1 s per measurement, one round, 5 steps (CI)")
-    parser.add_argument("--out", default=None, help="directory for bench_env.json (default: benchmarks/results "
-                        "and the docs' table)")
+    add_output_args(parser, "bench_env", quick="0.1 s per measurement, one round, 5 steps (CI)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.quick:

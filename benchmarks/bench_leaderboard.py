@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import check_at_least, parse_sections, provenance, publish  # noqa: E402
+from report import add_output_args, check_at_least, parse_sections, provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import load_references, reference_jobs  # noqa: E402
@@ -126,9 +126,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--models", action="append", default=None, help="a learned method's run directories")
     parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
-    parser.add_argument("--quick", action="store_true", help="one seed of the small task, one run (CI)")
-    parser.add_argument("--out", default=None, help="directory for bench_leaderboard.json (default: "
-                        "benchmarks/results and the docs' table)")
+    add_output_args(parser, "bench_leaderboard", quick="one seed of the small task, one run (CI)")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
     check_at_least(parser, {"--workers": a.workers})

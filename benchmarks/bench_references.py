@@ -29,7 +29,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from report import check_at_least, parse_sections, provenance, publish  # noqa: E402
+from report import add_output_args, check_at_least, parse_sections, provenance, publish  # noqa: E402
 
 from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import REFERENCES_DIR, load_references, ranking  # noqa: E402
@@ -219,9 +219,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workers", type=int, default=1, help="processes playing the variants (default 1)")
     parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
-    parser.add_argument("--quick", action="store_true", help="variants on two seeds of small only (CI)")
-    parser.add_argument("--out", default=None, help="directory for bench_references.json (default: "
-                        "benchmarks/results and the docs' tables)")
+    add_output_args(parser, "bench_references", quick="variants on two seeds of small only (CI)")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
     check_at_least(parser, {"--workers": a.workers})

@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import check_at_least, measured, provenance, publish  # noqa: E402
+from report import add_output_args, check_at_least, measured, provenance, publish  # noqa: E402
 
 from baselines.training.train import TrainArgs, build_model, load_hyperparams  # noqa: E402
 from pe_env.config import make_config  # noqa: E402
@@ -103,10 +103,8 @@ def main() -> None:
     parser.add_argument("--runners", default="1,2", help="comma-separated numbers of RLlib env runners")
     parser.add_argument("--iterations", type=int, default=2, help="timed PPO iterations per path")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best one reported)")
-    parser.add_argument("--quick", action="store_true", help="small, 2 copies, one round of one iteration, 1 env "
-                        "runner (CI)")
-    parser.add_argument("--out", default=None, help="directory for bench_rllib.json (default: benchmarks/results "
-                        "and the docs' table)")
+    add_output_args(parser, "bench_rllib", quick="small, 2 copies, one round of one iteration, 1 env "
+                    "runner (CI)")
     a = parser.parse_args()
     if a.quick:
         a.scenario, a.n_envs, a.iterations, a.rounds, a.runners = "small", 2, 1, 1, "1"

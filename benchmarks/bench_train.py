@@ -24,7 +24,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from report import check_at_least, measured, provenance, publish  # noqa: E402
+from report import add_output_args, check_at_least, measured, provenance, publish  # noqa: E402
 
 import pe_env  # noqa: E402
 from baselines.training.sb3_vec_env import PEVecEnv  # noqa: E402
@@ -111,9 +111,7 @@ def main() -> None:
     parser.add_argument("--n-steps", type=int, default=128)
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--n-epochs", type=int, default=4)
-    parser.add_argument("--quick", action="store_true", help="2 copies, one round of one iteration of 16 steps (CI)")
-    parser.add_argument("--out", default=None, help="directory for bench_train.json (default: benchmarks/results "
-                        "and the docs' table)")
+    add_output_args(parser, "bench_train", quick="2 copies, one round of one iteration of 16 steps (CI)")
     a = parser.parse_args()
     if a.quick:
         a.copies, a.iterations, a.rounds, a.n_steps, a.batch_size, a.n_epochs = 2, 1, 1, 16, 64, 1

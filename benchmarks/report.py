@@ -39,6 +39,13 @@ def measured(r: dict[str, Any]) -> str:
     return f"Measured {r['date']} on {r['machine']} (load average {load} at the start), `{r['command']}`"
 
 
+def add_output_args(parser: argparse.ArgumentParser, name: str, quick: str) -> None:
+    """A script's ``--quick`` (help ``quick``) and ``--out`` flags, the two :func:`publish` takes."""
+    parser.add_argument("--quick", action="store_true", help=quick)
+    parser.add_argument("--out", default=None, help=f"directory for {name}.json only (default: benchmarks/results and "
+                        "docs/results.md)")
+
+
 def check_at_least(parser: argparse.ArgumentParser, values: dict[str, int], low: int = 1) -> None:
     """End in ``parser.error`` naming the first flag of ``values`` ({flag: value}) whose value is below ``low``."""
     for flag, value in values.items():
