@@ -36,7 +36,6 @@ from report import add_output_args, measured, provenance, publish  # noqa: E402
 import pe_env  # noqa: E402
 
 PEER = "MPE2 simple_tag_v4 (peer)"
-LABELS = ("glibc defaults", "tuned malloc")
 # The guide's targets, as multiples of the peer's rate.
 TARGETS = {"pe_env ParallelEnv, paper": 4, "pe_env batched B=1024, paper": 100}
 
@@ -116,6 +115,8 @@ def batched_peak_mb(scenario: str, num_envs: int, steps: int = 50) -> float:
 # so a batched step's megabyte-sized temporaries are page-faulted in again at every step. Raising the
 # thresholds keeps that memory mapped; it changes nothing else and applies to the peer alike.
 TUNED_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(256 * 2**20), "MALLOC_TRIM_THRESHOLD_": str(1024 * 2**20)}
+MALLOC_ENV = {"glibc defaults": {}, "tuned malloc": TUNED_MALLOC}
+LABELS = tuple(MALLOC_ENV)
 
 
 def measure(seconds: float, rounds: int, peak_steps: int) -> dict[str, float]:
@@ -139,10 +140,9 @@ def measure(seconds: float, rounds: int, peak_steps: int) -> dict[str, float]:
 
 def run_child(label: str, seconds: float, rounds: int, peak_steps: int) -> dict[str, float]:
     """``measure`` in a child process with ``label``'s allocator settings; its stderr is the error if it fails."""
-    extra = TUNED_MALLOC if label == "tuned malloc" else {}
     proc = subprocess.run([sys.executable, __file__, "--child", "--seconds", str(seconds), "--rounds", str(rounds),
-                           "--peak-steps", str(peak_steps)], env={**os.environ, **extra}, capture_output=True,
-                          text=True)
+                           "--peak-steps", str(peak_steps)], env={**os.environ, **MALLOC_ENV[label]},
+                          capture_output=True, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"bench_env.py: the {label!r} child process failed (exit code {proc.returncode}):\n"
                          f"{proc.stderr.strip()}")
