@@ -137,7 +137,7 @@ def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], tes
     ref_j = {p: float(np.mean([r["J_hard"] for r in refs["policies"][p][scenario]][:n])) for p in suite.references}
     g, o = ref_j["greedy"], ref_j["oracle"]
     out: dict[str, Any] = {"task": scenario, "ranked": scenario in ranked, "test_seeds": n,
-                           "references_test": ref_j, "recipes": {}}
+                           "references_test": ref_j, "recipes": {}, "order": []}
     scores: dict[str, np.ndarray] = {}
     for recipe in recipes:
         runs = []
@@ -158,6 +158,7 @@ def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], tes
                "IQM_ci": ci[:, 0].tolist()}
         scores[recipe] = s
         out["recipes"][recipe] = rec
+        out["order"].append(recipe)  # the results file sorts its keys; tables and figure keep the command's order
     for recipe, s in scores.items():
         if recipe != BASELINE and BASELINE in scores:
             p, ci = poi_interval([s], [scores[BASELINE]], REPS // 10, BOOT_SEED)
@@ -175,7 +176,7 @@ def plot(results: dict[str, Any], path: Path) -> None:
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=120, gridspec_kw={"width_ratios": [3, 2]})
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    names = list(results["recipes"])
+    names = results["order"]
     for k, name in enumerate(names):
         rec, c = results["recipes"][name], colors[k % len(colors)]
         steps = sorted({t for r in rec["runs"] for t, _ in r["curve"]})
@@ -222,7 +223,8 @@ def render(results: dict[str, Any]) -> str:
              "| recipe | runs | test J̄ per run | mean s [95 % CI] | IQM s [95 % CI] | P(beats baseline) "
              "| train s/run |",
              "|---|---|---|---|---|---|---|"]
-    for name, rec in results["recipes"].items():
+    for name in results["order"]:
+        rec = results["recipes"][name]
         js = ", ".join(f"{r['test_J_mean']:.1f}" for r in rec["runs"])
         poi = rec.get("P_beats_baseline")
         poi_s = f"{poi[0]:.2f} [{poi[1]:.2f}, {poi[2]:.2f}]" if poi else "—"
