@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -9,7 +10,7 @@ import numpy as np
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["Policy"]
+__all__ = ["Policy", "check_trained_game"]
 
 
 class Policy(ABC):
@@ -59,3 +60,23 @@ class Policy(ABC):
     def solve_info(self) -> dict[str, float]:
         """Diagnostics of the last reset (e.g. planning time, predicted J); empty by default."""
         return {}
+
+
+def check_trained_game(trained: PEConfig, config: PEConfig, model: str, shape_only: bool = False) -> None:
+    """A learned policy's check of the game it plays against the one its model was trained on.
+
+    Args:
+        trained: the config the model was trained on.
+        config: the game to play.
+        model: the model's path, for the messages.
+        shape_only: only the shape check (``Policy.check_config``), no warning.
+
+    Raises:
+        ValueError: the agent, target or observer counts (N, M, P) differ: the inputs would not fit.
+    """
+    shape = (trained.n_agents, trained.n_targets, trained.n_observers)
+    if shape != (config.n_agents, config.n_targets, config.n_observers):
+        raise ValueError(f"the model in {model} was trained with (N, M, P) = {shape}; "
+                         f"this game has {(config.n_agents, config.n_targets, config.n_observers)}")
+    if not shape_only and trained.to_dict() | {"name": config.name} != config.to_dict():
+        warnings.warn(f"the game differs from the one {model} was trained on ({trained.name!r})", stacklevel=3)

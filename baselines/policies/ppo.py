@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import pickle
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from baselines.policies.base import Policy
+from baselines.policies.base import Policy, check_trained_game
 from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
@@ -169,19 +168,11 @@ class PPOPolicy(Policy):
                 raise ValueError(f"no shipped ppo model for scenario {config.name!r}; pass model=RUN_DIR "
                                  f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
             self._load(run)
-        trained = self._cfg
-        shape = (trained.n_agents, trained.n_targets, trained.n_observers)
-        if shape != (config.n_agents, config.n_targets, config.n_observers):
-            raise ValueError(f"the model in {self._run} was trained with (N, M, P) = {shape}; "
-                             f"this game has {(config.n_agents, config.n_targets, config.n_observers)}")
+        check_trained_game(self._cfg, config, self._run, shape_only=True)
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
-        cfg = info.config
-        self.check_config(cfg)
-        trained = self._cfg
-        if trained.to_dict() | {"name": cfg.name} != cfg.to_dict():
-            warnings.warn(f"the game differs from the one {self._run} was trained on ({trained.name!r})",
-                          stacklevel=2)
+        self.check_config(info.config)
+        check_trained_game(self._cfg, info.config, self._run)
         self._actor.reset()
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:

@@ -6,12 +6,11 @@ Needs ``ray[rllib]`` (the ``rllib`` extra, in its own virtual env: it pins an ol
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from baselines.policies.base import Policy
+from baselines.policies.base import Policy, check_trained_game
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
@@ -86,17 +85,10 @@ class RLlibPolicy(Policy):
         self._actor = ModuleActor(RLModule.from_checkpoint(path))
 
     def check_config(self, config: PEConfig) -> None:
-        trained = (self._cfg.n_agents, self._cfg.n_targets, self._cfg.n_observers)
-        shape = (config.n_agents, config.n_targets, config.n_observers)
-        if trained != shape:
-            raise ValueError(f"the model in {self._run} was trained with (N, M, P) = {trained}; this game has {shape}")
+        check_trained_game(self._cfg, config, self._run, shape_only=True)
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
-        cfg = info.config
-        self.check_config(cfg)
-        if self._cfg.to_dict() | {"name": cfg.name} != cfg.to_dict():
-            warnings.warn(f"the game differs from the one {self._run} was trained on ({self._cfg.name!r})",
-                          stacklevel=2)
+        check_trained_game(self._cfg, info.config, self._run)
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         return self._actor(np.asarray(obs, dtype=np.float32)[None])[0]
