@@ -17,8 +17,9 @@ __all__ = ["POLICIES", "make_policy", "policy_class"]
 POLICIES: dict[str, str] = {
     "stationary": "baselines.policies.simple:StationaryPolicy",
     "random": "baselines.policies.simple:RandomPolicy",
-    "oracle": "baselines.policies.oracle:OraclePolicy",
-    "oracle-fast": "baselines.policies.oracle:FastOraclePolicy",
+    "oracle": "baselines.policies.oracle:FastOraclePolicy",
+    "oracle-fast": "baselines.policies.oracle:FastOraclePolicy",  # the name "oracle" had before pe-bench-v2
+    "oracle-v1": "baselines.policies.oracle:OracleV1Policy",
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -12,6 +13,7 @@ import numpy as np
 
 from baselines.evaluation.provenance import git_commit, package_versions
 from baselines.policies.base import Policy
+from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
 
@@ -55,6 +57,18 @@ class EpisodeRecord:
             "return": float(self.rewards.sum()),
         }
         return {**out, **self.solve_info}
+
+    def j_hard_refined(self, factor: int) -> float:
+        """The executed trajectory's hard J (10) with ``factor`` × the env's quadrature points per step.
+
+        The same positions and piecewise-constant velocities, integrated on a finer grid: how much of the
+        score comes from the env's sampling of the beams and discs between its quadrature points.
+        """
+        if isinstance(factor, bool) or not isinstance(factor, int) or factor < 1:
+            raise ValueError(f"factor={factor!r} is invalid; accepted: an integer >= 1")
+        fine = dataclasses.replace(self.config, quadrature_points=factor * self.config.quadrature_points)
+        parts = core.trajectory_parts(fine, self.agent_pos, self.target_a, self.target_b, self.target_c)
+        return float(core.step_costs(fine, parts)[0].sum())
 
     def save_npz(self, path: str | Path) -> None:
         """Write the episode in the documented ``episode_<seed>.npz`` format."""

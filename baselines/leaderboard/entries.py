@@ -18,7 +18,7 @@ from typing import Any
 
 from baselines.evaluation.provenance import git_commit, package_versions
 from baselines.leaderboard.jobs import RECORD_FIELDS, Job, job_key, job_of, run_jobs
-from baselines.leaderboard.references import load_references, ranking
+from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
 __all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entry", "run_models", "validate_entry",
@@ -198,8 +198,9 @@ def reference_entry(suite: Suite, policy: str, records: dict[str, list[dict[str,
     """The entry of a suite reference policy, made from the shipped references' records."""
     from baselines.evaluation.registry import policy_class
 
-    cls = policy_class(policy)
-    task_kwargs = {t: suite.task(t).oracle for t in suite.tasks} if policy == "oracle" else {}
+    registered = suite.reference_policy(policy)
+    cls = policy_class(registered)
+    task_kwargs = {t: kw for t in suite.tasks if (kw := policy_kwargs(suite, t, policy))}
     doc = (cls.__doc__ or "").strip().splitlines()[0]
     episodes = [{k: r[k] for k in ("task", "run", "seed", *RECORD_FIELDS)} for t in suite.tasks for r in records[t]]
     ev = _evaluation_block(suite, list(suite.tasks), 1, False, False)
@@ -208,7 +209,7 @@ def reference_entry(suite: Suite, policy: str, records: dict[str, list[dict[str,
     return {
         "schema_version": 1,
         "method": {"name": policy, "track": cls.track, "description": doc, "url": "", "code_commit": git_commit(),
-                   "uses_privileged_info": cls.uses_privileged_info, "policy": policy, "policy_kwargs": {},
+                   "uses_privileged_info": cls.uses_privileged_info, "policy": registered, "policy_kwargs": {},
                    "task_kwargs": task_kwargs, "reference": True},
         "training": None, "evaluation": ev, "episodes": episodes, "artefacts": [],
     }

@@ -24,9 +24,9 @@ __all__ = ["REFERENCES_DIR", "generate", "load_references", "policy_kwargs", "ra
 REFERENCES_DIR = Path(__file__).resolve().parent / "references"
 
 
-def policy_kwargs(suite: Suite, task: str, policy: str) -> dict[str, Any]:
-    """Constructor arguments of a reference policy on ``task`` (the suite's oracle settings for the oracle)."""
-    return dict(suite.task(task).oracle) if policy == "oracle" else {}
+def policy_kwargs(suite: Suite, task: str, reference: str) -> dict[str, Any]:
+    """Constructor arguments of a reference on ``task``, as the suite pins them (e.g. the oracle's settings)."""
+    return dict(suite.task(task).reference_kwargs.get(reference, {}))
 
 
 def reference_jobs(suite: Suite, tasks: list[str] | None = None, policies: list[str] | None = None,
@@ -44,12 +44,13 @@ def reference_jobs(suite: Suite, tasks: list[str] | None = None, policies: list[
     for p in policies:
         if p not in suite.references:
             raise ValueError(f"policy={p!r} is not a reference of {suite.name}; accepted: {list(suite.references)}")
-    order = sorted(policies, key=lambda p: p == "oracle")
+    order = sorted(policies, key=lambda p: p == suite.anchors[1])
     jobs = []
-    for policy in order:
+    for ref in order:
         for task in tasks:
             for seed in list(suite.task(task).test.seeds)[:seeds]:
-                jobs.append(job_of(task, policy, policy_kwargs(suite, task, policy), 0, seed, suite.name))
+                jobs.append(job_of(task, suite.reference_policy(ref), policy_kwargs(suite, task, ref), 0, seed,
+                                   suite.name))
     return jobs
 
 
@@ -85,11 +86,13 @@ def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str
         raise ValueError(f"cache {cache} was started with other package versions ({versions.read_text()}); "
                          "use a new cache directory")
     jobs = reference_jobs(suite, tasks, policies)
-    done = {(t, p): set(_read_cache(cache, t, p)) for t, p in {(j.task, j.policy) for j in jobs}}
+    # Cache files are named by reference, whichever registered policy plays it.
+    ref_of = {suite.reference_policy(r): r for r in suite.references}
+    done = {(t, p): set(_read_cache(cache, t, ref_of[p])) for t, p in {(j.task, j.policy) for j in jobs}}
     todo = [j for j in jobs if j.seed not in done[j.task, j.policy]]
 
     def append(rec: dict[str, Any]) -> None:
-        with _cache_file(cache, rec["task"], rec["policy"]).open("a") as fh:
+        with _cache_file(cache, rec["task"], ref_of[rec["policy"]]).open("a") as fh:
             fh.write(json.dumps(rec, sort_keys=True) + "\n")
 
     run_jobs(todo, workers=workers, backend=backend, address=address, on_record=append, desc="reference episodes")
@@ -108,6 +111,8 @@ def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str
             table.setdefault(policy, {})[task.name] = recs
     payload = {"suite": suite.name, "suite_sha256": suite.sha256, "versions": json.loads(versions.read_text()),
                "oracle_settings": {t.name: t.oracle for t in suite.tasks.values()},
+               **({"reference_kwargs": {t.name: t.reference_kwargs for t in suite.tasks.values()},
+                   "reference_policies": suite.reference_policies} if "reference_policies" in suite.raw else {}),
                "wall_s": wall, "policies": table}
     path = Path(out) if out else REFERENCES_DIR / f"{suite.name}.json"
     path.write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")

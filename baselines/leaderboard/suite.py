@@ -4,6 +4,11 @@ A suite is a JSON file shipped as package data (``baselines/leaderboard/suites/<
 content hash (SHA-256 of the canonical JSON) is registered in ``SUITE_HASHES``; loading a suite whose
 file no longer matches its registered hash raises, so a frozen suite cannot change silently: any
 change that can move J is a new suite version (and, for the env's own laws, a new ``ENV_VERSION``).
+
+A suite names the registered policy behind each reference (``reference_policies``) and pins every
+reference's constructor arguments per task (``tasks.<task>.<reference>``, e.g. the oracle's solver
+settings), so that no default in the code can move a frozen reference. pe-bench-v1 predates both keys:
+its oracle is ``oracle-v1`` (the solver frozen under that name) with the task's ``oracle`` settings.
 """
 
 from __future__ import annotations
@@ -21,11 +26,14 @@ from pe_env.env import ENV_VERSION
 __all__ = ["DEFAULT_SUITE", "SUITE_HASHES", "SeedRange", "Suite", "Task", "canonical_hash", "load_suite"]
 
 SUITES_DIR = Path(__file__).resolve().parent / "suites"
-DEFAULT_SUITE = "pe-bench-v1"
+DEFAULT_SUITE = "pe-bench-v2"
 # name -> SHA-256 of the canonical JSON of the frozen file; a new suite version adds a line, never edits one.
 SUITE_HASHES: dict[str, str] = {
     "pe-bench-v1": "a171f70ee4717701acfd27e2afa1d010ce24cae4001348fcf916f05146acf213",
+    "pe-bench-v2": "c23659b5e5959a4e040cb5597e4f1485714604dfce185322e7388cd8c4d5e2ff",
 }
+# Suites written before ``reference_policies`` existed: reference name -> registered policy.
+_LEGACY_REFERENCE_POLICIES = {"pe-bench-v1": {"oracle": "oracle-v1"}}
 
 
 def canonical_hash(payload: Any) -> str:
@@ -54,13 +62,22 @@ class SeedRange:
 
 @dataclass(frozen=True)
 class Task:
-    """One task: a game (every config field pinned), fixed start, its test and dev seeds, its oracle settings."""
+    """One task: a game (every config field pinned), fixed start, its test and dev seeds, its references' settings.
+
+    ``reference_kwargs`` maps a reference name to its constructor arguments on this task (the oracle's
+    solver settings, the tuned greedy's knobs); a reference not named there takes none.
+    """
 
     name: str
     config: PEConfig
     test: SeedRange
     dev: SeedRange
-    oracle: dict[str, Any]
+    reference_kwargs: dict[str, dict[str, Any]]
+
+    @property
+    def oracle(self) -> dict[str, Any]:
+        """The oracle reference's pinned settings on this task."""
+        return dict(self.reference_kwargs.get("oracle", {}))
 
 
 @dataclass(frozen=True)
@@ -72,6 +89,7 @@ class Suite:
     tasks: dict[str, Task]
     seed_sets: dict[str, SeedRange]
     references: tuple[str, ...]
+    reference_policies: dict[str, str]
     anchors: tuple[str, str]
     rank_min_gap: float
     sha256: str
@@ -82,6 +100,12 @@ class Suite:
         if name not in self.tasks:
             raise ValueError(f"task={name!r} is invalid; accepted: {sorted(self.tasks)} ({self.name})")
         return self.tasks[name]
+
+    def reference_policy(self, reference: str) -> str:
+        """The registered policy that plays ``reference`` in this suite."""
+        if reference not in self.references:
+            raise ValueError(f"reference={reference!r} is invalid; accepted: {list(self.references)} ({self.name})")
+        return self.reference_policies[reference]
 
     def check_training_seeds(self, first: int, count: int) -> None:
         """Raise ValueError unless the training seeds first .. first+count−1 lie in the ``train`` set."""
@@ -121,13 +145,16 @@ def load_suite(name: str = DEFAULT_SUITE) -> Suite:
             raise ValueError(f"suite {name}: seed sets {k1} and {k2} overlap")
     tasks = {}
     for tname, t in raw["tasks"].items():
-        task = Task(tname, PEConfig(**t["config"]), _range(t["test_seeds"]), _range(t["dev_seeds"]),
-                    dict(t["oracle"]))
+        kwargs = {ref: dict(t[ref]) for ref in raw["references"] if ref in t}
+        task = Task(tname, PEConfig(**t["config"]), _range(t["test_seeds"]), _range(t["dev_seeds"]), kwargs)
         for kind, rng in (("test", task.test), ("dev", task.dev)):
             if rng.first < sets[kind].first or rng.last > sets[kind].last:
                 raise ValueError(f"suite {name}: task {tname}'s {kind} seeds lie outside the {kind} set")
         tasks[tname] = task
     score = raw["score"]
+    policies = {ref: ref for ref in raw["references"]}
+    policies.update(raw.get("reference_policies", _LEGACY_REFERENCE_POLICIES.get(name, {})))
     return Suite(name=raw["suite"], env_version=raw["env_version"], tasks=tasks, seed_sets=sets,
-                 references=tuple(raw["references"]), anchors=(score["zero"], score["one"]),
+                 references=tuple(raw["references"]), reference_policies=policies,
+                 anchors=(score["zero"], score["one"]),
                  rank_min_gap=float(score["rank_min_gap"]), sha256=digest, raw=raw)

@@ -26,10 +26,12 @@ the plan kept is the one with the lowest executed hard J. If IPOPT fails on a st
 stage is skipped, the best feasible candidate so far is kept and ``solve_info()["solver_status"]``
 says so; a plan is never returned without its executed score.
 
-``FastOraclePolicy`` ("oracle-fast") solves the same NLP with ``FAST_SETTINGS``: the speed constraints'
-curvature with clipped multipliers, MUMPS ordered by METIS, derivatives compiled at -O3, one more
-continuation stage (about 8x faster per episode, docs/oracles.md). ``workers=K`` solves the starts and
-the continued chains in K processes with the same plan.
+``FastOraclePolicy`` ("oracle", the best solver; the pe-bench-v2 reference) solves the same NLP with
+``FAST_SETTINGS``: the speed constraints' curvature with clipped multipliers, MUMPS ordered by METIS,
+derivatives compiled at -O3, one more continuation stage (about 8x faster per episode and a lower J,
+docs/oracles.md), and ``LARGE_SETTINGS`` from 16 agents. ``OracleV1Policy`` ("oracle-v1") is the solver
+frozen in the pe-bench-v1 references, with its settings pinned in ``V1_SETTINGS``. ``workers=K`` solves the
+starts and the continued chains in K processes with the same plan.
 """
 
 from __future__ import annotations
@@ -57,8 +59,9 @@ from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_AGENTS", "LARGE_SETTINGS", "FastOraclePolicy", "OraclePolicy",
-           "PlannedPolicy", "Transcription", "execute_plan", "plan_actions", "score_plan"]
+__all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_AGENTS", "LARGE_SETTINGS", "V1_SETTINGS", "FastOraclePolicy",
+           "OraclePolicy", "OracleV1Policy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions",
+           "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
@@ -69,8 +72,8 @@ _USABLE = _CONVERGED + ("Maximum_Iterations_Exceeded", "Maximum_CpuTime_Exceeded
 # schedule in the README.
 DEFAULT_ALPHAS = (1.0, (1.0, 1.0, 3.0), (1.0, 1.0, 10.0), (3.0, 1.0, 30.0), (10.0, 1.0, 100.0), (30.0, 3.0, 100.0),
                   (100.0, 3.0, 100.0))
-# The settings of ``FastOraclePolicy``: the same NLP, solved about 8x faster (docs/oracles.md). Not the
-# defaults of ``OraclePolicy``, whose plans are frozen in the pe-bench-v1 references.
+# The settings of ``FastOraclePolicy``: the same NLP, solved about 8x faster (docs/oracles.md); pinned
+# again, key by key, in pe-bench-v2's suite file, so editing them here cannot move its references.
 # One stage beyond the default schedule, (300, 10, 300): the kept plan is the best of every stage, so it
 # can only lower J (paper free start 24.53 -> 24.00, +2.5 s).
 FAST_SETTINGS: dict[str, Any] = {"clip_multipliers": True, "opt_level": 3, "threads": 1,
@@ -83,6 +86,12 @@ LARGE_SETTINGS: dict[str, Any] = {"starts": ("greedy",), "hessian_points": 2, "o
                                   "alphas": (1.0, (1.0, 1.0, 10.0), (10.0, 1.0, 100.0), (100.0, 3.0, 100.0)),
                                   "max_iter": 12, "stage_iter": 8}
 LARGE_AGENTS = 16  # FastOraclePolicy's large="auto" adds LARGE_SETTINGS from this many agents
+# ``OracleV1Policy``: the solver whose plans are frozen in the pe-bench-v1 references (OraclePolicy's defaults
+# when they were made), pinned here so that v1 still verifies whatever OraclePolicy's defaults become.
+V1_SETTINGS: dict[str, Any] = {"alphas": DEFAULT_ALPHAS, "starts": ("assign", "greedy"), "n_random": 1,
+                               "n_continue": 2, "continue_tol": 0.05, "max_iter": 150, "stage_iter": 150,
+                               "ipopt_options": {}, "compiled": True, "opt_level": 0, "clip_multipliers": False,
+                               "hessian_points": None}
 _MAX_AGENTS = 64  # the per-step Hessian is dense (4N)²: beyond this the NLP is impractical on a CPU
 # gcc -O0 compiles about 15 k SX instructions a second; beyond this the compile outlasts the time it saves.
 _COMPILE_MAX_INSTRUCTIONS = 400_000
@@ -817,7 +826,7 @@ def _greedy_plan(info: PrivilegedInfo, fixed_start: np.ndarray | None) -> np.nda
 
 
 class FastOraclePolicy(OraclePolicy):
-    """``OraclePolicy`` with ``FAST_SETTINGS`` as its defaults; keyword arguments override them.
+    """The best oracle, pe-bench-v2's reference: ``OraclePolicy`` with ``FAST_SETTINGS``; keyword arguments win.
 
     The speed constraints' curvature enters the Hessian with multipliers clipped at zero, MUMPS
     orders by METIS, the derivatives are compiled at -O3 (about 25 s once per config, cached), and
@@ -827,11 +836,11 @@ class FastOraclePolicy(OraclePolicy):
     Args:
         large: add ``LARGE_SETTINGS`` under the keyword arguments: True, False, or "auto" (default):
             for games of at least ``LARGE_AGENTS`` agents, chosen when an episode starts, so that
-            ``evaluate.py --policy oracle-fast --scenario large`` runs in seconds rather than hours.
+            ``evaluate.py --policy oracle --scenario large`` runs in seconds rather than hours.
         **kwargs: ``OraclePolicy`` arguments.
     """
 
-    name = "oracle-fast"
+    name = "oracle"
 
     def __init__(self, large: bool | str = "auto", **kwargs: Any) -> None:
         if large not in (True, False, "auto"):
@@ -862,3 +871,15 @@ class FastOraclePolicy(OraclePolicy):
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
         self._size(info.config)
         super().reset(info, seed)
+
+
+class OracleV1Policy(OraclePolicy):
+    """The direct-transcription oracle as pe-bench-v1 froze it: ``OraclePolicy`` with ``V1_SETTINGS``.
+
+    Keyword arguments override the settings (the suite's own, threads and progress, do not move the plan).
+    """
+
+    name = "oracle-v1"
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**{**V1_SETTINGS, **kwargs})
