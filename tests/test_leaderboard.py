@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import shutil
@@ -16,13 +17,16 @@ from baselines.leaderboard import stats
 from baselines.leaderboard.build import build
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, validate_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
-from baselines.leaderboard.references import load_references, policy_kwargs
+from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
 from pe_env import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITE = load_suite()
 ENTRIES = ROOT / "leaderboard" / "entries"
+# Each shipped board: (suite, entries folder, the folder its LEADERBOARD.md and leaderboard.json are built in).
+BOARDS = {"pe-bench-v2": (ENTRIES, ROOT), "pe-bench-v1": (ROOT / "leaderboard" / "pe-bench-v1" / "entries",
+                                                         ROOT / "leaderboard" / "pe-bench-v1")}
 
 
 def _evaluate(*args: str, env: dict | None = None, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -37,16 +41,31 @@ def _strip(records: list[dict]) -> list[dict]:
 # --- the suite
 
 
-def test_suite_is_frozen_and_its_seed_sets_disjoint():
-    raw = json.loads((ROOT / "baselines" / "leaderboard" / "suites" / "pe-bench-v1.json").read_text())
-    assert canonical_hash(raw) == SUITE_HASHES["pe-bench-v1"] == SUITE.sha256
-    sets = sorted((s.first, s.last) for s in SUITE.seed_sets.values())
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_suite_is_frozen_and_its_seed_sets_disjoint(name):
+    suite = load_suite(name)
+    raw = json.loads((ROOT / "baselines" / "leaderboard" / "suites" / f"{name}.json").read_text())
+    assert canonical_hash(raw) == SUITE_HASHES[name] == suite.sha256
+    sets = sorted((s.first, s.last) for s in suite.seed_sets.values())
     assert all(a[1] < b[0] for a, b in zip(sets, sets[1:]))
-    assert set(SUITE.tasks) >= {"paper", "random", "small", "large"}
-    assert SUITE.task("small").test.count >= 100 and all(t.test.count >= 50 for t in SUITE.tasks.values())
-    assert SUITE.task("large").config.n_agents == 16
-    for name, task in SUITE.tasks.items():  # every config field pinned in the file
-        assert raw["tasks"][name]["config"] == task.config.to_dict()
+    assert set(suite.tasks) >= {"paper", "random", "small", "large"}
+    assert suite.task("small").test.count >= 100 and all(t.test.count >= 50 for t in suite.tasks.values())
+    assert suite.task("large").config.n_agents == 16
+    for tname, task in suite.tasks.items():  # every config field pinned in the file
+        assert raw["tasks"][tname]["config"] == task.config.to_dict()
+
+
+def test_v2_keeps_v1_games_with_more_test_seeds_and_pinned_references():
+    v1, v2 = load_suite("pe-bench-v1"), load_suite("pe-bench-v2")
+    assert SUITE is v2 and v1.reference_policy("oracle") == "oracle-v1" and v2.reference_policy("oracle") == "oracle"
+    for name, task in v2.tasks.items():
+        assert task.config == v1.task(name).config and task.test.first == v1.task(name).test.first
+        assert task.test.count == (200 if name == "small" else 100)
+        assert "greedy" in task.reference_kwargs
+        # Every constructor argument of the oracle is written out: no code default can move the reference.
+        from baselines.policies.oracle import OraclePolicy
+
+        assert set(task.oracle) >= set(inspect.signature(OraclePolicy.__init__).parameters) - {"self"}
 
 
 def test_edited_suite_is_refused(tmp_path, monkeypatch):
@@ -74,24 +93,44 @@ def test_training_refuses_held_out_seeds():
 # --- shipped references against the code
 
 
-def test_references_match_the_code():
-    refs = load_references(SUITE)
-    jobs = [job_of(t, "greedy", {}, 0, SUITE.task(t).test.first + k, SUITE.name) for t, k in (("random", 0),
-                                                                                              ("paper", 1))]
-    jobs.append(job_of("small", "oracle", policy_kwargs(SUITE, "small", "oracle"), 0, SUITE.task("small").test.first,
-                       SUITE.name))
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_references_match_the_code(name):
+    suite = load_suite(name)
+    refs = load_references(suite)
+    picks = (("random", "greedy", 0), ("paper", "greedy", 1), ("small", "oracle", 0))
+    jobs = [job_of(t, suite.reference_policy(ref), policy_kwargs(suite, t, ref), 0, suite.task(t).test.first + k,
+                   suite.name) for t, ref, k in picks]
+    ref_of = {suite.reference_policy(r): r for r in suite.references}
     for rec in run_jobs(jobs, workers=1):
-        shipped = next(r for r in refs["policies"][rec["policy"]][rec["task"]] if r["seed"] == rec["seed"])
-        for k in ("J_hard", "J_smooth", "energy", "m_bar", "n_bar"):
-            assert abs(rec[k] - shipped[k]) <= 1e-9 * max(1.0, abs(shipped[k])), (rec["task"], rec["policy"], k)
+        ref = ref_of[rec["policy"]]
+        shipped = next(r for r in refs["policies"][ref][rec["task"]] if r["seed"] == rec["seed"])
+        for k in ("J_hard", "J_smooth", "energy", "m_bar", "n_bar", "J_hard_fine"):
+            if k in shipped or k != "J_hard_fine":
+                assert abs(rec[k] - shipped[k]) <= 1e-9 * max(1.0, abs(shipped[k])), (rec["task"], ref, k)
 
 
-def test_references_cover_every_task_and_test_seed():
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_references_cover_every_task_and_test_seed(name):
+    suite = load_suite(name)
+    refs = load_references(suite)
+    for policy in suite.references:
+        for tname, task in suite.tasks.items():
+            assert [r["seed"] for r in refs["policies"][policy][tname]] == list(task.test.seeds)
+    assert all(r["solver_status"] for t in suite.tasks for r in refs["policies"]["oracle"][t])
+
+
+def test_v2_oracle_references_are_solved_and_beat_greedy():
     refs = load_references(SUITE)
-    for policy in SUITE.references:
-        for name, task in SUITE.tasks.items():
-            assert [r["seed"] for r in refs["policies"][policy][name]] == list(task.test.seeds)
-    assert all(r["solver_status"] for t in SUITE.tasks for r in refs["policies"]["oracle"][t])
+    means, ranked, _ = ranking(SUITE, refs)
+    assert ranked == list(SUITE.tasks)  # v2's oracle clears the rank rule on every task
+    for t in SUITE.tasks:
+        oracle = refs["policies"]["oracle"][t]
+        assert not any(r["solver_status"].startswith(("fallback", "partial")) for r in oracle)
+        # The plan's own prediction is what the env executed.
+        assert max(abs(r["J_hard"] - r["J_hard_planned"]) for r in oracle) < 1e-6
+        # The env's 10-point quadrature hides less than 1 % of any task's mean J.
+        fine = np.mean([r["J_hard_fine"] for r in oracle])
+        assert abs(fine - means[t]["oracle"]) <= 0.01 * means[t]["oracle"], t
 
 
 # --- jobs and backends
@@ -172,7 +211,7 @@ def test_verify_passes_and_catches_a_changed_record(stationary_entry, tmp_path):
     (lambda e: e["method"].pop("track"), "field method: 'track' is a required property"),
     (lambda e: e["episodes"][3].update(J_hard="low"), "field episodes[3].J_hard"),
     (lambda e: e["evaluation"].update(suite="pe-bench-v0"), "pe-bench-v0"),
-    (lambda e: e["evaluation"].update(suite_sha256="0" * 64), "this suite is pe-bench-v1"),
+    (lambda e: e["evaluation"].update(suite_sha256="0" * 64), f"this suite is {SUITE.name}"),
     (lambda e: e["episodes"].pop(), "missing"),
     (lambda e: e["method"].update(track="learned"), "at least 5 runs"),
 ])
@@ -222,24 +261,27 @@ def test_outside_policy_enters_without_edits(tmp_path):
 # --- the shipped leaderboard
 
 
-def test_shipped_entries_are_valid():
-    files = sorted(ENTRIES.glob("*.json"))
-    names = {load_entry(f)["method"]["name"] for f in files}
-    assert set(SUITE.references) | {"ppo"} <= names
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_shipped_entries_are_valid(name):
+    files = sorted(BOARDS[name][0].glob("*.json"))
+    entries = [load_entry(f) for f in files]
+    assert {e["evaluation"]["suite"] for e in entries} == {name}
+    assert set(load_suite(name).references) | {"ppo"} <= {e["method"]["name"] for e in entries}
 
 
-def test_shipped_leaderboard_rebuilds_byte_identical(tmp_path):
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_shipped_leaderboard_rebuilds_byte_identical(name, tmp_path):
+    entries, built = BOARDS[name]
     readme = tmp_path / "README.md"
     readme.write_text("x\n<!-- leaderboard:top -->\nold\n<!-- /leaderboard:top -->\ny\n")
-    build(ENTRIES, tmp_path, readme=readme)
-    for name in ("LEADERBOARD.md", "leaderboard.json"):
-        assert (tmp_path / name).read_bytes() == (ROOT / name).read_bytes(), name
-    top = (ROOT / "README.md").read_text().split("<!-- leaderboard:top -->")[1].split("<!-- /leaderboard:top -->")[0]
-    assert top in readme.read_text()
-    again = tmp_path / "again"
-    build(ENTRIES, again)
-    for png in sorted((tmp_path / "leaderboard" / "figures").glob("*.png")):
-        assert png.read_bytes() == (again / "leaderboard" / "figures" / png.name).read_bytes(), png.name
+    build(entries, tmp_path, readme=readme, suite_name=name)
+    for fname in ("LEADERBOARD.md", "leaderboard.json"):
+        assert (tmp_path / fname).read_bytes() == (built / fname).read_bytes(), fname
+    for png in sorted((built / "leaderboard" / "figures").glob("*.png")):
+        assert png.read_bytes() == (tmp_path / "leaderboard" / "figures" / png.name).read_bytes(), png.name
+    if name == SUITE.name:
+        top = (ROOT / "README.md").read_text().split("<!-- leaderboard:top -->")[1]
+        assert top.split("<!-- /leaderboard:top -->")[0] in readme.read_text()
 
 
 def test_reference_anchors_score_zero_and_one():

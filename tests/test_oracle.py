@@ -38,8 +38,31 @@ def oracle():
 
 
 def test_registered():
-    assert POLICIES["oracle"] == "baselines.policies.oracle:OraclePolicy"
+    assert POLICIES["oracle"] == "baselines.policies.oracle:FastOraclePolicy"
+    assert POLICIES["oracle-v1"] == "baselines.policies.oracle:OracleV1Policy"
     assert POLICIES["oracle-paper"] == "baselines.policies.oracle_paper:OraclePaperPolicy"
+
+
+_PLAN_SETTINGS = ("alphas", "starts", "n_random", "n_continue", "continue_tol", "max_iter", "stage_iter",
+                  "ipopt_options", "compiled", "opt_level", "clip_multipliers", "hessian_points")
+
+
+def _plan_settings(pol: OraclePolicy) -> dict:
+    return {k: np.asarray(v).tolist() if k == "alphas" else getattr(pol, k) for k in _PLAN_SETTINGS
+            for v in [getattr(pol, k)]}
+
+
+def test_cli_oracle_plans_as_the_v2_references():
+    """``--policy oracle`` with its defaults (large games included) solves pe-bench-v2's reference NLP."""
+    from baselines.evaluation.registry import make_policy
+    from baselines.leaderboard.suite import load_suite
+
+    suite = load_suite("pe-bench-v2")
+    for task in suite.tasks.values():
+        default = make_policy("oracle")
+        default._size(task.config)  # what reset() does: LARGE_SETTINGS from 16 agents
+        pinned = make_policy(suite.reference_policy("oracle"), **task.oracle)
+        assert _plan_settings(default) == _plan_settings(pinned), task.name
 
 
 @pytest.mark.parametrize("free_start", [False, True])
