@@ -32,9 +32,9 @@ from baselines.leaderboard.suite import DEFAULT_SUITE, load_suite  # noqa: E402
 DEFAULT = {"hold": 0.8, "leash": True, "lead": 1.0 / 120.0, "hysteresis": 0.2}  # GreedyPolicy's defaults
 # The sweep's coordinates, in order: each stage varies its knobs around the best setting so far.
 STAGES: tuple[dict[str, tuple], ...] = (
-    {"hold": (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0), "leash": (True, False)},
-    {"lead": (0.0, 1.0 / 240.0, 1.0 / 120.0, 1.0 / 60.0, 1.0 / 30.0)},
-    {"hysteresis": (0.0, 0.1, 0.2, 0.4, 0.8)},
+    {"hold": (0.6, 0.8, 0.9, 1.0), "leash": (True, False)},
+    {"lead": (0.0, 1.0 / 120.0, 1.0 / 60.0)},
+    {"hysteresis": (0.1, 0.2, 0.4)},
 )
 QUICK_STAGES: tuple[dict[str, tuple], ...] = ({"hold": (0.8, 0.9)},)
 

@@ -1,18 +1,18 @@
-"""Reference policies, greedy's variants and the shipped PPO entry on the suite's test seeds.
+"""Reference policies and the shipped PPO entry on the suite's test seeds, read from the shipped files.
 
-Run: ``python benchmarks/bench_references.py [--workers K] [--sections ...] [--quick] [--out DIR]``.
+Run: ``python benchmarks/bench_references.py [--sections ...] [--quick] [--out DIR]``.
 
 - ``references``: stationary, random, greedy, greedy-avoid and oracle per task, summarised from the shipped
-  references (``baselines/leaderboard/references/<suite>.json``; the oracle is not re-run, it takes hours):
-  hard J, E, m̄, n̄, episodes won, tied and lost against greedy on the same seed, and wall time per episode;
-- ``variants``: greedy with other settings (velocity matching instead of the leash, a wider hold), played
-  here on every task's test seeds (about a minute per worker) and compared with the references' greedy;
+  references (``baselines/leaderboard/references/<suite>.json``; nothing is re-run, the oracle's take most
+  of an hour): hard J, E, m̄, n̄, episodes won, tied and lost against greedy on the same seed, wall time per
+  episode, and (from pe-bench-v2 on) the hard J of the same trajectories on a 10× finer quadrature;
 - ``ppo``: the shipped PPO entry (``leaderboard/entries/ppo.json``, every run's test episodes) per task,
   with the aggregates and intervals of ``leaderboard.json``, which must agree with the entry.
 
-``--quick`` (CI) plays the variants on two seeds of ``small`` only; the other sections read files and are
-always whole. Results go to ``benchmarks/results/bench_references.json`` and two blocks of
-``docs/results.md`` (heuristics and PPO); ``--out DIR`` writes ``DIR/bench_references.json`` only.
+Greedy's settings are chosen on the dev seeds by ``bench_greedy.py``, never here on the test seeds. Both
+sections read files and are always whole (``--quick`` is accepted for CI and changes nothing). Results go
+to ``benchmarks/results/bench_references.json`` and two blocks of ``docs/results.md`` (heuristics and
+PPO); ``--out DIR`` writes ``DIR/bench_references.json`` only.
 """
 
 from __future__ import annotations
@@ -29,17 +29,13 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from report import add_output_args, check_at_least, parse_sections, provenance, publish  # noqa: E402
+from report import add_output_args, parse_sections, provenance, publish  # noqa: E402
 
-from baselines.leaderboard.jobs import job_of, run_jobs  # noqa: E402
 from baselines.leaderboard.references import REFERENCES_DIR, load_references, ranking  # noqa: E402
 from baselines.leaderboard.stats import normalised  # noqa: E402
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
-SECTIONS = ("references", "variants", "ppo")
-# Greedy's settings other than the default (leash, hold 0.8 of r): name -> GreedyPolicy kwargs.
-VARIANTS = {"leash=False (velocity matching)": {"leash": False}, "hold=0.9": {"hold": 0.9},
-            "hold=0.95": {"hold": 0.95}}
+SECTIONS = ("references", "ppo")
 PPO_ENTRY = ROOT / "leaderboard" / "entries" / "ppo.json"
 LEADERBOARD = ROOT / "leaderboard.json"
 # Hard J is O(10..1000); the oracle replaying greedy's plan matches it to replay rounding (< 1e-7).
@@ -56,9 +52,10 @@ def _against(j: np.ndarray, j_greedy: np.ndarray) -> list[int]:
 
 def _metrics(recs: list[dict[str, Any]], greedy_j: dict[int, float]) -> dict[str, Any]:
     j = np.array([r["J_hard"] for r in recs])
+    fine = {"J_hard_fine_mean": float(np.mean([r["J_hard_fine"] for r in recs]))} if "J_hard_fine" in recs[0] else {}
     return {"episodes": len(recs), "J_hard_mean": float(j.mean()), "J_hard_sd": float(j.std(ddof=1)),
             **{f"{k}_mean": float(np.mean([r[k] for r in recs])) for k in ("energy", "m_bar", "n_bar")},
-            "vs_greedy": _against(j, np.array([greedy_j[r["seed"]] for r in recs]))}
+            "vs_greedy": _against(j, np.array([greedy_j[r["seed"]] for r in recs])), **fine}
 
 
 def _greedy_j(refs: dict[str, Any], task: str) -> dict[int, float]:
@@ -83,24 +80,6 @@ def summarise_references() -> dict[str, Any]:
                       "why_not_ranked": unranked.get(task)})
     return {"suite": suite.name, "file": str((REFERENCES_DIR / f"{suite.name}.json").relative_to(ROOT)),
             "versions": refs["versions"], "tasks": tasks}
-
-
-def play_variants(workers: int, tasks: list[str] | None, seeds: int | None) -> list[dict[str, Any]]:
-    """Greedy's variants on the test seeds, against the references' (default) greedy on the same seeds."""
-    suite = load_suite()
-    refs = load_references(suite)
-    out = []
-    for task in tasks or suite.tasks:
-        test = list(suite.task(task).test.seeds)[:seeds]
-        # A record does not carry its kwargs: the job's run index tells the variants apart.
-        jobs = [job_of(task, "greedy", kwargs, k, s, suite.name) for k, kwargs in enumerate(VARIANTS.values())
-                for s in test]
-        records = run_jobs(jobs, workers=workers, desc=f"greedy variants, {task}")
-        greedy = _greedy_j(refs, task)
-        out.append({"task": task, "seeds": [test[0], test[-1]],
-                    "variants": [{"variant": name, **_metrics([r for r in records if r["run"] == k], greedy)}
-                                 for k, name in enumerate(VARIANTS)]})
-    return out
 
 
 def summarise_ppo() -> dict[str, Any]:
@@ -134,6 +113,11 @@ def summarise_ppo() -> dict[str, Any]:
             "ci_unit": row["ci_unit"], "bootstrap": board["bootstrap"]}
 
 
+def _gap(m: dict[str, Any]) -> float:
+    """How much higher, in %, the mean hard J is on the 10× finer quadrature than on the env's."""
+    return 100 * (m["J_hard_fine_mean"] / m["J_hard_mean"] - 1)
+
+
 def _wlt(x: list[int]) -> str:
     return "/".join(map(str, x))
 
@@ -148,14 +132,16 @@ def _render_heuristics(r: dict[str, Any]) -> str:
     if "references" in r:
         x = r["references"]
         v = x["versions"]
+        fine = "J_hard_fine_mean" in x["tasks"][0]["policies"][0]
         lines += [f"Summarised {r['date']} by `{r['command']}` from the shipped references `{x['file']}` "
                   f"(suite `{x['suite']}`, pe_env {v['pe_env']}, numpy {v['numpy']}, casadi {v['casadi']}), "
                   "every task's test seeds, fixed start. Hard J: mean ± sd over seeds; E, m̄, n̄: means; "
                   f"vs greedy: episodes won / tied (|ΔJ| ≤ {TIE_TOL:g}) / lost against greedy on the same seed; "
                   "s / episode: the references' per-episode wall times averaged (2 worker processes on the "
                   "shared 2-core machine that made them, so upper bounds).", "",
-                  "| task (test seeds) | policy | J hard | E | m̄ | n̄ | vs greedy (won/tied/lost) | s / episode |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| task (test seeds) | policy | J hard | E | m̄ | n̄ | vs greedy (won/tied/lost) | s / episode |"
+                  + (" J hard, 10× finer quadrature (gap) |" if fine else ""),
+                  "|---|---|---|---|---|---|---|---|" + ("---|" if fine else "")]
         # Lists keep the suite's order of tasks and policies through the results file's sorted keys.
         for t in x["tasks"]:
             best = min(t["policies"], key=lambda m: m["J_hard_mean"])["policy"]
@@ -164,23 +150,14 @@ def _render_heuristics(r: dict[str, Any]) -> str:
                 lines.append(f"| {t['task']} ({t['seeds'][0]}–{t['seeds'][1]}) | {p} | "
                              f"{f'**{j}**' if p == best else j} | "
                              f"{m['energy_mean']:.1f} | {m['m_bar_mean']:.3f} | {m['n_bar_mean']:.3f} | "
-                             f"{'–' if p == 'greedy' else _wlt(m['vs_greedy'])} | {m['wall_s_per_episode']:.3f} |")
+                             f"{'–' if p == 'greedy' else _wlt(m['vs_greedy'])} | {m['wall_s_per_episode']:.3f} |"
+                             + (f" {m['J_hard_fine_mean']:.2f} ({_gap(m):+.2f} %) |" if fine else ""))
         worst = ", ".join(f"{t['task']} {t['oracle_worst_excess_over_greedy']:+.1e}" for t in x["tasks"])
         lines += ["", f"The oracle's worst seed against greedy (J_oracle − J_greedy, per task): {worst}; where it "
                   "ties, it replays the greedy start it was given."]
         not_ranked = [f"`{t['task']}` ({t['why_not_ranked']})" for t in x["tasks"] if not t["ranked"]]
         if not_ranked:
             lines.append(f"Not ranked on the leaderboard: {'; '.join(not_ranked)}.")
-    if "variants" in r:
-        lines += ["", f"Greedy's variants, played by the same command (`--workers {r['workers']}`) on the "
-                  "test seeds and compared with the default greedy (leash, hold 0.8 of r) of the references:", "",
-                  "| task (test seeds) | greedy variant | J hard | E | m̄ | n̄ | vs default greedy (won/tied/lost) |",
-                  "|---|---|---|---|---|---|---|"]
-        for t in r["variants"]:
-            for m in t["variants"]:
-                lines.append(f"| {t['task']} ({t['seeds'][0]}–{t['seeds'][1]}) | {m['variant']} | "
-                             f"{m['J_hard_mean']:.2f} ± {m['J_hard_sd']:.2f} | {m['energy_mean']:.1f} | "
-                             f"{m['m_bar_mean']:.3f} | {m['n_bar_mean']:.3f} | {_wlt(m['vs_greedy'])} |")
     return "\n".join(lines)
 
 
@@ -208,7 +185,7 @@ def _render_ppo(r: dict[str, Any]) -> str:
 def render(r: dict[str, Any]) -> dict[str, str]:
     """The docs blocks of a results dict: the heuristics tables and PPO's scores, for the sections it holds."""
     blocks = {}
-    if "references" in r or "variants" in r:
+    if "references" in r:
         blocks["bench_references"] = _render_heuristics(r)
     if "ppo" in r:
         blocks["bench_references_ppo"] = _render_ppo(r)
@@ -217,18 +194,13 @@ def render(r: dict[str, Any]) -> dict[str, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--workers", type=int, default=1, help="processes playing the variants (default 1)")
     parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
-    add_output_args(parser, "bench_references", quick="variants on two seeds of small only (CI)")
+    add_output_args(parser, "bench_references", quick="the same run (every section reads files); for CI")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
-    check_at_least(parser, {"--workers": a.workers})
-    results: dict[str, Any] = {**provenance("bench_references.py", sys.argv[1:]), "workers": a.workers,
-                               "quick": a.quick}
+    results: dict[str, Any] = {**provenance("bench_references.py", sys.argv[1:]), "quick": a.quick}
     if "references" in sections:
         results["references"] = summarise_references()
-    if "variants" in sections:
-        results["variants"] = play_variants(a.workers, ["small"] if a.quick else None, 2 if a.quick else None)
     if "ppo" in sections:
         results["ppo"] = summarise_ppo()
     blocks = render(results)

@@ -98,7 +98,7 @@ def _check_leaderboard(r: dict) -> None:
 
 
 def _check_references(r: dict) -> None:
-    # Quick: the variants on two seeds of `small`; the references and the PPO entry are read whole.
+    # The references and the PPO entry are read whole.
     tasks = [t["task"] for t in r["references"]["tasks"]]
     assert tasks == ["paper", "random", "small", "large"], tasks
     for t in r["references"]["tasks"]:
@@ -106,9 +106,15 @@ def _check_references(r: dict) -> None:
         assert set(by) == {"stationary", "random", "greedy", "greedy-avoid", "oracle"}
         assert by["greedy"]["vs_greedy"][1] == by["greedy"]["episodes"]  # greedy ties itself on every seed
         assert by["oracle"]["J_hard_mean"] < by["greedy"]["J_hard_mean"] < by["random"]["J_hard_mean"]
-    assert [(t["task"], t["seeds"]) for t in r["variants"]] == [("small", [20000, 20001])]
-    assert all(sum(v["vs_greedy"]) == v["episodes"] == 2 for v in r["variants"][0]["variants"])
+        assert by["oracle"]["J_hard_fine_mean"] > 0
     assert {t["task"]: t["runs"] for t in r["ppo"]["tasks"]} == {"paper": 5, "random": 5, "small": 5}
+
+
+def _check_greedy(r: dict) -> None:
+    # Quick: two values of hold on two dev seeds of `small`, the better one chosen.
+    t = r["tasks"]["small"]
+    assert t["dev_seeds"] == [10000, 10001] and len(t["tried"]) == 2
+    assert min(t["tried"], key=lambda x: sum(x["J"]))["setting"] == t["chosen"]
 
 
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
@@ -123,7 +129,8 @@ QUICK = [
     ("bench_recipes.py", (), "bench_recipes.json", ("recipes", "references_test"), _check_recipes),
     ("bench_leaderboard.py", ("--workers", "1"), "bench_leaderboard.json", ("references", "learned", "oracle", "ray"),
      _check_leaderboard),
-    ("bench_references.py", (), "bench_references.json", ("references", "variants", "ppo"), _check_references),
+    ("bench_references.py", (), "bench_references.json", ("references", "ppo"), _check_references),
+    ("bench_greedy.py", ("--workers", "1"), "bench_greedy.json", ("tasks",), _check_greedy),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
@@ -151,7 +158,7 @@ def test_quick(script: str, args: tuple[str, ...], name: str, sections: tuple[st
 
 @pytest.mark.parametrize(("script", "accepted"), [("bench_oracle.py", "paper,ivp,random,scaling"),
                                                   ("bench_leaderboard.py", "references,learned,oracle,ray"),
-                                                  ("bench_references.py", "references,variants,ppo")])
+                                                  ("bench_references.py", "references,ppo")])
 def test_unknown_section_is_an_error(script: str, accepted: str, tmp_path: Path) -> None:
     res = _run(script, "--sections", "paper,nonsense", "--out", str(tmp_path))
     assert res.returncode == 2, res.stderr
