@@ -6,7 +6,8 @@
 # claims: each agent sees how much closer it is to each target than its nearest teammate
 # (baselines.training.sb3_vec_env.SlotFeatures). reward: team, or difference (each agent's counterfactual credit,
 # baselines.training.sb3_vec_env.PEVecEnv). bc: optional behaviour-cloning warm start (baselines.training.warmstart.BCSpec).
-# The shipped recipe is one block, anchored: random, paper, and small (rollouts of two 30-step episodes, 2M steps).
+# The shipped recipe is one block, anchored: random, paper, small (rollouts of two 30-step episodes, 2M steps) and
+# large (8 copies: the same 128 slots).
 # reward, agent_ids, sort_targets and claims apply to the shared mode only, as do the recipe keys below
 # (critic: own or state, the centralised critic of baselines.training.mappo; prev_action: each agent's previous
 # action in its input; curriculum: baselines.training.curriculum.CurriculumSpec, the smooth-cost schedule).
@@ -35,6 +36,10 @@ small:
   <<: *recipe
   n_steps: 60
   n_timesteps: 2.0e+6
+# 8 copies of 16 agents: the same 128 slots, rollout and agent-step budget as random's 32 copies of 4.
+large:
+  <<: *recipe
+  n_envs: 8
 
 # train.py --recipe NAME: one of these applied over the scenario's block (issue 10's methods).
 recipes:
