@@ -155,10 +155,26 @@ def _render_heuristics(r: dict[str, Any]) -> str:
         worst = ", ".join(f"{t['task']} {t['oracle_worst_excess_over_greedy']:+.1e}" for t in x["tasks"])
         lines += ["", f"The oracle's worst seed against greedy (J_oracle − J_greedy, per task): {worst}; where it "
                   "ties, it replays the greedy start it was given."]
+        lines += ["", _render_oracle_targets(x)]
         not_ranked = [f"`{t['task']}` ({t['why_not_ranked']})" for t in x["tasks"] if not t["ranked"]]
         if not_ranked:
             lines.append(f"Not ranked on the leaderboard: {'; '.join(not_ranked)}.")
     return "\n".join(lines)
+
+
+def _render_oracle_targets(x: dict[str, Any]) -> str:
+    """The oracle against greedy per task, and what the whole reference build cost, from the references."""
+    by = {t["task"]: {m["policy"]: m for m in t["policies"]} for t in x["tasks"]}
+    rows = []
+    for task, m in by.items():
+        o, g = m["oracle"], m["greedy"]
+        rows.append(f"{task} {o['J_hard_mean'] / g['J_hard_mean']:.3f} × greedy (lost on {o['vs_greedy'][2]} of "
+                    f"{o['episodes']} seeds, {o['wall_s_per_episode']:.1f} s an episode)")
+    total = sum(m["wall_s_per_episode"] * m["episodes"] for t in by.values() for m in t.values())
+    return (f"The oracle's mean J against the suite's greedy, per task: {'; '.join(rows)}. The per-episode "
+            "times include nothing of the NLP's build and compile, paid once per worker and game (about 25 s at "
+            "-O3 for N = 4, a few seconds at -O0 for `large`). All reference episodes together took "
+            f"{total / 60:.0f} CPU-minutes, {total / 120:.0f} minutes of wall time on 2 workers.")
 
 
 def _render_ppo(r: dict[str, Any]) -> str:
