@@ -55,6 +55,17 @@ def test_suite_is_frozen_and_its_seed_sets_disjoint(name):
         assert raw["tasks"][tname]["config"] == task.config.to_dict()
 
 
+def test_v2_greedy_is_the_dev_sweeps_choice():
+    """The zero's frozen settings are what benchmarks/bench_greedy.py chose on the dev seeds, task by task."""
+    sweep = json.loads((ROOT / "benchmarks" / "results" / "bench_greedy.json").read_text())
+    assert sweep["suite"] == "pe-bench-v2" and set(sweep["tasks"]) == set(SUITE.tasks)
+    for name, t in sweep["tasks"].items():
+        dev = SUITE.task(name).dev
+        assert dev.first <= t["dev_seeds"][0] <= t["dev_seeds"][1] <= dev.last  # never a test seed
+        best = min(t["tried"], key=lambda x: np.mean(x["J"]))["setting"]
+        assert SUITE.task(name).reference_kwargs["greedy"] == t["chosen"] == best, name
+
+
 def test_v2_keeps_v1_games_with_more_test_seeds_and_pinned_references():
     v1, v2 = load_suite("pe-bench-v1"), load_suite("pe-bench-v2")
     assert SUITE is v2 and v1.reference_policy("oracle") == "oracle-v1" and v2.reference_policy("oracle") == "oracle"
