@@ -107,7 +107,7 @@ def _check_references(r: dict) -> None:
         assert by["greedy"]["vs_greedy"][1] == by["greedy"]["episodes"]  # greedy ties itself on every seed
         assert by["oracle"]["J_hard_mean"] < by["greedy"]["J_hard_mean"] < by["random"]["J_hard_mean"]
         assert by["oracle"]["J_hard_fine_mean"] > 0
-    assert {t["task"]: t["runs"] for t in r["ppo"]["tasks"]} == {"paper": 5, "random": 5, "small": 5}
+    assert {t["task"]: t["runs"] for t in r["ppo"]["tasks"]} == {"paper": 5, "random": 5, "small": 5, "large": 5}
 
 
 def _check_greedy(r: dict) -> None:
