@@ -173,8 +173,9 @@ def _render_oracle_targets(x: dict[str, Any]) -> str:
     total = sum(m["wall_s_per_episode"] * m["episodes"] for t in by.values() for m in t.values())
     return (f"The oracle's mean J against the suite's greedy, per task: {'; '.join(rows)}. The per-episode "
             "times include nothing of the NLP's build and compile, paid once per worker and game (about 25 s at "
-            "-O3 for N = 4, a few seconds at -O0 for `large`). All reference episodes together took "
-            f"{total / 60:.0f} CPU-minutes, {total / 120:.0f} minutes of wall time on 2 workers.")
+            "-O3 for N = 4, a few seconds at -O0 for `large`). The per-episode wall times of all reference "
+            f"episodes add up to {total / 60:.0f} minutes ({total / 120:.0f} on 2 workers), measured on whatever "
+            "load the machine had while they ran.")
 
 
 def _render_ppo(r: dict[str, Any]) -> str:

@@ -68,7 +68,8 @@ def test_v2_greedy_is_the_dev_sweeps_choice():
 
 def test_v2_keeps_v1_games_with_more_test_seeds_and_pinned_references():
     v1, v2 = load_suite("pe-bench-v1"), load_suite("pe-bench-v2")
-    assert SUITE.name == v2.name and v1.reference_policy("oracle") == "oracle-v1" and v2.reference_policy("oracle") == "oracle"
+    assert SUITE.name == v2.name
+    assert v1.reference_policy("oracle") == "oracle-v1" and v2.reference_policy("oracle") == "oracle"
     for name, task in v2.tasks.items():
         assert task.config == v1.task(name).config and task.test.first == v1.task(name).test.first
         assert task.test.count == (200 if name == "small" else 100)
