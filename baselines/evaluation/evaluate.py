@@ -12,7 +12,7 @@ from tqdm import tqdm
 
 from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
 from baselines.evaluation.registry import POLICIES, make_policy, policy_class
-from baselines.evaluation.rollout import EpisodeRecord, run_episode, write_metrics
+from baselines.evaluation.rollout import EpisodeRecord, PolicyError, run_episode, write_metrics
 from baselines.leaderboard.jobs import BACKENDS
 from baselines.leaderboard.suite import DEFAULT_SUITE, load_suite
 from baselines.policies.base import Policy
@@ -38,7 +38,9 @@ class EvalArgs:
     out: str | None = field(default=None, metadata={
         "help": "directory for metrics.json and episode files (rendering the figures and GIF is the slow part); "
                 "with --leaderboard the entry file; with --build-leaderboard the output folder (default .)"})
-    overwrite: bool = field(default=False, metadata={"help": "clear a non-empty --out directory first"})
+    overwrite: bool = field(default=False, metadata={
+        "help": "clear a non-empty --out directory first; with --leaderboard, --build-leaderboard and "
+                "--build-references, replace the files they write"})
     free_start: bool = field(default=False, metadata={"help": "the policy chooses the start positions"})
     model: list[str] = field(default_factory=list, metadata={
         "help": "run directory of a trained model (ppo, or any policy taking model=); with --leaderboard once per "
@@ -63,6 +65,9 @@ class EvalArgs:
         "help": "compute the suite's reference episodes (resumable cache --cache), then write the references "
                 "file and the reference entries in --entries (the oracle takes about a minute per episode)"})
     cache: str = field(default="runs/references", metadata={"help": "--build-references' resumable cache folder"})
+    jobs_cache: str = field(default="runs/leaderboard-jobs", metadata={
+        "help": "--leaderboard's resumable per-job cache folder: a killed evaluation, run again, resumes and "
+                "writes the same entry"})
     workers: int | None = field(default=None, metadata={
         "help": "worker processes for --leaderboard/--verify/--build-references (default: all cores)", "min": 1})
     backend: str = field(default="process", metadata={"help": "where jobs run", "choices": list(BACKENDS)})
@@ -173,7 +178,8 @@ def _leaderboard(args: EvalArgs) -> None:
     try:
         entry = evaluate_entry(args.policy, args.model, args.out, tasks=_tasks(args), name=args.name,
                                description=args.description, url=args.url, provisional=args.provisional,
-                               workers=args.workers, backend=args.backend, address=args.address, suite_name=args.suite)
+                               workers=args.workers, backend=args.backend, address=args.address, suite_name=args.suite,
+                               cache=args.jobs_cache)
     except EntryError as err:
         raise UsageError(str(err)) from None
     ev = entry["evaluation"]
@@ -206,7 +212,10 @@ def _build(args: EvalArgs) -> None:
         raise UsageError(f"--out={args.out!r} is a file; accepted: a directory")
     readme = out / "README.md" if (out / "README.md").is_file() else None
     try:
-        payload = build(args.entries, out, readme=readme, suite_name=args.suite)
+        payload = build(args.entries, out, readme=readme, suite_name=args.suite, overwrite=args.overwrite)
+    except FileExistsError as err:
+        raise UsageError(f"--out={str(out)!r}: {err}".replace("overwrite=True (--overwrite)", "--overwrite")) \
+            from None
     except EntryError as err:
         raise UsageError(str(err)) from None
     print(f"wrote {out / 'LEADERBOARD.md'}, {out / 'leaderboard.json'} and {out / 'leaderboard' / 'figures'} "
@@ -214,15 +223,20 @@ def _build(args: EvalArgs) -> None:
 
 
 def _references(args: EvalArgs) -> None:
-    from baselines.leaderboard.build import write_reference_entries
-    from baselines.leaderboard.references import generate
+    from baselines.leaderboard.build import reference_entry_paths, write_reference_entries
+    from baselines.leaderboard.references import REFERENCES_DIR, generate
 
+    targets = [REFERENCES_DIR / f"{args.suite}.json", *reference_entry_paths(args.entries, args.suite)]
+    existing = [p for p in targets if p.exists()]
+    if existing and not args.overwrite:
+        raise UsageError(f"--build-references would replace {existing[0]} ({len(existing)} of {len(targets)} files "
+                         "exist); accepted: --overwrite to replace them, or another --entries folder")
     path = generate(Path(args.cache) / args.suite, args.suite, tasks=_tasks(args), workers=args.workers,
                     backend=args.backend, address=args.address)
     if path is None:
         print(f"cache {args.cache} is incomplete (run again to resume); references not written")
         return
-    written = write_reference_entries(args.entries, args.suite)
+    written = write_reference_entries(args.entries, args.suite, overwrite=args.overwrite)
     print(f"wrote {path} and {', '.join(map(str, written))}")
 
 
@@ -236,11 +250,14 @@ def _main(args: EvalArgs) -> None:
     if len(modes) > 1:
         raise UsageError(f"--{modes[0].replace('_', '-')} and --{modes[1].replace('_', '-')} are exclusive; "
                          "accepted: one mode per call")
-    if modes:
-        {"leaderboard": _leaderboard, "verify": _verify, "build_leaderboard": _build,
-         "build_references": _references}[modes[0]](args)
-        return
-    records = evaluate(args)
+    try:
+        if modes:
+            {"leaderboard": _leaderboard, "verify": _verify, "build_leaderboard": _build,
+             "build_references": _references}[modes[0]](args)
+            return
+        records = evaluate(args)
+    except PolicyError as err:  # the policy's fault, named with its task, seed and step: a usage error
+        raise UsageError(str(err)) from None
     mode = "free start" if args.free_start else "fixed start"
     print(f"policy={args.policy} scenario={args.scenario} ({mode}), {len(records)} episode(s)")
     print(format_table([r.metrics() for r in records]))

@@ -12,12 +12,49 @@ from typing import Any
 import numpy as np
 
 from baselines.evaluation.provenance import git_commit, package_versions
+from baselines.files import atomic_path, write_atomic
 from baselines.policies.base import Policy
 from pe_env import core
 from pe_env.config import PEConfig
-from pe_env.env import PursuitEvasionEnv
+from pe_env.env import PursuitEvasionEnv, check_actions
 
-__all__ = ["EpisodeRecord", "run_episode", "summarise", "write_metrics"]
+__all__ = ["EpisodeRecord", "PolicyError", "check_policy_action", "run_episode", "summarise", "write_metrics"]
+
+
+class PolicyError(ValueError):
+    """A policy returned an invalid action; the one-line message names the policy, task, seed, step and value."""
+
+
+def policy_label(policy: Policy) -> str:
+    """The policy's name and class, ``'greedy' (baselines.policies.heuristics:GreedyPolicy)``."""
+    cls = type(policy)
+    return f"{policy.name!r} ({cls.__module__}:{cls.__qualname__})"
+
+
+def check_policy_action(policy: Policy, action: object, cfg: PEConfig, seed: int, step: int) -> np.ndarray:
+    """``policy.act``'s return value as an (N, 2) float array, or PolicyError naming what is wrong with it.
+
+    Checked here, once for every caller of ``run_episode`` (the CLI, the leaderboard's workers), so the
+    error blames the policy instead of surfacing as an env error about dict keys or a truncated ``zip``.
+    """
+    n = cfg.n_agents
+    where = f"policy {policy_label(policy)} on task {cfg.name!r}, seed {seed}, step {step}"
+    want = f"accepted: an ({n}, 2) float array, finite, in [-1, 1]"
+    try:
+        arr = np.asarray(action)
+    except (ValueError, TypeError) as err:
+        raise PolicyError(f"{where}: act returned {type(action).__name__} that is not an array ({err}); {want}") \
+            from None
+    shown = " ".join(np.array2string(arr, precision=4, threshold=8, separator=",").split())
+    if arr.dtype.kind not in "fiu":
+        raise PolicyError(f"{where}: act returned dtype {arr.dtype} ({shown}); {want}")
+    if arr.shape != (n, 2):
+        raise PolicyError(f"{where}: act returned shape {arr.shape} ({shown}); {want}")
+    try:
+        return check_actions(arr.astype(float), n)
+    except ValueError:
+        bad = "NaN or inf" if not np.all(np.isfinite(arr)) else f"max |a| = {np.abs(arr).max():.6g}"
+        raise PolicyError(f"{where}: act returned {bad} ({shown}); {want}") from None
 
 
 @dataclass
@@ -72,11 +109,12 @@ class EpisodeRecord:
 
     def save_npz(self, path: str | Path) -> None:
         """Write the episode in the documented ``episode_<seed>.npz`` format."""
-        np.savez_compressed(
-            path, t=self.t, agent_pos=self.agent_pos, actions=self.actions, rewards=self.rewards,
-            target_a=self.target_a, target_b=self.target_b, target_c=self.target_c,
-            observer_pos=self.observer_pos, boresight=self.boresight, config=np.array(self.config.to_json()),
-        )
+        with atomic_path(path) as tmp:
+            np.savez_compressed(
+                tmp, t=self.t, agent_pos=self.agent_pos, actions=self.actions, rewards=self.rewards,
+                target_a=self.target_a, target_b=self.target_b, target_c=self.target_c,
+                observer_pos=self.observer_pos, boresight=self.boresight, config=np.array(self.config.to_json()),
+            )
 
 
 def run_episode(
@@ -114,7 +152,8 @@ def run_episode(
     if render:
         frames.append(env.render())
     while env.agents:
-        action = policy.act(np.stack([obs[a] for a in agents]), env.t)
+        action = check_policy_action(policy, policy.act(np.stack([obs[a] for a in agents]), env.t), cfg, seed,
+                                     len(acts))
         obs, rew, _, _, infos = env.step(dict(zip(agents, action)))
         pos.append(env.positions)
         acts.append((pos[-1] - pos[-2]) / cfg.dt)
@@ -144,7 +183,7 @@ def write_metrics(records: list[EpisodeRecord], path: str | Path, extra: dict | 
     episodes = [r.metrics() for r in records]
     payload = {**(extra or {}), "pe_env_version": package_versions().get("pe_env", "unknown"),
                "git_commit": git_commit(), "summary": summarise(episodes), "episodes": episodes}
-    Path(path).write_text(json.dumps(payload, indent=2))
+    write_atomic(path, json.dumps(payload, indent=2))
 
 
 def summarise(episodes: list[dict[str, Any]]) -> dict[str, dict[str, float | int | None]]:

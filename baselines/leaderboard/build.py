@@ -15,12 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
 from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["BOOTSTRAP", "Method", "build", "write_reference_entries"]
+__all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "outputs", "reference_entry_paths", "refuse_existing",
+           "write_reference_entries"]
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
 BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
@@ -62,8 +64,8 @@ class Method:
         return ", ".join(flags) or "self-reported"
 
 
-def _method(path: Path) -> Method:
-    entry = load_entry(path)
+def _method(path: Path, suite_name: str) -> Method:
+    entry = load_entry(path, suite_name)
     m = Method(entry["method"]["name"], path.name, entry)
     for task in entry["evaluation"]["tasks"]:
         recs = sorted((e for e in entry["episodes"] if e["task"] == task), key=lambda e: (e["run"], e["seed"]))
@@ -239,7 +241,8 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     axes[0].set_yticks(range(len(agg)), [f"{m.name} ({m.unit})" for m in agg])
     fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)})", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "interval_estimates.png", **save)
+    with atomic_path(out / "interval_estimates.png") as tmp:
+        fig.savefig(tmp, **save)
     plt.close(fig)
 
     taus = np.linspace(-1.0, 1.5, 101)
@@ -255,7 +258,8 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "performance_profile.png", **save)
+    with atomic_path(out / "performance_profile.png") as tmp:
+        fig.savefig(tmp, **save)
     plt.close(fig)
 
     tasks = list(suite.tasks)
@@ -272,44 +276,72 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         ax.set_xlabel("hard J, mean ± sd over test episodes")
     fig.suptitle("Raw J per task (dashed: greedy, dotted: oracle)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "per_task_J.png", **save)
+    with atomic_path(out / "per_task_J.png") as tmp:
+        fig.savefig(tmp, **save)
     plt.close(fig)
 
 
-def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_SUITE) -> list[Path]:
-    """Write one entry file per suite reference policy from the shipped references."""
+FIGURES = ("interval_estimates.png", "performance_profile.png", "per_task_J.png")
+
+
+def reference_entry_paths(entries_dir: str | Path, suite_name: str = DEFAULT_SUITE) -> list[Path]:
+    """The files ``write_reference_entries`` writes: one per reference policy of the suite."""
+    return [Path(entries_dir) / f"{policy}.json" for policy in load_suite(suite_name).references]
+
+
+def outputs(out: str | Path) -> list[Path]:
+    """The files ``build`` writes under ``out`` (the README's block aside)."""
+    out = Path(out)
+    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(out / "leaderboard" / "figures" / f for f in FIGURES)]
+
+
+def refuse_existing(paths: list[Path], overwrite: bool) -> None:
+    """FileExistsError naming the first of ``paths`` that exists, unless ``overwrite``."""
+    existing = [p for p in paths if p.exists()]
+    if existing and not overwrite:
+        raise FileExistsError(f"{existing[0]} exists ({len(existing)} of the {len(paths)} files to write); "
+                              "accepted: a new location, or overwrite=True (--overwrite)")
+
+
+def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_SUITE,
+                            overwrite: bool = False) -> list[Path]:
+    """Write one entry file per suite reference policy from the shipped references (atomically).
+
+    Raises:
+        FileExistsError: an entry file exists and not ``overwrite``.
+    """
     suite = load_suite(suite_name)
     refs = load_references(suite)
-    entries_dir = Path(entries_dir)
-    entries_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for policy in suite.references:
+    paths = reference_entry_paths(entries_dir, suite_name)
+    refuse_existing(paths, overwrite)
+    for policy, path in zip(suite.references, paths):
         entry = reference_entry(suite, policy, refs["policies"][policy], refs["versions"])
-        path = entries_dir / f"{policy}.json"
-        path.write_text(json.dumps(entry, indent=1, sort_keys=True) + "\n")
-        paths.append(path)
+        write_atomic(path, json.dumps(entry, indent=1, sort_keys=True) + "\n")
     return paths
 
 
 def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = None,
-          suite_name: str = DEFAULT_SUITE) -> dict[str, Any]:
+          suite_name: str = DEFAULT_SUITE, overwrite: bool = False) -> dict[str, Any]:
     """Write ``LEADERBOARD.md``, ``leaderboard.json`` and ``leaderboard/figures/*.png`` under ``out``.
 
     Args:
-        entries_dir: folder of entry files (``*.json``); every one is validated first.
+        entries_dir: folder of entry files (``*.json``); every one is validated first (``load_entry``,
+            which re-derives every rank-deciding field), and must be made on ``suite_name``.
         out: output folder.
         readme: a README whose ``<!-- leaderboard:top -->`` block gets the ranked rows, or None.
         suite_name: the suite.
+        overwrite: replace existing output files; otherwise FileExistsError before anything is written.
 
     Returns:
         The leaderboard.json payload.
     """
+    refuse_existing(outputs(out), overwrite)
     suite = load_suite(suite_name)
     refs = load_references(suite)
     files = sorted(Path(entries_dir).glob("*.json"))
     if not files:
         raise EntryError(f"no entry files (*.json) in {entries_dir}")
-    methods = [_method(p) for p in files]
+    methods = [_method(p, suite.name) for p in files]
     names = [m.name for m in methods]
     if len(set(names)) != len(names):
         raise EntryError(f"method names must be unique across {entries_dir}: {sorted(names)}")
@@ -328,8 +360,8 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
                      "references": refs["policies"]},
     }
-    (out / "leaderboard.json").write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
-    (out / "LEADERBOARD.md").write_text(_markdown(suite, methods, means, ranked, unranked))
+    write_atomic(out / "leaderboard.json", json.dumps(payload, indent=1, sort_keys=True) + "\n")
+    write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked))
     _figures(methods, suite, means, ranked, out / "leaderboard" / "figures")
     if readme is not None:
         _update_readme(Path(readme), _top_rows(methods))
@@ -343,4 +375,4 @@ def _update_readme(path: Path, table: str) -> None:
         raise EntryError(f"{path} has no {start} … {end} block for the leaderboard's top rows")
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
-    path.write_text(f"{head}{start}\n{table}\n{end}{tail}")
+    write_atomic(path, f"{head}{start}\n{table}\n{end}{tail}")

@@ -2,31 +2,41 @@
 
 An entry (``entry.schema.json``) holds the method, how it was trained, how it was evaluated, every
 per-episode record and its artefacts (model directories with the SHA-256 of each file, paths relative
-to the entry file). ``verify`` re-runs every episode from the artefacts and requires each per-episode
-number to match.
+to the entry file), and for an outside policy the SHA-256 of its code. An entry is trusted only for what
+is re-derived: loading one recomputes every field that decides rank or status (track, privileged
+information, reference status, run count, provisional, partial, suite, seeds, artefact and code hashes)
+and refuses it, naming the field, where the file disagrees. ``verify`` then re-runs every episode from the
+artefacts and requires each per-episode number to match.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib
+import inspect
 import json
+import math
 import os
 import platform
+import sys
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 from baselines.evaluation.provenance import git_commit, package_versions
-from baselines.leaderboard.jobs import RECORD_FIELDS, Job, job_key, job_of, run_jobs
+from baselines.files import write_atomic
+from baselines.leaderboard.jobs import RECORD_FIELDS, Job, append_record, job_key, job_of, read_records, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
-from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
+from baselines.leaderboard.suite import DEFAULT_SUITE, SUITE_HASHES, Suite, canonical_hash, load_suite
 
-__all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entry", "run_models", "validate_entry",
-           "verify_entry"]
+__all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entry", "policy_code", "run_models",
+           "validate_entry", "verify_entry"]
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "entry.schema.json"
 MIN_RUNS = 5  # a learned method is at least this many independent training runs, unless provisional
 VERIFY_TOL = 1e-9
+PROJECT_PACKAGES = ("baselines", "pe_env")  # code identified by the entry's code_commit, not hashed
+MAX_ENTRY_BYTES = 64 * 2**20
 CHECKPOINT_RULE = ("best_model.zip: the best of train.py's evaluations (every --eval-freq steps) on the first 20 "
                    "dev seeds")
 
@@ -54,6 +64,34 @@ def hash_dir(path: Path) -> dict[str, str]:
     """SHA-256 of every file under ``path`` (relative POSIX names), sorted."""
     files = sorted(p for p in path.rglob("*") if p.is_file())
     return {p.relative_to(path).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+
+
+def policy_code(policy: str) -> dict[str, Any] | None:
+    """The identity of an outside policy's code: its top-level module and the SHA-256 of its ``.py`` files.
+
+    ``package.module:Class`` hashes every ``.py`` file of the top-level package (names relative to the
+    package's parent), ``module:Class`` its one file. None for the project's own policies (registered
+    names, ``baselines``/``pe_env`` modules), which the entry's ``code_commit`` identifies.
+
+    Raises:
+        ValueError: the policy does not import (``registry.policy_class``'s message).
+    """
+    from baselines.evaluation.registry import POLICIES, policy_class
+
+    cls = policy_class(policy)
+    top = cls.__module__.split(".")[0]
+    if policy in POLICIES or top in PROJECT_PACKAGES:
+        return None
+    mod = sys.modules.get(top) or importlib.import_module(top)
+    if getattr(mod, "__path__", None):  # a package: all of it can run
+        root = Path(list(mod.__path__)[0])
+        files = sorted(p for p in root.rglob("*.py") if p.is_file())
+        base = root.parent
+    else:
+        files = [Path(inspect.getfile(mod))]
+        base = files[0].parent
+    return {"module": top, "sha256": {p.relative_to(base).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                                      for p in files}}
 
 
 def run_models(models: list[str], tasks: list[str]) -> list[dict[str, Any]]:
@@ -122,13 +160,13 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
                    name: str | None = None, description: str = "", url: str = "", provisional: bool = False,
                    policy_kwargs: dict[str, Any] | None = None, workers: int | None = None, backend: str = "process",
                    address: str | None = None, suite_name: str = DEFAULT_SUITE,
-                   training: dict[str, Any] | None = None) -> dict[str, Any]:
+                   training: dict[str, Any] | None = None, cache: str | Path | None = None) -> dict[str, Any]:
     """Evaluate ``policy`` (one run per model directory, or one run without models) and write the entry.
 
     Args:
         policy: registered name or ``package.module:Class``.
         models: training runs' directories (``--model``), one per run; empty for policies without one.
-        out: the entry file to write.
+        out: the entry file to write (atomically).
         tasks: a subset of the suite's tasks (a partial entry, not ranked); default all.
         name, description, url: the method's metadata (name defaults to ``policy``).
         provisional: allow a learned entry with fewer than ``MIN_RUNS`` runs (shown as provisional).
@@ -136,6 +174,10 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
         workers, backend, address: see ``jobs.run_jobs``.
         suite_name: the suite.
         training: the training block; default read from ``train.py`` run directories.
+        cache: folder of the per-job cache: each record is appended to ``<cache>/<key>.jsonl`` as it
+            arrives (key: a hash of the jobs, the artefacts' and the code's hashes, the commit and the
+            package versions), so a killed evaluation re-run resumes and writes a byte-identical entry;
+            the file is removed once the entry is written. None: no cache.
 
     Returns:
         The entry as written.
@@ -163,22 +205,55 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
             model = _model_for(artefacts, base, run, task)
             kw = {**kwargs, "model": model} if model is not None else kwargs
             jobs.extend(job_of(task, policy, kw, run, s, suite.name) for s in suite.task(task).test.seeds)
-    records = run_jobs(jobs, workers=workers, backend=backend, address=address, desc=f"{policy} episodes")
+    method = {"name": name or policy, "track": cls.track, "description": description, "url": url,
+              "code_commit": git_commit(), "uses_privileged_info": cls.uses_privileged_info,
+              "policy": policy, "policy_kwargs": kwargs}
+    code = policy_code(policy)
+    if code is not None:
+        method["code"] = code
+    context = {"artefacts": artefacts, "method": method, "versions": package_versions()}
+    records = _run_cached(jobs, cache, context, workers=workers, backend=backend, address=address,
+                          desc=f"{policy} episodes")
     episodes = [{k: r[k] for k in ("task", "run", "seed", *RECORD_FIELDS)} for r in records]
     entry = {
         "schema_version": 1,
-        "method": {"name": name or policy, "track": cls.track, "description": description, "url": url,
-                   "code_commit": git_commit(), "uses_privileged_info": cls.uses_privileged_info,
-                   "policy": policy, "policy_kwargs": kwargs},
+        "method": method,
         "training": training if training is not None else _training_block(runs_found),
-        "evaluation": _evaluation_block(suite, tasks, runs, provisional, bool(models)),
+        "evaluation": _evaluation_block(suite, tasks, runs, _is_provisional(cls.track, runs), bool(models)),
         "episodes": episodes,
         "artefacts": artefacts,
     }
     validate_entry(entry, base)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(entry, indent=1, sort_keys=True) + "\n")
+    write_atomic(out, json.dumps(entry, indent=1, sort_keys=True) + "\n")
+    if cache is not None:
+        _cache_path(cache, jobs, context).unlink(missing_ok=True)
     return entry
+
+
+def _is_provisional(track: str, runs: int) -> bool:
+    """An entry is provisional exactly when it is learned with fewer than ``MIN_RUNS`` runs."""
+    return track == "learned" and runs < MIN_RUNS
+
+
+def _cache_path(cache: str | Path, jobs: list[Job], context: dict[str, Any]) -> Path:
+    method = {k: v for k, v in context["method"].items() if k not in ("name", "description", "url")}
+    key = canonical_hash({"jobs": [list(j.__dict__.values()) for j in jobs], "method": method,
+                          "artefacts": context["artefacts"], "versions": context["versions"]})
+    return Path(cache) / f"{key[:24]}.jsonl"
+
+
+def _run_cached(jobs: list[Job], cache: str | Path | None, context: dict[str, Any], **run: Any) -> list[dict]:
+    """``run_jobs`` over the jobs missing from the cache file of (``jobs``, ``context``); records sorted."""
+    if cache is None:
+        return run_jobs(jobs, **run)
+    path = _cache_path(cache, jobs, context)
+    wanted = {job_key(j.__dict__) for j in jobs}
+    done = {job_key(r): r for r in read_records(path) if job_key(r) in wanted}
+    todo = [j for j in jobs if job_key(j.__dict__) not in done]
+    if done:
+        print(f"resuming from {path}: {len(done)} of {len(jobs)} episodes cached", file=sys.stderr)
+    new = run_jobs(todo, on_record=lambda rec: append_record(path, rec), **run)
+    return sorted([*done.values(), *new], key=lambda r: (r["policy"], *job_key(r)))
 
 
 def _evaluation_block(suite: Suite, tasks: list[str], runs: int, provisional: bool, has_models: bool) -> dict:
@@ -215,60 +290,225 @@ def reference_entry(suite: Suite, policy: str, records: dict[str, list[dict[str,
     }
 
 
-def load_entry(path: str | Path) -> dict[str, Any]:
-    """Read and validate the entry file ``path``; EntryError naming the file and field otherwise."""
+def _strict_json(text: str) -> Any:
+    """JSON without NaN, ±Infinity, numbers that overflow to inf, or an object with a key given twice."""
+    def no_constant(name: str) -> None:
+        raise ValueError(f"{name} is not a number JSON allows")
+
+    def finite(text: str) -> float:
+        value = float(text)
+        if not math.isfinite(value):
+            raise ValueError(f"{text[:20]} overflows a float")
+        return value
+
+    def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        keys = [k for k, _ in pairs]
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        if twice:
+            raise ValueError(f"key {twice[0]!r} appears twice in one object")
+        return dict(pairs)
+
+    return json.loads(text, parse_constant=no_constant, parse_float=finite, object_pairs_hook=unique)
+
+
+def load_entry(path: str | Path, suite_name: str | None = None) -> dict[str, Any]:
+    """Read and validate the entry file ``path``; EntryError naming the file and field otherwise.
+
+    Args:
+        path: the entry file.
+        suite_name: the suite the entry must be made on (a leaderboard's); None: the one it names.
+    """
     path = Path(path)
     if not path.is_file():
         raise EntryError(f"entry {str(path)!r} is not a file")
+    if path.stat().st_size > MAX_ENTRY_BYTES:
+        raise EntryError(f"entry {path}: {path.stat().st_size} bytes; accepted: at most {MAX_ENTRY_BYTES}")
     try:
-        entry = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise EntryError(f"entry {path}: not JSON ({err})") from err
+        entry = _strict_json(path.read_text())
+    except (ValueError, RecursionError) as err:  # JSONDecodeError is a ValueError
+        raise EntryError(f"entry {path}: not valid JSON ({' '.join(str(err).split())[:200]})") from None
     try:
         validate_entry(entry, path.resolve().parent)
+        if suite_name is not None and entry["evaluation"]["suite"] != suite_name:
+            raise EntryError(f"field evaluation.suite: {entry['evaluation']['suite']!r}; this leaderboard runs "
+                             f"{suite_name!r}")
     except EntryError as err:
-        raise EntryError(f"entry {path}: {err}") from err
+        raise EntryError(f"entry {path}: {err}") from None
     return entry
 
 
+def _finite_numbers(x: Any, where: str = "") -> None:
+    if isinstance(x, float) and not math.isfinite(x):
+        raise EntryError(f"field {where or '(entry)'}: {x!r}; accepted: a finite number")
+    if isinstance(x, dict):
+        for k, v in x.items():
+            _finite_numbers(v, f"{where}.{k}" if where else str(k))
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            _finite_numbers(v, f"{where}[{i}]")
+
+
 def validate_entry(entry: Any, base: Path) -> None:
-    """Check ``entry`` against the schema, the suite version, its episodes' coverage and its artefacts' hashes.
+    """Check ``entry`` against the schema and re-derive every field that decides its rank or status.
+
+    Re-derived: the suite (name, content hash, env version); track and privileged information (from the
+    policy class); the outside policy's code hashes; runs (from the episodes and artefacts), provisional
+    (learned with fewer than ``MIN_RUNS`` runs) and partial (a ranked task left out); the episodes (each
+    task × run × test seed once, seeds ascending); the artefacts' hashes; reference status (only an entry
+    equal to the one the shipped references give).
 
     Raises:
-        EntryError: naming the first offending field, both suite versions, or the artefact file.
+        EntryError: one line naming the first offending field, both suite versions, or the file.
     """
-    errors = sorted(_validator().iter_errors(entry), key=lambda e: list(e.absolute_path))
+    _finite_numbers(entry)
+    try:
+        errors = sorted(_validator().iter_errors(entry), key=lambda e: [str(p) for p in e.absolute_path])
+    except RecursionError:
+        raise EntryError("field (entry): nested too deeply") from None
     if errors:
         err = errors[0]
-        raise EntryError(f"field {_field(err.absolute_path)}: {err.message}")
+        raise EntryError(f"field {_field(err.absolute_path)}: {' '.join(err.message.split())[:300]}")
     ev, method = entry["evaluation"], entry["method"]
+    if ev["suite"] not in SUITE_HASHES:
+        raise EntryError(f"field evaluation.suite: entry made on suite {ev['suite'][:80]!r}; accepted: "
+                         f"{sorted(SUITE_HASHES)}")
     try:
         suite = load_suite(ev["suite"])
     except ValueError as err:
-        raise EntryError(f"field evaluation.suite: entry made on suite {ev['suite']!r}, this leaderboard runs "
-                         f"{DEFAULT_SUITE} ({err})") from err
+        raise EntryError(f"field evaluation.suite: {err}") from None
     if ev["suite_sha256"] != suite.sha256 or ev["env_version"] != suite.env_version:
         raise EntryError(f"field evaluation.suite_sha256: entry made on {ev['suite']} sha256 {ev['suite_sha256'][:12]} "
                          f"(env v{ev['env_version']}); this suite is {suite.name} sha256 {suite.sha256[:12]} "
                          f"(env v{suite.env_version})")
-    if method["track"] == "learned" and ev["runs"] < MIN_RUNS and not ev["provisional"]:
-        raise EntryError(f"field evaluation.runs: a learned entry needs at least {MIN_RUNS} runs, got {ev['runs']}; "
-                         "mark it provisional")
+    unknown = [t for t in ev["tasks"] if t not in suite.tasks]
+    if unknown:
+        raise EntryError(f"field evaluation.tasks: {unknown[0][:80]!r} is not a task of {suite.name}; accepted: "
+                         f"{sorted(suite.tasks)}")
+    cls = _check_method(method)
+    runs = _check_runs(entry, cls)
+    _check_episodes(entry, suite)
+    derived = {"provisional": _is_provisional(cls.track, runs),
+               "partial": not set(ranking(suite, load_references(suite))[1]) <= set(ev["tasks"])}
+    for key, value in derived.items():
+        if ev[key] != value:
+            why = {"provisional": f"a {cls.track} entry with {runs} run(s) is {'' if value else 'not '}provisional "
+                                  f"(learned with fewer than {MIN_RUNS} runs)",
+                   "partial": "partial means a ranked task is left out"}[key]
+            if key == "provisional" and value:
+                why = f"a learned entry needs at least {MIN_RUNS} runs, got {runs}; mark it provisional"
+            raise EntryError(f"field evaluation.{key}: {ev[key]}, re-derived {value}: {why}")
+    _check_artefacts(entry["artefacts"], base)
+    if method.get("reference", False):
+        _check_reference(entry, suite)
+
+
+def _check_method(method: dict[str, Any]) -> type:
+    """The entry's policy class, after checking the track, privileged-info and code fields against it."""
+    from baselines.evaluation.registry import policy_class
+
+    try:
+        cls = policy_class(method["policy"])
+        code = policy_code(method["policy"])
+    except ValueError as err:
+        raise EntryError(f"field method.policy: {' '.join(str(err).split())[:300]} (the track and privileged-info "
+                         "fields are re-derived from the class: put its module on PYTHONPATH)") from None
+    for key, value in (("track", cls.track), ("uses_privileged_info", cls.uses_privileged_info)):
+        if method[key] != value:
+            raise EntryError(f"field method.{key}: {method[key]!r}, but {method['policy']} says {value!r}")
+    said = method.get("code")
+    if code is None and said is not None:
+        raise EntryError(f"field method.code: {method['policy']} is the project's code (identified by "
+                         "code_commit); accepted: no code field")
+    if code is not None:
+        if said is None:
+            raise EntryError(f"field method.code: missing; an outside policy's entry holds the SHA-256 of its "
+                             f"module's files ({sorted(code['sha256'])})")
+        if said.get("module") != code["module"]:
+            raise EntryError(f"field method.code.module: {said.get('module')!r}, the policy's module is "
+                             f"{code['module']!r}")
+        for name in sorted(set(code["sha256"]) | set(said.get("sha256", {}))):
+            have, want = code["sha256"].get(name, "missing"), said.get("sha256", {}).get(name, "missing")
+            if have != want:
+                raise EntryError(f"field method.code.sha256: {name} has sha256 {have[:12]}, the entry says "
+                                 f"{want[:12]} (the scored code changed)")
+    return cls
+
+
+def _check_runs(entry: dict[str, Any], cls: type) -> int:
+    """evaluation.runs against the runs of the episodes and artefacts; distinct models for distinct runs."""
+    runs = entry["evaluation"]["runs"]
+    seen = sorted({e["run"] for e in entry["episodes"]})
+    if seen != list(range(len(seen))) or len(seen) != runs:
+        raise EntryError(f"field evaluation.runs: {runs}, but the episodes hold runs {seen[:6]}"
+                         f"{' …' if len(seen) > 6 else ''}; accepted: runs 0 .. runs − 1")
+    arts = entry["artefacts"]
+    if arts:
+        by_run: dict[int, list[str]] = {}
+        for a in arts:
+            by_run.setdefault(a["run"], []).append(canonical_hash(a["sha256"]))
+        if sorted(by_run) != list(range(runs)):
+            raise EntryError(f"field artefacts: models for runs {sorted(by_run)[:6]}; the entry has {runs} run(s): "
+                             "accepted: each run's models")
+        models = [tuple(sorted(h)) for h in by_run.values()]
+        if cls.track == "learned" and len(set(models)) != len(models):
+            raise EntryError("field artefacts: two runs have identical model files; accepted: one independent "
+                             "training run per run")
+    return runs
+
+
+def _check_episodes(entry: dict[str, Any], suite: Suite) -> None:
+    """Each (task, run, test seed) of the evaluation once, seeds ascending within a (task, run)."""
+    ev = entry["evaluation"]
     want = {(t, r, s) for t in ev["tasks"] for r in range(ev["runs"]) for s in suite.task(t).test.seeds}
     have = [job_key(e) for e in entry["episodes"]]
     if len(have) != len(set(have)) or set(have) != want:
         extra, missing = sorted(set(have) - want), sorted(want - set(have))
         raise EntryError(f"field episodes: must hold each (task, run, test seed) of evaluation.tasks once; "
-                         f"missing {missing[:3]}, unexpected {extra[:3]}, duplicates {len(have) - len(set(have))}")
-    for i, art in enumerate(entry["artefacts"]):
+                         f"missing {missing[:3]}, unexpected {[(t[:40], r, s) for t, r, s in extra[:3]]}, "
+                         f"duplicates {len(have) - len(set(have))}")
+    last: dict[tuple[str, int], int] = {}
+    for i, (t, r, s) in enumerate(have):
+        if s <= last.get((t, r), -1):
+            raise EntryError(f"field episodes[{i}].seed: {s} after seed {last[t, r]} of task {t} run {r}; accepted: "
+                             "seeds in ascending order (as evaluated)")
+        last[t, r] = s
+
+
+def _check_artefacts(artefacts: list[dict[str, Any]], base: Path) -> None:
+    for i, art in enumerate(artefacts):
         root = base / art["path"]
-        if not root.is_dir():
-            raise EntryError(f"field artefacts[{i}].path: {art['path']!r} is not a directory next to the entry")
-        actual = hash_dir(root)
+        try:
+            is_dir = root.is_dir()
+        except OSError:
+            is_dir = False
+        if not is_dir:
+            raise EntryError(f"field artefacts[{i}].path: {art['path'][:200]!r} is not a directory next to the entry")
         for name, digest in art["sha256"].items():
-            if actual.get(name) != digest:
-                raise EntryError(f"field artefacts[{i}].sha256: {art['path']}/{name} has sha256 "
-                                 f"{actual.get(name, 'missing')[:12]}, the entry says {digest[:12]}")
+            file = root / name
+            if Path(name).is_absolute() or ".." in Path(name).parts or not file.is_file():
+                actual = "missing"
+            else:
+                actual = hashlib.sha256(file.read_bytes()).hexdigest()
+            if actual != digest:
+                raise EntryError(f"field artefacts[{i}].sha256: {art['path']}/{name[:80]} has sha256 "
+                                 f"{actual[:12]}, the entry says {digest[:12]}")
+
+
+def _check_reference(entry: dict[str, Any], suite: Suite) -> None:
+    """A reference entry must be the one ``reference_entry`` writes from the shipped references."""
+    policy = entry["method"]["policy"]
+    if policy not in suite.references:
+        raise EntryError(f"field method.reference: {policy!r} is not a reference policy of {suite.name} "
+                         f"({', '.join(suite.references)}); submitted entries are never references")
+    refs = load_references(suite)
+    want = reference_entry(suite, policy, refs["policies"][policy], refs["versions"])
+    for block in ("method", "training", "evaluation", "episodes", "artefacts"):
+        have, expect = entry[block], want[block]
+        if block == "method":
+            have, expect = ({k: v for k, v in d.items() if k != "code_commit"} for d in (have, expect))
+        if have != expect:
+            raise EntryError(f"field method.reference: true, but the entry's {block} differs from the suite's "
+                             f"shipped references for {policy}; submitted entries are never references")
 
 
 def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int | None = None,

@@ -14,13 +14,20 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-__all__ = ["BACKENDS", "RECORD_FIELDS", "Job", "job_key", "job_of", "run_job", "run_jobs"]
+from baselines.evaluation.rollout import PolicyError
+
+__all__ = ["BACKENDS", "RAY_RETRIES", "RECORD_FIELDS", "Job", "append_record", "job_key", "job_of", "read_records",
+           "run_job", "run_jobs"]
 
 BACKENDS = ("process", "ray")
+# A Ray task whose worker process dies (killed, out of memory, os._exit) is run again this many times; an
+# episode is a pure function of its job, so the retried record is the same.
+RAY_RETRIES = 3
 # Per-episode fields kept in records: deterministic functions of the job (no wall times).
 RECORD_FIELDS = ("J_hard", "J_smooth", "energy", "m_bar", "n_bar", "return")
 _ORACLE_FIELDS = ("solver_status", "J_hard_planned", "el_residual", "ipopt_iterations", "best")
@@ -103,8 +110,12 @@ def _process(jobs: list[Job], workers: int) -> Iterator[dict[str, Any]]:
         return
     with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread) as pool:
         futures = [pool.submit(run_job, job) for job in jobs]
-        for fut in as_completed(futures):
-            yield fut.result()
+        try:
+            for fut in as_completed(futures):
+                yield fut.result()
+        except PolicyError as err:  # the worker's one line, without concurrent.futures' remote traceback
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise PolicyError(str(err)) from None
 
 
 def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
@@ -116,7 +127,7 @@ def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[st
         ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
                  log_to_driver=False, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
 
-    @ray.remote(num_cpus=1)
+    @ray.remote(num_cpus=1, max_retries=RAY_RETRIES)
     def remote(job: Job) -> dict[str, Any]:
         _single_thread()
         return run_job(job)
@@ -124,7 +135,15 @@ def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[st
     pending = [remote.remote(job) for job in jobs]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])
+        try:
+            rec = ray.get(done[0])
+        except ray.exceptions.RayTaskError as err:
+            for ref in pending:
+                ray.cancel(ref)
+            if isinstance(err.cause, PolicyError):
+                raise PolicyError(str(err.cause)) from None
+            raise
+        yield rec
 
 
 def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "process", address: str | None = None,
@@ -157,3 +176,40 @@ def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "pr
 def job_of(task: str, policy: str, kwargs: dict[str, Any], run: int, seed: int, suite: str) -> Job:
     """A ``Job`` with ``kwargs`` serialised canonically."""
     return Job(task, policy, json.dumps(kwargs, sort_keys=True), run, seed, suite)
+
+
+def append_record(path: str | Path, rec: dict[str, Any]) -> None:
+    """Append ``rec`` as one JSON line to the cache file ``path``, on disk before this returns.
+
+    A line torn by an earlier kill is closed first, so that the new record starts a line of its own.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("ab+") as fh:
+        end = fh.seek(0, os.SEEK_END)
+        torn = False
+        if end:
+            fh.seek(end - 1)
+            torn = fh.read(1) != b"\n"
+        fh.write((b"\n" if torn else b"") + (json.dumps(rec, sort_keys=True) + "\n").encode())
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def read_records(path: str | Path) -> list[dict[str, Any]]:
+    """The records of a cache file written by ``append_record``; [] when it does not exist.
+
+    A line torn by a kill (not JSON) is left out: its job runs again.
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from baselines.evaluation.provenance import package_versions
-from baselines.leaderboard.jobs import Job, job_key, job_of, run_jobs
+from baselines.files import write_atomic
+from baselines.leaderboard.jobs import Job, append_record, job_key, job_of, read_records, run_jobs
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
 __all__ = ["REFERENCES_DIR", "generate", "load_references", "policy_kwargs", "ranking", "reference_jobs"]
@@ -59,11 +60,7 @@ def _cache_file(cache: Path, task: str, policy: str) -> Path:
 
 
 def _read_cache(cache: Path, task: str, policy: str) -> dict[int, dict[str, Any]]:
-    path = _cache_file(cache, task, policy)
-    if not path.exists():
-        return {}
-    recs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return {int(r["seed"]): r for r in recs}
+    return {int(r["seed"]): r for r in read_records(_cache_file(cache, task, policy))}
 
 
 def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str] | None = None,
@@ -81,7 +78,7 @@ def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str
     cache.mkdir(parents=True, exist_ok=True)
     versions = cache / "versions.json"  # of the machine that started the cache; a resumed run must match
     if not versions.exists():
-        versions.write_text(json.dumps(package_versions(), sort_keys=True))
+        write_atomic(versions, json.dumps(package_versions(), sort_keys=True))
     elif json.loads(versions.read_text()) != package_versions():
         raise ValueError(f"cache {cache} was started with other package versions ({versions.read_text()}); "
                          "use a new cache directory")
@@ -91,11 +88,9 @@ def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str
     done = {(t, p): set(_read_cache(cache, t, ref_of[p])) for t, p in {(j.task, j.policy) for j in jobs}}
     todo = [j for j in jobs if j.seed not in done[j.task, j.policy]]
 
-    def append(rec: dict[str, Any]) -> None:
-        with _cache_file(cache, rec["task"], ref_of[rec["policy"]]).open("a") as fh:
-            fh.write(json.dumps(rec, sort_keys=True) + "\n")
-
-    run_jobs(todo, workers=workers, backend=backend, address=address, on_record=append, desc="reference episodes")
+    run_jobs(todo, workers=workers, backend=backend, address=address,
+             on_record=lambda rec: append_record(_cache_file(cache, rec["task"], ref_of[rec["policy"]]), rec),
+             desc="reference episodes")
     table: dict[str, dict[str, list[dict[str, Any]]]] = {}
     wall: dict[str, dict[str, float]] = {}
     for policy in suite.references:
@@ -115,7 +110,7 @@ def generate(cache: str | Path, suite_name: str = DEFAULT_SUITE, tasks: list[str
                    "reference_policies": suite.reference_policies} if "reference_policies" in suite.raw else {}),
                "wall_s": wall, "policies": table}
     path = Path(out) if out else REFERENCES_DIR / f"{suite.name}.json"
-    path.write_text(json.dumps(payload, indent=1, sort_keys=True) + "\n")
+    write_atomic(path, json.dumps(payload, indent=1, sort_keys=True) + "\n")
     return path
 
 
