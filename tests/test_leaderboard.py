@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import json
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +23,7 @@ from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
+from baselines.leaderboard.tamper import TAMPERS, fuzz
 from pe_env import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -213,7 +218,8 @@ def test_verify_passes_and_catches_a_changed_record(stationary_entry, tmp_path):
     (lambda e: e["evaluation"].update(suite="pe-bench-v0"), "pe-bench-v0"),
     (lambda e: e["evaluation"].update(suite_sha256="0" * 64), f"this suite is {SUITE.name}"),
     (lambda e: e["episodes"].pop(), "missing"),
-    (lambda e: e["method"].update(track="learned"), "at least 5 runs"),
+    (lambda e: e["method"].update(track="learned"), "field method.track: 'learned', but stationary says 'heuristic'"),
+    (lambda e: e["episodes"][0].update(J_hard=float("nan")), "field episodes[0].J_hard: nan"),
 ])
 def test_malformed_entries_are_refused(stationary_entry, edit, message):
     entry = json.loads(stationary_entry.read_text())
@@ -237,20 +243,27 @@ def test_learned_entry_needs_five_runs(tmp_path):
         evaluate_entry("ppo", [str(ROOT / "baselines" / "models" / "random")], tmp_path / "e.json", tasks=["random"])
 
 
-def test_outside_policy_enters_without_edits(tmp_path):
-    (tmp_path / "mypolicy.py").write_text(
-        "import numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
-        "class Drift(Policy):\n    name = 'drift'\n\n"
-        "    def act(self, obs, t):\n        return np.full((obs.shape[0], 2), 0.1, dtype=np.float32)\n")
+def test_outside_policy_enters_without_edits_and_its_file_is_hashed(tmp_path, monkeypatch):
+    source = ("import numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
+              "class Drift(Policy):\n    name = 'drift'\n\n"
+              "    def act(self, obs, t):\n        return np.full((obs.shape[0], 2), 0.1, dtype=np.float32)\n")
+    (tmp_path / "mypolicy.py").write_text(source)
     out = tmp_path / "drift.json"
     env = {"PYTHONPATH": str(tmp_path)}
     proc = _evaluate("--leaderboard", "--policy", "mypolicy:Drift", "--tasks", "small", "--provisional",
-                     "--workers", "1", "--out", str(out), env=env)
+                     "--workers", "1", "--out", str(out), "--jobs-cache", str(tmp_path / "cache"), env=env)
     assert proc.returncode == 0, proc.stderr
+    monkeypatch.syspath_prepend(str(tmp_path))
     entry = load_entry(out)
     assert entry["method"]["track"] == "learned" and entry["evaluation"]["provisional"]
+    assert entry["method"]["code"] == {"module": "mypolicy", "sha256": {
+        "mypolicy.py": hashlib.sha256(source.encode()).hexdigest()}}
     proc = _evaluate("--verify", str(out), "--workers", "1", env=env)
     assert proc.returncode == 0, proc.stderr
+    (tmp_path / "mypolicy.py").write_text(source.replace("0.1", "0.2"))  # the scored code changed
+    proc = _evaluate("--verify", str(out), "--workers", "1", env=env)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "field method.code.sha256: mypolicy.py" in lines[0], proc.stderr
     for bad, says in (("mypolicy:Nope", "has no attribute"), ("nomodule_xyz:P", "does not import"),
                       ("json:JSONDecoder", "not a subclass")):
         proc = _evaluate("--leaderboard", "--policy", bad, "--out", str(tmp_path / "x.json"), env=env)
@@ -294,3 +307,235 @@ def test_reference_anchors_score_zero_and_one():
     for t, why in payload["unranked_tasks"].items():
         assert means[t]["greedy"] - means[t]["oracle"] < 0.1 * means[t]["greedy"], why
     assert make_config("paper") == SUITE.task("paper").config
+
+
+# --- entries are trusted only for what is re-derived
+
+
+# tamper -> what the refusal names (the field itself, or the episodes that no longer fit it)
+_NAMES = {"evaluation.tasks": "field episodes: must hold", "episodes.seed": "field episodes[1].seed"}
+
+
+@pytest.mark.parametrize("tamper", sorted(set(TAMPERS) - {"episodes.J_hard"}))  # J is caught by --verify
+def test_every_rank_deciding_field_is_re_derived(tamper):
+    entry = json.loads((ENTRIES / "ppo.json").read_text())
+    validate_entry(entry, ENTRIES)
+    TAMPERS[tamper](entry)
+    with pytest.raises(EntryError, match=re.escape(_NAMES.get(tamper, f"field {tamper}"))) as err:
+        validate_entry(entry, ENTRIES)
+    assert "\n" not in str(err.value)
+
+
+def _one_run_ppo() -> dict:
+    """The shipped PPO entry cut to its first training run: a valid provisional entry."""
+    entry = json.loads((ENTRIES / "ppo.json").read_text())
+    entry["episodes"] = [e for e in entry["episodes"] if e["run"] == 0]
+    entry["artefacts"] = [a for a in entry["artefacts"] if a["run"] == 0]
+    entry["evaluation"].update(runs=1, provisional=True)
+    validate_entry(entry, ENTRIES)
+    return entry
+
+
+def test_one_run_learned_entry_cannot_pass_as_heuristic_or_five_runs():
+    entry = _one_run_ppo()
+    entry["method"]["track"] = "heuristic"
+    entry["evaluation"]["provisional"] = False
+    with pytest.raises(EntryError, match="field method.track: 'heuristic', but ppo says 'learned'"):
+        validate_entry(entry, ENTRIES)
+    entry = _one_run_ppo()
+    entry["evaluation"]["provisional"] = False
+    with pytest.raises(EntryError, match="field evaluation.provisional: False, re-derived True"):
+        validate_entry(entry, ENTRIES)
+    # Five "runs" that are one model played five times: the runs must be independent models.
+    entry = _one_run_ppo()
+    for r in range(1, 5):
+        entry["episodes"] += [{**e, "run": r} for e in entry["episodes"] if e["run"] == 0]
+        entry["artefacts"] += [{**a, "run": r} for a in entry["artefacts"] if a["run"] == 0]
+    entry["episodes"].sort(key=lambda e: (e["task"], e["run"], e["seed"]))
+    entry["evaluation"].update(runs=5, provisional=False)
+    with pytest.raises(EntryError, match="field artefacts: two runs have identical model files"):
+        validate_entry(entry, ENTRIES)
+
+
+def test_only_the_suites_own_reference_entries_are_references():
+    greedy = json.loads((ENTRIES / "greedy.json").read_text())
+    validate_entry(greedy, ENTRIES)
+    greedy["episodes"][0]["J_hard"] -= 1.0  # a submitted copy, "improved"
+    with pytest.raises(EntryError, match="field method.reference: true, but the entry's episodes differ"):
+        validate_entry(greedy, ENTRIES)
+    entry = _one_run_ppo()
+    entry["method"]["reference"] = True
+    with pytest.raises(EntryError, match="field method.reference: 'ppo' is not a reference policy"):
+        validate_entry(entry, ENTRIES)
+
+
+def test_build_refuses_an_entry_of_another_suite(tmp_path, monkeypatch):
+    import baselines.leaderboard.build as build_mod
+
+    shutil.copy(ENTRIES / "stationary.json", tmp_path / "stationary.json")
+    monkeypatch.setattr(build_mod, "load_entry", lambda p, suite: load_entry(p, "pe-bench-v0"))
+    with pytest.raises(EntryError, match="field evaluation.suite: 'pe-bench-v1'; this leaderboard runs 'pe-bench-v0'"):
+        build_mod._method(tmp_path / "stationary.json", "pe-bench-v0")
+
+
+def test_fuzzed_entries_are_refused_in_one_line_or_accepted_never_crash(stationary_entry):
+    result = fuzz(stationary_entry, n=500, seed=0)
+    assert result["cases"] == 500 and result["crashed"] == 0, result["crashes"]
+    assert result["wrote"] == 0
+    assert all(k["refused"] > 0 for k in result["by_kind"].values()), result["by_kind"]
+
+
+def test_build_leaderboard_and_references_refuse_to_overwrite(tmp_path):
+    out = tmp_path / "board"
+    (out / "leaderboard" / "figures").mkdir(parents=True)
+    (out / "leaderboard" / "figures" / "per_task_J.png").write_text("an earlier build")
+    for extra in ((), ("--no-overwrite",)):
+        proc = _evaluate("--build-leaderboard", "--out", str(out), *extra)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and "per_task_J.png exists" in lines[0], proc.stderr
+        assert "--overwrite" in lines[0]
+    assert (out / "leaderboard" / "figures" / "per_task_J.png").read_text() == "an earlier build"
+    assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["per_task_J.png"]
+    proc = _evaluate("--build-references", "--entries", str(out), "--cache", str(tmp_path / "c"))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "--overwrite" in lines[0], proc.stderr
+    assert not (tmp_path / "c").exists()
+
+
+# --- policy errors name the policy
+
+_BAD = """import numpy as np
+from baselines.policies.base import Policy
+
+
+class Bad(Policy):
+    name = "bad"
+    track = "heuristic"
+    value = None
+
+    def act(self, obs, t):
+        return self.value if t < 0.05 else np.zeros((obs.shape[0], 2))
+"""
+_VALUES = {"Shape12": ("np.zeros((1, 2))", "shape (1, 2)"), "Shape24": ("np.zeros((2, 4))", "shape (2, 4)"),
+           "NaN": ("np.full((2, 2), np.nan)", "NaN or inf"), "Inf": ("np.full((2, 2), np.inf)", "NaN or inf"),
+           "Big": ("np.full((2, 2), 1.5)", "max |a| = 1.5"), "Text": ("np.full((2, 2), 'a')", "dtype <U1"),
+           "Ragged": ("[[0.0, 0.0], [0.0]]", "not an array")}
+
+
+@pytest.fixture
+def bad_policies(tmp_path, monkeypatch) -> Path:
+    text = _BAD + "".join(f"\n\nclass {k}(Bad):\n    name = {k.lower()!r}\n\n    def act(self, obs, t):\n"
+                          f"        return {v} if t > 0.05 else np.zeros((obs.shape[0], 2))\n"
+                          for k, (v, _) in _VALUES.items())
+    (tmp_path / "badpolicies.py").write_text(text)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_a_bad_action_names_the_policy_task_seed_step_and_value(bad_policies):
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import PolicyError, run_episode
+
+    cfg = SUITE.task("small").config
+    for cls, (_, says) in _VALUES.items():
+        with pytest.raises(PolicyError) as err:
+            run_episode(cfg, make_policy(f"badpolicies:{cls}"), 20_003)
+        msg = str(err.value)
+        assert "\n" not in msg and f"badpolicies:{cls}" in msg and "task 'small'" in msg and "seed 20003" in msg
+        assert says in msg and "step " in msg and "step 0" not in msg, msg
+
+
+def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
+    env = {"PYTHONPATH": str(bad_policies)}
+    proc = _evaluate("--policy", "badpolicies:Shape12", "--scenario", "small", env=env)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "shape (1, 2)" in lines[0] and "seed 0" in lines[0], proc.stderr
+    proc = _evaluate("--leaderboard", "--policy", "badpolicies:NaN", "--tasks", "small", "--workers", "2",
+                     "--out", str(bad_policies / "nan.json"), "--jobs-cache", str(bad_policies / "c"), env=env)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
+    assert "badpolicies:NaN" in errors[0] and "task 'small'" in errors[0] and "NaN or inf" in errors[0]
+    assert not (bad_policies / "nan.json").exists()
+
+
+# --- long work survives a kill
+
+
+def _wait_for_lines(path: Path, count: int, proc: subprocess.Popen, limit_s: float = 120.0) -> None:
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        files = list(path.glob("*.jsonl"))
+        if files and files[0].read_text().count("\n") >= count:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"the evaluation ended or stalled before {count} cached records (rc {proc.poll()})")
+
+
+def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
+    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--workers", "1"]
+    clean = tmp_path / "clean.json"
+    proc = _evaluate(*args, "--out", str(clean), "--jobs-cache", str(tmp_path / "c0"))
+    assert proc.returncode == 0, proc.stderr
+    killed, cache = tmp_path / "killed.json", tmp_path / "c1"
+    child = subprocess.Popen([sys.executable, str(ROOT / "evaluate.py"), *args, "--out", str(killed),
+                              "--jobs-cache", str(cache)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_lines(cache, 10, child)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=60)
+    assert child.returncode == -signal.SIGKILL and not killed.exists()
+    done = next(cache.glob("*.jsonl")).read_text().count("\n")
+    assert 10 <= done < SUITE.task("small").test.count
+    proc = _evaluate(*args, "--out", str(killed), "--jobs-cache", str(cache))
+    assert proc.returncode == 0, proc.stderr
+    assert f"{done} of {SUITE.task('small').test.count} episodes cached" in proc.stderr
+    assert killed.read_bytes() == clean.read_bytes()
+    assert not list(cache.glob("*.jsonl"))  # removed once the entry is written
+
+
+_DIE_ONCE = """import os
+from pathlib import Path
+
+import numpy as np
+from baselines.policies.base import Policy
+
+
+class DieOnce(Policy):
+    name = "die-once"
+    track = "heuristic"
+
+    def __init__(self, marker):
+        self.marker = Path(marker)
+
+    def reset(self, info, seed=None):
+        if seed == 20002 and not self.marker.exists():  # the first worker to play seed 20002 dies with it
+            self.marker.write_text(str(os.getpid()))
+            os._exit(1)
+
+    def act(self, obs, t):
+        return np.full((obs.shape[0], 2), 0.2)
+"""
+
+
+def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path):
+    pytest.importorskip("ray")
+    (tmp_path / "dieonce.py").write_text(_DIE_ONCE)
+    marker = tmp_path / "died"
+    sys.path.insert(0, str(tmp_path))
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])
+    try:
+        faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
+                                policy_kwargs={"marker": str(marker)}, workers=2, backend="ray")
+        assert marker.exists()  # a worker did die
+        clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
+                               policy_kwargs={"marker": str(marker)}, workers=1)
+    finally:
+        sys.path.remove(str(tmp_path))
+        os.environ["PYTHONPATH"] = os.environ["PYTHONPATH"].split(os.pathsep, 1)[1]
+        import ray
+
+        ray.shutdown()
+    assert faulty == clean
+    assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()

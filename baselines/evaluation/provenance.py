@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import platform
 import subprocess
+from functools import cache
 from importlib import metadata
 from pathlib import Path
 
@@ -12,15 +13,20 @@ __all__ = ["git_commit", "package_versions"]
 _PACKAGES = ("pe_env", "numpy", "scipy", "casadi", "gymnasium", "pettingzoo", "torch", "stable-baselines3")
 
 
-def package_versions() -> dict[str, str]:
-    """Versions of Python and of the packages that can move a result (absent ones omitted)."""
+@cache
+def _versions() -> tuple[tuple[str, str], ...]:
     out = {"python": platform.python_version()}
     for name in _PACKAGES:
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             continue
-    return out
+    return tuple(out.items())
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of Python and of the packages that can move a result (absent ones omitted; read once)."""
+    return dict(_versions())
 
 
 def git_commit() -> str:

@@ -166,10 +166,11 @@ def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "pr
         raise ValueError(f"backend={backend!r} is invalid; accepted: {BACKENDS}")
     stream = _process(jobs, workers) if backend == "process" else _ray(jobs, workers, address)
     records = []
-    for rec in tqdm(stream, total=len(jobs), desc=desc, disable=not jobs):
-        records.append(rec)
-        if on_record is not None:
-            on_record(rec)
+    with tqdm(stream, total=len(jobs), desc=desc, disable=not jobs) as bar:  # closed before an error's line
+        for rec in bar:
+            records.append(rec)
+            if on_record is not None:
+                on_record(rec)
     return sorted(records, key=lambda r: (r["policy"], *job_key(r)))
 
 
