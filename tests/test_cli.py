@@ -89,6 +89,9 @@ def test_evaluate_refuses_bad_input_in_one_line(paths, args, flag):
     (("--scenario", "nope"), "--scenario"),
     (("--mode", "nope"), "--mode"),
     (("--device", "nope"), "--device"),
+    (("--device", "cuda:99"), "--device"),  # a torch device, but not on this machine
+    (("--references", "greedy,bogus"), "--references"),
+    (("--resume", "<full>"), "--resume"),  # not a run directory
     (("--backend", "nope"), "--backend"),
     (("--num-env-runners", "-1"), "--num-env-runners"),
     (("--num-env-runners", "2"), "--num-env-runners"),  # an RLlib flag given to the SB3 path

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
+import pickle
+import signal
 import subprocess
 import sys
+import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -172,7 +177,7 @@ def test_train_py_end_to_end_and_evaluate_loads_the_run(tmp_path):
     run = tmp_path / "run"
     res = _python("train.py", "--scenario", "small", "--total-timesteps", "2000", "--n-envs", "4",
                   "--eval-freq", "1000", "--eval-episodes", "3", "--checkpoint-freq", "1000",
-                  "--references", "stationary,nonexistent", "--out", str(run), "--no-progress-bar")
+                  "--references", "stationary", "--out", str(run), "--no-progress-bar")
     assert res.returncode == 0, res.stderr
     for name in ("config.json", "args.json", "hyperparams.json", "model.zip", "vecnormalize.pkl", "best_model.zip",
                  "best_vecnormalize.pkl", "evaluations.json", "training_curve.png"):
@@ -182,7 +187,7 @@ def test_train_py_end_to_end_and_evaluate_loads_the_run(tmp_path):
     assert pe_env.PEConfig(**json.loads((run / "config.json").read_text())) == SMALL
     ev = json.loads((run / "evaluations.json").read_text())
     assert [h["timesteps"] for h in ev["history"]][0] == 0 and len(ev["history"]) >= 2
-    assert ev["references"]["stationary"]["J_mean"] > 0 and "note" in ev["references"]["nonexistent"]
+    assert ev["references"]["stationary"]["J_mean"] > 0
     res = _python("evaluate.py", "--policy", "ppo", "--model", str(run), "--scenario", "small",
                   "--episodes", "3", "--seed", str(EVAL_SEED))
     assert res.returncode == 0, res.stderr
@@ -295,3 +300,72 @@ def test_behaviour_clone_fits_the_expert_and_the_normaliser():
     assert mse() < 0.5 * before and stats["bc_actor_mse"] < before
     with pytest.raises(ValueError, match="bc.epochs"):
         BCSpec(epochs=0)
+
+
+# A tiny budget on 'small' with every piece of state a resume must carry: the centralised critic, the
+# smooth-cost curriculum (α changes mid-run), VecNormalize, evaluations and several checkpoints.
+_RESUME_HP = """small:
+  n_envs: 2
+  n_timesteps: 2000
+  policy: MlpPolicy
+  agent_ids: true
+  sort_targets: assigned
+  reward: difference
+  critic: state
+  curriculum: {alpha_start: 1.0, alpha_end: 100.0, smooth_fraction: 0.5}
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 16
+  batch_size: 32
+  n_epochs: 2
+  learning_rate: lin_5.0e-4
+  policy_kwargs: {net_arch: {pi: [32], vf: [32]}, activation_fn: tanh}
+"""
+
+
+def _tensors(run: Path, name: str) -> dict:
+    with zipfile.ZipFile(run / name) as z:
+        return {n: torch.load(io.BytesIO(z.read(n)), weights_only=False) for n in z.namelist() if n.endswith(".pth")}
+
+
+def _same(x, y) -> bool:
+    if isinstance(x, torch.Tensor):
+        return torch.equal(x, y)
+    if isinstance(x, dict):
+        return x.keys() == y.keys() and all(_same(x[k], y[k]) for k in x)
+    if isinstance(x, (list, tuple)):
+        return len(x) == len(y) and all(_same(a, b) for a, b in zip(x, y))
+    return x == y
+
+
+def test_run_killed_after_a_checkpoint_and_resumed_ends_bitwise_identical(tmp_path):
+    (tmp_path / "hp.yml").write_text(_RESUME_HP)
+    flags = ["train.py", "--scenario", "small", "--hyperparams", str(tmp_path / "hp.yml"), "--total-timesteps", "1920",
+             "--eval-freq", "640", "--eval-episodes", "2", "--checkpoint-freq", "320", "--references", "",
+             "--no-progress-bar"]
+    clean, killed = tmp_path / "clean", tmp_path / "killed"
+    res = _python(*flags, "--out", str(clean))
+    assert res.returncode == 0, res.stderr
+    child = subprocess.Popen([sys.executable, *flags, "--out", str(killed)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(12_000):  # at most 2 minutes
+            if (killed / "checkpoints" / "resume.pt").exists() or child.poll() is not None:
+                break
+            time.sleep(0.01)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=60)
+    assert child.returncode == -signal.SIGKILL and not (killed / "model.zip").exists()
+    res = _python("train.py", "--resume", str(killed), "--no-progress-bar")
+    assert res.returncode == 0, res.stderr
+    for name in ("model.zip", "best_model.zip"):  # parameters and optimiser state
+        assert _same(_tensors(clean, name), _tensors(killed, name)), name
+    a, b = (pickle.loads((run / "vecnormalize.pkl").read_bytes()) for run in (clean, killed))
+    for rms in ("obs_rms", "ret_rms"):
+        for k in ("mean", "var", "count"):
+            np.testing.assert_array_equal(getattr(getattr(a, rms), k), getattr(getattr(b, rms), k))
+    ea, eb = (json.loads((run / "evaluations.json").read_text()) for run in (clean, killed))
+    assert [(h["timesteps"], h["J"]) for h in ea["history"]] == [(h["timesteps"], h["J"]) for h in eb["history"]]
+    assert ea["curriculum"] == eb["curriculum"] and len(ea["curriculum"]) > 2
+    res = _python("train.py", "--resume", str(killed), "--no-progress-bar")  # a finished run is not resumed
+    assert res.returncode == 2 and "finished already" in res.stderr

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from baselines.cli import UsageError, parse_config
+from baselines.files import write_atomic
 
 try:
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
@@ -168,10 +169,10 @@ def train_rllib(args: TrainArgs) -> Path:
     cfg = parse_config(args.scenario, args.config)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
     settings = rllib_settings(hp, cfg.n_agents, total, args.num_env_runners)
-    (run_dir / "config.json").write_text(cfg.to_json())
-    (run_dir / "args.json").write_text(json.dumps({**asdict(args), "out": str(run_dir), "total_timesteps": total,
+    write_atomic(run_dir / "config.json", cfg.to_json())
+    write_atomic(run_dir / "args.json", json.dumps({**asdict(args), "out": str(run_dir), "total_timesteps": total,
                                                    "n_envs": int(hp["n_envs"])}, indent=2))
-    (run_dir / "hyperparams.json").write_text(json.dumps(settings, indent=2))
+    write_atomic(run_dir / "hyperparams.json", json.dumps(settings, indent=2))
     torch.set_num_threads(1)
     started = not ray.is_initialized()
     if started:
@@ -209,7 +210,7 @@ def train_rllib(args: TrainArgs) -> Path:
     if not history or history[-1]["timesteps"] != steps:
         evaluate(steps)
     algo.save_to_path(run_dir / "checkpoint")
-    (run_dir / "evaluations.json").write_text(json.dumps({
+    write_atomic(run_dir / "evaluations.json", json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": steps, "history": history,
         "train_returns": returns, "warm_start": {}, "references": {}}, indent=2))
     algo.stop()

@@ -9,10 +9,11 @@ model selection and testing never share an episode.
 from __future__ import annotations
 
 import json
+import random
 import shutil
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ import numpy as np
 import yaml
 
 from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
+from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard.suite import load_suite
 from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, critic_width, shipped_model_dir
 from baselines.training.sb3_vec_env import SlotFeatures
@@ -38,6 +40,12 @@ _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_
              "prev_action", "critic", "curriculum")
 CRITICS = ("own", "state")
 RECIPES_KEY = "recipes"
+RESUME_FILE = Path("checkpoints") / "resume.pt"
+# The SB3 model's state between two rollouts besides its parameters and optimiser (saved with get_parameters).
+_SB3_STATE = ("num_timesteps", "_n_updates", "_last_obs", "_last_episode_starts", "_last_original_obs",
+              "_current_progress_remaining", "_episode_num", "ep_info_buffer", "ep_success_buffer")
+# Flags --resume accepts besides itself: how the run is shown, not what it computes.
+_RESUME_FLAGS = ("resume", "progress_bar", "verbose")
 
 
 def recipe_names(path: str | Path | None = None) -> list[str]:
@@ -75,7 +83,12 @@ class TrainArgs:
     eval_episodes: int = field(default=20, metadata={
         "help": f"evaluation episodes (seeds {EVAL_SEED} upward)", "min": 1})
     checkpoint_freq: int = field(default=5_000_000, metadata={
-        "help": "checkpoint every this many timesteps", "min": 1})
+        "help": "checkpoint every this many timesteps (SB3's checkpoints/ppo_*_steps.zip, and the resume point "
+                "checkpoints/resume.pt that --resume continues from)", "min": 1})
+    resume: str | None = field(default=None, metadata={
+        "help": "RUN_DIR of a killed run: continue it from its last resume point (model, optimiser, VecNormalize, "
+                "the env copies, RNG states, curriculum, evaluations), ending as if never killed; the other flags "
+                "come from RUN_DIR/args.json"})
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
     references: str = field(default="greedy,greedy-avoid", metadata={
         "help": "comma-separated policies whose mean J on the evaluation seeds is drawn on the curve ('' for "
@@ -230,6 +243,14 @@ def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_d
             super().__init__()
             self.history: list[dict[str, Any]] = []
             self._next = 0
+            self._restored = False
+
+        def state(self) -> dict[str, Any]:
+            """What a resumed run needs: the evaluations so far and the next one's timestep."""
+            return {"history": self.history, "next": self._next}
+
+        def restore(self, state: dict[str, Any]) -> None:
+            self.history, self._next, self._restored = list(state["history"]), int(state["next"]), True
 
         def evaluate(self) -> None:
             actor = TeamActor(self.model, env.normalize_obs, args.mode, features, critic_dim)
@@ -239,13 +260,12 @@ def _eval_callback(cfg: PEConfig, args: TrainArgs, features: SlotFeatures, run_d
             self.history.append(rec)
             self.logger.record("eval/J_hard_mean", rec["J_mean"])
             if rec["J_mean"] <= min(h["J_mean"] for h in self.history):
-                self.model.save(run_dir / "best_model.zip")
-                env.save(run_dir / "best_vecnormalize.pkl")
-            (run_dir / "evaluations.json").write_text(json.dumps({"eval_seed": EVAL_SEED, "history": self.history}))
+                save_model(self.model, env, run_dir, "best_")
+            write_atomic(run_dir / "evaluations.json", json.dumps({"eval_seed": EVAL_SEED, "history": self.history}))
 
         def _on_training_start(self) -> None:
             self._t0 = time.perf_counter()
-            if args.eval_freq > 0:
+            if args.eval_freq > 0 and not self._restored:
                 self.evaluate()
                 self._next = self.num_timesteps + args.eval_freq
 
@@ -303,8 +323,7 @@ def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str
     out: dict[str, dict[str, Any]] = {}
     for name in names:
         if name not in POLICIES:
-            out[name] = {"note": f"policy {name!r} is not registered; line skipped"}
-            continue
+            raise ValueError(f"reference policy {name!r} is not registered; accepted: {sorted(POLICIES)}")
         try:
             policy = make_policy(name)
         except ImportError as err:
@@ -341,7 +360,8 @@ def plot_curve(history: list[dict[str, Any]], refs: dict[str, dict[str, Any]], p
         ax.text(0.01, 0.01, "\n".join(notes), transform=ax.transAxes, fontsize=7, va="bottom")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
 
 
@@ -371,14 +391,134 @@ def _prepare_run(args: TrainArgs) -> Path:
         raise UsageError(f"--eval-episodes={args.eval_episodes} is invalid; accepted: an integer in "
                          f"[1, {dev.last - EVAL_SEED + 1}] (the evaluation plays the suite's dev seeds "
                          f"{EVAL_SEED}..{dev.last})")
+    check_device(args.device)
+    check_references(args.references)
+    # Last, so that a refused flag never costs the user the contents of --out.
+    return prepare_out(args.out or f"runs/ppo_{args.scenario}_{args.mode}_seed{args.seed}", args.overwrite)
+
+
+def check_device(device: str) -> None:
+    """UsageError naming --device unless ``device`` is a torch device present on this machine."""
     import torch
 
     try:
-        torch.device(args.device)
+        dev = torch.device(device)
     except RuntimeError:
-        raise UsageError(f"--device={args.device!r} is not a torch device; accepted: e.g. cpu, cuda, cuda:0") from None
-    # Last, so that a refused flag never costs the user the contents of --out.
-    return prepare_out(args.out or f"runs/ppo_{args.scenario}_{args.mode}_seed{args.seed}", args.overwrite)
+        raise UsageError(f"--device={device!r} is not a torch device; accepted: e.g. cpu, cuda, cuda:0") from None
+    try:
+        torch.zeros(1, device=dev)  # the one check every backend answers: can a tensor live there
+    except (RuntimeError, AssertionError) as err:
+        n_cuda = torch.cuda.device_count()
+        raise UsageError(f"--device={device!r} is not available on this machine ({' '.join(str(err).split())[:120]}); "
+                         f"accepted: cpu{''.join(f', cuda:{i}' for i in range(n_cuda))}") from None
+    if dev.type == "meta":
+        raise UsageError(f"--device={device!r} holds no data; accepted: a device that computes, e.g. cpu")
+
+
+def check_references(names: str) -> None:
+    """UsageError naming --references unless every comma-separated name is a registered policy that imports."""
+    from baselines.evaluation.registry import POLICIES, policy_class
+
+    for name in (n for n in names.split(",") if n):
+        if name not in POLICIES:
+            raise UsageError(f"--references={names!r} names {name!r}, which is not a registered policy; accepted: "
+                             f"comma-separated names from {', '.join(sorted(POLICIES))}, or ''")
+        try:
+            policy_class(name)
+        except ValueError as err:
+            raise UsageError(f"--references={names!r}: {err}") from None
+
+
+def save_model(model, env, run_dir: Path, prefix: str = "") -> None:
+    """``<prefix>model.zip`` and ``<prefix>vecnormalize.pkl`` in ``run_dir``, each written atomically."""
+    with atomic_path(run_dir / f"{prefix}model.zip") as tmp:
+        model.save(tmp)
+    with atomic_path(run_dir / f"{prefix}vecnormalize.pkl") as tmp:
+        env.save(tmp)
+
+
+def _resumed_args(args: TrainArgs) -> tuple[TrainArgs, dict[str, Any]]:
+    """The killed run's arguments (from its args.json) and its resume point; UsageError naming --resume."""
+    import torch
+
+    run_dir = Path(args.resume)
+    defaults = TrainArgs()
+    extra = [f.name for f in fields(TrainArgs) if f.name not in _RESUME_FLAGS
+             and getattr(args, f.name) != getattr(defaults, f.name)]
+    if extra:
+        raise UsageError(f"--resume={args.resume!r} takes the run's own flags from its args.json; accepted: no other "
+                         f"flags besides --progress-bar/--verbose (got --{extra[0].replace('_', '-')})")
+    if not (run_dir / "args.json").is_file():
+        raise UsageError(f"--resume={args.resume!r} is not a train.py run directory (no args.json)")
+    ev = run_dir / "evaluations.json"
+    if ev.is_file() and "train_seconds" in json.loads(ev.read_text()):
+        raise UsageError(f"--resume={args.resume!r} finished already (evaluations.json has its training time)")
+    if not (run_dir / RESUME_FILE).is_file():
+        raise UsageError(f"--resume={args.resume!r} has no resume point {RESUME_FILE} (killed before the first "
+                         "checkpoint, every --checkpoint-freq timesteps); accepted: a run that reached one")
+    saved = json.loads((run_dir / "args.json").read_text())
+    resumed = TrainArgs(**{f.name: saved[f.name] for f in fields(TrainArgs) if f.name in saved and
+                           f.name not in _RESUME_FLAGS})
+    resumed.out, resumed.resume = str(run_dir), args.resume
+    resumed.progress_bar, resumed.verbose = args.progress_bar, args.verbose
+    if resumed.backend != "sb3":
+        raise UsageError(f"--resume={args.resume!r} is a --backend {resumed.backend} run; accepted: an sb3 run")
+    check_device(resumed.device)
+    return resumed, torch.load(run_dir / RESUME_FILE, weights_only=False)
+
+
+def _resume_point(path: Path, model, env, snapshot) -> Any:
+    """A callback that writes the resume point at the start of a rollout every ``freq`` timesteps.
+
+    At that moment the model has just been updated and the rollout buffer is empty, so the parameters,
+    optimiser, VecNormalize, env copies (with their generators), the SB3 counters and last observation,
+    the global RNG states and the callbacks' states (``snapshot()``) are the whole state of training.
+    """
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ResumePoint(BaseCallback):
+        def __init__(self, freq: int) -> None:
+            super().__init__()
+            self.freq, self.next = freq, freq
+
+        def _on_rollout_start(self) -> None:
+            if self.model.num_timesteps < self.next:
+                return
+            while self.next <= self.model.num_timesteps:
+                self.next += self.freq
+            state = {"params": model.get_parameters(), "sb3": {k: getattr(model, k, None) for k in _SB3_STATE},
+                     "vecnormalize": env, "venv": env.venv, "returns": env.returns,
+                     "rng": {"numpy": np.random.get_state(), "random": random.getstate(),  # noqa: NPY002
+                             "torch": torch.get_rng_state()},
+                     "resume_next": self.next, **snapshot()}
+            with atomic_path(path) as tmp:
+                torch.save(state, tmp)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return ResumePoint
+
+
+def _restore(model, state: dict[str, Any]):
+    """Put the resume point's parameters, optimiser, env and counters into ``model``; returns its VecNormalize."""
+    model.set_parameters(state["params"], exact_match=True, device=model.device)
+    env = state["vecnormalize"]
+    env.set_venv(state["venv"])
+    env.returns = state["returns"]
+    model.set_env(env, force_reset=False)
+    for k, v in state["sb3"].items():
+        setattr(model, k, v)
+    return env
+
+
+def _restore_rng(rng: dict[str, Any]) -> None:
+    import torch
+
+    np.random.set_state(rng["numpy"])  # noqa: NPY002 (SB3 draws its minibatches from the global generator)
+    random.setstate(rng["random"])
+    torch.set_rng_state(rng["torch"])
 
 
 def train(args: TrainArgs) -> Path:
@@ -392,6 +532,8 @@ def train(args: TrainArgs) -> Path:
         UsageError: an argument is refused (before any work starts), naming its flag; among them an
             ``out`` that is a file, or a non-empty directory without ``overwrite``.
     """
+    if args.resume and args.backend != "sb3":
+        raise UsageError(f"--resume is invalid with --backend {args.backend}; accepted: --backend sb3 runs")
     if args.backend == "rllib":
         from baselines.training.rllib import train_rllib
 
@@ -401,18 +543,30 @@ def train(args: TrainArgs) -> Path:
                          "--backend sb3; accepted: these flags with --backend rllib only")
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
-    run_dir = _prepare_run(args)
+    resume = None
+    if args.resume:
+        args, resume = _resumed_args(args)
+        run_dir = Path(args.out)
+    else:
+        run_dir = _prepare_run(args)
     model, env, cfg, hp = build_model(args, run_dir)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
     features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"])
-    bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
-    (run_dir / "config.json").write_text(cfg.to_json())
-    (run_dir / "args.json").write_text(json.dumps({**asdict(args), "total_timesteps": total,
-                                                   "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
-                                                   "sort_targets": hp["sort_targets"], "claims": hp["claims"],
-                                                   "prev_action": hp["prev_action"], "critic": hp["critic"]},
-                                                  indent=2))
-    (run_dir / "hyperparams.json").write_text(json.dumps(hp, indent=2, default=str))
+    if resume is None:
+        bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
+        write_atomic(run_dir / "config.json", cfg.to_json())
+        write_atomic(run_dir / "args.json", json.dumps({**asdict(args), "total_timesteps": total,
+                                                        "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
+                                                        "sort_targets": hp["sort_targets"], "claims": hp["claims"],
+                                                        "prev_action": hp["prev_action"], "critic": hp["critic"]},
+                                                       indent=2))
+        write_atomic(run_dir / "hyperparams.json", json.dumps(hp, indent=2, default=str))
+    else:
+        if json.loads((run_dir / "hyperparams.json").read_text()) != json.loads(json.dumps(hp, default=str)):
+            raise UsageError(f"--resume={args.resume!r}: the hyperparameters of {args.hyperparams or 'ppo.yml'} "
+                             "changed since the run started (hyperparams.json); accepted: the run's own")
+        env = _restore(model, resume)
+        bc_stats = resume["bc_stats"]
     evaluator = _eval_callback(cfg, args, features, run_dir, env, hp["critic"])
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
@@ -423,16 +577,30 @@ def train(args: TrainArgs) -> Path:
 
         curriculum = curriculum_callback(CurriculumSpec(**hp["curriculum"]), total)
         callbacks.insert(0, curriculum)  # before the evaluation, so each rollout's cost is set first
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=args.progress_bar,
-                tb_log_name="ppo")
-    train_s = time.perf_counter() - t0
-    model.save(run_dir / "model.zip")
-    env.save(run_dir / "vecnormalize.pkl")
+    t0, before = time.perf_counter(), 0.0 if resume is None else resume["train_seconds"]
+
+    def snapshot() -> dict[str, Any]:
+        return {"eval": evaluator.state(), "curriculum": None if curriculum is None else curriculum.history,
+                "n_calls": [c.n_calls for c in callbacks], "bc_stats": bc_stats,
+                "train_seconds": before + time.perf_counter() - t0}
+
+    point = _resume_point(run_dir / RESUME_FILE, model, env, snapshot)(args.checkpoint_freq)
+    callbacks.append(point)
+    if resume is not None:
+        evaluator.restore(resume["eval"])
+        if curriculum is not None:
+            curriculum.history = list(resume["curriculum"])
+        for c, n in zip(callbacks, resume["n_calls"]):
+            c.n_calls = n
+        point.next = resume["resume_next"]
+        _restore_rng(resume["rng"])
+    model.learn(total_timesteps=total - model.num_timesteps, callback=CallbackList(callbacks),
+                progress_bar=args.progress_bar, tb_log_name="ppo", reset_num_timesteps=resume is None)
+    train_s = before + time.perf_counter() - t0
+    save_model(model, env, run_dir)
     if not (run_dir / "best_model.zip").exists():
-        model.save(run_dir / "best_model.zip")
-        env.save(run_dir / "best_vecnormalize.pkl")
-    (run_dir / "evaluations.json").write_text(json.dumps({
+        save_model(model, env, run_dir, "best_")
+    write_atomic(run_dir / "evaluations.json", json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
         "warm_start": bc_stats, "references": {},
         "curriculum": None if curriculum is None else curriculum.history}, indent=2))
@@ -456,7 +624,7 @@ def finish_run(run_dir: str | Path, references: list[str]) -> None:
         return
     cfg = PEConfig(**json.loads((run_dir / "config.json").read_text()))
     ev["references"] = reference_scores(cfg, references, args["eval_episodes"])
-    (run_dir / "evaluations.json").write_text(json.dumps(ev, indent=2))
+    write_atomic(run_dir / "evaluations.json", json.dumps(ev, indent=2))
     plot_curve(ev["history"], ev["references"], run_dir / "training_curve.png",
                f"PPO ({args['mode']}) on '{args['scenario']}', {args['eval_episodes']} evaluation seeds from "
                f"{EVAL_SEED}")
@@ -475,7 +643,8 @@ def ship(run_dir: Path, dest: Path) -> None:
         (dest / name).unlink()
     for name in SHIPPED_FILES:
         if (run_dir / name).is_file():
-            shutil.copy2(run_dir / name, dest / name)
+            with atomic_path(dest / name) as tmp:
+                shutil.copy2(run_dir / name, tmp)
 
 
 def main(argv: list[str] | None = None) -> None:
