@@ -21,6 +21,7 @@ import numpy as np
 from baselines.cli import UsageError, parse_args, run_cli
 from baselines.evaluation.registry import make_policy
 from baselines.evaluation.rollout import run_episode
+from baselines.files import write_atomic
 from baselines.policies.oracle import OraclePolicy
 from baselines.policies.oracle_paper import OraclePaperPolicy
 from pe_env import make_config
@@ -155,8 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     if "scaling" in sections:
         scaling(results, [int(s) for s in args.scaling.split(",")], args.scaling_stage_cpu, scenario or "random")
     if args.out:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        (Path(args.out) / "results.json").write_text(json.dumps(results, indent=2, default=str))
+        write_atomic(Path(args.out) / "results.json", json.dumps(results, indent=2, default=str))
 
 
 if __name__ == "__main__":

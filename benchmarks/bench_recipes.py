@@ -37,6 +37,7 @@ sys.path.insert(0, str(HERE))
 
 from report import provenance, publish  # noqa: E402
 
+from baselines.files import atomic_path  # noqa: E402
 from baselines.leaderboard.references import load_references, ranking  # noqa: E402
 from baselines.leaderboard.stats import interval_estimates, normalised, poi_interval  # noqa: E402
 from baselines.leaderboard.suite import load_suite  # noqa: E402
@@ -206,8 +207,8 @@ def plot(results: dict[str, Any], path: Path) -> None:
     bx.set_title(f"{results['test_seeds']} test seeds: runs (dots), mean and 95 % CI over runs", fontsize=9)
     bx.legend(fontsize=7)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
 
 

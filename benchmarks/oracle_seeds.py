@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from baselines.evaluation.registry import make_policy
 from baselines.evaluation.rollout import run_episode
+from baselines.files import write_atomic
 from pe_env import make_config
 
 
@@ -45,7 +46,7 @@ def main() -> None:
         kwargs = {"progress": False} if a.policy.startswith("oracle") else {}
         record, _ = run_episode(cfg, make_policy(a.policy, **kwargs), seed)
         done.append(record.metrics())
-        path.write_text(json.dumps({"policy": a.policy, "scenario": a.scenario, "episodes": done}, indent=2))
+        write_atomic(path, json.dumps({"policy": a.policy, "scenario": a.scenario, "episodes": done}, indent=2))
 
 
 if __name__ == "__main__":

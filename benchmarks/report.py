@@ -19,6 +19,8 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
+from baselines.files import write_atomic
+
 Markdown = str | dict[str, str]  # one block's text, or {block name: text} for a script with several blocks
 
 HERE = Path(__file__).resolve().parent
@@ -86,9 +88,7 @@ def publish(name: str, results: dict[str, Any], markdown: Markdown, out: str | N
 
 
 def _write_json(path: Path, results: dict[str, Any]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
-    return path
+    return write_atomic(path, json.dumps(results, indent=1, sort_keys=True) + "\n")
 
 
 def write_block(doc: Path, name: str, markdown: str) -> None:
@@ -100,7 +100,7 @@ def write_block(doc: Path, name: str, markdown: str) -> None:
         text = f"{head}{start}\n{markdown.strip()}\n{end}{rest.split(end, 1)[1]}"
     else:
         text = f"{text.rstrip()}\n\n{start}\n{markdown.strip()}\n{end}\n"
-    doc.write_text(text)
+    write_atomic(doc, text)
 
 
 def write_blocks(doc: Path, name: str, markdown: Markdown) -> None:

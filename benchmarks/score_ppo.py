@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from baselines.evaluation.registry import make_policy
 from baselines.evaluation.rollout import run_episode
+from baselines.files import write_atomic
 from baselines.training.train import TEST_SEED
 from pe_env.config import make_config
 
@@ -100,8 +101,7 @@ def main() -> None:
         print("normalised score not computed (no oracle)")
     if a.out:
         path = Path(a.out) / "score_ppo.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(results, indent=1) + "\n")
+        write_atomic(path, json.dumps(results, indent=1) + "\n")
         print(f"saved {path}")
 
 

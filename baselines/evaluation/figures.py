@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from baselines.evaluation.rollout import EpisodeRecord
+from baselines.files import atomic_path
 from pe_env.config import PEConfig
 from pe_env.core import counts, target_positions
 from pe_env.render import sector_polygons
@@ -175,7 +176,7 @@ def _trajectories(record: EpisodeRecord, path: Path) -> None:
     ax.grid(True, lw=0.4, alpha=0.4)
     fig.legend(handles=handles, loc="outside lower center", fontsize=7, ncols=2, frameon=False)
     ax.set_title(_title(record, "Trajectories"), fontsize=9)
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def _rectangle(half: float):
@@ -204,7 +205,7 @@ def _counts(record: EpisodeRecord, path: Path) -> None:
     ax_n.set_xlabel("time t (h)")
     ax_n.set_xlim(t[0], t[-1])
     ax_m.set_title(_title(record, "Hard counts"), fontsize=9)
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def _energy(record: EpisodeRecord, path: Path) -> None:
@@ -220,7 +221,12 @@ def _energy(record: EpisodeRecord, path: Path) -> None:
     ax.grid(True, lw=0.4, alpha=0.4)
     ax.legend(loc="upper left", fontsize=7)
     ax.set_title(_title(record, "Energy"), fontsize=9)
-    fig.savefig(path)
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
 
 
 def _gif(frames: list[np.ndarray], path: Path, every: int, fps: float) -> None:
@@ -231,8 +237,9 @@ def _gif(frames: list[np.ndarray], path: Path, every: int, fps: float) -> None:
         shots.append(frames[-1])
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)).quantize(colors=64, method=Image.Quantize.MEDIANCUT)
               for f in shots]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0,
-                   optimize=True)
+    with atomic_path(path) as tmp:
+        images[0].save(tmp, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0,
+                       optimize=True)
 
 
 def write_episode_figures(
