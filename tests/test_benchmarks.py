@@ -117,6 +117,14 @@ def _check_greedy(r: dict) -> None:
     assert min(t["tried"], key=lambda x: sum(x["J"]))["setting"] == t["chosen"]
 
 
+def _check_faults(r: dict) -> None:
+    # Every fault really interrupted the work, and the result is bitwise the one of an uninterrupted run.
+    assert [f["killed"] for f in r["faults"]] == [True] * 4 and all(f["bitwise_same"] for f in r["faults"])
+    assert r["tamper"] and all(t["refusal"] for t in r["tamper"]), r["tamper"]
+    assert {t["by"] for t in r["tamper"]} == {"load", "verify"}
+    assert all(f["crashed"] == 0 and f["wrote"] == 0 and f["cases"] == 30 for f in r["fuzz"])
+
+
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
 QUICK = [
     ("bench_env.py", (), "bench_env.json", ("runs",), _check_env),
@@ -131,6 +139,7 @@ QUICK = [
      _check_leaderboard),
     ("bench_references.py", (), "bench_references.json", ("references", "ppo"), _check_references),
     ("bench_greedy.py", ("--workers", "1"), "bench_greedy.json", ("tasks",), _check_greedy),
+    ("bench_faults.py", ("--workers", "1"), "bench_faults.json", ("faults", "fuzz"), _check_faults),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
@@ -157,6 +166,7 @@ def test_quick(script: str, args: tuple[str, ...], name: str, sections: tuple[st
 
 
 @pytest.mark.parametrize(("script", "accepted"), [("bench_oracle.py", "paper,ivp,random,scaling"),
+                                                  ("bench_faults.py", "faults,tamper,fuzz"),
                                                   ("bench_leaderboard.py", "references,learned,oracle,ray"),
                                                   ("bench_references.py", "references,ppo")])
 def test_unknown_section_is_an_error(script: str, accepted: str, tmp_path: Path) -> None:

@@ -361,7 +361,7 @@ def test_only_the_suites_own_reference_entries_are_references():
     greedy = json.loads((ENTRIES / "greedy.json").read_text())
     validate_entry(greedy, ENTRIES)
     greedy["episodes"][0]["J_hard"] -= 1.0  # a submitted copy, "improved"
-    with pytest.raises(EntryError, match="field method.reference: true, but the entry's episodes differ"):
+    with pytest.raises(EntryError, match="field method.reference: true, but the entry's episodes block does not match"):
         validate_entry(greedy, ENTRIES)
     entry = _one_run_ppo()
     entry["method"]["reference"] = True

@@ -507,8 +507,8 @@ def _check_reference(entry: dict[str, Any], suite: Suite) -> None:
         if block == "method":
             have, expect = ({k: v for k, v in d.items() if k != "code_commit"} for d in (have, expect))
         if have != expect:
-            raise EntryError(f"field method.reference: true, but the entry's {block} differs from the suite's "
-                             f"shipped references for {policy}; submitted entries are never references")
+            raise EntryError(f"field method.reference: true, but the entry's {block} block does not match the "
+                             f"suite's shipped references for {policy}; submitted entries are never references")
 
 
 def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int | None = None,
