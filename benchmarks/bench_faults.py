@@ -213,6 +213,7 @@ def fault_references(tmp: Path, quick: bool) -> dict:
 def fault_ray(tmp: Path) -> dict:
     import ray
 
+    ray.shutdown()  # workers of a Ray started earlier in this process would not see the module below
     (tmp / "dieonce.py").write_text(DIE_ONCE)
     marker = tmp / "died"
     sys.path.insert(0, str(tmp))

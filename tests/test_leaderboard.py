@@ -516,11 +516,38 @@ class DieOnce(Policy):
 
     def act(self, obs, t):
         return np.full((obs.shape[0], 2), 0.2)
+
+
+class NaNOnce(Policy):
+    name = "nan-once"
+    track = "heuristic"
+
+    def reset(self, info, seed=None):
+        self.seed = seed
+
+    def act(self, obs, t):
+        return np.full((obs.shape[0], 2), np.nan if self.seed == 20005 and t > 0.1 else 0.0)
 """
 
 
+def test_a_cache_line_torn_by_a_kill_is_dropped_and_the_next_record_starts_a_line(tmp_path):
+    from baselines.leaderboard.jobs import append_record, read_records
+
+    path = tmp_path / "c.jsonl"
+    append_record(path, {"seed": 1})
+    with path.open("a") as fh:
+        fh.write('{"seed": 2, "J_ha')  # what a SIGKILL during a write leaves
+    assert read_records(path) == [{"seed": 1}]
+    append_record(path, {"seed": 3})
+    assert read_records(path) == [{"seed": 1}, {"seed": 3}]
+
+
 def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path):
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
+    from baselines.evaluation.rollout import PolicyError
+
+    ray.shutdown()  # a Ray started by an earlier test has workers that cannot see this test's module
+
     (tmp_path / "dieonce.py").write_text(_DIE_ONCE)
     marker = tmp_path / "died"
     sys.path.insert(0, str(tmp_path))
@@ -531,11 +558,16 @@ def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path)
         assert marker.exists()  # a worker did die
         clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
                                policy_kwargs={"marker": str(marker)}, workers=1)
+        said = []  # a bad action: the same one line from Ray's workers, the process pool and this process
+        for kw in ({"workers": 2, "backend": "ray"}, {"workers": 2}, {"workers": 1}):
+            with pytest.raises(PolicyError) as err:
+                evaluate_entry("dieonce:NaNOnce", [], tmp_path / "nan.json", tasks=["small"], **kw)
+            said.append(str(err.value))
+        assert said[0] == said[1] == said[2] and "seed 20005" in said[0] and "NaN or inf" in said[0], said
+        assert not (tmp_path / "nan.json").exists()
     finally:
         sys.path.remove(str(tmp_path))
         os.environ["PYTHONPATH"] = os.environ["PYTHONPATH"].split(os.pathsep, 1)[1]
-        import ray
-
         ray.shutdown()
     assert faulty == clean
     assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
