@@ -1,6 +1,8 @@
 """Faults injected and survived, entries tampered and refused, fuzzed entries refused or accepted.
 
-Run: ``python benchmarks/bench_faults.py [--sections faults,tamper,fuzz] [--fuzz N] [--quick] [--out DIR]``.
+Run: ``python benchmarks/bench_faults.py [--sections faults,tamper,fuzz] [--fuzz N] [--entries DIR] [--suite S]
+[--quick] [--out DIR]``; ``--entries`` is the shipped board tampered and fuzzed (default
+``leaderboard/entries``), ``--suite`` the suite the faults' evaluations run on (default the default suite).
 
 - ``faults``: a real SIGKILL of ``train.py`` after a resume point (then ``--resume``), of
   ``evaluate.py --leaderboard`` and of a reference build (``references.generate``) mid-way (then the
@@ -40,10 +42,10 @@ from report import add_output_args, check_at_least, measured, parse_sections, pr
 
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, verify_entry  # noqa: E402
 from baselines.leaderboard.jobs import read_records  # noqa: E402
+from baselines.leaderboard.suite import DEFAULT_SUITE  # noqa: E402
 from baselines.leaderboard.tamper import TAMPERS, fuzz  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-ENTRIES = ROOT / "leaderboard" / "entries"
 SECTIONS = ("faults", "tamper", "fuzz")
 FUZZED = ("ppo.json", "greedy.json", "oracle.json")  # a learned entry with artefacts, two reference entries
 # A tiny PPO on 'small' with every piece of state a resume carries (centralised critic, curriculum, VecNormalize).
@@ -165,9 +167,10 @@ def fault_train(tmp: Path, quick: bool) -> dict:
             "same": same, "bitwise_same": all(same.values())}
 
 
-def fault_leaderboard(tmp: Path, quick: bool) -> dict:
+def fault_leaderboard(tmp: Path, quick: bool, suite: str) -> dict:
     policy, after = ("stationary", 10) if quick else ("greedy", 40)
-    args = [sys.executable, "evaluate.py", "--leaderboard", "--policy", policy, "--tasks", "small", "--workers", "1"]
+    args = [sys.executable, "evaluate.py", "--leaderboard", "--policy", policy, "--tasks", "small", "--suite", suite,
+            "--workers", "1"]
     clean, killed, cache = tmp / "lb_clean.json", tmp / "lb_killed.json", tmp / "lb_cache"
     _run([*args, "--out", str(clean), "--jobs-cache", str(tmp / "lb_cache0")])
 
@@ -185,10 +188,10 @@ def fault_leaderboard(tmp: Path, quick: bool) -> dict:
             "bitwise_same": killed.read_bytes() == clean.read_bytes()}
 
 
-def fault_references(tmp: Path, quick: bool) -> dict:
+def fault_references(tmp: Path, quick: bool, suite: str) -> dict:
     policies, after = (["stationary", "random"], 20) if quick else (["greedy", "greedy-avoid", "random"], 60)
     code = ("import sys; from baselines.leaderboard.references import generate; "
-            f"generate(sys.argv[1], tasks=['small'], policies={policies!r}, workers=1)")
+            f"generate(sys.argv[1], {suite!r}, tasks=['small'], policies={policies!r}, workers=1)")
     clean, cache = tmp / "ref_clean", tmp / "ref_cache"
     _run([sys.executable, "-c", code, str(clean)])
 
@@ -210,7 +213,7 @@ def fault_references(tmp: Path, quick: bool) -> dict:
             "bitwise_same": want == have and json.dumps(want, sort_keys=True) == json.dumps(have, sort_keys=True)}
 
 
-def fault_ray(tmp: Path) -> dict:
+def fault_ray(tmp: Path, suite: str) -> dict:
     import ray
 
     ray.shutdown()  # workers of a Ray started earlier in this process would not see the module below
@@ -220,7 +223,7 @@ def fault_ray(tmp: Path) -> dict:
     old = os.environ.get("PYTHONPATH")
     os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(tmp), old) if p)
     try:
-        kw = {"policy_kwargs": {"marker": str(marker)}, "tasks": ["small"]}
+        kw = {"policy_kwargs": {"marker": str(marker)}, "tasks": ["small"], "suite_name": suite}
         evaluate_entry("dieonce:DieOnce", [], tmp / "ray_faulty.json", workers=2, backend="ray", **kw)
         died = marker.exists()
         evaluate_entry("dieonce:DieOnce", [], tmp / "ray_clean.json", workers=1, **kw)
@@ -249,12 +252,12 @@ def _refused(entry: dict, base: Path) -> str | None:
     return None
 
 
-def bench_tamper(tmp: Path, workers: int) -> list[dict]:
-    tree = tmp / "board"
-    (tree / "entries").mkdir(parents=True)
-    shutil.copytree(ROOT / "leaderboard" / "models", tree / "models")  # a model file gets damaged below
-    base = tree / "entries"
-    ppo = json.loads((ENTRIES / "ppo.json").read_text())
+def bench_tamper(tmp: Path, workers: int, entries: Path) -> list[dict]:
+    # A copy of the whole leaderboard folder, so the entries' artefact paths resolve and a model file can be damaged.
+    shutil.copytree(ROOT / "leaderboard", tmp / "leaderboard", ignore=shutil.ignore_patterns("*.png"))
+    base = tmp / "leaderboard" / entries.resolve().relative_to(ROOT / "leaderboard")
+    suite = json.loads((entries / "ppo.json").read_text())["evaluation"]["suite"]
+    ppo = json.loads((entries / "ppo.json").read_text())
     rows = []
     for name, edit in TAMPERS.items():
         if name == "episodes.J_hard":
@@ -274,11 +277,11 @@ def bench_tamper(tmp: Path, workers: int) -> list[dict]:
     five["episodes"] = sorted(({**e, "run": r} for r in range(5) for e in ppo["episodes"] if e["run"] == 0),
                               key=lambda e: (e["task"], e["run"], e["seed"]))
     rows.append({"tamper": "one PPO model entered as 5 runs", "by": "load", "refusal": _refused(five, base)})
-    greedy = json.loads((ENTRIES / "greedy.json").read_text())
+    greedy = json.loads((entries / "greedy.json").read_text())
     greedy["episodes"][0]["J_hard"] -= 1.0
     rows.append({"tamper": "a copy of the greedy reference entry, one episode improved", "by": "load",
                  "refusal": _refused(greedy, base)})
-    model = tree / "models" / "ppo" / "seed0" / "small" / "best_model.zip"
+    model = next((base / a["path"] / "best_model.zip") for a in ppo["artefacts"] if a["task"] == "small")
     data = bytearray(model.read_bytes())
     data[len(data) // 2] ^= 0xFF
     model.write_bytes(bytes(data))
@@ -289,7 +292,7 @@ def bench_tamper(tmp: Path, workers: int) -> list[dict]:
     sys.path.insert(0, str(tmp))
     try:
         drift = evaluate_entry("drift18:Drift", [], base / "drift.json", tasks=["small"], provisional=True,
-                               workers=workers)
+                               workers=workers, suite_name=suite)
         (tmp / "drift18.py").write_text(DRIFT.replace("0.1", "0.2"))
         rows.append({"tamper": "the outside policy's module file (one constant)", "by": "load",
                      "refusal": _refused(drift, base)})
@@ -304,10 +307,10 @@ def bench_tamper(tmp: Path, workers: int) -> list[dict]:
     return rows
 
 
-def bench_fuzz(n: int) -> list[dict]:
+def bench_fuzz(n: int, entries: Path) -> list[dict]:
     rows = []
     for name in FUZZED:
-        r = fuzz(ENTRIES / name, n=n, seed=0)
+        r = fuzz(entries / name, n=n, seed=0)
         rows.append({"entry": name, **{k: r[k] for k in ("cases", "refused", "accepted", "crashed", "wrote")},
                      "by_kind": r["by_kind"], "crashes": r["crashes"]})
     return rows
@@ -315,7 +318,7 @@ def bench_fuzz(n: int) -> list[dict]:
 
 def render(r: dict) -> str:
     """The docs tables of a results dict."""
-    lines = [measured(r) + ":", ""]
+    lines = [measured(r) + f" (faults on {r['suite']}; tampered and fuzzed: `{r['entries']}`):", ""]
     if "faults" in r:
         lines += ["| fault injected | killed mid-way | what was lost | result bitwise the same |", "|---|---|---|---|"]
         for f in r["faults"]:
@@ -351,20 +354,29 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--fuzz", type=int, default=500, help="fuzz cases per entry (--quick: 30)")
     parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
+    parser.add_argument("--entries", default=str(ROOT / "leaderboard" / "entries"),
+                        help="the board tampered and fuzzed")
+    parser.add_argument("--suite", default=DEFAULT_SUITE, help="the suite the faults' evaluations run on")
     add_output_args(parser, "bench_faults", quick="tiny training and evaluations, 30 fuzz cases per entry (CI)")
     a = parser.parse_args()
     sections = parse_sections(parser, a.sections, SECTIONS)
     check_at_least(parser, {"--workers": a.workers, "--fuzz": a.fuzz})
-    results = {**provenance("bench_faults.py", sys.argv[1:]), "quick": a.quick}
+    entries = Path(a.entries)
+    if "tamper" in sections or "fuzz" in sections:
+        missing = [n for n in ("ppo.json", *FUZZED) if not (entries / n).is_file()]
+        if missing:
+            parser.error(f"argument --entries: {a.entries} has no {missing[0]}; accepted: a board with {FUZZED}")
+    results = {**provenance("bench_faults.py", sys.argv[1:]), "quick": a.quick, "suite": a.suite,
+               "entries": str(entries.resolve().relative_to(ROOT))}
     with tempfile.TemporaryDirectory() as scratch:
         tmp = Path(scratch)
         if "faults" in sections:
-            results["faults"] = [fault_train(tmp, a.quick), fault_leaderboard(tmp, a.quick),
-                                 fault_references(tmp, a.quick), fault_ray(tmp)]
+            results["faults"] = [fault_train(tmp, a.quick), fault_leaderboard(tmp, a.quick, a.suite),
+                                 fault_references(tmp, a.quick, a.suite), fault_ray(tmp, a.suite)]
         if "tamper" in sections:
-            results["tamper"] = bench_tamper(tmp, a.workers)
+            results["tamper"] = bench_tamper(tmp, a.workers, entries)
         if "fuzz" in sections:
-            results["fuzz"] = bench_fuzz(30 if a.quick else a.fuzz)
+            results["fuzz"] = bench_fuzz(30 if a.quick else a.fuzz, entries)
     table = render(results)
     print(table)
     publish("bench_faults", results, table, a.out, a.quick)

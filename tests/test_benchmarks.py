@@ -139,7 +139,9 @@ QUICK = [
      _check_leaderboard),
     ("bench_references.py", (), "bench_references.json", ("references", "ppo"), _check_references),
     ("bench_greedy.py", ("--workers", "1"), "bench_greedy.json", ("tasks",), _check_greedy),
-    ("bench_faults.py", ("--workers", "1"), "bench_faults.json", ("faults", "fuzz"), _check_faults),
+    # On the archived board: frozen entries and references (the faults play `small`, cheap policies only).
+    ("bench_faults.py", ("--workers", "1", "--entries", "leaderboard/pe-bench-v1/entries", "--suite", "pe-bench-v1"),
+     "bench_faults.json", ("faults", "fuzz"), _check_faults),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",

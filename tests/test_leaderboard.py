@@ -32,6 +32,9 @@ ENTRIES = ROOT / "leaderboard" / "entries"
 # Each shipped board: (suite, entries folder, the folder its LEADERBOARD.md and leaderboard.json are built in).
 BOARDS = {"pe-bench-v2": (ENTRIES, ROOT), "pe-bench-v1": (ROOT / "leaderboard" / "pe-bench-v1" / "entries",
                                                          ROOT / "leaderboard" / "pe-bench-v1")}
+# A board whose suite, references and entries are frozen for good: the tests that edit entries start from it.
+ARCHIVE = "pe-bench-v1"
+ARCHIVED = BOARDS[ARCHIVE][0]
 
 
 def _evaluate(*args: str, env: dict | None = None, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -318,21 +321,21 @@ _NAMES = {"evaluation.tasks": "field episodes: must hold", "episodes.seed": "fie
 
 @pytest.mark.parametrize("tamper", sorted(set(TAMPERS) - {"episodes.J_hard"}))  # J is caught by --verify
 def test_every_rank_deciding_field_is_re_derived(tamper):
-    entry = json.loads((ENTRIES / "ppo.json").read_text())
-    validate_entry(entry, ENTRIES)
+    entry = json.loads((ARCHIVED / "ppo.json").read_text())
+    validate_entry(entry, ARCHIVED)
     TAMPERS[tamper](entry)
     with pytest.raises(EntryError, match=re.escape(_NAMES.get(tamper, f"field {tamper}"))) as err:
-        validate_entry(entry, ENTRIES)
+        validate_entry(entry, ARCHIVED)
     assert "\n" not in str(err.value)
 
 
 def _one_run_ppo() -> dict:
     """The shipped PPO entry cut to its first training run: a valid provisional entry."""
-    entry = json.loads((ENTRIES / "ppo.json").read_text())
+    entry = json.loads((ARCHIVED / "ppo.json").read_text())
     entry["episodes"] = [e for e in entry["episodes"] if e["run"] == 0]
     entry["artefacts"] = [a for a in entry["artefacts"] if a["run"] == 0]
     entry["evaluation"].update(runs=1, provisional=True)
-    validate_entry(entry, ENTRIES)
+    validate_entry(entry, ARCHIVED)
     return entry
 
 
@@ -341,11 +344,11 @@ def test_one_run_learned_entry_cannot_pass_as_heuristic_or_five_runs():
     entry["method"]["track"] = "heuristic"
     entry["evaluation"]["provisional"] = False
     with pytest.raises(EntryError, match="field method.track: 'heuristic', but ppo says 'learned'"):
-        validate_entry(entry, ENTRIES)
+        validate_entry(entry, ARCHIVED)
     entry = _one_run_ppo()
     entry["evaluation"]["provisional"] = False
     with pytest.raises(EntryError, match="field evaluation.provisional: False, re-derived True"):
-        validate_entry(entry, ENTRIES)
+        validate_entry(entry, ARCHIVED)
     # Five "runs" that are one model played five times: the runs must be independent models.
     entry = _one_run_ppo()
     for r in range(1, 5):
@@ -354,32 +357,42 @@ def test_one_run_learned_entry_cannot_pass_as_heuristic_or_five_runs():
     entry["episodes"].sort(key=lambda e: (e["task"], e["run"], e["seed"]))
     entry["evaluation"].update(runs=5, provisional=False)
     with pytest.raises(EntryError, match="field artefacts: two runs have identical model files"):
-        validate_entry(entry, ENTRIES)
+        validate_entry(entry, ARCHIVED)
 
 
 def test_only_the_suites_own_reference_entries_are_references():
-    greedy = json.loads((ENTRIES / "greedy.json").read_text())
-    validate_entry(greedy, ENTRIES)
+    greedy = json.loads((ARCHIVED / "greedy.json").read_text())
+    validate_entry(greedy, ARCHIVED)
     greedy["episodes"][0]["J_hard"] -= 1.0  # a submitted copy, "improved"
     with pytest.raises(EntryError, match="field method.reference: true, but the entry's episodes block does not match"):
-        validate_entry(greedy, ENTRIES)
+        validate_entry(greedy, ARCHIVED)
     entry = _one_run_ppo()
     entry["method"]["reference"] = True
-    with pytest.raises(EntryError, match="field method.reference: 'ppo' is not a reference policy"):
-        validate_entry(entry, ENTRIES)
+    with pytest.raises(EntryError, match=r"field method.reference: 'ppo' \(ppo\) is not a reference of"):
+        validate_entry(entry, ARCHIVED)
 
 
 def test_build_refuses_an_entry_of_another_suite(tmp_path, monkeypatch):
     import baselines.leaderboard.build as build_mod
 
-    shutil.copy(ENTRIES / "stationary.json", tmp_path / "stationary.json")
+    shutil.copy(ARCHIVED / "stationary.json", tmp_path / "stationary.json")
     monkeypatch.setattr(build_mod, "load_entry", lambda p, suite: load_entry(p, "pe-bench-v0"))
     with pytest.raises(EntryError, match="field evaluation.suite: 'pe-bench-v1'; this leaderboard runs 'pe-bench-v0'"):
         build_mod._method(tmp_path / "stationary.json", "pe-bench-v0")
 
 
-def test_fuzzed_entries_are_refused_in_one_line_or_accepted_never_crash(stationary_entry):
-    result = fuzz(stationary_entry, n=500, seed=0)
+@pytest.fixture(scope="module")
+def archived_entry(tmp_path_factory) -> Path:
+    """A partial stationary entry on the archived suite (100 episodes of `small`, not a reference)."""
+    out = tmp_path_factory.mktemp("archived") / "stationary.json"
+    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--suite", ARCHIVE,
+                     "--workers", "2", "--out", str(out), "--jobs-cache", str(out.parent / "cache"))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_fuzzed_entries_are_refused_in_one_line_or_accepted_never_crash(archived_entry):
+    result = fuzz(archived_entry, n=500, seed=0)
     assert result["cases"] == 500 and result["crashed"] == 0, result["crashes"]
     assert result["wrote"] == 0
     assert all(k["refused"] > 0 for k in result["by_kind"].values()), result["by_kind"]
@@ -396,7 +409,7 @@ def test_build_leaderboard_and_references_refuse_to_overwrite(tmp_path):
         assert "--overwrite" in lines[0]
     assert (out / "leaderboard" / "figures" / "per_task_J.png").read_text() == "an earlier build"
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["per_task_J.png"]
-    proc = _evaluate("--build-references", "--entries", str(out), "--cache", str(tmp_path / "c"))
+    proc = _evaluate("--build-references", "--suite", ARCHIVE, "--entries", str(out), "--cache", str(tmp_path / "c"))
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "--overwrite" in lines[0], proc.stderr
     assert not (tmp_path / "c").exists()
@@ -450,7 +463,8 @@ def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
     proc = _evaluate("--policy", "badpolicies:Shape12", "--scenario", "small", env=env)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "shape (1, 2)" in lines[0] and "seed 0" in lines[0], proc.stderr
-    proc = _evaluate("--leaderboard", "--policy", "badpolicies:NaN", "--tasks", "small", "--workers", "2",
+    proc = _evaluate("--leaderboard", "--policy", "badpolicies:NaN", "--tasks", "small", "--suite", ARCHIVE,
+                     "--workers", "2",
                      "--out", str(bad_policies / "nan.json"), "--jobs-cache", str(bad_policies / "c"), env=env)
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
@@ -472,7 +486,8 @@ def _wait_for_lines(path: Path, count: int, proc: subprocess.Popen, limit_s: flo
 
 
 def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
-    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--workers", "1"]
+    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--suite", ARCHIVE, "--workers", "1"]
+    count = load_suite(ARCHIVE).task("small").test.count
     clean = tmp_path / "clean.json"
     proc = _evaluate(*args, "--out", str(clean), "--jobs-cache", str(tmp_path / "c0"))
     assert proc.returncode == 0, proc.stderr
@@ -487,10 +502,10 @@ def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
         child.wait(timeout=60)
     assert child.returncode == -signal.SIGKILL and not killed.exists()
     done = next(cache.glob("*.jsonl")).read_text().count("\n")
-    assert 10 <= done < SUITE.task("small").test.count
+    assert 10 <= done < count
     proc = _evaluate(*args, "--out", str(killed), "--jobs-cache", str(cache))
     assert proc.returncode == 0, proc.stderr
-    assert f"{done} of {SUITE.task('small').test.count} episodes cached" in proc.stderr
+    assert f"{done} of {count} episodes cached" in proc.stderr
     assert killed.read_bytes() == clean.read_bytes()
     assert not list(cache.glob("*.jsonl"))  # removed once the entry is written
 
@@ -554,14 +569,14 @@ def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path)
     os.environ["PYTHONPATH"] = os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])
     try:
         faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
-                                policy_kwargs={"marker": str(marker)}, workers=2, backend="ray")
+                                policy_kwargs={"marker": str(marker)}, workers=2, backend="ray", suite_name=ARCHIVE)
         assert marker.exists()  # a worker did die
         clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
-                               policy_kwargs={"marker": str(marker)}, workers=1)
+                               policy_kwargs={"marker": str(marker)}, workers=1, suite_name=ARCHIVE)
         said = []  # a bad action: the same one line from Ray's workers, the process pool and this process
         for kw in ({"workers": 2, "backend": "ray"}, {"workers": 2}, {"workers": 1}):
             with pytest.raises(PolicyError) as err:
-                evaluate_entry("dieonce:NaNOnce", [], tmp_path / "nan.json", tasks=["small"], **kw)
+                evaluate_entry("dieonce:NaNOnce", [], tmp_path / "nan.json", tasks=["small"], suite_name=ARCHIVE, **kw)
             said.append(str(err.value))
         assert said[0] == said[1] == said[2] and "seed 20005" in said[0] and "NaN or inf" in said[0], said
         assert not (tmp_path / "nan.json").exists()

@@ -185,6 +185,10 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
     from baselines.evaluation.registry import policy_class
 
     suite = load_suite(suite_name)
+    try:
+        load_references(suite)  # needed for the entry's partial flag: checked before hours of episodes
+    except ValueError as err:
+        raise EntryError(str(err)) from None
     cls = policy_class(policy)
     tasks = tasks or list(suite.tasks)
     for t in tasks:
@@ -496,19 +500,19 @@ def _check_artefacts(artefacts: list[dict[str, Any]], base: Path) -> None:
 
 def _check_reference(entry: dict[str, Any], suite: Suite) -> None:
     """A reference entry must be the one ``reference_entry`` writes from the shipped references."""
-    policy = entry["method"]["policy"]
-    if policy not in suite.references:
-        raise EntryError(f"field method.reference: {policy!r} is not a reference policy of {suite.name} "
+    name, policy = entry["method"]["name"], entry["method"]["policy"]
+    if name not in suite.references or suite.reference_policy(name) != policy:
+        raise EntryError(f"field method.reference: {name!r} ({policy}) is not a reference of {suite.name} "
                          f"({', '.join(suite.references)}); submitted entries are never references")
     refs = load_references(suite)
-    want = reference_entry(suite, policy, refs["policies"][policy], refs["versions"])
+    want = reference_entry(suite, name, refs["policies"][name], refs["versions"])
     for block in ("method", "training", "evaluation", "episodes", "artefacts"):
         have, expect = entry[block], want[block]
         if block == "method":
             have, expect = ({k: v for k, v in d.items() if k != "code_commit"} for d in (have, expect))
         if have != expect:
             raise EntryError(f"field method.reference: true, but the entry's {block} block does not match the "
-                             f"suite's shipped references for {policy}; submitted entries are never references")
+                             f"suite's shipped references for {name}; submitted entries are never references")
 
 
 def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int | None = None,

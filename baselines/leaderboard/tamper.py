@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import json
 import os
-import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -138,8 +137,9 @@ def mutations(entry: Entry, n: int, seed: int) -> Iterator[tuple[str, str, str]]
 def fuzz(entry_file: str | Path, n: int = 500, seed: int = 0) -> dict[str, Any]:
     """Load ``n`` mutations of ``entry_file`` with ``load_entry`` and count the outcomes.
 
-    Each mutated file sits in a scratch folder that sees the entry's artefacts (its parent's siblings
-    are linked in), so artefact paths resolve as they do for the real file.
+    Each mutated file sits in a scratch folder that mirrors the entry's surroundings (the folders its
+    artefact paths climb to are rebuilt with links to their contents), so artefact paths resolve as
+    they do for the real file.
 
     Returns:
         {"cases", "refused", "accepted", "crashed", "by_kind": {kind: {refused, accepted, crashed}},
@@ -149,13 +149,16 @@ def fuzz(entry_file: str | Path, n: int = 500, seed: int = 0) -> dict[str, Any]:
     entry = json.loads(entry_file.read_text())
     out = {"cases": 0, "refused": 0, "accepted": 0, "crashed": 0, "wrote": 0,
            "by_kind": {k: {"refused": 0, "accepted": 0, "crashed": 0} for k in MUTATIONS}, "crashes": []}
+    ups = max((Path(a["path"]).parts.count("..") for a in entry.get("artefacts", [])), default=0)
+    chain = [entry_file.parent, *list(entry_file.parent.parents)[:ups]]  # the entry's folder, then upwards
     with tempfile.TemporaryDirectory() as scratch:
-        root = Path(scratch)
-        for sibling in entry_file.parent.parent.iterdir():  # ../models etc. resolve from entries/
-            if sibling != entry_file.parent:
-                os.symlink(sibling, root / sibling.name)
-        folder = root / entry_file.parent.name
-        folder.mkdir()
+        folder = Path(scratch)
+        for here, down in zip(chain[:0:-1], chain[-2::-1]):  # from the top: link all but the way down
+            for child in here.iterdir():
+                if child != down:
+                    os.symlink(child, folder / child.name)
+            folder = folder / down.name
+            folder.mkdir()
         target = folder / entry_file.name
         for kind, where, text in mutations(entry, n, seed):
             target.write_text(text)
@@ -174,5 +177,4 @@ def fuzz(entry_file: str | Path, n: int = 500, seed: int = 0) -> dict[str, Any]:
             out["cases"] += 1
             left = [p.name for p in folder.iterdir()]
             out["wrote"] += len(left) - 1 + (target.read_text() != text)
-        shutil.rmtree(folder)
     return out
