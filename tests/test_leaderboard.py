@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import json
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +23,7 @@ from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
+from baselines.leaderboard.tamper import TAMPERS, fuzz
 from pe_env import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,6 +32,9 @@ ENTRIES = ROOT / "leaderboard" / "entries"
 # Each shipped board: (suite, entries folder, the folder its LEADERBOARD.md and leaderboard.json are built in).
 BOARDS = {"pe-bench-v2": (ENTRIES, ROOT), "pe-bench-v1": (ROOT / "leaderboard" / "pe-bench-v1" / "entries",
                                                          ROOT / "leaderboard" / "pe-bench-v1")}
+# A board whose suite, references and entries are frozen for good: the tests that edit entries start from it.
+ARCHIVE = "pe-bench-v1"
+ARCHIVED = BOARDS[ARCHIVE][0]
 
 
 def _evaluate(*args: str, env: dict | None = None, timeout: int = 300) -> subprocess.CompletedProcess:
@@ -225,7 +233,8 @@ def test_verify_passes_and_catches_a_changed_record(stationary_entry, tmp_path):
     (lambda e: e["evaluation"].update(suite="pe-bench-v0"), "pe-bench-v0"),
     (lambda e: e["evaluation"].update(suite_sha256="0" * 64), f"this suite is {SUITE.name}"),
     (lambda e: e["episodes"].pop(), "missing"),
-    (lambda e: e["method"].update(track="learned"), "at least 5 runs"),
+    (lambda e: e["method"].update(track="learned"), "field method.track: 'learned', but stationary says 'heuristic'"),
+    (lambda e: e["episodes"][0].update(J_hard=float("nan")), "field episodes[0].J_hard: nan"),
 ])
 def test_malformed_entries_are_refused(stationary_entry, edit, message):
     entry = json.loads(stationary_entry.read_text())
@@ -249,20 +258,27 @@ def test_learned_entry_needs_five_runs(tmp_path):
         evaluate_entry("ppo", [str(ROOT / "baselines" / "models" / "random")], tmp_path / "e.json", tasks=["random"])
 
 
-def test_outside_policy_enters_without_edits(tmp_path):
-    (tmp_path / "mypolicy.py").write_text(
-        "import numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
-        "class Drift(Policy):\n    name = 'drift'\n\n"
-        "    def act(self, obs, t):\n        return np.full((obs.shape[0], 2), 0.1, dtype=np.float32)\n")
+def test_outside_policy_enters_without_edits_and_its_file_is_hashed(tmp_path, monkeypatch):
+    source = ("import numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
+              "class Drift(Policy):\n    name = 'drift'\n\n"
+              "    def act(self, obs, t):\n        return np.full((obs.shape[0], 2), 0.1, dtype=np.float32)\n")
+    (tmp_path / "mypolicy.py").write_text(source)
     out = tmp_path / "drift.json"
     env = {"PYTHONPATH": str(tmp_path)}
     proc = _evaluate("--leaderboard", "--policy", "mypolicy:Drift", "--tasks", "small", "--provisional",
-                     "--workers", "1", "--out", str(out), env=env)
+                     "--workers", "1", "--out", str(out), "--jobs-cache", str(tmp_path / "cache"), env=env)
     assert proc.returncode == 0, proc.stderr
+    monkeypatch.syspath_prepend(str(tmp_path))
     entry = load_entry(out)
     assert entry["method"]["track"] == "learned" and entry["evaluation"]["provisional"]
+    assert entry["method"]["code"] == {"module": "mypolicy", "sha256": {
+        "mypolicy.py": hashlib.sha256(source.encode()).hexdigest()}}
     proc = _evaluate("--verify", str(out), "--workers", "1", env=env)
     assert proc.returncode == 0, proc.stderr
+    (tmp_path / "mypolicy.py").write_text(source.replace("0.1", "0.2"))  # the scored code changed
+    proc = _evaluate("--verify", str(out), "--workers", "1", env=env)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "field method.code.sha256: mypolicy.py" in lines[0], proc.stderr
     for bad, says in (("mypolicy:Nope", "has no attribute"), ("nomodule_xyz:P", "does not import"),
                       ("json:JSONDecoder", "not a subclass")):
         proc = _evaluate("--leaderboard", "--policy", bad, "--out", str(tmp_path / "x.json"), env=env)
@@ -306,3 +322,279 @@ def test_reference_anchors_score_zero_and_one():
     for t, why in payload["unranked_tasks"].items():
         assert means[t]["greedy"] - means[t]["oracle"] < 0.1 * means[t]["greedy"], why
     assert make_config("paper") == SUITE.task("paper").config
+
+
+# --- entries are trusted only for what is re-derived
+
+
+# tamper -> what the refusal names (the field itself, or the episodes that no longer fit it)
+_NAMES = {"evaluation.tasks": "field episodes: must hold", "episodes.seed": "field episodes[1].seed"}
+
+
+@pytest.mark.parametrize("tamper", sorted(set(TAMPERS) - {"episodes.J_hard"}))  # J is caught by --verify
+def test_every_rank_deciding_field_is_re_derived(tamper):
+    entry = json.loads((ARCHIVED / "ppo.json").read_text())
+    validate_entry(entry, ARCHIVED)
+    TAMPERS[tamper](entry)
+    with pytest.raises(EntryError, match=re.escape(_NAMES.get(tamper, f"field {tamper}"))) as err:
+        validate_entry(entry, ARCHIVED)
+    assert "\n" not in str(err.value)
+
+
+def _one_run_ppo() -> dict:
+    """The shipped PPO entry cut to its first training run: a valid provisional entry."""
+    entry = json.loads((ARCHIVED / "ppo.json").read_text())
+    entry["episodes"] = [e for e in entry["episodes"] if e["run"] == 0]
+    entry["artefacts"] = [a for a in entry["artefacts"] if a["run"] == 0]
+    entry["evaluation"].update(runs=1, provisional=True)
+    validate_entry(entry, ARCHIVED)
+    return entry
+
+
+def test_one_run_learned_entry_cannot_pass_as_heuristic_or_five_runs():
+    entry = _one_run_ppo()
+    entry["method"]["track"] = "heuristic"
+    entry["evaluation"]["provisional"] = False
+    with pytest.raises(EntryError, match="field method.track: 'heuristic', but ppo says 'learned'"):
+        validate_entry(entry, ARCHIVED)
+    entry = _one_run_ppo()
+    entry["evaluation"]["provisional"] = False
+    with pytest.raises(EntryError, match="field evaluation.provisional: False, re-derived True"):
+        validate_entry(entry, ARCHIVED)
+    # Five "runs" that are one model played five times: the runs must be independent models.
+    entry = _one_run_ppo()
+    for r in range(1, 5):
+        entry["episodes"] += [{**e, "run": r} for e in entry["episodes"] if e["run"] == 0]
+        entry["artefacts"] += [{**a, "run": r} for a in entry["artefacts"] if a["run"] == 0]
+    entry["episodes"].sort(key=lambda e: (e["task"], e["run"], e["seed"]))
+    entry["evaluation"].update(runs=5, provisional=False)
+    with pytest.raises(EntryError, match="field artefacts: two runs have identical model files"):
+        validate_entry(entry, ARCHIVED)
+
+
+def test_only_the_suites_own_reference_entries_are_references():
+    greedy = json.loads((ARCHIVED / "greedy.json").read_text())
+    validate_entry(greedy, ARCHIVED)
+    greedy["episodes"][0]["J_hard"] -= 1.0  # a submitted copy, "improved"
+    with pytest.raises(EntryError, match="field method.reference: true, but the entry's episodes block does not match"):
+        validate_entry(greedy, ARCHIVED)
+    entry = _one_run_ppo()
+    entry["method"]["reference"] = True
+    with pytest.raises(EntryError, match=r"field method.reference: 'ppo' \(ppo\) is not a reference of"):
+        validate_entry(entry, ARCHIVED)
+
+
+def test_build_refuses_an_entry_of_another_suite(tmp_path, monkeypatch):
+    import baselines.leaderboard.build as build_mod
+
+    shutil.copy(ARCHIVED / "stationary.json", tmp_path / "stationary.json")
+    monkeypatch.setattr(build_mod, "load_entry", lambda p, suite: load_entry(p, "pe-bench-v0"))
+    with pytest.raises(EntryError, match="field evaluation.suite: 'pe-bench-v1'; this leaderboard runs 'pe-bench-v0'"):
+        build_mod._method(tmp_path / "stationary.json", "pe-bench-v0")
+
+
+@pytest.fixture(scope="module")
+def archived_entry(tmp_path_factory) -> Path:
+    """A partial stationary entry on the archived suite (100 episodes of `small`, not a reference)."""
+    out = tmp_path_factory.mktemp("archived") / "stationary.json"
+    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--suite", ARCHIVE,
+                     "--workers", "2", "--out", str(out), "--jobs-cache", str(out.parent / "cache"))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_fuzzed_entries_are_refused_in_one_line_or_accepted_never_crash(archived_entry):
+    result = fuzz(archived_entry, n=500, seed=0)
+    assert result["cases"] == 500 and result["crashed"] == 0, result["crashes"]
+    assert result["wrote"] == 0
+    assert all(k["refused"] > 0 for k in result["by_kind"].values()), result["by_kind"]
+
+
+def test_build_leaderboard_and_references_refuse_to_overwrite(tmp_path):
+    out = tmp_path / "board"
+    (out / "leaderboard" / "figures").mkdir(parents=True)
+    (out / "leaderboard" / "figures" / "per_task_J.png").write_text("an earlier build")
+    for extra in ((), ("--no-overwrite",)):
+        proc = _evaluate("--build-leaderboard", "--out", str(out), *extra)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and "per_task_J.png exists" in lines[0], proc.stderr
+        assert "--overwrite" in lines[0]
+    assert (out / "leaderboard" / "figures" / "per_task_J.png").read_text() == "an earlier build"
+    assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["per_task_J.png"]
+    proc = _evaluate("--build-references", "--suite", ARCHIVE, "--entries", str(out), "--cache", str(tmp_path / "c"))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "--overwrite" in lines[0], proc.stderr
+    assert not (tmp_path / "c").exists()
+
+
+# --- policy errors name the policy
+
+_BAD = """import numpy as np
+from baselines.policies.base import Policy
+
+
+class Bad(Policy):
+    name = "bad"
+    track = "heuristic"
+    value = None
+
+    def act(self, obs, t):
+        return self.value if t < 0.05 else np.zeros((obs.shape[0], 2))
+"""
+_VALUES = {"Shape12": ("np.zeros((1, 2))", "shape (1, 2)"), "Shape24": ("np.zeros((2, 4))", "shape (2, 4)"),
+           "NaN": ("np.full((2, 2), np.nan)", "NaN or inf"), "Inf": ("np.full((2, 2), np.inf)", "NaN or inf"),
+           "Big": ("np.full((2, 2), 1.5)", "max |a| = 1.5"), "Text": ("np.full((2, 2), 'a')", "dtype <U1"),
+           "Ragged": ("[[0.0, 0.0], [0.0]]", "not an array")}
+
+
+@pytest.fixture
+def bad_policies(tmp_path, monkeypatch) -> Path:
+    text = _BAD + "".join(f"\n\nclass {k}(Bad):\n    name = {k.lower()!r}\n\n    def act(self, obs, t):\n"
+                          f"        return {v} if t > 0.05 else np.zeros((obs.shape[0], 2))\n"
+                          for k, (v, _) in _VALUES.items())
+    (tmp_path / "badpolicies.py").write_text(text)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return tmp_path
+
+
+def test_a_bad_action_names_the_policy_task_seed_step_and_value(bad_policies):
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import PolicyError, run_episode
+
+    cfg = SUITE.task("small").config
+    for cls, (_, says) in _VALUES.items():
+        with pytest.raises(PolicyError) as err:
+            run_episode(cfg, make_policy(f"badpolicies:{cls}"), 20_003)
+        msg = str(err.value)
+        assert "\n" not in msg and f"badpolicies:{cls}" in msg and "task 'small'" in msg and "seed 20003" in msg
+        assert says in msg and "step " in msg and "step 0" not in msg, msg
+
+
+def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
+    env = {"PYTHONPATH": str(bad_policies)}
+    proc = _evaluate("--policy", "badpolicies:Shape12", "--scenario", "small", env=env)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "shape (1, 2)" in lines[0] and "seed 0" in lines[0], proc.stderr
+    proc = _evaluate("--leaderboard", "--policy", "badpolicies:NaN", "--tasks", "small", "--suite", ARCHIVE,
+                     "--workers", "2",
+                     "--out", str(bad_policies / "nan.json"), "--jobs-cache", str(bad_policies / "c"), env=env)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
+    assert "badpolicies:NaN" in errors[0] and "task 'small'" in errors[0] and "NaN or inf" in errors[0]
+    assert not (bad_policies / "nan.json").exists()
+
+
+# --- long work survives a kill
+
+
+def _wait_for_lines(path: Path, count: int, proc: subprocess.Popen, limit_s: float = 120.0) -> None:
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        files = list(path.glob("*.jsonl"))
+        if files and files[0].read_text().count("\n") >= count:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"the evaluation ended or stalled before {count} cached records (rc {proc.poll()})")
+
+
+def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
+    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--suite", ARCHIVE, "--workers", "1"]
+    count = load_suite(ARCHIVE).task("small").test.count
+    clean = tmp_path / "clean.json"
+    proc = _evaluate(*args, "--out", str(clean), "--jobs-cache", str(tmp_path / "c0"))
+    assert proc.returncode == 0, proc.stderr
+    killed, cache = tmp_path / "killed.json", tmp_path / "c1"
+    child = subprocess.Popen([sys.executable, str(ROOT / "evaluate.py"), *args, "--out", str(killed),
+                              "--jobs-cache", str(cache)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_lines(cache, 10, child)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=60)
+    assert child.returncode == -signal.SIGKILL and not killed.exists()
+    done = next(cache.glob("*.jsonl")).read_text().count("\n")
+    assert 10 <= done < count
+    proc = _evaluate(*args, "--out", str(killed), "--jobs-cache", str(cache))
+    assert proc.returncode == 0, proc.stderr
+    assert f"{done} of {count} episodes cached" in proc.stderr
+    assert killed.read_bytes() == clean.read_bytes()
+    assert not list(cache.glob("*.jsonl"))  # removed once the entry is written
+
+
+_DIE_ONCE = """import os
+from pathlib import Path
+
+import numpy as np
+from baselines.policies.base import Policy
+
+
+class DieOnce(Policy):
+    name = "die-once"
+    track = "heuristic"
+
+    def __init__(self, marker):
+        self.marker = Path(marker)
+
+    def reset(self, info, seed=None):
+        if seed == 20002 and not self.marker.exists():  # the first worker to play seed 20002 dies with it
+            self.marker.write_text(str(os.getpid()))
+            os._exit(1)
+
+    def act(self, obs, t):
+        return np.full((obs.shape[0], 2), 0.2)
+
+
+class NaNOnce(Policy):
+    name = "nan-once"
+    track = "heuristic"
+
+    def reset(self, info, seed=None):
+        self.seed = seed
+
+    def act(self, obs, t):
+        return np.full((obs.shape[0], 2), np.nan if self.seed == 20005 and t > 0.1 else 0.0)
+"""
+
+
+def test_a_cache_line_torn_by_a_kill_is_dropped_and_the_next_record_starts_a_line(tmp_path):
+    from baselines.leaderboard.jobs import append_record, read_records
+
+    path = tmp_path / "c.jsonl"
+    append_record(path, {"seed": 1})
+    with path.open("a") as fh:
+        fh.write('{"seed": 2, "J_ha')  # what a SIGKILL during a write leaves
+    assert read_records(path) == [{"seed": 1}]
+    append_record(path, {"seed": 3})
+    assert read_records(path) == [{"seed": 1}, {"seed": 3}]
+
+
+def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path):
+    ray = pytest.importorskip("ray")
+    from baselines.evaluation.rollout import PolicyError
+
+    ray.shutdown()  # a Ray started by an earlier test has workers that cannot see this test's module
+
+    (tmp_path / "dieonce.py").write_text(_DIE_ONCE)
+    marker = tmp_path / "died"
+    sys.path.insert(0, str(tmp_path))
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])
+    try:
+        faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
+                                policy_kwargs={"marker": str(marker)}, workers=2, backend="ray", suite_name=ARCHIVE)
+        assert marker.exists()  # a worker did die
+        clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
+                               policy_kwargs={"marker": str(marker)}, workers=1, suite_name=ARCHIVE)
+        said = []  # a bad action: the same one line from Ray's workers, the process pool and this process
+        for kw in ({"workers": 2, "backend": "ray"}, {"workers": 2}, {"workers": 1}):
+            with pytest.raises(PolicyError) as err:
+                evaluate_entry("dieonce:NaNOnce", [], tmp_path / "nan.json", tasks=["small"], suite_name=ARCHIVE, **kw)
+            said.append(str(err.value))
+        assert said[0] == said[1] == said[2] and "seed 20005" in said[0] and "NaN or inf" in said[0], said
+        assert not (tmp_path / "nan.json").exists()
+    finally:
+        sys.path.remove(str(tmp_path))
+        os.environ["PYTHONPATH"] = os.environ["PYTHONPATH"].split(os.pathsep, 1)[1]
+        ray.shutdown()
+    assert faulty == clean
+    assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
