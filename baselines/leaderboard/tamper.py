@@ -81,9 +81,8 @@ def _retype(value: Any, rng: np.random.Generator) -> Any:
     return copy.deepcopy(choices[int(rng.integers(len(choices)))])
 
 
-def _huge(value: Any, rng: np.random.Generator) -> Any:
-    pick = int(rng.integers(5))
-    return [10 ** 40, -(10 ** 40), "x" * 100_000, list(range(20_000)), 2 ** 63][pick]
+def _huge(rng: np.random.Generator) -> Any:
+    return [10 ** 40, -(10 ** 40), "x" * 100_000, list(range(20_000)), 2 ** 63][int(rng.integers(5))]
 
 
 MUTATIONS = ("drop", "retype", "nan", "huge", "duplicate", "swap_seeds")
@@ -124,7 +123,7 @@ def mutations(entry: Entry, n: int, seed: int) -> Iterator[tuple[str, str, str]]
         elif kind == "nan":
             parent[key] = _NAN
         elif kind == "huge":
-            parent[key] = _huge(parent[key], rng)
+            parent[key] = _huge(rng)
         elif kind == "duplicate":  # the key twice in one object: plain json.loads would keep the last silently
             obj, name = (parent, key) if isinstance(parent, dict) else (e, block)
             obj[_DUP] = _retype(obj[name], rng)
