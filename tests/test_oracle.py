@@ -304,3 +304,93 @@ def test_fast_oracle_picks_the_large_settings_by_game_size():
     assert FastOraclePolicy(large=True).starts == LARGE_SETTINGS["starts"]
     with pytest.raises(ValueError, match="large"):
         FastOraclePolicy(large="yes")
+
+
+def _env_return(cfg, info, actions):
+    """The env's return for float64 actions (T, N, 2) from the episode's start."""
+    env = PursuitEvasionEnv(cfg)
+    env.reset(options={"initial_positions": info.initial_positions, "target_a": info.target_a,
+                       "target_b": info.target_b, "target_c": info.target_c})
+    total, pos = 0.0, [env.positions]
+    for act in actions:
+        _, rew, *_ = env.step(dict(zip(env.possible_agents, act)))
+        total += rew[env.possible_agents[0]]
+        pos.append(env.positions)
+    return total, np.stack(pos)
+
+
+def _driven(info, plan, k, seed=0):
+    """Someone else drives for k steps (the plan's actions, perturbed): (their actions, the env's positions)."""
+    rng = np.random.default_rng(seed)
+    act = np.clip(np.diff(plan, axis=0)[:k] / (CFG.dt * CFG.max_speed) + rng.normal(0, 0.3, (k, CFG.n_agents, 2)),
+                  -1, 1)
+    return act, _env_return(CFG, info, act)[1]
+
+
+def test_replan_from_the_plans_own_start_never_worsens_it(oracle):
+    info = _info(CFG, 7)
+    oracle.reset(info)
+    before = oracle.solve_info()["J_hard_planned"]
+    xs = oracle.replan(info, 0, oracle.plan[0])
+    m = oracle.solve_info()
+    assert m["J_hard_planned"] <= before + 1e-12 and m["J_hard_shifted"] == pytest.approx(before, abs=1e-12)
+    assert np.array_equal(xs[0], info.initial_positions)
+    assert m["solver_status"] == "ok", m["stage_statuses"]
+
+
+def test_replan_from_a_perturbed_state_is_feasible_and_scored_as_the_env_plays_it(oracle):
+    info = _info(CFG, 8)
+    oracle.reset(info)
+    plan, k = oracle.plan, 9
+    act, past = _driven(info, plan, k)
+    assert np.abs(past[k] - plan[k]).max() > 0.05  # really off the plan
+    xs = oracle.replan(info, k, past[k], past=past[:k])
+    m = oracle.solve_info()
+    assert m["solver_status"] == "ok" and m["best"] != "shifted/start", m
+    assert np.array_equal(xs[:k + 1], past)
+    speed = np.linalg.norm(np.diff(xs, axis=0), axis=-1) / CFG.dt
+    assert speed[k:].max() <= CFG.max_speed * (1 + 1e-9) and np.abs(xs).max() <= CFG.arena_half
+    assert m["J_hard_planned"] <= m["J_hard_shifted"]
+    ret, pos = _env_return(CFG, info, np.concatenate([act, np.diff(xs, axis=0)[k:] / (CFG.dt * CFG.max_speed)]))
+    assert np.allclose(pos, xs, atol=1e-12)
+    assert -ret == pytest.approx(m["J_hard_planned"], abs=1e-9)
+
+
+def test_replan_errors_and_failure_is_never_silent():
+    pol = OraclePolicy(**FAST)
+    info = _info(CFG, 2)
+    with pytest.raises(RuntimeError, match="reset"):
+        pol.replan(info, 0, info.initial_positions)
+    pol.reset(info)
+    with pytest.raises(ValueError, match="k="):
+        pol.replan(info, CFG.n_steps, info.initial_positions)
+    with pytest.raises(ValueError, match="x_k"):
+        pol.replan(info, 3, np.full((CFG.n_agents, 2), 9.0))
+    with pytest.raises(ValueError, match="past"):
+        pol.replan(info, 3, pol.plan[3], past=pol.plan[:2])
+    with pytest.raises(ValueError, match="stages"):
+        pol.replan(info, 3, pol.plan[3], stages=0)
+    with pytest.raises(RuntimeError, match="reset"):
+        pol.replan(_info(CFG, 3), 3, pol.plan[3])  # another episode
+    # Every stage fails (MA57 is not in this IPOPT): the shifted plan is replayed, said so, and scored.
+    bad = OraclePolicy(**{**FAST, "ipopt_options": {"linear_solver": "ma57"}})
+    bad.reset(info)
+    act, past = _driven(info, bad.plan, 5)
+    xs = bad.replan(info, 5, past[5], past=past[:5])
+    m = bad.solve_info()
+    assert m["solver_status"].startswith("fallback") and m["best"] == "shifted/start"
+    assert "Invalid_Option" in m["stage_statuses"]
+    ret, _ = _env_return(CFG, info, np.concatenate([act, np.diff(xs, axis=0)[5:] / (CFG.dt * CFG.max_speed)]))
+    assert -ret == pytest.approx(m["J_hard_planned"], abs=1e-9)
+
+
+def test_mpc_oracle_replans_and_never_loses_to_its_open_loop_plan():
+    assert POLICIES["oracle-mpc"] == "baselines.policies.oracle:MPCOraclePolicy"
+    pol = make_policy("oracle-mpc", every=10, **FAST)
+    rec, _ = run_episode(CFG, pol, seed=4)
+    m = rec.metrics()
+    assert pol.track == "privileged" and m["mpc_replans"] == (CFG.n_steps - 1) // 10
+    assert m["J_hard"] <= m["J_hard_open_loop"] + 1e-6
+    assert m["J_hard"] == pytest.approx(m["J_hard_planned"], abs=1e-6)  # actions travel as float32
+    with pytest.raises(ValueError, match="every"):
+        make_policy("oracle-mpc", every=0)

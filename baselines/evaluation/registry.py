@@ -20,6 +20,7 @@ POLICIES: dict[str, str] = {
     "oracle": "baselines.policies.oracle:FastOraclePolicy",
     "oracle-fast": "baselines.policies.oracle:FastOraclePolicy",  # the name "oracle" had before pe-bench-v2
     "oracle-v1": "baselines.policies.oracle:OracleV1Policy",
+    "oracle-mpc": "baselines.policies.oracle:MPCOraclePolicy",
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",

@@ -57,11 +57,12 @@ from tqdm import tqdm
 from baselines.policies.base import Policy
 from pe_env import core
 from pe_env.config import PEConfig
+from pe_env.observation import observation_slots, slot_slice
 from pe_env.privileged import PrivilegedInfo
 
 __all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_AGENTS", "LARGE_SETTINGS", "V1_SETTINGS", "FastOraclePolicy",
-           "OraclePolicy", "OracleV1Policy", "PlannedPolicy", "Transcription", "execute_plan", "plan_actions",
-           "score_plan"]
+           "MPCOraclePolicy", "OraclePolicy", "OracleV1Policy", "PlannedPolicy", "Transcription", "execute_plan",
+           "plan_actions", "score_plan"]
 
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 # A stage stopped at its iteration or time limit still gives a usable (scored) iterate for the next stage.
@@ -508,6 +509,7 @@ class _Run:
     el_residual: float = np.nan
     ipopt_s: float = 0.0
     evals: dict[str, float] = field(default_factory=dict)
+    warm: tuple | None = None  # (x, lam_x, lam_g) of the stage that gave ``best``; None for a start
 
     def offer(self, cand: _Candidate) -> bool:
         if self.best is None or cand.j_hard < self.best.j_hard:
@@ -595,23 +597,26 @@ class OraclePolicy(PlannedPolicy):
         self.workers, self._pool = int(workers), None
         self._nlp: Transcription | None = None
         self._free_plan: tuple[tuple[bytes, ...], np.ndarray, dict[str, Any]] | None = None
+        self._warm: tuple | None = None  # the kept stage's (x, lam_x, lam_g), for re-planning
+        self._plan_key: tuple[bytes, ...] | None = None  # the episode the current plan belongs to
 
     # -- Policy interface
 
     def initial_positions(self, info: PrivilegedInfo) -> np.ndarray:
         xs, meta = self._solve(info, fixed_start=None, seed=self.seed)
-        self._free_plan = (self._key(info), xs, meta)
+        self._free_plan = (self._key(info), xs, meta, self._warm)
         return xs[0].copy()
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
         cached = self._free_plan
         self._cfg = info.config
         if cached is not None and cached[0] == self._key(info) and np.allclose(cached[1][0], info.initial_positions):
-            self._xs, self._info = cached[1], cached[2]
+            self._xs, self._info, self._warm = cached[1], cached[2], cached[3]
         else:
             self._xs, self._info = self._solve(info, fixed_start=info.initial_positions,
                                                seed=self.seed if seed is None else seed)
         self._free_plan = None
+        self._plan_key = self._key(info)
 
     # -- planning
 
@@ -699,6 +704,109 @@ class OraclePolicy(PlannedPolicy):
         # A process pool does not pickle; a copy starts its own when it first solves.
         return {**self.__dict__, "_pool": None}
 
+    def replan(self, info: PrivilegedInfo, k: int, x_k: np.ndarray, past: np.ndarray | None = None,
+               stages: int = 2) -> np.ndarray:
+        """Plan the rest of the episode from positions ``x_k`` at step k, warm-started from the current plan.
+
+        The full-horizon NLP is reused: nodes x_0..x_k are pinned (lbx = ubx; their cost is a constant of
+        the problem, their speed constraints are dropped) and the last ``stages`` stages of the
+        continuation run from the current plan's remainder shifted by x_k − plan[k] (clipped to the arena),
+        with the kept stage's multipliers when there are any. Candidates are that shifted remainder itself
+        and every usable stage, each executed from x_k with ``core.apply_action`` and scored over the whole
+        horizon with ``score_plan`` (the pinned past included); the one with the lowest hard J is kept and
+        becomes the plan ``act`` replays. At k = 0 from the plan's own start the shifted remainder is the
+        plan, so a replan never worsens it. If no stage is usable the shifted remainder is kept and
+        ``solve_info()["solver_status"]`` starts with "fallback".
+
+        Args:
+            info: the episode whose plan this policy holds (``reset`` first).
+            k: the step, 0 <= k < T (time t0 + k dt).
+            x_k: (N, 2) positions at step k, km, inside the arena.
+            past: (k, N, 2) positions at steps 0..k−1, km (what was executed); default the current plan's.
+            stages: how many of the last continuation stages run, 1..len(alphas).
+
+        Returns:
+            (T+1, N, 2) positions: the past, x_k, then the executed remainder of the kept plan, km.
+
+        Raises:
+            RuntimeError: no plan of this episode (``reset(info)`` was not called for it).
+            ValueError: k, x_k, past or stages out of range (the message names it).
+        """
+        t_start = time.perf_counter()
+        cfg = info.config
+        T, N = cfg.n_steps, cfg.n_agents
+        if self._xs is None or self._cfg != cfg or self._plan_key != self._key(info):
+            raise RuntimeError(f"{self.name}: replan() needs this episode's plan; call reset(info) first")
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < T:
+            raise ValueError(f"k={k!r} is invalid; accepted: an integer in [0, {T - 1}]")
+        if isinstance(stages, bool) or not isinstance(stages, (int, np.integer)) or not 1 <= stages <= len(self.alphas):
+            raise ValueError(f"stages={stages!r} is invalid; accepted: an integer in [1, {len(self.alphas)}]")
+        x_k = np.asarray(x_k, dtype=float)
+        cfg.check_in_arena(x_k, "x_k")
+        plan = self._xs
+        past = plan[:k].copy() if past is None else np.asarray(past, dtype=float)
+        if past.shape != (k, N, 2) or not np.all(np.isfinite(past)):
+            raise ValueError(f"past must be a finite ({k}, {N}, 2) array (positions at steps 0..k−1), "
+                             f"got shape {past.shape}")
+        a, b, c = info.target_a, info.target_b, info.target_c
+        nlp = self.transcription(cfg)
+        h, nf = cfg.arena_half, 2 * N * (k + 1)
+        head = np.concatenate([past, x_k[None]])  # (k+1, N, 2), pinned
+
+        def full(rest: np.ndarray) -> np.ndarray:
+            """The pinned head and the remainder ``rest`` (T−k+1, N, 2) as executed from x_k."""
+            return np.concatenate([head, execute_plan(cfg, np.concatenate([x_k[None], rest[1:]]))[1:]])
+
+        lbx, ubx = np.full(nlp.n, -h), np.full(nlp.n, h)
+        lbx[:nf] = ubx[:nf] = head.ravel()
+        free = np.ones(nlp.n, dtype=bool)
+        free[:nf] = False
+        ubg = np.full(nlp.ng, cfg.max_speed**2 * (1.0 - 1e-6))
+        ubg[:k * N] = np.inf  # steps before k join pinned nodes: nothing to constrain
+        solve = _Problem(self.alphas, nlp.world(a, b, c), lbx, ubx, ubg)
+        shifted = np.clip(plan[k:] + (x_k - plan[k]), -h, h)
+        run = _Run()
+        start = full(shifted)
+        j_shifted = score_plan(cfg, start, a, b, c)
+        run.offer(_Candidate(start, *j_shifted, label="shifted/start"))
+        x0 = np.concatenate([head.ravel(), shifted[1:].ravel()])
+        lam_x = lam_g = None
+        if self._warm is not None:
+            lam_x, lam_g = np.zeros(nlp.n), self._warm[2].copy()
+            lam_g[:k * N] = 0.0
+        ks = tuple(range(len(self.alphas) - stages, len(self.alphas)))
+        for out in self._chains(cfg, [(ks, ("shifted", x0, lam_x, lam_g))], solve, lambda out: None)[0]:
+            if out.error is not None:
+                run.statuses.append(f"shifted@{out.alpha}:error:{out.error}")
+                continue
+            run.iterations += out.iterations
+            run.ipopt_s += out.wall
+            run.statuses.append(f"shifted@{out.alpha}:{out.status}")
+            if not out.usable:
+                continue
+            xs = full(out.x.reshape(T + 1, N, 2)[k:])
+            if run.offer(_Candidate(xs, *score_plan(cfg, xs, a, b, c), label=f"shifted@{out.alpha}")):
+                run.el_residual = nlp.el_residual(out.x, solve.p(out.k), out.lam_g, free)
+                run.warm = (out.x, out.lam_x, out.lam_g)
+        best = run.best
+        failed = [s for s in run.statuses if not s.endswith(_USABLE)]
+        if best.label.endswith("/start"):
+            status = ("fallback: no IPOPT stage improved on the shifted plan; it is replayed"
+                      + (f" ({len(failed)} stage(s) failed)" if failed else ""))
+        elif failed:
+            status = f"partial: {len(failed)} stage(s) failed, best feasible solution kept"
+        else:
+            status = "ok"
+        if best.label != "shifted/start":
+            self._warm = run.warm
+        self._xs = best.xs
+        self._info = {"J_hard_planned": best.j_hard, "J_smooth_planned": best.j_smooth, "el_residual": run.el_residual,
+                      "ipopt_iterations": run.iterations, "best": best.label, "solver_status": status,
+                      "stage_statuses": ";".join(run.statuses), "replan_k": int(k),
+                      "J_hard_shifted": j_shifted[0], "oracle_time": time.perf_counter() - t_start,
+                      "ipopt_s": run.ipopt_s}
+        return best.xs.copy()
+
     def _solve(self, info: PrivilegedInfo, fixed_start: np.ndarray | None, seed: int) -> tuple[np.ndarray, dict]:
         t_start = time.perf_counter()
         cfg = info.config
@@ -743,6 +851,7 @@ class OraclePolicy(PlannedPolicy):
                 run.stage1_smooth = min(run.stage1_smooth, js)
             if run.offer(_Candidate(xs, jh, js, label=f"{out.label}@{out.alpha}")):
                 run.el_residual = nlp.el_residual(out.x, solve.p(out.k), out.lam_g, free)
+                run.warm = (out.x, out.lam_x, out.lam_g)
             return out.x, out.lam_x, out.lam_g, out.f
 
         # Phase 1: the first stage from every start. Phase 2: continuation from the best surrogate optima.
@@ -788,6 +897,7 @@ class OraclePolicy(PlannedPolicy):
             # IPOPT calls in all, and the NLP functions inside them (nlp_hess_l, nlp_grad_f, nlp_f, ...).
             "build_s": build_s, "ipopt_s": run.ipopt_s, **{f"eval_{k}_s": v for k, v in sorted(run.evals.items())},
         }
+        self._warm = None if best.label.endswith("/start") else run.warm
         return best.xs, meta
 
 
@@ -883,3 +993,62 @@ class OracleV1Policy(OraclePolicy):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**{**V1_SETTINGS, **kwargs})
+
+
+class MPCOraclePolicy(FastOraclePolicy):
+    """``oracle-mpc``: the ``oracle-fast`` plan, re-planned every ``every`` steps from the state the env is in.
+
+    A receding-horizon privileged policy: at reset it plans the episode as ``oracle-fast``; at steps
+    k = every, 2·every, ... it plans the rest of the episode again from the agents' positions
+    (``OraclePolicy.replan``, the last ``stages`` stages, warm-started from the plan it holds) and
+    replays that plan. The positions come from the observations' ``own_position`` (float32); where they
+    agree with the plan's node to 1e-4 km (the plan was executed, up to float32 actions) the plan's
+    float64 node is used. Every replan keeps the best of its candidates and the current plan's remainder
+    is one of them, so on an unperturbed episode the executed J never exceeds the open-loop plan's.
+
+    Args:
+        every: re-plan every this many steps, >= 1.
+        stages: continuation stages per replan (see ``OraclePolicy.replan``).
+        **kwargs: ``FastOraclePolicy`` arguments.
+    """
+
+    name = "oracle-mpc"
+
+    def __init__(self, every: int = 10, stages: int = 2, **kwargs: Any) -> None:
+        if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+            raise ValueError(f"every={every!r} is invalid; accepted: an integer >= 1")
+        super().__init__(**kwargs)
+        if isinstance(stages, bool) or not isinstance(stages, (int, np.integer)) or not 1 <= stages <= len(self.alphas):
+            raise ValueError(f"stages={stages!r} is invalid; accepted: an integer in [1, {len(self.alphas)}]")
+        self.every, self.stages = int(every), int(stages)
+        self._episode: PrivilegedInfo | None = None
+        self._first: dict[str, Any] = {}
+        self._replans: list[dict[str, Any]] = []
+
+    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+        super().reset(info, seed)
+        self._episode, self._first, self._replans = info, dict(self._info), []
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        cfg = self._cfg
+        if self._xs is None or cfg is None or self._episode is None:
+            raise RuntimeError(f"{self.name}: act() called before reset()")
+        k = int(round((t - cfg.t0) / cfg.dt))
+        if 0 < k < cfg.n_steps and k % self.every == 0 and (not self._replans or self._replans[-1]["replan_k"] != k):
+            seen = np.asarray(obs, dtype=float)[:, slot_slice(observation_slots(cfg), "own_position")]
+            x_k = np.where(np.abs(seen - self._xs[k]) <= 1e-4, self._xs[k], seen)
+            self.replan(self._episode, k, np.clip(x_k, -cfg.arena_half, cfg.arena_half), stages=self.stages)
+            self._replans.append(dict(self._info))
+        return super().act(obs, t)
+
+    def solve_info(self) -> dict[str, Any]:
+        """The reset's diagnostics, with the last plan's J and the replans' count, time and statuses."""
+        info = dict(self._first)
+        if self._replans:
+            last = self._replans[-1]
+            info.update({"J_hard_planned": last["J_hard_planned"], "J_smooth_planned": last["J_smooth_planned"],
+                         "J_hard_open_loop": self._first["J_hard_planned"]})
+        info.update({"mpc_replans": len(self._replans), "mpc_replan_s": sum(r["oracle_time"] for r in self._replans),
+                     "mpc_statuses": ";".join(f"{r['replan_k']}:{r['solver_status'].split(':')[0]}"
+                                              for r in self._replans)})
+        return info
