@@ -715,7 +715,7 @@ class OraclePolicy(PlannedPolicy):
         and every usable stage, each executed from x_k with ``core.apply_action`` and scored over the whole
         horizon with ``score_plan`` (the pinned past included); the one with the lowest hard J is kept and
         becomes the plan ``act`` replays. At k = 0 from the plan's own start the shifted remainder is the
-        plan, so a replan never worsens it. If no stage is usable the shifted remainder is kept and
+        plan, so a replan never worsens it. If every stage fails the shifted remainder is kept and
         ``solve_info()["solver_status"]`` starts with "fallback".
 
         Args:
@@ -790,9 +790,10 @@ class OraclePolicy(PlannedPolicy):
                 run.warm = (out.x, out.lam_x, out.lam_g)
         best = run.best
         failed = [s for s in run.statuses if not s.endswith(_USABLE)]
-        if best.label.endswith("/start"):
-            status = ("fallback: no IPOPT stage improved on the shifted plan; it is replayed"
-                      + (f" ({len(failed)} stage(s) failed)" if failed else ""))
+        if len(failed) == len(run.statuses):
+            status = "fallback: every stage failed; the shifted plan is replayed"
+        elif best.label.endswith("/start"):
+            status = "ok (no stage improved on the shifted plan; it is replayed)"
         elif failed:
             status = f"partial: {len(failed)} stage(s) failed, best feasible solution kept"
         else:

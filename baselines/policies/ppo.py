@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from baselines.policies.base import Policy, check_trained_game
-from baselines.training.sb3_vec_env import SlotFeatures
+from baselines.policies.features import SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.observation import state_slots
@@ -45,8 +45,8 @@ class TeamActor:
             (``PEVecEnv(critic_state=True)``). Its actor never reads it, so it is fed zeros: the
             actions depend on the agents' own observations only.
 
-    With ``features.prev_action`` the actor remembers its last actions; ``reset()`` clears them at
-    the start of an episode.
+    With ``features.prev_action`` (``target_acc``) the actor remembers its last actions (observations);
+    ``reset()`` clears them at the start of an episode.
     """
 
     def __init__(self, model, normalize: Callable[[np.ndarray], np.ndarray] | None, mode: str,
@@ -56,16 +56,17 @@ class TeamActor:
         self.model, self.normalize, self.mode, self.features = model, normalize, mode, features
         self.critic_dim = int(critic_dim)
         self._prev: np.ndarray | None = None
+        self._prev_obs: np.ndarray | None = None
 
     def reset(self) -> None:
-        """Forget the previous actions (a new episode starts)."""
-        self._prev = None
+        """Forget the previous actions and observations (a new episode starts)."""
+        self._prev = self._prev_obs = None
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
         if self.mode == "shared":
-            x = (self.features(obs, self._prev) if self.features else obs).reshape(b * n, -1)
+            x = (self.features(obs, self._prev, self._prev_obs) if self.features else obs).reshape(b * n, -1)
             if self.critic_dim:
                 x = np.concatenate([x, np.zeros((b * n, self.critic_dim), np.float32)], axis=-1)
         else:
@@ -74,7 +75,7 @@ class TeamActor:
             x = self.normalize(x)
         act, _ = self.model.predict(x, deterministic=True)
         act = np.clip(act.reshape(b, n, 2), -1.0, 1.0)
-        self._prev = act.astype(np.float32)
+        self._prev, self._prev_obs = act.astype(np.float32), obs
         return act
 
 
@@ -126,7 +127,7 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     if norm_file.is_file():
         normalize = _load_file(norm_file, lambda p: pickle.loads(p.read_bytes()).normalize_obs)
     features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False),
-                            args.get("claims", False), args.get("prev_action", False))
+                            args.get("claims", False), args.get("prev_action", False), args.get("target_acc", False))
     return TeamActor(model, normalize, args["mode"], features, critic_width(cfg, args.get("critic", "own"))), cfg, args
 
 

@@ -13,130 +13,25 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+from baselines.policies.features import (
+    TARGET_ORDERS,
+    SlotFeatures,
+    add_agent_ids,
+    assigned_target,
+    sort_targets,
+    target_claims,
+)
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.core import running_cost
-from pe_env.observation import observation_slots, slot_bounds, slot_slice, state_slots
+from pe_env.observation import slot_bounds, state_slots
 
 REWARDS = ("team", "difference")
 
-TARGET_ORDERS = ("index", "nearest", "assigned")
-
 __all__ = ["REWARDS", "TARGET_ORDERS", "PEVecEnv", "SlotFeatures", "add_agent_ids", "assigned_target",
            "slot_rewards", "sort_targets", "target_claims"]
-
-
-def add_agent_ids(obs: np.ndarray) -> np.ndarray:
-    """Append each agent's one-hot index to its observation.
-
-    A shared policy sees only egocentric, permutation-free inputs; the index lets the agents of one
-    team split the work (which target each one follows) without separate networks.
-
-    Args:
-        obs: (..., N, D) float32 observations.
-
-    Returns:
-        (..., N, D + N) float32.
-    """
-    n = obs.shape[-2]
-    ids = np.broadcast_to(np.eye(n, dtype=np.float32), obs.shape[:-2] + (n, n))
-    return np.concatenate([obs, ids], axis=-1)
-
-
-def assigned_target(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
-    """The target each agent gets in the team's Hungarian assignment, from its own observation.
-
-    Agent i rebuilds the (N, M) agent–target distances from its target and teammate blocks and solves
-    the assignment that minimises the total distance (``scipy.optimize.linear_sum_assignment``, the
-    greedy heuristic's rule). Every agent solves the same problem, so the team agrees on who takes
-    which target without communicating. With N > M an unassigned agent gets its nearest target.
-
-    Args:
-        cfg: the game.
-        obs: (..., N, D) observations (targets in index order).
-
-    Returns:
-        (..., N) target indices.
-    """
-    slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
-    rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape((-1, 1, m, 2)).astype(float)
-    if n == 1:
-        return np.argmin(np.linalg.norm(rel_t[:, 0], axis=-1), axis=-1).reshape(obs.shape[:-1])
-    rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape((-1, n - 1, 1, 2)).astype(float)
-    # Row 0: the agent itself; rows 1..N−1: its teammates (targets minus teammate, both self-relative).
-    dist = np.linalg.norm(np.concatenate([rel_t, rel_t - rel_a], axis=1), axis=-1)  # (K, N, M)
-    out = np.argmin(dist[:, 0], axis=-1)
-    for k in range(dist.shape[0]):  # one small assignment per agent; scipy has no batched solver
-        rows, cols = linear_sum_assignment(dist[k])
-        if rows.size and rows[0] == 0:
-            out[k] = cols[0]
-    return out.reshape(obs.shape[:-1])
-
-
-def sort_targets(cfg: PEConfig, obs: np.ndarray, order: str = "nearest") -> np.ndarray:
-    """Reorder each agent's target blocks (relative position and velocity together).
-
-    The raw layout lists targets by index. "nearest": nearest first, so "the nearest target" is always
-    the first block, which a shared policy learns far faster than picking the right block out of M.
-    "assigned": the agent's target in the team's Hungarian assignment first (``assigned_target``),
-    the others nearest first, so the agents split the targets from the first update on. Nothing is
-    lost: the blocks are permuted, not dropped.
-
-    Args:
-        cfg: the game (for the layout, ``pe_env.observation.observation_slots``).
-        obs: (..., N, D) float32 observations.
-        order: "nearest" or "assigned".
-
-    Returns:
-        (..., N, D) float32, a copy.
-    """
-    if order not in TARGET_ORDERS[1:]:
-        raise ValueError(f"order={order!r} is invalid; accepted: {TARGET_ORDERS[1:]}")
-    slots, m = observation_slots(cfg), cfg.n_targets
-    pos_at, vel_at = slot_slice(slots, "target_rel_pos"), slot_slice(slots, "target_vel")
-    rel = obs[..., pos_at].reshape(obs.shape[:-1] + (m, 2))
-    vel = obs[..., vel_at].reshape(obs.shape[:-1] + (m, 2))
-    key = np.einsum("...mk,...mk->...m", rel, rel)
-    if order == "assigned":
-        key = np.where(np.arange(m) == assigned_target(cfg, obs)[..., None], -1.0, key)
-    idx = np.argsort(key, axis=-1, kind="stable")[..., None]
-    out = obs.copy()
-    out[..., pos_at] = np.take_along_axis(rel, idx, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
-    out[..., vel_at] = np.take_along_axis(vel, idx, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
-    return out
-
-
-def claims_bound(cfg: PEConfig) -> float:
-    """Largest |claim| of ``target_claims``: the diagonal of the box holding agents and targets, in km."""
-    return float(2.0 * np.sqrt(2.0) * (cfg.target_bound + cfg.arena_half))
-
-
-def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
-    """How much closer each agent is to each target than its nearest teammate, in km.
-
-    claim_ij = min_{k≠i} ||ξ_j − x_k|| − ||ξ_j − x_i||, from the agent's own observation (the target
-    and teammate blocks). Positive: agent i is the nearest agent to target j. This is the quantity a
-    team needs to split the targets (greedy's assignment works on the same distances); given to the
-    shared policy, it need not learn the pairwise geometry. With N = 1 every claim is ``claims_bound``.
-
-    Args:
-        cfg: the game.
-        obs: (..., N, D) observations (targets in whatever order the blocks are in).
-
-    Returns:
-        (..., N, M) float32, in the order of the target blocks.
-    """
-    slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
-    rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape(obs.shape[:-1] + (m, 2))
-    own = np.linalg.norm(rel_t, axis=-1)
-    if n == 1:
-        return np.full(own.shape, claims_bound(cfg), dtype=np.float32)
-    rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape(obs.shape[:-1] + (n - 1, 2))
-    others = np.linalg.norm(rel_t[..., :, None, :] - rel_a[..., None, :, :], axis=-1).min(axis=-1)
-    return (others - own).astype(np.float32)
 
 
 def slot_rewards(cfg: PEConfig, reward: str, team: np.ndarray, info: dict[str, np.ndarray]) -> np.ndarray:
@@ -156,59 +51,6 @@ def slot_rewards(cfg: PEConfig, reward: str, team: np.ndarray, info: dict[str, n
         cost_i = running_cost(cfg, info["agent_energy"], -info["agent_sole_coverage"], info["agent_detect"])
         return -cost_i.reshape(-1)
     return np.repeat(team, cfg.n_agents)
-
-
-class SlotFeatures:
-    """The policy input of every agent built from the env's observations (shared mode).
-
-    Order: the observation (target blocks in the ``sort_targets`` order), then the M target claims
-    (``target_claims``, same target order) if ``claims``, then the agent's previous action (zeros at
-    the first step) if ``prev_action``, then the one-hot agent index if ``agent_ids``.
-
-    Args:
-        cfg: the game.
-        agent_ids: append the one-hot agent index (``add_agent_ids``).
-        sort_targets: the order of the target blocks (``sort_targets``): "index" (as observed),
-            "nearest" or "assigned"; False and True mean "index" and "nearest".
-        claims: append the target claims.
-        prev_action: append the agent's previous action in [-1, 1]: one step of memory, so a
-            policy can hold a plan (a heading, a speed) from step to step.
-    """
-
-    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool | str = False,
-                 claims: bool = False, prev_action: bool = False) -> None:
-        order = {False: "index", True: "nearest"}.get(sort_targets, sort_targets) \
-            if isinstance(sort_targets, (bool, np.bool_)) else sort_targets
-        if order not in TARGET_ORDERS:
-            raise ValueError(f"sort_targets={sort_targets!r} is invalid; accepted: {TARGET_ORDERS} or a bool")
-        self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), order, bool(claims)
-        self.prev_action = bool(prev_action)
-
-    def __call__(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> np.ndarray:
-        """(..., N, D) observations (and (..., N, 2) previous actions, None: zeros) → (..., N, D') float32."""
-        if self.sort_targets != "index":
-            obs = sort_targets(self.cfg, obs, self.sort_targets)
-        if self.claims:
-            obs = np.concatenate([obs, target_claims(self.cfg, obs)], axis=-1)
-        if self.prev_action:
-            prev = np.zeros(obs.shape[:-1] + (2,), np.float32) if prev_action is None else prev_action
-            obs = np.concatenate([obs, np.asarray(prev, np.float32)], axis=-1)
-        return add_agent_ids(obs) if self.agent_ids else obs
-
-    def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(D',) bounds of the inputs given the observation bounds (D,); sorting keeps them."""
-        lows, highs = [low], [high]
-        if self.claims:
-            c = np.full(self.cfg.n_targets, claims_bound(self.cfg), np.float32)
-            lows.append(-c)
-            highs.append(c)
-        if self.prev_action:
-            lows.append(-np.ones(2, np.float32))
-            highs.append(np.ones(2, np.float32))
-        if self.agent_ids:
-            lows.append(np.zeros(self.cfg.n_agents, np.float32))
-            highs.append(np.ones(self.cfg.n_agents, np.float32))
-        return np.concatenate(lows), np.concatenate(highs)
 
 
 class PEVecEnv(VecEnv):
@@ -247,12 +89,14 @@ class PEVecEnv(VecEnv):
         smooth_infos: also integrate the smooth-indicator parts (for ``J_smooth`` in the episode-end
             infos); off by default since it doubles the cost of a step and the reward does not use it.
         prev_action: append each agent's previous action to its input (``SlotFeatures``).
+        target_acc: append the targets' accelerations seen over the last step (``SlotFeatures``).
         critic_state: append the copy's global state to every slot's input (see above).
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False, reward: str = "team", render_mode: str | None = None,
-                 smooth_infos: bool = False, prev_action: bool = False, critic_state: bool = False) -> None:
+                 smooth_infos: bool = False, prev_action: bool = False, critic_state: bool = False,
+                 target_acc: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
         if reward not in REWARDS:
@@ -265,7 +109,7 @@ class PEVecEnv(VecEnv):
         self._smooth_infos = bool(smooth_infos)
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
-        self.features = SlotFeatures(config, agent_ids, sort_targets, claims, prev_action)
+        self.features = SlotFeatures(config, agent_ids, sort_targets, claims, prev_action, target_acc)
         self.render_mode = render_mode
         self.critic_state = bool(critic_state)
         low, high = self.features.bounds(self.batched.obs_low, self.batched.obs_high)
@@ -278,6 +122,7 @@ class PEVecEnv(VecEnv):
         self._seed: int | None = None
         self._alpha: float | None = None
         self._prev = np.zeros((self.num_copies, self.n_agents, 2), np.float32)
+        self._prev_obs: np.ndarray | None = None  # the copies' last observations (target_acc)
         self._actions: np.ndarray | None = None
         self._renderer = None
         super().__init__(self.num_copies * self.n_agents, obs_space, act_space)
@@ -288,7 +133,8 @@ class PEVecEnv(VecEnv):
 
     def _slots(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, D) → (B·N, D') slot observations."""
-        x = self.features(obs, self._prev)
+        x = self.features(obs, self._prev, self._prev_obs)
+        self._prev_obs = obs
         if self.critic_state:
             state = np.repeat(self.batched.state()[:, None, :], self.n_agents, axis=1)
             x = np.concatenate([x, state], axis=-1)
@@ -317,6 +163,7 @@ class PEVecEnv(VecEnv):
         seeds = [None] * self.num_copies if self._seed is None else [self._seed + i for i in range(self.num_copies)]
         self._seed = None
         self._prev[:] = 0.0
+        self._prev_obs = None
         self._reset_stats()
         self.reset_infos = [{"t": self.config.t0, "copy_seed": seeds[k // self.n_agents]}
                             for k in range(self.num_envs)]

@@ -23,8 +23,8 @@ import yaml
 from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard.suite import load_suite
+from baselines.policies.features import SlotFeatures
 from baselines.policies.ppo import MODES, TeamActor, batched_hard_j, critic_width, shipped_model_dir
-from baselines.training.sb3_vec_env import SlotFeatures
 from pe_env.config import SCENARIOS, PEConfig
 
 __all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "recipe_names", "train"]
@@ -37,7 +37,7 @@ SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 # Keys of a hyperparameter block that are not PPO's own arguments.
 _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc",
-             "prev_action", "critic", "curriculum")
+             "prev_action", "critic", "curriculum", "target_acc", "imitation")
 CRITICS = ("own", "state")
 RECIPES_KEY = "recipes"
 RESUME_FILE = Path("checkpoints") / "resume.pt"
@@ -158,9 +158,9 @@ def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: S
 
         venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets,
                         claims=features.claims, reward=reward, prev_action=features.prev_action,
-                        critic_state=critic_state)
+                        critic_state=critic_state, target_acc=features.target_acc)
     else:
-        if reward != "team" or critic_state or features.prev_action:
+        if reward != "team" or critic_state or features.needs_history:
             raise ValueError(f"reward={reward!r}, critic_state={critic_state}, prev_action={features.prev_action} "
                              "is invalid for mode='centralised'; accepted: reward='team', critic 'own', no "
                              "prev_action (the team policy already sees everything)")
@@ -193,7 +193,8 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     if critic not in CRITICS:
         raise ValueError(f"critic={critic!r} is invalid; accepted: {CRITICS}")
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
-                            bool(hp.get("claims", False)), bool(hp.get("prev_action", False)) and shared)
+                            bool(hp.get("claims", False)), bool(hp.get("prev_action", False)) and shared,
+                            bool(hp.get("target_acc", False)) and shared)
     if not shared and (critic != "own" or hp.get("curriculum")):
         warnings.warn("critic, curriculum and prev_action are shared-mode settings; the centralised policy ignores "
                       "them", stacklevel=2)
@@ -221,7 +222,8 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     model = PPO(policy, env, seed=args.seed, device=args.device, verbose=args.verbose,
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
     resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets,
-                "claims": features.claims, "reward": reward, "prev_action": features.prev_action, "critic": critic}
+                "claims": features.claims, "reward": reward, "prev_action": features.prev_action, "critic": critic,
+                "target_acc": features.target_acc}
     if shared and hp.get("curriculum"):
         from baselines.training.curriculum import CurriculumSpec
 
@@ -291,9 +293,9 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
     """
     from baselines.training.warmstart import BCSpec, Demonstrations, behaviour_clone, collect_demonstrations
 
-    if args.mode != "shared" or features.prev_action or hp.get("critic", "own") != "own":
-        raise ValueError("bc needs mode='shared', no prev_action and critic 'own' (the demonstrations are the "
-                         "per-agent observations)")
+    if args.mode != "shared" or features.needs_history or hp.get("critic", "own") != "own":
+        raise ValueError("bc needs mode='shared', no prev_action or target_acc and critic 'own' (the demonstrations "
+                         "are the per-agent observations)")
     spec = BCSpec(**hp["bc"])
     first = args.seed + hp["n_envs"]
     rounds = spec.dagger_iterations + 1
@@ -551,14 +553,15 @@ def train(args: TrainArgs) -> Path:
         run_dir = _prepare_run(args)
     model, env, cfg, hp = build_model(args, run_dir)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
-    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"])
+    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"], hp["target_acc"])
     if resume is None:
         bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
         write_atomic(run_dir / "config.json", cfg.to_json())
         write_atomic(run_dir / "args.json", json.dumps({**asdict(args), "total_timesteps": total,
                                                         "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
                                                         "sort_targets": hp["sort_targets"], "claims": hp["claims"],
-                                                        "prev_action": hp["prev_action"], "critic": hp["critic"]},
+                                                        "prev_action": hp["prev_action"], "critic": hp["critic"],
+                                                        "target_acc": hp["target_acc"]},
                                                        indent=2))
         write_atomic(run_dir / "hyperparams.json", json.dumps(hp, indent=2, default=str))
     else:

@@ -1,0 +1,239 @@
+"""The inputs of learned policies built from the agents' own observations (no privileged information).
+
+``SlotFeatures`` maps a team's observations to each agent's policy input: the observation with its target
+blocks reordered (``sort_targets``: nearest first, or the agent's Hungarian-assigned target first), and
+optionally target claims, the previous action, a one-frame history of the targets' velocities (their
+accelerations) and the one-hot agent index. Policies (``baselines.policies.ppo``) and training
+(``baselines.training``) both import it from here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from pe_env.config import PEConfig
+from pe_env.observation import observation_slots, slot_slice, state_slots
+
+TARGET_ORDERS = ("index", "nearest", "assigned")
+
+__all__ = ["TARGET_ORDERS", "SlotFeatures", "add_agent_ids", "assigned_target", "claims_bound", "sort_targets",
+           "target_accelerations", "target_claims", "target_order"]
+
+
+def add_agent_ids(obs: np.ndarray) -> np.ndarray:
+    """Append each agent's one-hot index to its observation.
+
+    A shared policy sees only egocentric, permutation-free inputs; the index lets the agents of one
+    team split the work (which target each one follows) without separate networks.
+
+    Args:
+        obs: (..., N, D) float32 observations.
+
+    Returns:
+        (..., N, D + N) float32.
+    """
+    n = obs.shape[-2]
+    ids = np.broadcast_to(np.eye(n, dtype=np.float32), obs.shape[:-2] + (n, n))
+    return np.concatenate([obs, ids], axis=-1)
+
+
+def assigned_target(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
+    """The target each agent gets in the team's Hungarian assignment, from its own observation.
+
+    Agent i rebuilds the (N, M) agent–target distances from its target and teammate blocks and solves
+    the assignment that minimises the total distance (``scipy.optimize.linear_sum_assignment``, the
+    greedy heuristic's rule). Every agent solves the same problem, so the team agrees on who takes
+    which target without communicating. With N > M an unassigned agent gets its nearest target.
+
+    Args:
+        cfg: the game.
+        obs: (..., N, D) observations (targets in index order).
+
+    Returns:
+        (..., N) target indices.
+    """
+    slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
+    rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape((-1, 1, m, 2)).astype(float)
+    if n == 1:
+        return np.argmin(np.linalg.norm(rel_t[:, 0], axis=-1), axis=-1).reshape(obs.shape[:-1])
+    rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape((-1, n - 1, 1, 2)).astype(float)
+    # Row 0: the agent itself; rows 1..N−1: its teammates (targets minus teammate, both self-relative).
+    dist = np.linalg.norm(np.concatenate([rel_t, rel_t - rel_a], axis=1), axis=-1)  # (K, N, M)
+    out = np.argmin(dist[:, 0], axis=-1)
+    for k in range(dist.shape[0]):  # one small assignment per agent; scipy has no batched solver
+        rows, cols = linear_sum_assignment(dist[k])
+        if rows.size and rows[0] == 0:
+            out[k] = cols[0]
+    return out.reshape(obs.shape[:-1])
+
+
+def target_order(cfg: PEConfig, obs: np.ndarray, order: str = "nearest") -> np.ndarray:
+    """The permutation of each agent's target blocks that ``sort_targets`` applies, (..., N, M) indices."""
+    if order not in TARGET_ORDERS[1:]:
+        raise ValueError(f"order={order!r} is invalid; accepted: {TARGET_ORDERS[1:]}")
+    m = cfg.n_targets
+    rel = obs[..., slot_slice(observation_slots(cfg), "target_rel_pos")].reshape(obs.shape[:-1] + (m, 2))
+    key = np.einsum("...mk,...mk->...m", rel, rel)
+    if order == "assigned":
+        key = np.where(np.arange(m) == assigned_target(cfg, obs)[..., None], -1.0, key)
+    return np.argsort(key, axis=-1, kind="stable")
+
+
+def sort_targets(cfg: PEConfig, obs: np.ndarray, order: str = "nearest") -> np.ndarray:
+    """Reorder each agent's target blocks (relative position and velocity together).
+
+    The raw layout lists targets by index. "nearest": nearest first, so "the nearest target" is always
+    the first block, which a shared policy learns far faster than picking the right block out of M.
+    "assigned": the agent's target in the team's Hungarian assignment first (``assigned_target``),
+    the others nearest first, so the agents split the targets from the first update on. Nothing is
+    lost: the blocks are permuted, not dropped.
+
+    Args:
+        cfg: the game (for the layout, ``pe_env.observation.observation_slots``).
+        obs: (..., N, D) float32 observations.
+        order: "nearest" or "assigned".
+
+    Returns:
+        (..., N, D) float32, a copy.
+    """
+    idx = target_order(cfg, obs, order)[..., None]
+    slots, m = observation_slots(cfg), cfg.n_targets
+    pos_at, vel_at = slot_slice(slots, "target_rel_pos"), slot_slice(slots, "target_vel")
+    rel = obs[..., pos_at].reshape(obs.shape[:-1] + (m, 2))
+    vel = obs[..., vel_at].reshape(obs.shape[:-1] + (m, 2))
+    out = obs.copy()
+    out[..., pos_at] = np.take_along_axis(rel, idx, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    out[..., vel_at] = np.take_along_axis(vel, idx, axis=-2).reshape(obs.shape[:-1] + (2 * m,))
+    return out
+
+
+def target_accelerations(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None) -> np.ndarray:
+    """Each target's velocity change since the previous observation over dt, in index order, km/h².
+
+    For the quadratic paths (33) this is d²ξ/dt² = 2a exactly: what one frame does not show. Zeros
+    when there is no previous observation (the first step).
+
+    Args:
+        cfg: the game.
+        obs, prev_obs: (..., N, D) observations now and one step before (or None).
+
+    Returns:
+        (..., N, M, 2) float32.
+    """
+    m, at = cfg.n_targets, slot_slice(observation_slots(cfg), "target_vel")
+    if prev_obs is None:
+        return np.zeros(obs.shape[:-1] + (m, 2), np.float32)
+    acc = (obs[..., at].astype(float) - np.asarray(prev_obs)[..., at]) / cfg.dt
+    return acc.reshape(obs.shape[:-1] + (m, 2)).astype(np.float32)
+
+
+def acceleration_bound(cfg: PEConfig) -> float:
+    """Largest |d²ξ/dt²| component of any target, km/h² (the state's ``target_acc`` bound), with float32 slack."""
+    bound = next(sl.high for sl in state_slots(cfg) if sl.name == "target_acc")
+    return 1.01 * bound + 1e-3
+
+
+def claims_bound(cfg: PEConfig) -> float:
+    """Largest |claim| of ``target_claims``: the diagonal of the box holding agents and targets, in km."""
+    return float(2.0 * np.sqrt(2.0) * (cfg.target_bound + cfg.arena_half))
+
+
+def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
+    """How much closer each agent is to each target than its nearest teammate, in km.
+
+    claim_ij = min_{k≠i} ||ξ_j − x_k|| − ||ξ_j − x_i||, from the agent's own observation (the target
+    and teammate blocks). Positive: agent i is the nearest agent to target j. This is the quantity a
+    team needs to split the targets (greedy's assignment works on the same distances); given to the
+    shared policy, it need not learn the pairwise geometry. With N = 1 every claim is ``claims_bound``.
+
+    Args:
+        cfg: the game.
+        obs: (..., N, D) observations (targets in whatever order the blocks are in).
+
+    Returns:
+        (..., N, M) float32, in the order of the target blocks.
+    """
+    slots, m, n = observation_slots(cfg), cfg.n_targets, cfg.n_agents
+    rel_t = obs[..., slot_slice(slots, "target_rel_pos")].reshape(obs.shape[:-1] + (m, 2))
+    own = np.linalg.norm(rel_t, axis=-1)
+    if n == 1:
+        return np.full(own.shape, claims_bound(cfg), dtype=np.float32)
+    rel_a = obs[..., slot_slice(slots, "agent_rel_pos")].reshape(obs.shape[:-1] + (n - 1, 2))
+    others = np.linalg.norm(rel_t[..., :, None, :] - rel_a[..., None, :, :], axis=-1).min(axis=-1)
+    return (others - own).astype(np.float32)
+
+
+class SlotFeatures:
+    """The policy input of every agent built from the env's observations (shared mode).
+
+    Order: the observation (target blocks in the ``sort_targets`` order), then the M target claims
+    (``target_claims``, same target order) if ``claims``, then the agent's previous action (zeros at
+    the first step) if ``prev_action``, then the targets' accelerations from the previous observation
+    (``target_accelerations``, same target order, zeros at the first step) if ``target_acc``, then the
+    one-hot agent index if ``agent_ids``.
+
+    Args:
+        cfg: the game.
+        agent_ids: append the one-hot agent index (``add_agent_ids``).
+        sort_targets: the order of the target blocks (``sort_targets``): "index" (as observed),
+            "nearest" or "assigned"; False and True mean "index" and "nearest".
+        claims: append the target claims.
+        prev_action: append the agent's previous action in [-1, 1]: one step of memory, so a
+            policy can hold a plan (a heading, a speed) from step to step.
+        target_acc: append the targets' accelerations seen over the last step (a one-frame history
+            of the observation): a planner's action depends on where the targets will be.
+    """
+
+    def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool | str = False,
+                 claims: bool = False, prev_action: bool = False, target_acc: bool = False) -> None:
+        order = {False: "index", True: "nearest"}.get(sort_targets, sort_targets) \
+            if isinstance(sort_targets, (bool, np.bool_)) else sort_targets
+        if order not in TARGET_ORDERS:
+            raise ValueError(f"sort_targets={sort_targets!r} is invalid; accepted: {TARGET_ORDERS} or a bool")
+        self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), order, bool(claims)
+        self.prev_action, self.target_acc = bool(prev_action), bool(target_acc)
+
+    @property
+    def needs_history(self) -> bool:
+        """Whether the input uses the previous step (its action or its observation)."""
+        return self.prev_action or self.target_acc
+
+    def __call__(self, obs: np.ndarray, prev_action: np.ndarray | None = None,
+                 prev_obs: np.ndarray | None = None) -> np.ndarray:
+        """(..., N, D) observations, (..., N, 2) previous actions and (..., N, D) previous observations (None:
+        the first step) → (..., N, D') float32."""
+        raw = obs
+        if self.sort_targets != "index":
+            idx = target_order(self.cfg, obs, self.sort_targets)
+            obs = sort_targets(self.cfg, obs, self.sort_targets)
+        if self.claims:
+            obs = np.concatenate([obs, target_claims(self.cfg, obs)], axis=-1)
+        if self.prev_action:
+            prev = np.zeros(obs.shape[:-1] + (2,), np.float32) if prev_action is None else prev_action
+            obs = np.concatenate([obs, np.asarray(prev, np.float32)], axis=-1)
+        if self.target_acc:
+            acc = target_accelerations(self.cfg, raw, prev_obs)
+            if self.sort_targets != "index":
+                acc = np.take_along_axis(acc, idx[..., None], axis=-2)
+            obs = np.concatenate([obs, acc.reshape(acc.shape[:-2] + (-1,))], axis=-1)
+        return add_agent_ids(obs) if self.agent_ids else obs
+
+    def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(D',) bounds of the inputs given the observation bounds (D,); sorting keeps them."""
+        lows, highs = [low], [high]
+        if self.claims:
+            c = np.full(self.cfg.n_targets, claims_bound(self.cfg), np.float32)
+            lows.append(-c)
+            highs.append(c)
+        if self.prev_action:
+            lows.append(-np.ones(2, np.float32))
+            highs.append(np.ones(2, np.float32))
+        if self.target_acc:
+            acc = np.full(2 * self.cfg.n_targets, acceleration_bound(self.cfg), np.float32)
+            lows.append(-acc)
+            highs.append(acc)
+        if self.agent_ids:
+            lows.append(np.zeros(self.cfg.n_agents, np.float32))
+            highs.append(np.ones(self.cfg.n_agents, np.float32))
+        return np.concatenate(lows), np.concatenate(highs)
