@@ -180,7 +180,7 @@ def build_demonstrations(args: DemoArgs) -> Path:
     if args.first_seed + args.episodes - 1 > train.last:
         raise UsageError(f"--first-seed={args.first_seed} with --episodes={args.episodes} is invalid; accepted: "
                          f"seeds within the train seeds {train.first}..{train.last}")
-    out = Path(args.out or f"runs/demos/{args.scenario}/{args.teacher}")
+    out = Path(args.out or f"runs/demos/{args.scenario}/{args.teacher}").resolve()  # Minari wants absolute paths
     build = {"config": cfg.to_dict(), "teacher": args.teacher, "teacher_kwargs": kwargs, "shard": args.shard}
     manifest_path = out / MANIFEST
     if manifest_path.is_file():
@@ -316,7 +316,7 @@ def load_demonstrations(path: str | Path) -> TeacherEpisodes:
     """
     import minari
 
-    out = Path(path)
+    out = Path(path).resolve()
     manifest_path = out / MANIFEST
     if not manifest_path.is_file():
         raise ValueError(f"demos={str(out)!r} is not a demos.py output directory: {MANIFEST} is missing")

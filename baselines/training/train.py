@@ -317,6 +317,32 @@ def warm_start(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
     return {**stats, "bc_expert_J": expert_j, "dagger_learner_J": learner_j, "bc_seconds": time.perf_counter() - t0}
 
 
+def _imitation(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, Any], args: TrainArgs,
+               total: int) -> tuple[int, dict[str, Any], list]:
+    """A recipe's ``imitation`` block (``baselines.training.imitation``): fit before PPO.
+
+    Returns:
+        (the PPO timesteps that follow: 0 for bc and dagger, the statistics, extra PPO callbacks).
+    """
+    from baselines.training.imitation import ImitationSpec, imitate, kickstart_callback
+
+    if args.mode != "shared" or hp.get("critic", "own") != "own" or hp.get("bc") or hp.get("curriculum"):
+        raise ValueError("imitation needs mode='shared', critic 'own', and no bc or curriculum block")
+    spec = ImitationSpec(**hp["imitation"])
+
+    def dev_j(m) -> float:
+        return float(batched_hard_j(TeamActor(m, env.normalize_obs, "shared", features), cfg, EVAL_SEED,
+                                    args.eval_episodes).mean())
+
+    stats, data = imitate(model, env, cfg, features, hp, args.seed, dev_j)
+    if spec.method != "kickstart":
+        # No PPO follows: freeze the normaliser, so that the reset inside learn(0) (which evaluates and saves
+        # the model) does not move the statistics the fit and its dev-seed selection used.
+        env.training = False
+        return 0, stats, []
+    return total, stats, [kickstart_callback(spec, data, env, total, args.seed)]
+
+
 def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str, dict[str, Any]]:
     """Mean hard J of registered reference policies on the evaluation seeds; a note for missing ones."""
     from baselines.evaluation.registry import POLICIES, make_policy
@@ -554,8 +580,11 @@ def train(args: TrainArgs) -> Path:
     model, env, cfg, hp = build_model(args, run_dir)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
     features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"], hp["target_acc"])
+    imitation, extra = {}, []
     if resume is None:
         bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
+        if hp.get("imitation"):
+            total, imitation, extra = _imitation(model, env, cfg, features, hp, args, total)
         write_atomic(run_dir / "config.json", cfg.to_json())
         write_atomic(run_dir / "args.json", json.dumps({**asdict(args), "total_timesteps": total,
                                                         "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
@@ -565,6 +594,9 @@ def train(args: TrainArgs) -> Path:
                                                        indent=2))
         write_atomic(run_dir / "hyperparams.json", json.dumps(hp, indent=2, default=str))
     else:
+        if hp.get("imitation"):
+            raise UsageError(f"--resume={args.resume!r}: an imitation recipe does not resume (its fits are not "
+                             "checkpointed); accepted: a PPO run, or run the recipe again")
         if json.loads((run_dir / "hyperparams.json").read_text()) != json.loads(json.dumps(hp, default=str)):
             raise UsageError(f"--resume={args.resume!r}: the hyperparameters of {args.hyperparams or 'ppo.yml'} "
                              "changed since the run started (hyperparams.json); accepted: the run's own")
@@ -573,7 +605,7 @@ def train(args: TrainArgs) -> Path:
     evaluator = _eval_callback(cfg, args, features, run_dir, env, hp["critic"])
     ckpt = CheckpointCallback(save_freq=max(1, args.checkpoint_freq // env.num_envs),
                               save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True)
-    callbacks = [evaluator, ckpt]
+    callbacks = [evaluator, ckpt, *extra]
     curriculum = None
     if "curriculum" in hp:
         from baselines.training.curriculum import CurriculumSpec, curriculum_callback
@@ -599,13 +631,16 @@ def train(args: TrainArgs) -> Path:
         _restore_rng(resume["rng"])
     model.learn(total_timesteps=total - model.num_timesteps, callback=CallbackList(callbacks),
                 progress_bar=args.progress_bar, tb_log_name="ppo", reset_num_timesteps=resume is None)
-    train_s = before + time.perf_counter() - t0
+    # An imitation learner's training cost includes its fits (not the teacher's labelling, reported apart).
+    train_s = before + time.perf_counter() - t0 + imitation.get("fit_s", 0.0)
+    if extra:
+        imitation["kickstart"] = {"timesteps_weight_loss": extra[0].history}
     save_model(model, env, run_dir)
     if not (run_dir / "best_model.zip").exists():
         save_model(model, env, run_dir, "best_")
     write_atomic(run_dir / "evaluations.json", json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": total, "history": evaluator.history,
-        "warm_start": bc_stats, "references": {},
+        "warm_start": bc_stats, "imitation": imitation, "references": {},
         "curriculum": None if curriculum is None else curriculum.history}, indent=2))
     finish_run(run_dir, [n for n in args.references.split(",") if n])
     env.close()

@@ -52,3 +52,24 @@ recipes:
   mappo_curriculum_sharp:
     critic: state
     curriculum: {alpha_start: 10.0, alpha_end: 100.0, smooth_fraction: 0.25}
+
+  # Issue 16: learning from the oracle (baselines.training.imitation, the imitation block's keys:
+  # ImitationSpec); the demonstrations come from demos.py (runs/demos/<scenario>/oracle-fast by default).
+  # target_acc: the targets' accelerations over the last step; with prev_action, a one-step history.
+  bc_oracle:
+    prev_action: true
+    target_acc: true
+    imitation: {method: bc}
+  # The same fit without the history: what the student needs to see.
+  bc_oracle_nohist:
+    imitation: {method: bc}
+  # DAgger: the re-planning oracle (oracle-mpc, every: 1) labels every state the student visits.
+  dagger_oracle:
+    prev_action: true
+    target_acc: true
+    imitation: {method: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 1, stages: 8}}
+  # PPO from the cloned actor and critic, with a decaying imitation term (kickstarting).
+  kickstart_oracle:
+    prev_action: true
+    target_acc: true
+    imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
