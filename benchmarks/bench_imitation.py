@@ -5,8 +5,17 @@ Run: ``python benchmarks/bench_imitation.py [--sections mpc,learners] [--mpc-see
 
 ``mpc``: ``oracle-mpc`` (re-plan every K steps from the env's state, ``OraclePolicy.replan``) on the first dev
 seeds of ``random``; each run's reset is the ``oracle-fast`` plan, so the open-loop J (its planned J, equal to
-the executed one to 1e-6) and the time to plan it come from the same run. ``--quick`` (CI): one seed of
-``small``.
+the executed one to 1e-6) and the time to plan it come from the same run.
+
+``learners``: the imitation recipes of ``hyperparams/ppo.yml`` (``baselines.training.imitation``), each trained
+with ``--seeds`` through ``train.py`` in ``ROOT/<task>/<recipe>/seed<S>`` (resumable, as ``bench_recipes``; the
+demonstrations must exist: ``python demos.py ...``, their cost is reported apart). Every run's dev-selected model
+plays the task's test seeds; scores s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle) with the suite's references,
+IQM and mean with 95 % bootstrap intervals over runs. The chain is reported step by step: the imitation error
+on held-out teacher states, the cloned policy's J against the teacher's (``oracle-fast``, played here on the
+same test seeds), what each DAgger round recovers (dev J) and what PPO fine-tuning keeps or loses (dev J at its
+start, best, end). Figure: ``docs/img/imitation.png``. ``--quick`` (CI): bc_oracle and dagger_oracle on the
+sample demonstrations, tiny fits, one seed, 4 test seeds.
 """
 
 from __future__ import annotations
@@ -29,6 +38,138 @@ from report import add_output_args, measured, parse_sections, provenance, publis
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
 SECTIONS = ("mpc", "learners")
+FIGURE = ROOT / "docs" / "img" / "imitation.png"
+LEARNERS = ("bc_oracle_nohist", "bc_oracle", "dagger_oracle", "kickstart_oracle")
+
+
+def teacher_test_j(task: str, seeds: list[int], teacher: str = "oracle-fast") -> list[float]:
+    """The teacher's hard J on ``seeds`` of ``task`` (fixed start), played here."""
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import run_episode
+
+    cfg = load_suite().task(task).config
+    pol = make_policy(teacher, progress=False)
+    return [run_episode(cfg, pol, s)[0].metrics()["J_hard"] for s in seeds]
+
+
+def chain(run: Path) -> dict[str, Any]:
+    """One run's imitation statistics and dev-seed curve, from its evaluations.json."""
+    ev = json.loads((run / "evaluations.json").read_text())
+    im = ev.get("imitation", {})
+    out = {"method": im.get("method"), "train_mse": im["bc"]["train_mse"], "held_out_mse": im["bc"]["held_out_mse"],
+           "bc_dev_J": im["bc"]["dev_J"], "teacher_J_held_out": im.get("teacher_J_held_out"),
+           "demo_teacher_s": im["demo_teacher_s"], "label_s": im["label_s"], "fit_s": im["fit_s"],
+           "dev_curve": [[h["timesteps"], h["J_mean"]] for h in ev["history"]]}
+    if "dagger" in im:
+        out["dagger"] = [{k: r[k] for k in ("round", "student_J", "dev_J", "label_mse_before", "held_out_mse")}
+                         for r in im["dagger"]["rounds"]]
+        out["kept_round"] = im["dagger"]["kept_round"]
+    return out
+
+
+def run_learners(root: Path, task: str, learners: list[str], seeds: list[int], timesteps: int, eval_freq: int,
+                 dev_episodes: int, test_seeds: int | None, hyperparams: str | None = None,
+                 n_envs: int | None = None) -> dict[str, Any]:
+    """Train what is missing, score every run on the test seeds, gather each run's chain."""
+    from bench_recipes import compare, run_dir, train_one
+
+    for recipe in learners:
+        for s in seeds:
+            secs = train_one(run_dir(root, task, recipe, s), task, recipe, s, timesteps, eval_freq, n_envs,
+                             dev_episodes, hyperparams)
+            print(f"{recipe} seed {s}: {secs:.0f} s of training", flush=True)
+    res = compare(root, task, learners, seeds, test_seeds)
+    for recipe, rec in res["recipes"].items():
+        for r in rec["runs"]:
+            r["chain"] = chain(run_dir(root, task, recipe, r["seed"]))
+    t = load_suite().task(task)
+    n = res["test_seeds"]
+    res["teacher_test"] = {"teacher": "oracle-fast",
+                           "J": teacher_test_j(task, list(range(t.test.first, t.test.first + n)))}
+    res["teacher_test"]["J_mean"] = float(np.mean(res["teacher_test"]["J"]))
+    res.update({"timesteps": timesteps, "dev_episodes": dev_episodes, "seeds": seeds})
+    return res
+
+
+def render_learners(r: dict[str, Any]) -> list[str]:
+    """The learners' table and the chain's table."""
+    ref, teach = r["references_test"], r["teacher_test"]
+    lines = [f"Imitation learners on `{r['task']}` ({len(r['seeds'])} training seeds each; scores on {r['test_seeds']} "
+             f"test seeds, s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle) with the suite's greedy {ref['greedy']:.2f} and "
+             f"oracle {ref['oracle']:.2f}; the teacher `{teach['teacher']}` scores J̄ {teach['J_mean']:.2f} on the same "
+             f"seeds; model selection on {r['dev_episodes']} dev seeds; intervals: 95 % bootstrap over runs). "
+             f"{measured(r)}:", "",
+             "| learner | runs | test J̄ per run | mean s [95 % CI] | IQM s [95 % CI] | train s/run | teacher s "
+             "(demos, labels) |", "|---|---|---|---|---|---|---|"]
+    for name in r["order"]:
+        rec = r["recipes"][name]
+        js = ", ".join(f"{x['test_J_mean']:.1f}" for x in rec["runs"])
+        demo = rec["runs"][0]["chain"]["demo_teacher_s"]
+        label = np.mean([x["chain"]["label_s"] for x in rec["runs"]])
+        lines.append(f"| {name} | {len(rec['runs'])} | {js} | {rec['mean']:.3f} [{rec['mean_ci'][0]:.3f}, "
+                     f"{rec['mean_ci'][1]:.3f}] | {rec['IQM']:.3f} [{rec['IQM_ci'][0]:.3f}, {rec['IQM_ci'][1]:.3f}] | "
+                     f"{np.mean([x['train_seconds'] for x in rec['runs']]):.0f} | {demo:.0f} + {label:.0f} |")
+    lines += ["", "Where the chain breaks (means over runs; MSE of the actor's mean action against the teacher's, "
+              "actions in [-1, 1]²; dev J on the dev seeds):", "",
+              "| learner | fit MSE | held-out teacher-state MSE | dev J after BC | DAgger dev J by round | "
+              "fine-tuning dev J: start → best → end |", "|---|---|---|---|---|---|"]
+    for name in r["order"]:
+        runs = [x["chain"] for x in r["recipes"][name]["runs"]]
+        dag = "—"
+        if runs[0].get("dagger"):
+            k = len(runs[0]["dagger"])
+            dag = " → ".join(f"{np.mean([c['dagger'][i]['dev_J'] for c in runs]):.1f}" for i in range(k))
+        ft = "—"
+        if runs[0]["method"] == "kickstart":
+            curves = [np.array(c["dev_curve"])[:, 1] for c in runs]
+            ft = (f"{np.mean([c[0] for c in curves]):.1f} → {np.mean([c.min() for c in curves]):.1f} → "
+                  f"{np.mean([c[-1] for c in curves]):.1f}")
+        lines.append(f"| {name} | {np.mean([c['train_mse'] for c in runs]):.4f} | "
+                     f"{np.mean([c['held_out_mse'] for c in runs]):.4f} | "
+                     f"{np.mean([c['bc_dev_J'] for c in runs]):.1f} | {dag} | {ft} |")
+    lines += ["", f"Figure: `docs/img/{FIGURE.name}`."]
+    return lines
+
+
+def plot_learners(r: dict[str, Any], path: Path) -> None:
+    """Test J per run beside the references and the teacher; dev J along DAgger's rounds and fine-tuning."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=120)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    ref = r["references_test"]
+    for k, name in enumerate(r["order"]):
+        rec, c = r["recipes"][name], colors[k % len(colors)]
+        js = [x["test_J_mean"] for x in rec["runs"]]
+        ax.plot(np.full(len(js), k), js, "o", color=c, alpha=0.8)
+        for x in rec["runs"]:
+            ch = x["chain"]
+            if ch.get("dagger"):
+                bx.plot([0] + [d["round"] for d in ch["dagger"]], [ch["bc_dev_J"]] + [d["dev_J"] for d in ch["dagger"]],
+                        "o-", ms=3, color=c, alpha=0.7, label=name if x is rec["runs"][0] else None)
+            elif ch["method"] == "kickstart":
+                cur = np.array(ch["dev_curve"])
+                steps = max(cur[-1, 0], 1.0)
+                bx.plot(cur[:, 0] / steps * 4, cur[:, 1], "s-", ms=2, color=c, alpha=0.7,
+                        label=f"{name} (x: PPO steps / {steps:.0f} × 4)" if x is rec["runs"][0] else None)
+    for name, ls, j in (("greedy", "--", ref["greedy"]), ("greedy-avoid", ":", ref["greedy-avoid"]),
+                        ("teacher " + r["teacher_test"]["teacher"], "-.", r["teacher_test"]["J_mean"])):
+        ax.axhline(j, color="k", ls=ls, lw=1, label=f"{name} ({j:.1f})")
+    ax.set_xticks(range(len(r["order"])), r["order"], rotation=15, fontsize=7)
+    ax.set_ylabel(f"mean hard J on {r['test_seeds']} test seeds (lower is better)")
+    ax.set_title(f"'{r['task']}': one dot per training run", fontsize=9)
+    ax.legend(fontsize=7)
+    bx.set_xlabel("DAgger round (0: the BC fit)")
+    bx.set_ylabel(f"hard J, {r['dev_episodes']} dev seeds")
+    bx.set_title("what DAgger recovers and fine-tuning keeps", fontsize=9)
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def run_mpc(task: str, seeds: list[int], every: list[int], suite: str | None = None) -> dict[str, Any]:
@@ -75,6 +216,8 @@ def render(results: dict[str, Any]) -> str:
     lines = []
     if "mpc" in results:
         lines += render_mpc(results["mpc"]) + [""]
+    if "learners" in results:
+        lines += render_learners(results["learners"]) + [""]
     return "\n".join(lines)
 
 
@@ -85,6 +228,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--mpc-task", default="random")
     parser.add_argument("--mpc-seeds", type=int, default=3, help="first dev seeds of --mpc-task")
     parser.add_argument("--every", default="30,90", help="oracle-mpc re-plan intervals, steps")
+    parser.add_argument("--task", default="small", help="task of the learners")
+    parser.add_argument("--learners", default=",".join(LEARNERS))
+    parser.add_argument("--seeds", default="0,100,200", help="training seeds")
+    parser.add_argument("--timesteps", type=int, default=500_000, help="PPO agent-steps of kickstart")
+    parser.add_argument("--eval-freq", type=int, default=100_000)
+    parser.add_argument("--root", default=str(ROOT / "runs" / "imitation"))
     add_output_args(parser, "bench_imitation", "one seed of small per section (CI)")
     a = parser.parse_args(argv)
     argv_used = sys.argv[1:] if argv is None else argv
@@ -92,8 +241,33 @@ def main(argv: list[str] | None = None) -> None:
     every = [int(k) for k in a.every.split(",") if k]
     if not every or min(every) < 1 or a.mpc_seeds < 1:
         parser.error(f"--every={a.every!r} / --mpc-seeds={a.mpc_seeds} is invalid; accepted: integers >= 1")
+    learners = [x for x in a.learners.split(",") if x]
+    from baselines.training.train import recipe_names
+
+    if not learners or any(x not in recipe_names() for x in learners):
+        parser.error(f"--learners={a.learners!r} is invalid; accepted: a comma-separated subset of {recipe_names()}")
+    seeds = [int(x) for x in a.seeds.split(",") if x]
+    hyperparams, n_envs, test_seeds, dev_episodes, tmp = None, None, None, 20, None
     if a.quick:
+        import tempfile
+
+        import yaml
+
         a.mpc_task, a.mpc_seeds, every = "small", 1, every[:1] if every[0] < 30 else [10]
+        a.task, seeds, a.timesteps, a.eval_freq = "small", seeds[:1], 480, 240
+        learners = [x for x in learners if x in ("bc_oracle", "dagger_oracle")] or learners[:1]
+        n_envs, test_seeds, dev_episodes = 2, 4, 2
+        tmp = Path(tempfile.mkdtemp(prefix="bench_imitation_"))
+        a.root = str(tmp / "runs")
+        table = yaml.safe_load((ROOT / "baselines" / "training" / "hyperparams" / "ppo.yml").read_text())
+        fit = {"demos": str(ROOT / "tests" / "data" / "demos_small"), "episodes": 5, "held_out": 1, "epochs": 3,
+               "rounds": 1, "round_episodes": 1}
+        for name in learners:
+            table["recipes"][name]["imitation"].update(fit)
+            if table["recipes"][name]["imitation"]["method"] == "dagger":
+                table["recipes"][name]["imitation"]["labeller_kwargs"].update(stages=2)
+        hyperparams = str(tmp / "hp.yml")
+        Path(hyperparams).write_text(yaml.safe_dump(table))
     suite = load_suite()
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
@@ -105,8 +279,18 @@ def main(argv: list[str] | None = None) -> None:
         dev = suite.seed_sets["dev"].first
         results["mpc"] = {**run_mpc(a.mpc_task, list(range(dev, dev + a.mpc_seeds)), every),
                           **provenance("bench_imitation.py", argv_used)}
+    if "learners" in sections:
+        results["learners"] = {**run_learners(Path(a.root), a.task, learners, seeds, a.timesteps, a.eval_freq,
+                                              dev_episodes, test_seeds, hyperparams, n_envs),
+                               **provenance("bench_imitation.py", argv_used)}
+    if tmp is not None:
+        import shutil
+
+        shutil.rmtree(tmp)
     print(render(results))
-    publish("bench_imitation", results, render(results), a.out, a.quick)
+    if publish("bench_imitation", results, render(results), a.out, a.quick) and a.out is None \
+            and "learners" in results:
+        plot_learners(results["learners"], FIGURE)
 
 
 if __name__ == "__main__":

@@ -74,8 +74,11 @@ def _finished(run: Path) -> bool:
 
 
 def train_one(run: Path, scenario: str, recipe: str, seed: int, timesteps: int, eval_freq: int,
-              n_envs: int | None, episodes: int) -> float:
-    """Train one run in a child ``train.py`` (log in ``run.log`` beside it); its training seconds."""
+              n_envs: int | None, episodes: int, hyperparams: str | None = None) -> float:
+    """Train one run in a child ``train.py`` (log in ``run.log`` beside it); its training seconds.
+
+    ``hyperparams``: another hyperparameter file than the shipped one (``train.py --hyperparams``).
+    """
     if _finished(run):
         return json.loads((run / "evaluations.json").read_text())["train_seconds"]
     cmd = [sys.executable, str(ROOT / "train.py"), "--scenario", scenario, "--seed", str(seed), "--out", str(run),
@@ -86,6 +89,8 @@ def train_one(run: Path, scenario: str, recipe: str, seed: int, timesteps: int, 
         cmd += ["--recipe", recipe]
     if n_envs is not None:
         cmd += ["--n-envs", str(n_envs)]
+    if hyperparams is not None:
+        cmd += ["--hyperparams", hyperparams]
     run.parent.mkdir(parents=True, exist_ok=True)
     log = run.parent / f"{run.name}.log"
     with log.open("w") as fh:

@@ -124,6 +124,15 @@ def _check_faults(r: dict) -> None:
     assert {t["by"] for t in r["tamper"]} == {"load", "verify"}
     assert all(f["crashed"] == 0 and f["wrote"] == 0 and f["cases"] == 30 for f in r["fuzz"])
 
+def _check_imitation(r: dict) -> None:
+    assert [row["every"] for row in r["mpc"]["rows"]] == [10] and r["mpc"]["task"] == "small"
+    assert all(row["J_mpc"] <= row["J_open_loop"] + 1e-6 for row in r["mpc"]["rows"])
+    learners = r["learners"]
+    assert learners["order"] == ["bc_oracle", "dagger_oracle"] and learners["test_seeds"] == 4
+    (run,) = learners["recipes"]["dagger_oracle"]["runs"]
+    assert len(run["chain"]["dagger"]) == 1 and run["chain"]["held_out_mse"] > 0
+    assert len(learners["teacher_test"]["J"]) == 4
+
 
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
 QUICK = [
@@ -142,6 +151,9 @@ QUICK = [
     # On the archived board: frozen entries and references (the faults play `small`, cheap policies only).
     ("bench_faults.py", ("--workers", "1", "--entries", "leaderboard/pe-bench-v1/entries", "--suite", "pe-bench-v1"),
      "bench_faults.json", ("faults", "fuzz"), _check_faults),
+
+    # Scored with the references of the archived suite (pe-bench-v2 has none shipped yet).
+    ("bench_imitation.py", ("--suite", "pe-bench-v1"), "bench_imitation.json", ("mpc", "learners"), _check_imitation),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",

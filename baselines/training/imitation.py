@@ -257,6 +257,8 @@ def imitate(model: Any, env: Any, cfg: PEConfig, features: SlotFeatures, hp: dic
             rec.update({"dev_J": eval_j(model), "held_out_mse": imitation_error(model, env, held) if held else None,
                         "label_s": secs, "pairs": int(fit.actions.shape[0] * fit.actions.shape[1])})
             rounds.append(rec)
+            tqdm.write(f"DAgger round {r + 1}: student J {rec['student_J']:.2f} on its episodes, label MSE "
+                       f"{rec['label_mse_before']:.4f} before the fit, dev J {rec['dev_J']:.2f}")
             if rec["dev_J"] < best[0]:
                 best = (rec["dev_J"], copy.deepcopy(model.policy.state_dict()), r + 1)
         model.policy.load_state_dict(best[1])
