@@ -32,6 +32,10 @@ derivatives compiled at -O3, one more continuation stage (about 8x faster per ep
 docs/oracles.md), and ``LARGE_SETTINGS`` from 16 agents. ``OracleV1Policy`` ("oracle-v1") is the solver
 frozen in the pe-bench-v1 references, with its settings pinned in ``V1_SETTINGS``. ``workers=K`` solves the
 starts and the continued chains in K processes with the same plan.
+
+``OraclePolicy.replan`` plans the rest of an episode from any state (step k, positions x_k) on the same
+compiled NLP, the executed past pinned; ``MPCOraclePolicy`` ("oracle-mpc") re-plans every K steps from the
+env's state (docs/imitation.md).
 """
 
 from __future__ import annotations
