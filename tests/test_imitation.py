@@ -136,3 +136,39 @@ def test_bad_imitation_blocks():
         ImitationSpec(method="dagger", rounds=-1)
     with pytest.raises(ValueError, match="bc_decay_fraction"):
         ImitationSpec(method="kickstart", bc_decay_fraction=0.0)
+
+
+def test_history_inputs_agree_between_training_env_demonstrations_and_actor():
+    """PEVecEnv's slots, the demonstrations' slots and TeamActor's inputs are the same map of the same history."""
+    from baselines.policies.ppo import TeamActor
+    from baselines.training.sb3_vec_env import PEVecEnv
+
+    data = load_demonstrations(SAMPLE).subset(slice(0, 2))
+    feats = SlotFeatures(SMALL, sort_targets="assigned", prev_action=True, target_acc=True)
+    demo = teacher_slots(data, feats, "team")
+    venv = PEVecEnv(SMALL, 2, sort_targets="assigned", prev_action=True, target_acc=True)
+    venv.seed(int(data.seeds[0]))
+    seen = [venv.reset()]
+
+    class Teacher:
+        """Answers with the teacher's actions of step t (so they become the actor's previous ones) and records."""
+
+        inputs: list = []
+        t = 0
+
+        def predict(self, x, deterministic=True):
+            self.inputs.append(x.copy())
+            return data.actions[:, self.t].reshape(-1, 2), None
+
+    rec = Teacher()
+    actor = TeamActor(rec, None, "shared", feats)
+    actor.reset()
+    for t in range(3):
+        rec.t = t
+        actor(data.obs[:, t])
+        venv.step_async(data.actions[:, t].reshape(-1, 2))
+        seen.append(venv.step_wait()[0])
+    for t in range(3):
+        assert np.allclose(seen[t], demo.obs[t], atol=1e-5), t
+        assert np.allclose(rec.inputs[t], demo.obs[t], atol=1e-5), t
+    assert np.abs(demo.obs[2][:, -SMALL.n_agents - 2 * SMALL.n_targets:-SMALL.n_agents]).max() > 0  # accelerations
