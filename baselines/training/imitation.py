@@ -58,6 +58,8 @@ class ImitationSpec:
         labeller: registered policy that labels the student's states (DAgger), with ``labeller_kwargs``.
         rounds: DAgger rounds.
         round_episodes: student episodes labelled per round.
+        round_epochs: epochs of each round's fit over all data so far (it continues the previous fit); None:
+            ``epochs``.
         first_label_seed: first train seed of the DAgger episodes (after the demonstrations' seeds).
         start: what kickstart starts from: "bc" or "dagger".
         log_std: the policy's log standard deviation for PPO (None: keep the recipe's ``log_std_init``).
@@ -78,6 +80,7 @@ class ImitationSpec:
     labeller_kwargs: dict | None = None
     rounds: int = 4
     round_episodes: int = 20
+    round_epochs: int | None = None
     first_label_seed: int = 5000
     start: str = "bc"
     log_std: float | None = None
@@ -90,6 +93,10 @@ class ImitationSpec:
             raise ValueError(f"imitation.method={self.method!r} is invalid; accepted: {METHODS}")
         if self.start not in ("bc", "dagger"):
             raise ValueError(f"imitation.start={self.start!r} is invalid; accepted: 'bc' or 'dagger'")
+        if self.round_epochs is not None and (isinstance(self.round_epochs, bool) or not isinstance(
+                self.round_epochs, int) or self.round_epochs < 1):
+            raise ValueError(f"imitation.round_epochs={self.round_epochs!r} is invalid; accepted: None or an "
+                             "integer >= 1")
         for key in ("episodes", "held_out", "rounds", "round_episodes", "bc_steps"):
             val = getattr(self, key)
             if isinstance(val, bool) or not isinstance(val, int) or val < (0 if key in ("held_out", "rounds") else 1):
@@ -101,10 +108,10 @@ class ImitationSpec:
         BCSpec(expert="oracle", episodes=1, epochs=self.epochs, batch_size=self.batch_size,
                learning_rate=self.learning_rate, vf_coef=self.vf_coef)  # its checks
 
-    def bc(self) -> BCSpec:
-        """The fit's settings as ``warmstart.BCSpec``."""
-        return BCSpec(expert="oracle", episodes=self.episodes, epochs=self.epochs, batch_size=self.batch_size,
-                      learning_rate=self.learning_rate, vf_coef=self.vf_coef)
+    def bc(self, epochs: int | None = None) -> BCSpec:
+        """The fit's settings as ``warmstart.BCSpec`` (with ``epochs`` instead of the block's, if given)."""
+        return BCSpec(expert="oracle", episodes=self.episodes, epochs=epochs or self.epochs,
+                      batch_size=self.batch_size, learning_rate=self.learning_rate, vf_coef=self.vf_coef)
 
 
 def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) -> Demonstrations:
@@ -253,7 +260,7 @@ def imitate(model: Any, env: Any, cfg: PEConfig, features: SlotFeatures, hp: dic
             rec = {"round": r + 1, "student_J": float(new.j_hard.mean()), "label_mse_before": imitation_error(
                 model, env, new)}
             fit = _concat(fit, new)
-            behaviour_clone(model, env, fit, spec.bc(), gamma, seed + r + 1, update_normaliser=False)
+            behaviour_clone(model, env, fit, spec.bc(spec.round_epochs), gamma, seed + r + 1, update_normaliser=False)
             rec.update({"dev_J": eval_j(model), "held_out_mse": imitation_error(model, env, held) if held else None,
                         "label_s": secs, "pairs": int(fit.actions.shape[0] * fit.actions.shape[1])})
             rounds.append(rec)

@@ -67,8 +67,8 @@ recipes:
   dagger_oracle:
     prev_action: true
     target_acc: true
-    imitation: {method: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 1, stages: 8}, rounds: 3,
-                round_episodes: 8}
+    imitation: {method: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 1, stages: 8}, rounds: 2,
+                round_episodes: 8, round_epochs: 10}
   # PPO from the cloned actor and critic, with a decaying imitation term (kickstarting).
   kickstart_oracle:
     prev_action: true
