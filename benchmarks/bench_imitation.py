@@ -42,12 +42,12 @@ FIGURE = ROOT / "docs" / "img" / "imitation.png"
 LEARNERS = ("bc_oracle_nohist", "bc_oracle", "dagger_oracle", "kickstart_oracle")
 
 
-def teacher_test_j(task: str, seeds: list[int], teacher: str = "oracle-fast") -> list[float]:
-    """The teacher's hard J on ``seeds`` of ``task`` (fixed start), played here."""
+def teacher_test_j(suite: str, task: str, seeds: list[int], teacher: str = "oracle-fast") -> list[float]:
+    """The teacher's hard J on ``seeds`` of ``suite``'s ``task`` (fixed start), played here."""
     from baselines.evaluation.registry import make_policy
     from baselines.evaluation.rollout import run_episode
 
-    cfg = load_suite().task(task).config
+    cfg = load_suite(suite).task(task).config
     pol = make_policy(teacher, progress=False)
     return [run_episode(cfg, pol, s)[0].metrics()["J_hard"] for s in seeds]
 
@@ -67,8 +67,8 @@ def chain(run: Path) -> dict[str, Any]:
     return out
 
 
-def run_learners(root: Path, task: str, learners: list[str], seeds: list[int], timesteps: int, eval_freq: int,
-                 dev_episodes: int, test_seeds: int | None, hyperparams: str | None = None,
+def run_learners(suite: str, root: Path, task: str, learners: list[str], seeds: list[int], timesteps: int,
+                 eval_freq: int, dev_episodes: int, test_seeds: int | None, hyperparams: str | None = None,
                  n_envs: int | None = None) -> dict[str, Any]:
     """Train what is missing, score every run on the test seeds, gather each run's chain."""
     from bench_recipes import compare, run_dir, train_one
@@ -78,14 +78,15 @@ def run_learners(root: Path, task: str, learners: list[str], seeds: list[int], t
             secs = train_one(run_dir(root, task, recipe, s), task, recipe, s, timesteps, eval_freq, n_envs,
                              dev_episodes, hyperparams)
             print(f"{recipe} seed {s}: {secs:.0f} s of training", flush=True)
-    res = compare(root, task, learners, seeds, test_seeds)
+    res = compare(root, task, learners, seeds, test_seeds, suite)
     for recipe, rec in res["recipes"].items():
         for r in rec["runs"]:
             r["chain"] = chain(run_dir(root, task, recipe, r["seed"]))
-    t = load_suite().task(task)
+    t = load_suite(suite).task(task)
     n = res["test_seeds"]
     res["teacher_test"] = {"teacher": "oracle-fast",
-                           "J": teacher_test_j(task, list(range(t.test.first, t.test.first + n)))}
+                           "J": teacher_test_j(suite, task, list(range(t.test.first, t.test.first + n)))}
+    res["suite"] = suite
     res["teacher_test"]["J_mean"] = float(np.mean(res["teacher_test"]["J"]))
     res.update({"timesteps": timesteps, "dev_episodes": dev_episodes, "seeds": seeds})
     return res
@@ -95,7 +96,8 @@ def render_learners(r: dict[str, Any]) -> list[str]:
     """The learners' table and the chain's table."""
     ref, teach = r["references_test"], r["teacher_test"]
     lines = [f"Imitation learners on `{r['task']}` ({len(r['seeds'])} training seeds each; scores on {r['test_seeds']} "
-             f"test seeds, s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle) with the suite's greedy {ref['greedy']:.2f} and "
+             f"test seeds of {r['suite']}, s = (J̄_greedy − J̄) / (J̄_greedy − J̄_oracle) with its greedy "
+             f"{ref['greedy']:.2f} and "
              f"oracle {ref['oracle']:.2f}; the teacher `{teach['teacher']}` scores J̄ {teach['J_mean']:.2f} on the same "
              f"seeds; model selection on {r['dev_episodes']} dev seeds; intervals: 95 % bootstrap over runs). "
              f"{measured(r)}:", "",
@@ -234,6 +236,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=500_000, help="PPO agent-steps of kickstart")
     parser.add_argument("--eval-freq", type=int, default=100_000)
     parser.add_argument("--root", default=str(ROOT / "runs" / "imitation"))
+    parser.add_argument("--suite", default=None, help="suite whose tasks, test seeds and references score the "
+                        "learners (default: DEFAULT_SUITE)")
     add_output_args(parser, "bench_imitation", "one seed of small per section (CI)")
     a = parser.parse_args(argv)
     argv_used = sys.argv[1:] if argv is None else argv
@@ -268,7 +272,10 @@ def main(argv: list[str] | None = None) -> None:
                 table["recipes"][name]["imitation"]["labeller_kwargs"].update(stages=2)
         hyperparams = str(tmp / "hp.yml")
         Path(hyperparams).write_text(yaml.safe_dump(table))
-    suite = load_suite()
+    try:
+        suite = load_suite(*([a.suite] if a.suite else []))
+    except ValueError as err:
+        parser.error(f"--suite={a.suite!r}: {err}")
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
     if a.out is None and not a.quick and saved.is_file():
@@ -277,11 +284,11 @@ def main(argv: list[str] | None = None) -> None:
         results.update({s: old[s] for s in SECTIONS if s not in sections and s in old})
     if "mpc" in sections:
         dev = suite.seed_sets["dev"].first
-        results["mpc"] = {**run_mpc(a.mpc_task, list(range(dev, dev + a.mpc_seeds)), every),
+        results["mpc"] = {**run_mpc(a.mpc_task, list(range(dev, dev + a.mpc_seeds)), every, suite.name),
                           **provenance("bench_imitation.py", argv_used)}
     if "learners" in sections:
-        results["learners"] = {**run_learners(Path(a.root), a.task, learners, seeds, a.timesteps, a.eval_freq,
-                                              dev_episodes, test_seeds, hyperparams, n_envs),
+        results["learners"] = {**run_learners(suite.name, Path(a.root), a.task, learners, seeds, a.timesteps,
+                                              a.eval_freq, dev_episodes, test_seeds, hyperparams, n_envs),
                                **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil

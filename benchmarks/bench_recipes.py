@@ -101,11 +101,14 @@ def train_one(run: Path, scenario: str, recipe: str, seed: int, timesteps: int, 
     return json.loads((run / "evaluations.json").read_text())["train_seconds"]
 
 
-def test_scores(run: Path, task: str, seeds: int | None) -> np.ndarray:
-    """Hard J of a run's dev-selected best model on the task's test seeds (the first ``seeds`` of them)."""
+def test_scores(run: Path, task: str, seeds: int | None, suite_name: str | None = None) -> np.ndarray:
+    """Hard J of a run's dev-selected best model on the task's test seeds (the first ``seeds`` of them).
+
+    ``suite_name``: the suite whose task and seeds are played (default ``DEFAULT_SUITE``).
+    """
     from baselines.policies.ppo import batched_hard_j, load_run
 
-    suite = load_suite()
+    suite = load_suite(*([suite_name] if suite_name else []))
     t = suite.task(task)
     actor, _, _ = load_run(run, "best")
     return batched_hard_j(actor, t.config, t.test.first, seeds or t.test.count)
@@ -134,9 +137,10 @@ def dev_references(cfg, names: list[str], episodes: int) -> dict[str, Any]:
     return out
 
 
-def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], test_seeds: int | None) -> dict[str, Any]:
-    """Score every finished run and aggregate per recipe (see the module docstring)."""
-    suite = load_suite()
+def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], test_seeds: int | None,
+            suite_name: str | None = None) -> dict[str, Any]:
+    """Score every finished run and aggregate per recipe (see the module docstring), on ``suite_name``'s task."""
+    suite = load_suite(*([suite_name] if suite_name else []))
     refs = load_references(suite)
     means, ranked, _ = ranking(suite, refs)
     n = test_seeds or suite.task(scenario).test.count
@@ -152,7 +156,7 @@ def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], tes
             if not _finished(run):
                 continue
             ev = json.loads((run / "evaluations.json").read_text())
-            j = test_scores(run, scenario, n)
+            j = test_scores(run, scenario, n, suite.name)
             runs.append({"seed": s, "train_seconds": ev["train_seconds"], "timesteps": ev["total_timesteps"],
                          "test_J_mean": float(j.mean()), "score": float(normalised(j.mean(), g, o)),
                          "curve": [[h["timesteps"], h["J_mean"]] for h in ev["history"]]})
