@@ -42,12 +42,24 @@ FIGURE = ROOT / "docs" / "img" / "imitation.png"
 LEARNERS = ("bc_oracle_nohist", "bc_oracle", "dagger_oracle", "kickstart_oracle")
 
 
-def teacher_test_j(suite: str, task: str, seeds: list[int], teacher: str = "oracle-fast") -> list[float]:
-    """The teacher's hard J on ``seeds`` of ``suite``'s ``task`` (fixed start), played here."""
+def teacher_test_j(suite: str, task: str, seeds: list[int], teacher: str = "oracle-fast",
+                   metrics: str | None = None) -> list[float]:
+    """The teacher's hard J on ``seeds`` of ``suite``'s ``task`` (fixed start).
+
+    Played here, or read from ``metrics``: a ``benchmarks/oracle_seeds.py`` metrics.json of the same policy and
+    scenario (checked) holding every seed.
+    """
     from baselines.evaluation.registry import make_policy
     from baselines.evaluation.rollout import run_episode
 
     cfg = load_suite(suite).task(task).config
+    if metrics is not None:
+        m = json.loads(Path(metrics).read_text())
+        by_seed = {e["seed"]: e["J_hard"] for e in m["episodes"]}
+        if m["policy"] != teacher or m["scenario"] != cfg.name or not set(seeds) <= set(by_seed):
+            raise ValueError(f"--teacher-metrics={metrics!r} does not hold {teacher} on {cfg.name} seeds "
+                             f"{seeds[0]}..{seeds[-1]}")
+        return [by_seed[s] for s in seeds]
     pol = make_policy(teacher, progress=False)
     return [run_episode(cfg, pol, s)[0].metrics()["J_hard"] for s in seeds]
 
@@ -69,7 +81,7 @@ def chain(run: Path) -> dict[str, Any]:
 
 def run_learners(suite: str, root: Path, task: str, learners: list[str], seeds: list[int], timesteps: int,
                  eval_freq: int, dev_episodes: int, test_seeds: int | None, hyperparams: str | None = None,
-                 n_envs: int | None = None) -> dict[str, Any]:
+                 n_envs: int | None = None, teacher_metrics: str | None = None) -> dict[str, Any]:
     """Train what is missing, score every run on the test seeds, gather each run's chain."""
     from bench_recipes import compare, run_dir, train_one
 
@@ -85,7 +97,8 @@ def run_learners(suite: str, root: Path, task: str, learners: list[str], seeds: 
     t = load_suite(suite).task(task)
     n = res["test_seeds"]
     res["teacher_test"] = {"teacher": "oracle-fast",
-                           "J": teacher_test_j(suite, task, list(range(t.test.first, t.test.first + n)))}
+                           "J": teacher_test_j(suite, task, list(range(t.test.first, t.test.first + n)),
+                                               metrics=teacher_metrics), "source": teacher_metrics or "played"}
     res["suite"] = suite
     res["teacher_test"]["J_mean"] = float(np.mean(res["teacher_test"]["J"]))
     res.update({"timesteps": timesteps, "dev_episodes": dev_episodes, "seeds": seeds})
@@ -236,6 +249,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=500_000, help="PPO agent-steps of kickstart")
     parser.add_argument("--eval-freq", type=int, default=100_000)
     parser.add_argument("--root", default=str(ROOT / "runs" / "imitation"))
+    parser.add_argument("--teacher-metrics", default=None, help="oracle_seeds.py metrics.json of the teacher on "
+                        "the task's test seeds (else they are played here)")
     parser.add_argument("--suite", default=None, help="suite whose tasks, test seeds and references score the "
                         "learners (default: DEFAULT_SUITE)")
     add_output_args(parser, "bench_imitation", "one seed of small per section (CI)")
@@ -288,7 +303,8 @@ def main(argv: list[str] | None = None) -> None:
                           **provenance("bench_imitation.py", argv_used)}
     if "learners" in sections:
         results["learners"] = {**run_learners(suite.name, Path(a.root), a.task, learners, seeds, a.timesteps,
-                                              a.eval_freq, dev_episodes, test_seeds, hyperparams, n_envs),
+                                              a.eval_freq, dev_episodes, test_seeds, hyperparams, n_envs,
+                                              None if a.quick else a.teacher_metrics),
                                **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil
