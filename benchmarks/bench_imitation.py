@@ -249,6 +249,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=500_000, help="PPO agent-steps of kickstart")
     parser.add_argument("--eval-freq", type=int, default=100_000)
     parser.add_argument("--root", default=str(ROOT / "runs" / "imitation"))
+    parser.add_argument("--test-seeds", type=int, default=None, help="score on the first this many test seeds "
+                        "(default: all of the task's)")
     parser.add_argument("--teacher-metrics", default=None, help="oracle_seeds.py metrics.json of the teacher on "
                         "the task's test seeds (else they are played here)")
     parser.add_argument("--suite", default=None, help="suite whose tasks, test seeds and references score the "
@@ -266,7 +268,9 @@ def main(argv: list[str] | None = None) -> None:
     if not learners or any(x not in recipe_names() for x in learners):
         parser.error(f"--learners={a.learners!r} is invalid; accepted: a comma-separated subset of {recipe_names()}")
     seeds = [int(x) for x in a.seeds.split(",") if x]
-    hyperparams, n_envs, test_seeds, dev_episodes, tmp = None, None, None, 20, None
+    hyperparams, n_envs, test_seeds, dev_episodes, tmp = None, None, a.test_seeds, 20, None
+    if test_seeds is not None and test_seeds < 1:
+        parser.error(f"--test-seeds={test_seeds} is invalid; accepted: an integer >= 1")
     if a.quick:
         import tempfile
 
