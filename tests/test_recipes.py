@@ -106,7 +106,7 @@ def test_recipes_of_the_shipped_file_apply_over_the_block():
     cur = load_hyperparams(None, "random", "mappo_curriculum")
     assert cur["critic"] == "state" and CurriculumSpec.from_dict(cur["curriculum"]).alpha_end == 100.0
     assert {k: v for k, v in cur.items() if k not in ("critic", "curriculum")} == base
-    with pytest.raises(UsageError, match=r"--recipe='nope'.*accepted: \['mappo'"):
+    with pytest.raises(UsageError, match=r"--recipe='nope'.*accepted: \[.*'mappo'"):
         _prepare_run(TrainArgs(scenario="random", recipe="nope"))
 
 
