@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import json
 import shutil
 import sys
@@ -24,25 +25,40 @@ def parse_args(cls: type[T], argv: list[str] | None = None, description: str | N
 
     Each field becomes ``--field-name``; its type gives the parser, its default the default, and
     ``field(metadata={"help": ...})`` the help text, ``metadata["min"]`` a lower bound checked after
-    parsing. bool fields become on/off flags; ``list[str]`` fields take the flag once per value.
+    parsing, ``metadata["metavar"]`` the value's name in the help. A bool field that is off by default is
+    a plain switch (``--flag``); one that is on by default also gets ``--no-flag``. ``list[str]`` fields
+    take the flag once per value. Optional class attributes: ``GROUPS`` (help section title -> field
+    names; the other fields go under "options") and ``EXAMPLES`` (text shown after the options).
     """
-    parser = _Parser(description=description or cls.__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = _Parser(description=inspect.cleandoc(description or cls.__doc__ or ""),
+                     epilog=inspect.cleandoc(getattr(cls, "EXAMPLES", "")) or None, formatter_class=_HelpFormatter)
     hints = typing.get_type_hints(cls)
+    groups = getattr(cls, "GROUPS", {})
+    unknown = sorted({n for names in groups.values() for n in names} - {f.name for f in dataclasses.fields(cls)})
+    if unknown:
+        raise ValueError(f"{cls.__name__}.GROUPS names {unknown}, which are not fields of {cls.__name__}")
+    section = {}
+    for title, names in groups.items():
+        group = parser.add_argument_group(title)
+        section.update(dict.fromkeys(names, group))
     for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         kind: Any = hints[f.name]
         helptext = f.metadata.get("help", "")
         choices = f.metadata.get("choices")
+        target = section.get(f.name, parser)
         if kind is bool:
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=helptext)
+            action = argparse.BooleanOptionalAction if f.default else "store_true"
+            target.add_argument(flag, action=action, default=f.default, help=helptext)
             continue
         if typing.get_origin(kind) is list:
-            parser.add_argument(flag, action="append", type=typing.get_args(kind)[0], default=None, help=helptext)
+            target.add_argument(flag, action="append", type=typing.get_args(kind)[0], default=None, help=helptext)
             continue
         args = typing.get_args(kind)
         if args and type(None) in args:
             kind = next(a for a in args if a is not type(None))
-        parser.add_argument(flag, type=kind, default=f.default, help=helptext, choices=choices)
+        target.add_argument(flag, type=kind, default=f.default, help=helptext, choices=choices,
+                            metavar=f.metadata.get("metavar"))
     values = vars(parser.parse_args(argv))
     for f in dataclasses.fields(cls):
         if typing.get_origin(hints[f.name]) is list and values[f.name] is None:
@@ -52,6 +68,18 @@ def parse_args(cls: type[T], argv: list[str] | None = None, description: str | N
             parser.error(f"argument --{f.name.replace('_', '-')}: invalid value {values[f.name]!r}; "
                          f"accepted: an integer >= {low}")
     return cls(**values)
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help with each flag's default appended once: not when the help already names it, nor when it is unset."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        unset = default is None or default is False or default is argparse.SUPPRESS or default in ("", [])
+        if "default" in text or unset or action.option_strings[0] == "-h":
+            return text
+        return f"{text} (default: {default})" if text else f"default: {default}"
 
 
 class _Parser(argparse.ArgumentParser):

@@ -177,3 +177,23 @@ def test_ship_says_what_it_replaces_and_leaves_no_file_of_the_old_model(tmp_path
     printed = capsys.readouterr().out
     assert f"replacing {dest}" in printed and "best_model.zip" in printed and "training_curve.png" in printed
     assert (dest / "best_model.zip").read_text() == "new" and not (dest / "training_curve.png").exists()
+
+
+@pytest.mark.parametrize("script, modes", [
+    ("evaluate.py", ("--leaderboard", "--verify", "--submit", "--build-leaderboard", "--build-references")),
+    ("train.py", ("--mode", "--recipe", "--ship", "--resume", "--backend")),
+])
+def test_help_groups_modes_shows_each_default_once_and_gives_an_example_per_mode(script, modes):
+    if script == "train.py" and importlib.util.find_spec("stable_baselines3") is None:
+        pytest.skip("train.py needs the rl extra")
+    proc = _run(script, "--help")
+    assert proc.returncode == 0, proc.stderr
+    text = " ".join(proc.stdout.split())  # argparse wraps lines
+    assert "(default: None)" not in text and "(default: False)" not in text and "(default: )" not in text
+    assert not re.search(r"default[^()]*\) \(default", text), "a default shown twice"
+    assert "--no-overwrite" not in text and "--no-leaderboard" not in text and "--no-ship" not in text
+    sections = re.findall(r"^(\S[^\n]*):\n", proc.stdout, re.M)
+    assert len(sections) >= 4, sections  # options plus the groups
+    examples = proc.stdout.split("examples, one per mode:")[1]
+    for mode in modes:
+        assert mode in examples, mode

@@ -307,6 +307,10 @@ def test_shipped_leaderboard_rebuilds_byte_identical(name, tmp_path):
         assert (tmp_path / fname).read_bytes() == (built / fname).read_bytes(), fname
     for png in sorted((built / "leaderboard" / "figures").glob("*.png")):
         assert png.read_bytes() == (tmp_path / "leaderboard" / "figures" / png.name).read_bytes(), png.name
+    site, shipped = tmp_path / "leaderboard" / "site", built / "leaderboard" / "site"
+    assert sorted(p.name for p in site.iterdir()) == sorted(p.name for p in shipped.iterdir())
+    for page in sorted(site.iterdir()):
+        assert page.read_bytes() == (shipped / page.name).read_bytes(), page.name
     if name == SUITE.name:
         top = (ROOT / "README.md").read_text().split("<!-- leaderboard:top -->")[1]
         assert top.split("<!-- /leaderboard:top -->")[0] in readme.read_text()
@@ -414,11 +418,10 @@ def test_build_leaderboard_and_references_refuse_to_overwrite(tmp_path):
     out = tmp_path / "board"
     (out / "leaderboard" / "figures").mkdir(parents=True)
     (out / "leaderboard" / "figures" / "per_task_J.png").write_text("an earlier build")
-    for extra in ((), ("--no-overwrite",)):
-        proc = _evaluate("--build-leaderboard", "--out", str(out), *extra)
-        lines = proc.stderr.strip().splitlines()
-        assert proc.returncode == 2 and len(lines) == 1 and "per_task_J.png exists" in lines[0], proc.stderr
-        assert "--overwrite" in lines[0]
+    proc = _evaluate("--build-leaderboard", "--out", str(out))  # --overwrite is a plain switch: no --no-overwrite
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "per_task_J.png exists" in lines[0], proc.stderr
+    assert "--overwrite" in lines[0]
     assert (out / "leaderboard" / "figures" / "per_task_J.png").read_text() == "an earlier build"
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["per_task_J.png"]
     proc = _evaluate("--build-references", "--suite", ARCHIVE, "--entries", str(out), "--cache", str(tmp_path / "c"))
@@ -598,3 +601,111 @@ def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path)
         ray.shutdown()
     assert faulty == clean
     assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
+
+
+# --- no entry on the board rots
+
+# The current board (the default suite): per (task, run), the first two test seeds, one on the largest
+# task. By the cost of an episode measured on the idle 2-core machine (CPU s): planners (the privileged
+# track; the v1 oracle took 100-170 s on paper / random and about 30 s on large) play only the smallest
+# task; greedy-avoid takes 9 s on large, 1.3 s on paper / random; ppo 5 runs × 3 tasks × 2 seeds at about
+# 0.5 s. About 40 s for six entries on an idle machine; measured on the shared one at load 20 (workers=1,
+# no pool to start): 31 s for pe-bench-v2's five entries (greedy-avoid 18 s of it). Older suites' archived
+# boards: one seed of the smallest task per run.
+SAMPLE_SEEDS = 2
+
+
+def _rot_sample(entry: dict, current: bool) -> set[tuple[str, int, int]]:
+    suite = load_suite(entry["evaluation"]["suite"])
+    size = {t: (suite.task(t).config.n_agents, suite.task(t).config.n_steps) for t in suite.tasks}
+    smallest, largest = min(size, key=size.get), max(size, key=size.get)
+    ev = entry["evaluation"]
+    tasks = ev["tasks"] if current and entry["method"]["track"] != "privileged" else [smallest]
+    return {(t, r, s) for t in tasks if t in ev["tasks"] for r in range(ev["runs"])
+            for s in list(suite.task(t).test.seeds)[:SAMPLE_SEEDS if current and t != largest else 1]}
+
+
+@pytest.mark.parametrize("name", sorted(BOARDS))
+def test_shipped_entries_still_reproduce_on_a_fixed_sample(name):
+    from baselines.leaderboard.entries import entry_jobs
+    from baselines.leaderboard.jobs import RECORD_FIELDS, job_key
+
+    files = sorted(BOARDS[name][0].glob("*.json"))
+    assert files, f"no entries in {BOARDS[name][0]}"
+    for f in files:
+        entry = load_entry(f)
+        sample = _rot_sample(entry, current=name == SUITE.name)
+        jobs = [j for j in entry_jobs(entry, f.resolve().parent) if (j.task, j.run, j.seed) in sample]
+        assert sample and len(jobs) == len(sample), f.name
+        shipped = {job_key(e): e for e in entry["episodes"]}
+        for rec in run_jobs(jobs, workers=1, desc=f"re-running a sample of {f.name}"):
+            want = shipped[job_key(rec)]
+            for k in RECORD_FIELDS:
+                assert abs(rec[k] - want[k]) <= 1e-9 * max(1.0, abs(want[k])), (f.name, job_key(rec), k)
+
+
+# --- submitting
+
+
+_MODEL_POLICY = (
+    "import json\nfrom pathlib import Path\n\nimport numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
+    "class Const(Policy):\n    name = 'const'\n\n    def __init__(self, model):\n"
+    "        self.v = json.loads((Path(model) / 'speed.json').read_text())['v']\n\n"
+    "    def act(self, obs, t):\n        return np.full((obs.shape[0], 2), self.v, dtype=np.float32)\n")
+
+
+SUBMIT_SUITE = SUITE.name
+
+
+def test_submit_verifies_copies_rebuilds_and_refuses_to_overwrite(tmp_path):
+    board = tmp_path / "board"
+    (board / "leaderboard" / "entries").mkdir(parents=True)
+    shutil.copy(BOARDS[SUBMIT_SUITE][0] / "greedy.json", board / "leaderboard" / "entries")
+    (tmp_path / "mypolicy.py").write_text(_MODEL_POLICY)
+    model = tmp_path / "outside" / "run0"
+    model.mkdir(parents=True)
+    (model / "speed.json").write_text('{"v": 0.2}')
+    entry = tmp_path / "outside" / "const.json"
+    env = {"PYTHONPATH": str(tmp_path)}
+    proc = _evaluate("--leaderboard", "--policy", "mypolicy:Const", "--model", str(model), "--tasks", "small",
+                     "--provisional", "--name", "const", "--workers", "1", "--suite", SUBMIT_SUITE, "--out", str(entry),
+                     env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "per task: small s = " in proc.stdout and "--submit" in proc.stdout
+    args = ["--entries", str(board / "leaderboard" / "entries"), "--out", str(board), "--workers", "1", "--suite",
+            SUBMIT_SUITE]
+    proc = _evaluate("--submit", str(entry), *args, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "every episode re-ran equal" in proc.stdout and "small s = " in proc.stdout, proc.stdout
+    assert "entry-const.html" in proc.stdout
+    copied = board / "leaderboard" / "entries" / "const.json"
+    assert load_entry(copied)["artefacts"][0]["path"] == "../models/const/run0"
+    assert (board / "leaderboard" / "models" / "const" / "run0" / "speed.json").read_text() == '{"v": 0.2}'
+    payload = json.loads((board / "leaderboard.json").read_text())
+    assert {m["name"] for m in payload["methods"]} == {"greedy", "const"}
+    assert (board / "leaderboard" / "site" / "entry-const.html").is_file()
+    before = copied.read_bytes()
+    proc = _evaluate("--submit", str(entry), *args, env=env)  # the name is taken now
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "exists" in lines[0], proc.stderr
+    assert copied.read_bytes() == before
+    tampered = json.loads(entry.read_text())
+    tampered["method"]["name"] = "const-2"
+    tampered["episodes"][5]["J_hard"] += 1e-3
+    bad = entry.with_name("const-2.json")
+    bad.write_text(json.dumps(tampered))
+    proc = _evaluate("--submit", str(bad), *args, env=env)
+    assert proc.returncode == 2 and "does not verify" in proc.stderr and "J_hard" in proc.stderr, proc.stderr
+    assert not (board / "leaderboard" / "entries" / "const-2.json").exists()
+    assert not (board / "leaderboard" / "models" / "const-2").exists()
+
+
+def test_rank_of_the_shipped_board():
+    from baselines.leaderboard.submit import rank_of
+
+    payload = json.loads((ROOT / "leaderboard.json").read_text())
+    ranked = sorted((m for m in payload["methods"] if m["ranked"]), key=lambda m: -m["IQM"]["point"])
+    best = ranked[0]
+    assert rank_of(payload, best["name"])[:3:2] == (1, 1)
+    worst = rank_of(payload, ranked[-1]["name"])
+    assert worst[0] == worst[1] == len(ranked) and worst[2] == worst[3]

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import inspect
+import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 from tqdm import tqdm
@@ -25,7 +27,7 @@ _COLUMNS = ("seed", "J_hard", "J_smooth", "energy", "m_bar", "n_bar", "solve_tim
 
 @dataclass
 class EvalArgs:
-    """Evaluate a pe_env policy and print its metrics table, or enter, verify and build the leaderboard.
+    """Evaluate a pe_env policy and print its metrics table, or enter, verify, submit and build the leaderboard.
 
     Without arguments: the oracle on the paper scenario, fixed start, seed 0 (about a minute on 2 cores).
     """
@@ -34,10 +36,13 @@ class EvalArgs:
         "help": f"policy: one of {', '.join(sorted(POLICIES))}, or package.module:Class (any Policy subclass)"})
     scenario: str = field(default="paper", metadata={"help": "scenario name", "choices": sorted(SCENARIOS)})
     episodes: int = field(default=1, metadata={"help": "number of episodes K", "min": 1})
-    seed: int = field(default=0, metadata={"help": "first seed S", "min": 0})
+    seed: int = field(default=0, metadata={
+        "help": "first seed S (default 0, a training seed: train 0–9999, dev 10000–19999, test 20000 upward; "
+                "report scores on test seeds)", "min": 0})
     out: str | None = field(default=None, metadata={
         "help": "directory for metrics.json and episode files (rendering the figures and GIF is the slow part); "
-                "with --leaderboard the entry file; with --build-leaderboard the output folder (default .)"})
+                "with --leaderboard the entry file; with --submit and --build-leaderboard the board's folder "
+                "(default there: .)"})
     overwrite: bool = field(default=False, metadata={
         "help": "clear a non-empty --out directory first; with --leaderboard, --build-leaderboard and "
                 "--build-references, replace the files they write"})
@@ -57,9 +62,14 @@ class EvalArgs:
     provisional: bool = field(default=False, metadata={
         "help": "allow a learned entry with fewer than 5 training runs (marked provisional)"})
     verify: str | None = field(default=None, metadata={
-        "help": "ENTRY.json: re-run it from its artefacts; exit 0 when every per-episode J matches to 1e-9, else 1"})
+        "help": "re-run the entry from its artefacts; exit 0 when every per-episode J matches to 1e-9, else 1",
+        "metavar": "ENTRY.json"})
+    submit: str | None = field(default=None, metadata={
+        "help": "verify the entry (re-run every episode), copy it and its artefacts into --entries and its "
+                "sibling models/, rebuild the board in --out (default .) and print the entry's scores and rank",
+        "metavar": "ENTRY.json"})
     build_leaderboard: bool = field(default=False, metadata={
-        "help": "write LEADERBOARD.md, leaderboard.json and leaderboard/figures/ from --entries"})
+        "help": "write LEADERBOARD.md, leaderboard.json, leaderboard/figures/ and leaderboard/site/ from --entries"})
     entries: str = field(default="leaderboard/entries", metadata={"help": "folder of entry files"})
     build_references: bool = field(default=False, metadata={
         "help": "compute the suite's reference episodes (resumable cache --cache), then write the references "
@@ -69,10 +79,30 @@ class EvalArgs:
         "help": "--leaderboard's resumable per-job cache folder: a killed evaluation, run again, resumes and "
                 "writes the same entry"})
     workers: int | None = field(default=None, metadata={
-        "help": "worker processes for --leaderboard/--verify/--build-references (default: all cores)", "min": 1})
+        "help": "worker processes (default: all cores)", "min": 1})
     backend: str = field(default="process", metadata={"help": "where jobs run", "choices": list(BACKENDS)})
     address: str | None = field(default=None, metadata={"help": "Ray cluster address (--backend ray)"})
     suite: str = field(default=DEFAULT_SUITE, metadata={"help": "benchmark suite"})
+
+    GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "modes (at most one; without one: evaluate --policy on seeds S … S+K−1)": (
+            "leaderboard", "verify", "submit", "build_leaderboard", "build_references"),
+        "output (every mode)": ("out", "overwrite"),
+        "evaluate (no mode)": ("policy", "scenario", "episodes", "seed", "free_start", "model", "config"),
+        "entries (--leaderboard, --verify, --submit)": ("tasks", "name", "description", "url", "provisional"),
+        "the board (--submit, --build-leaderboard, --build-references)": ("entries", "cache", "suite"),
+        "jobs (--leaderboard, --verify, --submit, --build-references)": ("workers", "backend", "address",
+                                                                         "jobs_cache"),
+    }
+    EXAMPLES: ClassVar[str] = """
+        examples, one per mode:
+          python evaluate.py --policy greedy --scenario random --seed 20000 --episodes 50   # evaluate
+          python evaluate.py --leaderboard --policy mypolicies:NearestTarget --out nearest.json
+          python evaluate.py --verify leaderboard/entries/greedy.json --tasks small
+          python evaluate.py --submit nearest.json
+          python evaluate.py --build-leaderboard
+          python evaluate.py --build-references --workers 2
+        """
 
 
 def format_table(rows: list[dict[str, float]]) -> str:
@@ -165,7 +195,9 @@ def _tasks(args: EvalArgs) -> list[str] | None:
 
 
 def _leaderboard(args: EvalArgs) -> None:
+    from baselines.leaderboard.build import entry_scores
     from baselines.leaderboard.entries import EntryError, evaluate_entry
+    from baselines.leaderboard.submit import format_scores
 
     if not args.out or not args.out.endswith(".json"):
         raise UsageError(f"--out={args.out!r} is invalid with --leaderboard; accepted: the entry file ENTRY.json")
@@ -187,6 +219,32 @@ def _leaderboard(args: EvalArgs) -> None:
     print(f"wrote {args.out}: {entry['method']['name']} ({entry['method']['track']}), {ev['runs']} run(s) × "
           f"{len(entry['episodes']) // ev['runs']} test episodes on {', '.join(ev['tasks'])}"
           + (f" [{', '.join(flags)}]" if flags else ""))
+    scores, ranked = entry_scores(args.out, args.suite)
+    print(format_scores(scores, ranked))
+    print(f"next: python evaluate.py --submit {args.out} (verifies it, adds it to the board, prints its rank)")
+
+
+def _submit(args: EvalArgs) -> None:
+    from baselines.leaderboard.entries import EntryError
+    from baselines.leaderboard.site import page_name
+    from baselines.leaderboard.submit import format_scores, rank_of, submit
+
+    out = Path(args.out or ".")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out={args.out!r} is a file; accepted: the board's folder (default .)")
+    readme = out / "README.md" if (out / "README.md").is_file() else None
+    try:
+        payload = submit(args.submit, args.entries, out, readme=readme, suite_name=args.suite, workers=args.workers,
+                         backend=args.backend, address=args.address)
+    except EntryError as err:
+        raise UsageError(f"--submit={args.submit!r}: {err}") from None
+    name = json.loads(Path(args.submit).read_text())["method"]["name"]
+    row = next(m for m in payload["methods"] if m["name"] == name)
+    print(f"submitted {name}: every episode re-ran equal to 1e-9; wrote {Path(args.entries) / row['file']}"
+          + (f" and its models under {Path(args.entries).parent / 'models'}" if row["artefacts"] else "")
+          + f"; rebuilt {out / 'LEADERBOARD.md'} and {out / 'leaderboard' / 'site'}")
+    print(format_scores(row, payload["ranked_tasks"], rank_of(payload, name)))
+    print(f"  your row: {out / 'leaderboard' / 'site' / page_name('entry', name)}")
 
 
 def _verify(args: EvalArgs) -> None:
@@ -218,7 +276,8 @@ def _build(args: EvalArgs) -> None:
             from None
     except EntryError as err:
         raise UsageError(str(err)) from None
-    print(f"wrote {out / 'LEADERBOARD.md'}, {out / 'leaderboard.json'} and {out / 'leaderboard' / 'figures'} "
+    print(f"wrote {out / 'LEADERBOARD.md'}, {out / 'leaderboard.json'}, {out / 'leaderboard' / 'figures'} and "
+          f"{out / 'leaderboard' / 'site'} "
           f"({len(payload['methods'])} entries; ranked tasks {', '.join(payload['ranked_tasks'])})")
 
 
@@ -246,13 +305,14 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def _main(args: EvalArgs) -> None:
-    modes = [m for m in ("leaderboard", "verify", "build_leaderboard", "build_references") if getattr(args, m)]
+    modes = [m for m in ("leaderboard", "verify", "submit", "build_leaderboard", "build_references")
+             if getattr(args, m)]
     if len(modes) > 1:
         raise UsageError(f"--{modes[0].replace('_', '-')} and --{modes[1].replace('_', '-')} are exclusive; "
                          "accepted: one mode per call")
     try:
         if modes:
-            {"leaderboard": _leaderboard, "verify": _verify, "build_leaderboard": _build,
+            {"leaderboard": _leaderboard, "verify": _verify, "submit": _submit, "build_leaderboard": _build,
              "build_references": _references}[modes[0]](args)
             return
         records = evaluate(args)

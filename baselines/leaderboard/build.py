@@ -18,11 +18,13 @@ import numpy as np
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
+from baselines.leaderboard.palette import WINDOWS, colour
 from baselines.leaderboard.references import load_references, ranking
+from baselines.leaderboard.site import entries_label, find_archives, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "outputs", "reference_entry_paths", "refuse_existing",
-           "write_reference_entries"]
+__all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "entry_scores", "outputs", "reference_entry_paths",
+           "refuse_existing", "write_reference_entries"]
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
 BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
@@ -203,8 +205,9 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
 
 def _top_rows(methods: list[Method]) -> str:
     rows = sorted((m for m in methods if m.ranked), key=lambda m: (-m.aggregates["IQM"]["point"], m.name))
-    out = ["| method | track | IQM [95 % CI] | CI unit |", "|---|---|---|---|"]
-    out += [f"| {m.name} | {m.track} | {_fmt(m.aggregates['IQM'])} | {m.aggregates['ci_unit']} |" for m in rows]
+    out = ["| method | track | privileged info | IQM [95 % CI] | CI unit |", "|---|---|---|---|---|"]
+    out += [f"| {m.name} | {m.track} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
+            f"{_fmt(m.aggregates['IQM'])} | {m.aggregates['ci_unit']} |" for m in rows]
     return "\n".join(out)
 
 
@@ -217,22 +220,25 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     out.mkdir(parents=True, exist_ok=True)
     save = {"metadata": {"Software": None}, "dpi": 120}
     agg = sorted((m for m in methods if m.ranked), key=lambda m: m.aggregates["IQM"]["point"])
-    colors = {m.name: plt.cm.tab10(i % 10) for i, m in enumerate(sorted(methods, key=lambda m: m.name))}
+    colors = {m.name: colour(m.name, m.track) for m in methods}
     fig, axes = plt.subplots(1, 3, figsize=(11, 0.45 * len(agg) + 1.4), sharey=True)
     for ax, name in zip(axes, stats.AGGREGATES):
-        # A fixed window around [greedy, oracle]: far-off rows (random actions) would squash the rest; they
-        # are marked at the edge with their value.
-        lo, hi = (-0.25, 2.5) if name == "optimality_gap" else (-1.5, 1.5)
+        lo, hi = WINDOWS[name]
         for y, m in enumerate(agg):
             a = m.aggregates[name]
             ci = np.clip(a["ci"], lo, hi)
-            ax.plot(ci, [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
+            if ci[1] > ci[0]:
+                ax.plot(ci, [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
             if lo <= a["point"] <= hi:
                 ax.plot([a["point"]], [y], "k|", ms=12)
-            else:
+            else:  # off the window: a bar to the edge in the row's colour, an arrow head, and the value
                 edge = lo if a["point"] < lo else hi
-                ax.annotate(f"{a['point']:.1f}", (edge, y), xytext=(3 if edge == lo else -3, 4),
-                            textcoords="offset points", ha="left" if edge == lo else "right", fontsize=7)
+                inner = edge + (0.12 if edge == lo else -0.12) * (hi - lo)
+                ax.plot([edge, inner], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
+                ax.plot([edge], [y], "<" if edge == lo else ">", color=colors[m.name], ms=8, clip_on=False)
+                ax.annotate(f"{_fmt(a, 1)}", (inner, y), xytext=(3 if edge == lo else -3, 0),
+                            textcoords="offset points", ha="left" if edge == lo else "right", va="center",
+                            fontsize=7)
         ax.set_xlim(lo, hi)
         ax.set_title(name.replace("_", " "), fontsize=10)
         ax.axvline(0 if name != "optimality_gap" else 1, color="0.7", lw=0.8, ls=":")
@@ -242,7 +248,7 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)})", fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "interval_estimates.png") as tmp:
-        fig.savefig(tmp, **save)
+        fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
     taus = np.linspace(-1.0, 1.5, 101)
@@ -259,7 +265,7 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     ax.grid(alpha=0.3)
     fig.tight_layout()
     with atomic_path(out / "performance_profile.png") as tmp:
-        fig.savefig(tmp, **save)
+        fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
     tasks = list(suite.tasks)
@@ -273,11 +279,11 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         for ref, ls in ((suite.anchors[0], "--"), (suite.anchors[1], ":")):
             ax.axvline(means[t][ref], color="k", ls=ls, lw=0.8)
         ax.set_title(f"{t} ({'ranked' if t in ranked else 'not ranked'})", fontsize=10)
-        ax.set_xlabel("hard J, mean ± sd over test episodes")
-    fig.suptitle("Raw J per task (dashed: greedy, dotted: oracle)", fontsize=10)
+        ax.set_xlabel("hard J")
+    fig.suptitle("Raw J per task, mean ± sd over test episodes (dashed: greedy, dotted: oracle)", fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "per_task_J.png") as tmp:
-        fig.savefig(tmp, **save)
+        fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
 
@@ -292,7 +298,8 @@ def reference_entry_paths(entries_dir: str | Path, suite_name: str = DEFAULT_SUI
 def outputs(out: str | Path) -> list[Path]:
     """The files ``build`` writes under ``out`` (the README's block aside)."""
     out = Path(out)
-    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(out / "leaderboard" / "figures" / f for f in FIGURES)]
+    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(out / "leaderboard" / "figures" / f for f in FIGURES),
+            out / "leaderboard" / "site" / "index.html"]
 
 
 def refuse_existing(paths: list[Path], overwrite: bool) -> None:
@@ -301,6 +308,20 @@ def refuse_existing(paths: list[Path], overwrite: bool) -> None:
     if existing and not overwrite:
         raise FileExistsError(f"{existing[0]} exists ({len(existing)} of the {len(paths)} files to write); "
                               "accepted: a new location, or overwrite=True (--overwrite)")
+
+
+def entry_scores(path: str | Path, suite_name: str = DEFAULT_SUITE) -> tuple[dict[str, Any], list[str]]:
+    """The scores of the entry file ``path`` alone, as its row of leaderboard.json would hold them.
+
+    Returns:
+        (the row's aggregates: per_task and, when ranked, IQM / mean / optimality_gap with intervals and ci_unit;
+        the ranked tasks). P(>X) needs the other entries and is left out.
+    """
+    suite = load_suite(suite_name)
+    m = _method(Path(path), suite.name)
+    means, ranked, _ = ranking(suite, load_references(suite))
+    _analyse([m], suite, means, ranked)
+    return {"name": m.name, "track": m.track, "ranked": m.ranked, **m.aggregates}, ranked
 
 
 def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_SUITE,
@@ -322,7 +343,7 @@ def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_S
 
 def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = None,
           suite_name: str = DEFAULT_SUITE, overwrite: bool = False) -> dict[str, Any]:
-    """Write ``LEADERBOARD.md``, ``leaderboard.json`` and ``leaderboard/figures/*.png`` under ``out``.
+    """Write ``LEADERBOARD.md``, ``leaderboard.json``, ``leaderboard/figures/*.png`` and ``leaderboard/site/``.
 
     Args:
         entries_dir: folder of entry files (``*.json``); every one is validated first (``load_entry``,
@@ -356,7 +377,8 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "reference_means": {t: {p: _r(v) for p, v in d.items()} for t, d in means.items()},
         "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
                      "ranked": m.ranked, "method": m.entry["method"], "training": m.entry["training"],
-                     "evaluation": m.entry["evaluation"], **m.aggregates} for m in methods],
+                     "evaluation": m.entry["evaluation"], "artefacts": m.entry["artefacts"], **m.aggregates}
+                    for m in methods],
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
                      "references": refs["policies"]},
     }
@@ -365,6 +387,9 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
     _figures(methods, suite, means, ranked, out / "leaderboard" / "figures")
     if readme is not None:
         _update_readme(Path(readme), _top_rows(methods))
+    # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
+    write_site(payload, out / "leaderboard" / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
+               entries=entries_label(entries_dir, out))
     return payload
 
 

@@ -15,7 +15,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import yaml
@@ -105,6 +105,24 @@ class TrainArgs:
         "help": "rllib: Ray actors sampling episodes (0: sample in the learner's process)", "min": 0})
     address: str | None = field(default=None, metadata={
         "help": "rllib: Ray cluster to join (e.g. auto, or ray://HOST:10001); default a local Ray on this machine"})
+
+    GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "game and recipe": ("scenario", "mode", "config", "hyperparams", "recipe"),
+        "training": ("backend", "total_timesteps", "n_envs", "seed", "device"),
+        "evaluation and output": ("out", "overwrite", "resume", "eval_freq", "eval_episodes", "checkpoint_freq",
+                                  "references", "ship", "progress_bar", "verbose"),
+        "RLlib (--backend rllib)": ("num_env_runners", "address"),
+    }
+    EXAMPLES: ClassVar[str] = """
+        examples, one per mode:
+          python train.py --scenario small --total-timesteps 200000 --eval-freq 50000 --out runs/small
+          python train.py --scenario small --mode centralised --total-timesteps 200000 --out runs/small_team
+          python train.py --scenario random --recipe mappo --out runs/random_mappo
+          python train.py --scenario random --seed 0 --ship   # replaces the packaged baselines/models/random
+          python train.py --resume runs/small   # continues a killed run from its last resume point
+          python train.py --backend rllib --scenario small --total-timesteps 200000 --num-env-runners 2 \\
+              --out runs/small_rllib   # in the RLlib virtual env
+        """
 
 
 def load_hyperparams(path: str | Path | None, scenario: str, recipe: str | None = None) -> dict[str, Any]:

@@ -1,0 +1,31 @@
+"""Stable colours for the leaderboard's figures and site: a method keeps its colour across rebuilds.
+
+A method's colour is picked from its track's fixed palette by a hash of its name (SHA-256, so no
+process's ``PYTHONHASHSEED`` moves it), not by its position in a sorted list: adding an entry recolours
+nothing else. Tracks get disjoint hue families, so a row's track reads from its colour too.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+__all__ = ["TRACK_PALETTES", "WINDOWS", "colour"]
+
+# Tableau/ColorBrewer-derived hues, split by track: blues-purples for learned, greens-oranges-browns for
+# heuristics, reds for privileged planners.
+TRACK_PALETTES: dict[str, tuple[str, ...]] = {
+    "learned": ("#1f77b4", "#6a3d9a", "#17becf", "#3b5ba5", "#9467bd", "#0b6e99", "#7b68ee", "#4c72b0"),
+    "heuristic": ("#2ca02c", "#ff7f0e", "#8c564b", "#bcbd22", "#e6a817", "#5d8a3a", "#b5651d", "#7f7f7f"),
+    "privileged": ("#d62728", "#e377c2", "#a50f15", "#f0027f", "#c44e52", "#8b1a4a"),
+}
+_OTHER = ("#555555",)
+
+
+def colour(name: str, track: str) -> str:
+    """The ``#rrggbb`` colour of method ``name`` on ``track`` (the same for the same pair, on any machine)."""
+    palette = TRACK_PALETTES.get(track, _OTHER)
+    return palette[int(hashlib.sha256(name.encode()).hexdigest()[:8], 16) % len(palette)]
+
+# The interval plots' x windows around [greedy = 0, oracle = 1]: far-off rows (random actions) would squash
+# the rest, so they are drawn to the edge with their value.
+WINDOWS: dict[str, tuple[float, float]] = {"IQM": (-1.5, 1.5), "mean": (-1.5, 1.5), "optimality_gap": (-0.25, 2.5)}
