@@ -657,17 +657,18 @@ _MODEL_POLICY = (
 SUBMIT_SUITE = SUITE.name
 
 
-def test_submit_verifies_copies_rebuilds_and_refuses_to_overwrite(tmp_path):
+def test_submit_verifies_copies_rebuilds_and_refuses_to_overwrite(tmp_path, monkeypatch):
     board = tmp_path / "board"
     (board / "leaderboard" / "entries").mkdir(parents=True)
     shutil.copy(BOARDS[SUBMIT_SUITE][0] / "greedy.json", board / "leaderboard" / "entries")
-    (tmp_path / "mypolicy.py").write_text(_MODEL_POLICY)
+    (tmp_path / "submitpolicy.py").write_text(_MODEL_POLICY)
+    monkeypatch.syspath_prepend(str(tmp_path))  # load_entry below imports the policy to re-derive its track
     model = tmp_path / "outside" / "run0"
     model.mkdir(parents=True)
     (model / "speed.json").write_text('{"v": 0.2}')
     entry = tmp_path / "outside" / "const.json"
     env = {"PYTHONPATH": str(tmp_path)}
-    proc = _evaluate("--leaderboard", "--policy", "mypolicy:Const", "--model", str(model), "--tasks", "small",
+    proc = _evaluate("--leaderboard", "--policy", "submitpolicy:Const", "--model", str(model), "--tasks", "small",
                      "--provisional", "--name", "const", "--workers", "1", "--suite", SUBMIT_SUITE, "--out", str(entry),
                      env=env)
     assert proc.returncode == 0, proc.stderr
