@@ -20,6 +20,7 @@ import os
 import platform
 import sys
 from functools import cache
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,9 @@ PROJECT_PACKAGES = ("baselines", "pe_env")  # code identified by the entry's cod
 MAX_ENTRY_BYTES = 64 * 2**20
 CHECKPOINT_RULE = ("best_model.zip: the best of train.py's evaluations (every --eval-freq steps) on the first 20 "
                    "dev seeds")
+# The same rule for the other train.py backends, naming the file each keeps.
+CHECKPOINT_RULES = {"sb3": CHECKPOINT_RULE, "rllib": CHECKPOINT_RULE.replace("best_model.zip", "best_module/"),
+                    "benchmarl": CHECKPOINT_RULE.replace("best_model.zip", "checkpoints/best.pt")}
 
 
 class EntryError(ValueError):
@@ -132,12 +136,26 @@ def entry_jobs(entry: dict[str, Any], base: Path, tasks: list[str] | None = None
     return jobs
 
 
+# train.py --backend -> (the framework's name in an entry, the packages whose versions it records).
+FRAMEWORKS = {"sb3": ("stable-baselines3 (train.py)", ("stable-baselines3", "torch")),
+              "rllib": ("ray[rllib] (train.py --backend rllib)", ("ray", "torch")),
+              "benchmarl": ("BenchMARL (train.py --backend benchmarl)",
+                            ("benchmarl", "torchrl", "tensordict", "torch"))}
+
+
+def _algorithm(args: dict[str, Any]) -> str:
+    backend = args.get("backend", "sb3")
+    if backend == "benchmarl":
+        return f"{args['algorithm'].upper()} (BenchMARL, one group of agents)"
+    return f"PPO ({args['mode']} mode)" if backend == "sb3" else "PPO (one module shared by every agent)"
+
+
 def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
     """The training block read from ``train.py`` run directories (args, hyperparameters, evaluations)."""
     runs = [a for a in artefacts if (a["path"] / "args.json").is_file() and (a["path"] / "evaluations.json").is_file()]
     if not runs or len(runs) != len(artefacts):
         return None
-    steps, walls, seeds, hyper, modes = {}, [], set(), {}, set()
+    steps, walls, seeds, hyper, algorithms, backends = {}, [], set(), {}, set(), set()
     for a in runs:
         args = json.loads((a["path"] / "args.json").read_text())
         ev = json.loads((a["path"] / "evaluations.json").read_text())
@@ -145,13 +163,22 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
         steps[key] = int(ev["total_timesteps"])
         walls.append({"run": a["run"], "task": key, "seconds": round(float(ev["train_seconds"]), 1)})
         seeds.add(int(args["seed"]))
-        modes.add(args["mode"])
+        algorithms.add(_algorithm(args))
+        backends.add(args.get("backend", "sb3"))
         hp_file = a["path"] / "hyperparams.json"
         if hp_file.is_file():
             hyper[key] = json.loads(hp_file.read_text())
-    versions = {k: v for k, v in package_versions().items() if k in ("torch", "stable-baselines3", "python")}
+    if len(backends) != 1:
+        raise EntryError(f"--model runs come from several train.py backends {sorted(backends)}; accepted: one")
+    framework, packages = FRAMEWORKS[backends.pop()]
+    versions = {"python": platform.python_version()}
+    for name in packages:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
     hardware = f"{os.cpu_count()}-core {platform.machine()} CPU, 1 torch thread (the machine that made the entry)"
-    return {"algorithm": f"PPO ({', '.join(sorted(modes))} mode)", "framework": "stable-baselines3 (train.py)",
+    return {"algorithm": ", ".join(sorted(algorithms)), "framework": framework,
             "framework_versions": versions, "agent_steps_per_run": steps, "wall_time_s_per_run": walls,
             "hardware": hardware, "hyperparameters": hyper, "training_seeds": sorted(seeds)}
 
@@ -200,6 +227,8 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
     out = Path(out)
     base = out.resolve().parent
     runs_found = run_models(models, tasks)
+    backends = {_backend(a["path"]) for a in runs_found}
+    rule = CHECKPOINT_RULES.get(backends.pop(), CHECKPOINT_RULE) if len(backends) == 1 else CHECKPOINT_RULE
     artefacts = [{"run": a["run"], "task": a["task"], "path": _relative(a["path"].resolve(), base),
                   "sha256": hash_dir(a["path"])} for a in runs_found]
     kwargs = dict(policy_kwargs or {})
@@ -223,7 +252,7 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
         "schema_version": 1,
         "method": method,
         "training": training if training is not None else _training_block(runs_found),
-        "evaluation": _evaluation_block(suite, tasks, runs, _is_provisional(cls.track, runs), bool(models)),
+        "evaluation": _evaluation_block(suite, tasks, runs, _is_provisional(cls.track, runs), bool(models), rule),
         "episodes": episodes,
         "artefacts": artefacts,
     }
@@ -260,10 +289,17 @@ def _run_cached(jobs: list[Job], cache: str | Path | None, context: dict[str, An
     return sorted([*done.values(), *new], key=lambda r: (r["policy"], *job_key(r)))
 
 
-def _evaluation_block(suite: Suite, tasks: list[str], runs: int, provisional: bool, has_models: bool) -> dict:
+def _backend(path: Path) -> str | None:
+    """The train.py backend of a run directory (args.json), None for a directory train.py did not write."""
+    args = path / "args.json"
+    return json.loads(args.read_text()).get("backend", "sb3") if args.is_file() else None
+
+
+def _evaluation_block(suite: Suite, tasks: list[str], runs: int, provisional: bool, has_models: bool,
+                      rule: str = CHECKPOINT_RULE) -> dict:
     return {"suite": suite.name, "suite_sha256": suite.sha256, "env_version": suite.env_version, "seed_set": "test",
             "tasks": list(tasks), "runs": runs, "deterministic": True,
-            "checkpoint_rule": CHECKPOINT_RULE if has_models else "none (no trained model)",
+            "checkpoint_rule": rule if has_models else "none (no trained model)",
             "partial": not set(ranking(suite, load_references(suite))[1]) <= set(tasks), "provisional": provisional,
             "pe_env_version": package_versions().get("pe_env", "unknown"), "package_versions": package_versions()}
 

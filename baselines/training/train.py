@@ -99,8 +99,12 @@ class TrainArgs:
     verbose: int = field(default=0, metadata={"help": "SB3 verbosity", "choices": [0, 1, 2]})
     backend: str = field(default="sb3", metadata={
         "help": "sb3: Stable-Baselines3 on this machine; rllib: RLlib PPO with one shared policy, on Ray "
-                "(needs the rllib extra, in its own virtual env: baselines.training.rllib)",
-        "choices": ["sb3", "rllib"]})
+                "(needs the rllib extra, in its own virtual env: baselines.training.rllib); benchmarl: BenchMARL's "
+                "--algorithm (needs the benchmarl extra, in its own virtual env: baselines.training.benchmarl)",
+        "choices": ["sb3", "rllib", "benchmarl"]})
+    algorithm: str = field(default="mappo", metadata={
+        "help": "benchmarl: mappo (centralised critic on the global state) or ippo (each agent's own critic)",
+        "choices": ["mappo", "ippo"]})
     num_env_runners: int = field(default=1, metadata={
         "help": "rllib: Ray actors sampling episodes (0: sample in the learner's process)", "min": 0})
     address: str | None = field(default=None, metadata={
@@ -584,6 +588,10 @@ def train(args: TrainArgs) -> Path:
         from baselines.training.rllib import train_rllib
 
         return train_rllib(args)
+    if args.backend == "benchmarl":
+        from baselines.training.benchmarl import train_benchmarl
+
+        return train_benchmarl(args)
     if args.num_env_runners != 1 or args.address is not None:
         raise UsageError(f"--num-env-runners={args.num_env_runners} / --address={args.address!r} is invalid with "
                          "--backend sb3; accepted: these flags with --backend rllib only")
