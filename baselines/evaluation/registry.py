@@ -24,6 +24,7 @@ POLICIES: dict[str, str] = {
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",
+    "benchmarl": "baselines.policies.benchmarl:BenchmarlPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",
 }
