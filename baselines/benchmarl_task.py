@@ -32,11 +32,12 @@ class PursuitEvasionTask(PettingZooClass):
         config: ``pe_env.parallel_env`` arguments: ``scenario`` and any ``PEConfig`` overrides.
         reward_scale: the factor on the team reward the learner sees (> 0; 1 keeps the env's reward).
 
-    Seeds: the k-th game copy an env factory (``get_env_fun``) builds starts from seed ``seed + k`` and
+    Seeds: the k-th game copy an env factory (``get_env_fun``) builds is seeded with ``seed + k`` and
     continues its own generator, so the copies of a run play different games (BenchMARL hands every
-    copy the same seed). Actions: the env accepts [-1, 1] only; the env's transform clips what the
-    policy sends into that box (an unbounded Normal's samples, a TanhNormal's rounding), while the
-    policy's log-probabilities stay those of the unclipped sample, as in SB3 and RLlib.
+    copy the same seed). TorchRL's wrapper spends that seeded reset on building its specs, so a copy's
+    first played episode is its generator's second. Actions: the env accepts [-1, 1] only; the env's
+    transform clips what the policy sends into that box (an unbounded Normal's samples, a TanhNormal's
+    rounding), while the policy's log-probabilities stay those of the unclipped sample, as in SB3 and RLlib.
 
     Raises:
         TypeError, ValueError: ``config`` is not a valid scenario and overrides, or ``reward_scale`` is not

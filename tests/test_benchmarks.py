@@ -157,7 +157,8 @@ QUICK = [
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
-            "bench_rllib.py": "it needs ray[rllib], which lives in its own venv, never in the test install"}
+            "bench_rllib.py": "it needs ray[rllib], which lives in its own venv, never in the test install",
+            "bench_backends.py": "it needs the rllib and benchmarl venvs; .ci/run runs its --quick in the latter"}
 
 
 def test_every_script_is_covered() -> None:

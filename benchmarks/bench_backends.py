@@ -1,0 +1,190 @@
+"""Training throughput of every ``train.py`` backend on one task, side by side: SB3, RLlib (1, 2 runners), BenchMARL.
+
+Run: ``python benchmarks/bench_backends.py [--scenario random] [--n-envs 16] [--iterations 2] [--rounds 1]
+[--rllib-python PY] [--benchmarl-python PY] [--quick] [--out DIR]``.
+The backends need different virtual envs (ray[rllib] pins an older gymnasium, BenchMARL an older torchrl), so
+each side runs in a child process of its interpreter (``--rllib-python``, ``--benchmarl-python``; default this
+one; a backend whose interpreter lacks it is an error naming the flag). Every side collects the same iteration,
+``--n-envs`` game copies × the scenario's ``n_steps`` (``ppo.yml``) env-steps, and trains on it with its own
+shipped settings (SB3 and RLlib: ``ppo.yml``'s epochs and minibatch; BenchMARL: ``benchmarl.yml``'s). Each rate
+is over ``--iterations`` timed iterations (collection + update) after a warm-up one, the best of interleaved
+``--rounds``; start-up (building the learner, Ray's start) is reported apart. One env-step moves every agent.
+
+Results go to ``benchmarks/results/bench_backends.json`` and the table in ``docs/results.md``; ``--out DIR``
+writes ``DIR/bench_backends.json`` only. ``--quick`` (CI) runs one iteration on ``small`` with 2 copies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from report import add_output_args, check_at_least, measured, provenance, publish  # noqa: E402
+
+from pe_env.config import make_config  # noqa: E402
+
+SIDES = {"sb3": "SB3 (train.py, PEVecEnv)", "rllib1": "RLlib, 1 env runner", "rllib2": "RLlib, 2 env runners",
+         "mappo": "BenchMARL MAPPO", "ippo": "BenchMARL IPPO"}
+# Which interpreter flag each side runs under.
+_PYTHON = {"sb3": "python", "rllib1": "rllib_python", "rllib2": "rllib_python", "mappo": "benchmarl_python",
+           "ippo": "benchmarl_python"}
+_VERSIONS = {"sb3": ("stable_baselines3", "torch"), "rllib1": ("ray", "torch"), "rllib2": ("ray", "torch"),
+             "mappo": ("benchmarl", "torchrl", "torch"), "ippo": ("benchmarl", "torchrl", "torch")}
+
+
+def sb3_side(scenario: str, n_envs: int, iterations: int) -> dict[str, float]:
+    from bench_rllib import sb3_rate
+
+    from baselines.training.train import TrainArgs
+
+    t0 = time.perf_counter()
+    row = sb3_rate(TrainArgs(scenario=scenario, n_envs=n_envs, progress_bar=False), iterations)
+    return {**row, "startup_s": 0.0, "wall_s": time.perf_counter() - t0}
+
+
+def rllib_side(scenario: str, n_envs: int, iterations: int, runners: int) -> dict[str, float]:
+    from bench_rllib import rllib_rate
+
+    from baselines.training.train import TrainArgs
+
+    t0 = time.perf_counter()
+    row = rllib_rate(TrainArgs(scenario=scenario, n_envs=n_envs, progress_bar=False), runners, iterations)
+    return {**row, "wall_s": time.perf_counter() - t0}
+
+
+def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) -> dict[str, float]:
+    """Env-steps/s of BenchMARL's ``algorithm`` with ``benchmarl.yml``'s settings, after a warm-up iteration."""
+    import tempfile
+
+    import torch
+    from benchmarl.experiment.callback import Callback
+
+    from baselines.training.benchmarl import DEFAULT_HYPERPARAMS, benchmarl_settings, build_experiment
+    from baselines.training.train import load_hyperparams
+
+    torch.set_num_threads(1)
+    cfg = make_config(scenario)
+    hp = {**load_hyperparams(DEFAULT_HYPERPARAMS, scenario), "n_envs": n_envs,
+          "n_steps": int(load_hyperparams(None, scenario)["n_steps"])}
+    settings = benchmarl_settings(hp, cfg.n_agents, (iterations + 1) * n_envs * hp["n_steps"] * cfg.n_agents)
+
+    class Clock(Callback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.ends: list[float] = []
+
+        def on_train_end(self, training_td, group: str) -> None:
+            self.ends.append(time.perf_counter())
+
+    clock = Clock()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as folder:
+        experiment = build_experiment(cfg, algorithm, settings, 0, Path(folder), [clock])
+        startup = time.perf_counter() - t0
+        experiment.run()
+    frames = settings["frames_per_iteration"] * iterations
+    return {"env_steps_per_s": frames / (clock.ends[-1] - clock.ends[0]), "startup_s": startup,
+            "sample_env_steps_per_s": None, "wall_s": time.perf_counter() - t0}
+
+
+def run_child(side: str, python: str, a: argparse.Namespace) -> dict[str, float]:
+    """One side's measurement in a child process of ``python``; its last stdout line is the JSON row."""
+    cmd = [python, __file__, "--child", side, "--scenario", a.scenario, "--n-envs", str(a.n_envs), "--iterations",
+           str(a.iterations)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        tail = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"
+        raise SystemExit(f"bench_backends.py: {SIDES[side]} failed under {python} ({tail}); accepted: an "
+                         f"interpreter with the backend installed (--{_PYTHON[side].replace('_', '-')})")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def child(side: str, a: argparse.Namespace) -> None:
+    """Measure ``side`` in this process and print its row (with the versions it ran) as one JSON line."""
+    if side == "sb3":
+        row = sb3_side(a.scenario, a.n_envs, a.iterations)
+    elif side.startswith("rllib"):
+        row = rllib_side(a.scenario, a.n_envs, a.iterations, int(side[-1]))
+    else:
+        row = benchmarl_side(a.scenario, a.n_envs, a.iterations, side)
+    versions = {}
+    for name in _VERSIONS[side]:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    print(json.dumps({**row, "versions": versions}))
+
+
+def render(r: dict) -> str:
+    """The docs table of a results dict."""
+    rows = r["rows"]
+    base = rows[SIDES["sb3"]]["env_steps_per_s"] if SIDES["sb3"] in rows else None
+    lines = [f"{measured(r)}: every backend on `{r['scenario']}` ({r['n_agents']} agents), {r['n_envs']} game copies "
+             f"× {r['n_steps']} steps an iteration, each with its own shipped settings, {r['iterations']} timed "
+             f"iterations after a warm-up one, best of {r['rounds']} interleaved rounds, 1 torch thread in the "
+             "learner:", "",
+             "| backend | versions | env-steps/s | agent-steps/s | × SB3 | start-up (s) |", "|---|---|---|---|---|---|"]
+    for name in SIDES.values():
+        if name not in rows:
+            continue
+        row = rows[name]
+        versions = ", ".join(f"{k} {v}" for k, v in sorted(row["versions"].items()))
+        ratio = "—" if base is None else f"{row['env_steps_per_s'] / base:.2f}"
+        lines.append(f"| {name} | {versions} | {row['env_steps_per_s']:,.0f} | "
+                     f"{row['env_steps_per_s'] * r['n_agents']:,.0f} | {ratio} | {row['startup_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="random", help="scenario (its ppo.yml n_steps sets the iteration)")
+    parser.add_argument("--n-envs", type=int, default=16, help="game copies on every side")
+    parser.add_argument("--iterations", type=int, default=2, help="timed iterations per side")
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds (best one reported)")
+    parser.add_argument("--sides", default=",".join(SIDES), help=f"comma-separated subset of {','.join(SIDES)}")
+    parser.add_argument("--rllib-python", default=sys.executable, help="interpreter with the rllib extra")
+    parser.add_argument("--benchmarl-python", default=sys.executable, help="interpreter with the benchmarl extra")
+    parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    add_output_args(parser, "bench_backends", quick="small, 2 copies, one round of one iteration (CI)")
+    a = parser.parse_args()
+    if a.child is not None:
+        child(a.child, a)
+        return
+    if a.quick:
+        a.scenario, a.n_envs, a.iterations, a.rounds = "small", 2, 1, 1
+    check_at_least(parser, {"--n-envs": a.n_envs, "--iterations": a.iterations, "--rounds": a.rounds})
+    sides = [s for s in a.sides.split(",") if s]
+    if not sides or any(s not in SIDES for s in sides):
+        parser.error(f"argument --sides: invalid value {a.sides!r}; accepted: a comma-separated subset of "
+                     f"{','.join(SIDES)}")
+    if any(s.startswith("rllib") for s in sides) and a.n_envs % 2:
+        parser.error(f"argument --n-envs: invalid value {a.n_envs}; accepted: an even number (2 env runners)")
+    pythons = {"python": sys.executable, "rllib_python": a.rllib_python, "benchmarl_python": a.benchmarl_python}
+    rows: dict[str, dict] = {}
+    for _ in range(a.rounds):
+        for side in sides:
+            row = run_child(side, pythons[_PYTHON[side]], a)
+            print(f"{SIDES[side]}: {row['env_steps_per_s']:,.0f} env-steps/s", flush=True)
+            if SIDES[side] not in rows or row["env_steps_per_s"] > rows[SIDES[side]]["env_steps_per_s"]:
+                rows[SIDES[side]] = row
+    from baselines.training.train import load_hyperparams
+
+    results = {**provenance("bench_backends.py", sys.argv[1:]), "quick": a.quick, "scenario": a.scenario,
+               "n_agents": make_config(a.scenario).n_agents, "n_envs": a.n_envs,
+               "n_steps": int(load_hyperparams(None, a.scenario)["n_steps"]), "iterations": a.iterations,
+               "rounds": a.rounds, "rows": rows}
+    table = render(results)
+    print(table)
+    publish("bench_backends", results, table, a.out, a.quick)
+
+
+if __name__ == "__main__":
+    main()

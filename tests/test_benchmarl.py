@@ -1,0 +1,148 @@
+"""BenchMARL's MAPPO on pe_env (the packaged task), its run directory, and its reload through the policy adapter.
+
+BenchMARL 1.5 needs torchrl < 0.12, so these run in their own virtual env (``.ci/run`` builds
+``.venv-benchmarl``) and skip in the main one.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("benchmarl")
+
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+from torchrl.envs import TransformedEnv  # noqa: E402
+
+import pe_env  # noqa: E402
+from baselines.benchmarl_task import GROUP, PursuitEvasionTask  # noqa: E402
+from baselines.cli import UsageError  # noqa: E402
+from baselines.training.benchmarl import Diagnostics, benchmarl_settings, train_benchmarl  # noqa: E402
+from baselines.training.train import EVAL_SEED, TrainArgs  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+EVAL_EPISODES = 2
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    # Two iterations of 16 copies × 60 steps (960 env-steps, 1920 agent-steps each), evaluated after each.
+    args = TrainArgs(scenario="small", backend="benchmarl", total_timesteps=3840, eval_freq=1920,
+                     eval_episodes=EVAL_EPISODES, references="", out=str(tmp_path_factory.mktemp("bm") / "run"))
+    return train_benchmarl(args)
+
+
+def test_two_iterations_write_a_run_directory(run_dir):
+    assert {"config.json", "args.json", "hyperparams.json", "evaluations.json", "training_curve.png"} <= \
+        {p.name for p in run_dir.iterdir()}
+    ev = json.loads((run_dir / "evaluations.json").read_text())
+    assert [h["timesteps"] for h in ev["history"]] == [0, 1920, 3840] and ev["total_timesteps"] == 3840
+    assert [it["iteration"] for it in ev["train_returns"]] == [1, 2]
+    for it in ev["train_returns"]:
+        assert all(np.isfinite(v) for v in it.values())
+        assert 0.0 <= it["action_clipped_fraction"] <= 1.0 and it["scale_min"] > 0
+    (experiment,) = [p.parent for p in run_dir.glob("*/config.pkl")]
+    checkpoints = {p.name for p in (experiment / "checkpoints").iterdir()}
+    assert checkpoints == {"best.pt", "checkpoint_1920.pt"}  # best on the dev seeds, and the final one
+    assert list(experiment.rglob("*.csv")), "no csv logs"
+
+
+PLAY = """
+import json, sys
+import pe_env
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
+policy = make_policy("benchmarl", model=sys.argv[1])
+cfg = pe_env.make_config("small")
+seed, episodes = int(sys.argv[2]), int(sys.argv[3])
+print(json.dumps([run_episode(cfg, policy, seed + k)[0].metrics()["J_hard"] for k in range(episodes)]))
+"""
+
+
+def test_reload_in_a_new_process_from_another_directory_plays_the_recorded_episodes(run_dir, tmp_path):
+    # A fresh interpreter whose working directory is not the repository: BenchMARL's pickles must resolve.
+    before = {p: p.stat().st_mtime_ns for p in run_dir.rglob("*")}
+    proc = subprocess.run([sys.executable, "-c", PLAY, str(run_dir), str(EVAL_SEED), str(EVAL_EPISODES)],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    history = json.loads((run_dir / "evaluations.json").read_text())["history"]
+    best = min(history, key=lambda h: h["J_mean"])
+    np.testing.assert_allclose(json.loads(proc.stdout.strip().splitlines()[-1]), best["J"], rtol=1e-6)
+    assert {p: p.stat().st_mtime_ns for p in run_dir.rglob("*")} == before, "loading the run wrote into it"
+
+
+def test_copies_of_a_run_get_consecutive_seeds():
+    make = PursuitEvasionTask("small", {"scenario": "small"}).get_env_fun(3, True, 7, "cpu")
+    for k in range(3):
+        obs = make().reset()[GROUP, "observation"].numpy()
+        game = pe_env.parallel_env("small")
+        game.reset(seed=7 + k)  # TorchRL's wrapper spends the seeded reset on building its specs
+        expected, _ = game.reset()
+        np.testing.assert_allclose(obs, np.stack(list(expected.values())), rtol=1e-6)
+
+
+def test_the_clip_keeps_the_sample_and_a_nan_action_never_passes():
+    task = PursuitEvasionTask("small", {"scenario": "small"})
+    env = TransformedEnv(task.get_env_fun(1, True, 0, "cpu")(), task.get_env_transforms(None)[0])
+    td = env.reset()
+    td[GROUP, "action"] = torch.tensor([[3.0, -2.0], [0.5, 0.0]])
+    out = env.step(td)
+    # The env played the clipped action; the policy's record keeps its own sample (its log-prob is of that one).
+    assert out[GROUP, "action"].tolist() == [[3.0, -2.0], [0.5, 0.0]]
+    assert bool(torch.isfinite(out["next", GROUP, "reward"]).all())
+    td = env.reset()
+    td[GROUP, "action"] = torch.tensor([[float("nan"), 0.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match="finite"):
+        env.step(td)
+
+
+def test_diagnostics_stop_training_at_a_nan_action():
+    diag = Diagnostics(Path("unused"), pe_env.make_config("small"), 0, 1)
+
+    class Fake:  # what the callback reads of the experiment
+        n_iters_performed = 20
+
+    diag.experiment = Fake()
+    batch = TensorDict({GROUP: TensorDict({"action": torch.tensor([[float("nan"), 0.0]]),
+                                           "scale": torch.ones(1, 2), "loc": torch.zeros(1, 2),
+                                           "log_prob": torch.zeros(1)}, batch_size=[1])}, batch_size=[])
+    with pytest.raises(ValueError, match="iteration 21: the policy sampled non-finite actions"):
+        diag.on_batch_collected(batch)
+
+
+def test_settings_refuse_unknown_keys_and_count_agent_steps():
+    hp = {"n_envs": 4, "n_steps": 60, "experiment": {"lr": 1e-3}, "algorithm": {}, "model": {}}
+    s = benchmarl_settings(hp, n_agents=2, total_timesteps=4800)
+    assert s["frames_per_iteration"] == 240 and s["iterations"] == 10 and s["experiment"]["lr"] == 1e-3
+    with pytest.raises(UsageError, match="unknown experiment keys"):
+        benchmarl_settings({**hp, "experiment": {"learning_rate": 1e-3}}, 2, 4800)
+    with pytest.raises(UsageError, match="unknown keys"):
+        benchmarl_settings({**hp, "ent_coef": 0.0}, 2, 4800)
+    with pytest.raises(UsageError, match="--algorithm='masac'"):
+        train_benchmarl(TrainArgs(scenario="small", backend="benchmarl", algorithm="masac"))
+
+
+def test_the_documented_route_runs_verbatim(tmp_path):
+    """docs/clients.md's BenchMARL code, as written: train, checkpoint, then evaluate from the saved folder."""
+    text = (ROOT / "docs" / "clients.md").read_text().split("## BenchMARL", 1)[1]
+    blocks = re.findall(r"```(bash|python)\n(.*?)```", text, re.S)
+    python = [code for lang, code in blocks if lang == "python"]
+    evaluate = [code for lang, code in blocks if lang == "bash" and "evaluate.py" in code]
+    assert len(python) == 1 and len(evaluate) == 1
+    # From a copy of the repository root's entry points, so the run folder lands in tmp_path.
+    (tmp_path / "evaluate.py").write_text((ROOT / "evaluate.py").read_text())
+    proc = subprocess.run([sys.executable, "-c", python[0]], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=900, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    command = evaluate[0].strip().replace("python ", f"{sys.executable} ", 1)
+    proc = subprocess.run(command, shell=True, cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "J_hard" in proc.stdout
