@@ -46,7 +46,7 @@ def test_two_iterations_write_a_run_directory(run_dir):
     assert [h["timesteps"] for h in ev["history"]] == [0, 1920, 3840] and ev["total_timesteps"] == 3840
     assert [it["iteration"] for it in ev["train_returns"]] == [1, 2]
     for it in ev["train_returns"]:
-        assert all(np.isfinite(v) for v in it.values())
+        assert all(np.isfinite(v) for v in it.values()) and it["team_return_mean"] < 0
         assert 0.0 <= it["action_clipped_fraction"] <= 1.0 and it["scale_min"] > 0
     (experiment,) = [p.parent for p in run_dir.glob("*/config.pkl")]
     checkpoints = {p.name for p in (experiment / "checkpoints").iterdir()}

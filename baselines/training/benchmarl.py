@@ -104,8 +104,10 @@ class Diagnostics(Callback):
     def on_train_end(self, training_td, group: str) -> None:
         means = {k: float(v.float().mean()) for k, v in training_td.items() if v.numel()}
         steps = self.agent_steps()
+        # BenchMARL's mean return is of the scaled reward, over the episodes that ended in this iteration's batch.
+        ret = float(self.experiment.mean_return) / self.experiment.task.reward_scale
         rec = {"iteration": self.experiment.n_iters_performed + 1, "timesteps": steps,
-               "wall_s": time.perf_counter() - self._t0, "team_return_mean": float(self.experiment.mean_return),
+               "wall_s": time.perf_counter() - self._t0, "team_return_mean": ret if math.isfinite(ret) else None,
                **self._collected, **means}
         self.iterations.append(rec)
         bad = [k for k, v in means.items() if not math.isfinite(v)]
