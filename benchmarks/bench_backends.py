@@ -94,15 +94,21 @@ def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) 
             "sample_env_steps_per_s": None, "wall_s": time.perf_counter() - t0}
 
 
-def run_child(side: str, python: str, a: argparse.Namespace) -> dict[str, float]:
-    """One side's measurement in a child process of ``python``; its last stdout line is the JSON row."""
+def run_child(side: str, python: str, a: argparse.Namespace) -> dict:
+    """One side's measurement in a child process of ``python``; its last stdout line is the JSON row.
+
+    A side whose backend is missing ends the script (naming the flag); one that fails at run time (e.g.
+    Ray's start-up timing out on a loaded machine) comes back as ``{"error": its last line}``, shown in the table.
+    """
     cmd = [python, __file__, "--child", side, "--scenario", a.scenario, "--n-envs", str(a.n_envs), "--iterations",
            str(a.iterations)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         tail = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"
-        raise SystemExit(f"bench_backends.py: {SIDES[side]} failed under {python} ({tail}); accepted: an "
-                         f"interpreter with the backend installed (--{_PYTHON[side].replace('_', '-')})")
+        if "ModuleNotFoundError" in tail or "needs" in tail:
+            raise SystemExit(f"bench_backends.py: {SIDES[side]} failed under {python} ({tail}); accepted: an "
+                             f"interpreter with the backend installed (--{_PYTHON[side].replace('_', '-')})")
+        return {"error": tail}
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
@@ -126,7 +132,7 @@ def child(side: str, a: argparse.Namespace) -> None:
 def render(r: dict) -> str:
     """The docs table of a results dict."""
     rows = r["rows"]
-    base = rows[SIDES["sb3"]]["env_steps_per_s"] if SIDES["sb3"] in rows else None
+    base = rows.get(SIDES["sb3"], {}).get("env_steps_per_s")
     lines = [f"{measured(r)}: every backend on `{r['scenario']}` ({r['n_agents']} agents), {r['n_envs']} game copies "
              f"× {r['n_steps']} steps an iteration, each with its own shipped settings, {r['iterations']} timed "
              f"iterations after a warm-up one, best of {r['rounds']} interleaved rounds, 1 torch thread in the "
@@ -136,6 +142,9 @@ def render(r: dict) -> str:
         if name not in rows:
             continue
         row = rows[name]
+        if "error" in row:
+            lines.append(f"| {name} | — | failed: {row['error']} | — | — | — |")
+            continue
         versions = ", ".join(f"{k} {v}" for k, v in sorted(row["versions"].items()))
         ratio = "—" if base is None else f"{row['env_steps_per_s'] / base:.2f}"
         lines.append(f"| {name} | {versions} | {row['env_steps_per_s']:,.0f} | "
@@ -172,8 +181,10 @@ def main() -> None:
     for _ in range(a.rounds):
         for side in sides:
             row = run_child(side, pythons[_PYTHON[side]], a)
-            print(f"{SIDES[side]}: {row['env_steps_per_s']:,.0f} env-steps/s", flush=True)
-            if SIDES[side] not in rows or row["env_steps_per_s"] > rows[SIDES[side]]["env_steps_per_s"]:
+            print(f"{SIDES[side]}: {row.get('env_steps_per_s', row.get('error'))}", flush=True)
+            # A failed round (no rate) counts below any measured one.
+            if SIDES[side] not in rows or row.get("env_steps_per_s", -1.0) > rows[SIDES[side]].get("env_steps_per_s",
+                                                                                                     -1.0):
                 rows[SIDES[side]] = row
     from baselines.training.train import load_hyperparams
 
