@@ -59,12 +59,30 @@ def rllib_side(scenario: str, n_envs: int, iterations: int, runners: int) -> dic
     return {**row, "wall_s": time.perf_counter() - t0}
 
 
+def _clock():
+    """A BenchMARL callback recording when each iteration's update ends (``ends``, perf_counter seconds)."""
+    from benchmarl.experiment.callback import Callback
+
+    class Clock(Callback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.ends: list[float] = []
+
+        def on_train_end(self, training_td, group: str) -> None:
+            self.ends.append(time.perf_counter())
+
+        def __reduce__(self):
+            # BenchMARL pickles its callbacks into config.pkl; the clock is not part of the experiment.
+            return (Callback, ())
+
+    return Clock()
+
+
 def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) -> dict[str, float]:
     """Env-steps/s of BenchMARL's ``algorithm`` with ``benchmarl.yml``'s settings, after a warm-up iteration."""
     import tempfile
 
     import torch
-    from benchmarl.experiment.callback import Callback
 
     from baselines.training.benchmarl import DEFAULT_HYPERPARAMS, benchmarl_settings, build_experiment
     from baselines.training.train import load_hyperparams
@@ -75,15 +93,7 @@ def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) 
           "n_steps": int(load_hyperparams(None, scenario)["n_steps"])}
     settings = benchmarl_settings(hp, cfg.n_agents, (iterations + 1) * n_envs * hp["n_steps"] * cfg.n_agents)
 
-    class Clock(Callback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.ends: list[float] = []
-
-        def on_train_end(self, training_td, group: str) -> None:
-            self.ends.append(time.perf_counter())
-
-    clock = Clock()
+    clock = _clock()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as folder:
         experiment = build_experiment(cfg, algorithm, settings, 0, Path(folder), [clock])

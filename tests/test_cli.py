@@ -62,6 +62,8 @@ def paths(tmp_path: Path) -> dict[str, str]:
     (("--policy", "greedy", "--free-start"), "--free-start"),
     (("--policy", "nosuch"), "--policy"),
     (("--policy", "rllib"), "model=RUN_DIR"),  # no shipped RLlib model: it says what to pass
+    (("--policy", "benchmarl"), "model=RUN_DIR"),  # nor a BenchMARL one
+    (("--policy", "benchmarl", "--model", "<full>"), "--model"),  # not an experiment folder (or no benchmarl here)
     (("--out", "<file>"), "--out"),
     (("--out", "<full>"), "--out"),
 ])
@@ -98,6 +100,7 @@ def test_evaluate_refuses_bad_input_in_one_line(paths, args, flag):
     (("--recipe", "nope"), "--recipe"),
     # Without ray[rllib]: where to get it; with it: the mode RLlib does not train. Both name --backend.
     (("--backend", "rllib", "--mode", "centralised"), "--backend"),
+    (("--backend", "benchmarl", "--mode", "centralised"), "--backend"),
 ])
 def test_train_refuses_bad_input_in_one_line_before_any_work(paths, args, flag):
     res = _run("train.py", *TRAIN_FAST, "--out", paths["<new>"], *(paths.get(a, a) for a in args))
