@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
 import inspect
 import json
 import os
@@ -625,6 +626,18 @@ def _rot_sample(entry: dict, current: bool) -> set[tuple[str, int, int]]:
             for s in list(suite.task(t).test.seeds)[:SAMPLE_SEEDS if current and t != largest else 1]}
 
 
+# Policies whose library lives in its own virtual env (docs/clients.md, docs/rllib.md): the module they need.
+OTHER_VENV = {"benchmarl": "benchmarl", "rllib": "ray.rllib"}
+
+
+def _importable(module: str) -> bool:
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        return False
+    return True
+
+
 @pytest.mark.parametrize("name", sorted(BOARDS))
 def test_shipped_entries_still_reproduce_on_a_fixed_sample(name):
     from baselines.leaderboard.entries import entry_jobs
@@ -634,6 +647,8 @@ def test_shipped_entries_still_reproduce_on_a_fixed_sample(name):
     assert files, f"no entries in {BOARDS[name][0]}"
     for f in files:
         entry = load_entry(f)
+        if not _importable(OTHER_VENV.get(entry["method"]["policy"], "json")):
+            continue  # re-run in its own virtual env (tests/test_benchmarl.py, tests/test_rllib.py)
         sample = _rot_sample(entry, current=name == SUITE.name)
         jobs = [j for j in entry_jobs(entry, f.resolve().parent) if (j.task, j.run, j.seed) in sample]
         assert sample and len(jobs) == len(sample), f.name

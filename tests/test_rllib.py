@@ -7,6 +7,7 @@ ray[rllib] pins an older gymnasium, so these run in their own virtual env (``.ci
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from baselines.training.rllib import SeededCopyEnv, rllib_settings, train_rllib 
 from baselines.training.train import EVAL_SEED, TrainArgs  # noqa: E402
 
 EVAL_EPISODES = 2
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -75,3 +77,21 @@ def test_settings_follow_the_sb3_block_and_refuse_uneven_runners():
         rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=3)
     with pytest.raises(UsageError, match="--mode='centralised'"):
         train_rllib(TrainArgs(scenario="small", backend="rllib", mode="centralised"))
+
+
+def test_the_shipped_RLlib_entries_still_reproduce_on_a_sample():
+    """The board's RLlib entries (their library is in this venv only): 3 test seeds each, re-run."""
+    from baselines.leaderboard.entries import entry_jobs, load_entry
+    from baselines.leaderboard.jobs import RECORD_FIELDS, job_key, run_jobs
+
+    files = [f for f in sorted((ROOT / "leaderboard" / "entries").glob("*.json"))
+             if json.loads(f.read_text())["method"]["policy"] == "rllib"]
+    assert files, "no shipped rllib entry"
+    for f in files:
+        entry = load_entry(f)
+        shipped = {job_key(e): e for e in entry["episodes"]}
+        jobs = entry_jobs(entry, f.resolve().parent)[:3]
+        for rec in run_jobs(jobs, workers=1, desc=f"re-running {f.name}"):
+            want = shipped[job_key(rec)]
+            for k in RECORD_FIELDS:
+                assert abs(rec[k] - want[k]) <= 1e-9 * max(1.0, abs(want[k])), (f.name, job_key(rec), k)
