@@ -144,7 +144,7 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
             (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num wide"),
             (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num wide"),
             (m["status"] if m["ranked"] else f'{m["status"]}, not ranked',
-             _e(m["status"] if m["ranked"] else f'{m["status"]}, not ranked (partial)'), "wide"),
+             _e(m["status"] if m["ranked"] else f'{m["status"]}, not ranked (partial)'), "wide wrap"),
         ]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
         rows.append(f'<tr data-i="{i}" data-track="{_e(m["track"])}" data-priv="{priv}">{tds}</tr>')
