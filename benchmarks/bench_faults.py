@@ -43,49 +43,11 @@ from report import add_output_args, check_at_least, measured, parse_sections, pr
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, verify_entry  # noqa: E402
 from baselines.leaderboard.jobs import read_records  # noqa: E402
 from baselines.leaderboard.suite import DEFAULT_SUITE  # noqa: E402
-from baselines.leaderboard.tamper import TAMPERS, fuzz  # noqa: E402
+from baselines.leaderboard.tamper import FAULTY_POLICIES, RESUME_HP, TAMPERS, fuzz  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ("faults", "tamper", "fuzz")
 FUZZED = ("ppo.json", "greedy.json", "oracle.json")  # a learned entry with artefacts, two reference entries
-# A tiny PPO on 'small' with every piece of state a resume carries (centralised critic, curriculum, VecNormalize).
-TRAIN_HP = """small:
-  n_envs: 2
-  policy: MlpPolicy
-  agent_ids: true
-  sort_targets: assigned
-  reward: difference
-  critic: state
-  curriculum: {alpha_start: 1.0, alpha_end: 100.0, smooth_fraction: 0.5}
-  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 16
-  batch_size: 32
-  n_epochs: 2
-  learning_rate: lin_5.0e-4
-  policy_kwargs: {net_arch: {pi: [32], vf: [32]}, activation_fn: tanh}
-"""
-DIE_ONCE = """import os
-from pathlib import Path
-
-import numpy as np
-from baselines.policies.base import Policy
-
-
-class DieOnce(Policy):
-    name = "die-once"
-    track = "heuristic"
-
-    def __init__(self, marker):
-        self.marker = Path(marker)
-
-    def reset(self, info, seed=None):
-        if seed == 20002 and not self.marker.exists():
-            self.marker.write_text(str(os.getpid()))
-            os._exit(1)
-
-    def act(self, obs, t):
-        return np.full((obs.shape[0], 2), 0.2)
-"""
 DRIFT = """import numpy as np
 from baselines.policies.base import Policy
 
@@ -142,7 +104,7 @@ def fault_train(tmp: Path, quick: bool) -> dict:
     import torch
 
     total, ckpt, every = (1920, 320, 640) if quick else (7680, 1280, 2560)
-    (tmp / "hp.yml").write_text(TRAIN_HP)
+    (tmp / "hp.yml").write_text(RESUME_HP)
     flags = [sys.executable, "train.py", "--scenario", "small", "--hyperparams", str(tmp / "hp.yml"),
              "--total-timesteps", str(total), "--eval-freq", str(every), "--eval-episodes", "2",
              "--checkpoint-freq", str(ckpt), "--references", "", "--no-progress-bar"]
@@ -217,7 +179,7 @@ def fault_ray(tmp: Path, suite: str) -> dict:
     import ray
 
     ray.shutdown()  # workers of a Ray started earlier in this process would not see the module below
-    (tmp / "dieonce.py").write_text(DIE_ONCE)
+    (tmp / "dieonce.py").write_text(FAULTY_POLICIES)
     marker = tmp / "died"
     sys.path.insert(0, str(tmp))
     old = os.environ.get("PYTHONPATH")

@@ -20,11 +20,11 @@ import pytest
 
 from baselines.leaderboard import stats
 from baselines.leaderboard.build import build
-from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, validate_entry
+from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, validate_entry, verify_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
-from baselines.leaderboard.tamper import TAMPERS, fuzz
+from baselines.leaderboard.tamper import FAULTY_POLICIES, TAMPERS, fuzz
 from pe_env import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -526,39 +526,6 @@ def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
     assert not list(cache.glob("*.jsonl"))  # removed once the entry is written
 
 
-_DIE_ONCE = """import os
-from pathlib import Path
-
-import numpy as np
-from baselines.policies.base import Policy
-
-
-class DieOnce(Policy):
-    name = "die-once"
-    track = "heuristic"
-
-    def __init__(self, marker):
-        self.marker = Path(marker)
-
-    def reset(self, info, seed=None):
-        if seed == 20002 and not self.marker.exists():  # the first worker to play seed 20002 dies with it
-            self.marker.write_text(str(os.getpid()))
-            os._exit(1)
-
-    def act(self, obs, t):
-        return np.full((obs.shape[0], 2), 0.2)
-
-
-class NaNOnce(Policy):
-    name = "nan-once"
-    track = "heuristic"
-
-    def reset(self, info, seed=None):
-        self.seed = seed
-
-    def act(self, obs, t):
-        return np.full((obs.shape[0], 2), np.nan if self.seed == 20005 and t > 0.1 else 0.0)
-"""
 
 
 def test_a_cache_line_torn_by_a_kill_is_dropped_and_the_next_record_starts_a_line(tmp_path):
@@ -579,7 +546,7 @@ def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path)
 
     ray.shutdown()  # a Ray started by an earlier test has workers that cannot see this test's module
 
-    (tmp_path / "dieonce.py").write_text(_DIE_ONCE)
+    (tmp_path / "dieonce.py").write_text(FAULTY_POLICIES)
     marker = tmp_path / "died"
     sys.path.insert(0, str(tmp_path))
     os.environ["PYTHONPATH"] = os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])
@@ -640,9 +607,6 @@ def _importable(module: str) -> bool:
 
 @pytest.mark.parametrize("name", sorted(BOARDS))
 def test_shipped_entries_still_reproduce_on_a_fixed_sample(name):
-    from baselines.leaderboard.entries import entry_jobs
-    from baselines.leaderboard.jobs import RECORD_FIELDS, job_key
-
     files = sorted(BOARDS[name][0].glob("*.json"))
     assert files, f"no entries in {BOARDS[name][0]}"
     for f in files:
@@ -650,13 +614,8 @@ def test_shipped_entries_still_reproduce_on_a_fixed_sample(name):
         if not _importable(OTHER_VENV.get(entry["method"]["policy"], "json")):
             continue  # re-run in its own virtual env (tests/test_benchmarl.py, tests/test_rllib.py)
         sample = _rot_sample(entry, current=name == SUITE.name)
-        jobs = [j for j in entry_jobs(entry, f.resolve().parent) if (j.task, j.run, j.seed) in sample]
-        assert sample and len(jobs) == len(sample), f.name
-        shipped = {job_key(e): e for e in entry["episodes"]}
-        for rec in run_jobs(jobs, workers=1, desc=f"re-running a sample of {f.name}"):
-            want = shipped[job_key(rec)]
-            for k in RECORD_FIELDS:
-                assert abs(rec[k] - want[k]) <= 1e-9 * max(1.0, abs(want[k])), (f.name, job_key(rec), k)
+        assert sample, f.name
+        assert verify_entry(f, workers=1, episodes=sample) is None, f.name
 
 
 # --- submitting

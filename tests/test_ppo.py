@@ -21,6 +21,7 @@ from stable_baselines3 import PPO  # noqa: E402
 
 import pe_env  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
+from baselines.leaderboard.tamper import RESUME_HP  # noqa: E402
 from baselines.policies.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
 from baselines.policies.simple import RandomPolicy, StationaryPolicy  # noqa: E402
 from baselines.training.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
@@ -302,26 +303,6 @@ def test_behaviour_clone_fits_the_expert_and_the_normaliser():
         BCSpec(epochs=0)
 
 
-# A tiny budget on 'small' with every piece of state a resume must carry: the centralised critic, the
-# smooth-cost curriculum (α changes mid-run), VecNormalize, evaluations and several checkpoints.
-_RESUME_HP = """small:
-  n_envs: 2
-  n_timesteps: 2000
-  policy: MlpPolicy
-  agent_ids: true
-  sort_targets: assigned
-  reward: difference
-  critic: state
-  curriculum: {alpha_start: 1.0, alpha_end: 100.0, smooth_fraction: 0.5}
-  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 16
-  batch_size: 32
-  n_epochs: 2
-  learning_rate: lin_5.0e-4
-  policy_kwargs: {net_arch: {pi: [32], vf: [32]}, activation_fn: tanh}
-"""
-
-
 def _tensors(run: Path, name: str) -> dict:
     with zipfile.ZipFile(run / name) as z:
         return {n: torch.load(io.BytesIO(z.read(n)), weights_only=False) for n in z.namelist() if n.endswith(".pth")}
@@ -338,7 +319,7 @@ def _same(x, y) -> bool:
 
 
 def test_run_killed_after_a_checkpoint_and_resumed_ends_bitwise_identical(tmp_path):
-    (tmp_path / "hp.yml").write_text(_RESUME_HP)
+    (tmp_path / "hp.yml").write_text(RESUME_HP)
     flags = ["train.py", "--scenario", "small", "--hyperparams", str(tmp_path / "hp.yml"), "--total-timesteps", "1920",
              "--eval-freq", "640", "--eval-episodes", "2", "--checkpoint-freq", "320", "--references", "",
              "--no-progress-bar"]

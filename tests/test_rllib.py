@@ -81,17 +81,11 @@ def test_settings_follow_the_sb3_block_and_refuse_uneven_runners():
 
 def test_the_shipped_RLlib_entries_still_reproduce_on_a_sample():
     """The board's RLlib entries (their library is in this venv only): 3 test seeds each, re-run."""
-    from baselines.leaderboard.entries import entry_jobs, load_entry
-    from baselines.leaderboard.jobs import RECORD_FIELDS, job_key, run_jobs
+    from baselines.leaderboard.entries import entry_jobs, load_entry, verify_entry
 
     files = [f for f in sorted((ROOT / "leaderboard" / "entries").glob("*.json"))
              if json.loads(f.read_text())["method"]["policy"] == "rllib"]
     assert files, "no shipped rllib entry"
     for f in files:
-        entry = load_entry(f)
-        shipped = {job_key(e): e for e in entry["episodes"]}
-        jobs = entry_jobs(entry, f.resolve().parent)[:3]
-        for rec in run_jobs(jobs, workers=1, desc=f"re-running {f.name}"):
-            want = shipped[job_key(rec)]
-            for k in RECORD_FIELDS:
-                assert abs(rec[k] - want[k]) <= 1e-9 * max(1.0, abs(want[k])), (f.name, job_key(rec), k)
+        jobs = entry_jobs(load_entry(f), f.resolve().parent)[:3]
+        assert verify_entry(f, workers=1, episodes={(j.task, j.run, j.seed) for j in jobs}) is None, f.name

@@ -552,8 +552,13 @@ def _check_reference(entry: dict[str, Any], suite: Suite) -> None:
 
 
 def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int | None = None,
-                 backend: str = "process", address: str | None = None) -> str | None:
+                 backend: str = "process", address: str | None = None,
+                 episodes: set[tuple[str, int, int]] | None = None) -> str | None:
     """Re-run every episode of the entry at ``path`` (optionally only ``tasks``) from its artefacts.
+
+    Args:
+        episodes: only these (task, run, seed) episodes (a sample, e.g. CI's check that no entry rots);
+            ValueError when one of them is not in the entry.
 
     Returns:
         None when every per-episode number matches to ``VERIFY_TOL`` (relative to max(1, |value|)),
@@ -562,6 +567,11 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
     path = Path(path)
     entry = load_entry(path)
     jobs = entry_jobs(entry, path.resolve().parent, tasks)
+    if episodes is not None:
+        missing = set(episodes) - {(j.task, j.run, j.seed) for j in jobs}
+        if missing:
+            raise ValueError(f"episodes={sorted(missing)[:3]} are not in entry {path}")
+        jobs = [j for j in jobs if (j.task, j.run, j.seed) in episodes]
     records = {job_key(r): r for r in run_jobs(jobs, workers=workers, backend=backend, address=address,
                                                 desc="verifying")}
     for rec in sorted(entry["episodes"], key=job_key):

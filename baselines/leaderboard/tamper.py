@@ -3,7 +3,9 @@
 ``TAMPERS`` edits one rank-deciding field of a valid entry the way a submitter gaming the board would;
 ``mutations`` draws seeded random damage (dropped, retyped, NaN, huge and duplicated fields, swapped
 seeds) as entry file text; ``fuzz`` feeds them to the loader and counts what it refused, accepted, or
-crashed on (anything but a one-line ``EntryError``).
+crashed on (anything but a one-line ``EntryError``). ``FAULTY_POLICIES`` (a module's source: a policy
+that kills its own process once, one that returns NaN once) and ``RESUME_HP`` (a tiny PPO on ``small``
+carrying every piece of state a resume restores) are the injected faults of the tests and ``bench_faults``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,60 @@ import numpy as np
 
 from baselines.leaderboard.entries import EntryError, load_entry
 
-__all__ = ["MUTATIONS", "TAMPERS", "fuzz", "mutations"]
+__all__ = ["FAULTY_POLICIES", "MUTATIONS", "RESUME_HP", "TAMPERS", "fuzz", "mutations"]
+
+# A module of two faulty policies, written to a file on the import path by the tests that use it.
+FAULTY_POLICIES = """import os
+from pathlib import Path
+
+import numpy as np
+from baselines.policies.base import Policy
+
+
+class DieOnce(Policy):
+    name = "die-once"
+    track = "heuristic"
+
+    def __init__(self, marker):
+        self.marker = Path(marker)
+
+    def reset(self, info, seed=None):
+        if seed == 20002 and not self.marker.exists():  # the first worker to play seed 20002 dies with it
+            self.marker.write_text(str(os.getpid()))
+            os._exit(1)
+
+    def act(self, obs, t):
+        return np.full((obs.shape[0], 2), 0.2)
+
+
+class NaNOnce(Policy):
+    name = "nan-once"
+    track = "heuristic"
+
+    def reset(self, info, seed=None):
+        self.seed = seed
+
+    def act(self, obs, t):
+        return np.full((obs.shape[0], 2), np.nan if self.seed == 20005 and t > 0.1 else 0.0)
+"""
+
+# A tiny PPO on 'small' with every piece of state a resume must carry: the centralised critic, the
+# smooth-cost curriculum (α changes mid-run), VecNormalize, evaluations and several checkpoints.
+RESUME_HP = """small:
+  n_envs: 2
+  policy: MlpPolicy
+  agent_ids: true
+  sort_targets: assigned
+  reward: difference
+  critic: state
+  curriculum: {alpha_start: 1.0, alpha_end: 100.0, smooth_fraction: 0.5}
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 16
+  batch_size: 32
+  n_epochs: 2
+  learning_rate: lin_5.0e-4
+  policy_kwargs: {net_arch: {pi: [32], vf: [32]}, activation_fn: tanh}
+"""
 
 Entry = dict[str, Any]
 
