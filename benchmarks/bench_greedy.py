@@ -14,6 +14,7 @@ The setting with the lowest mean hard J on the dev seeds is the task's choice; t
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -40,11 +41,7 @@ QUICK_STAGES: tuple[dict[str, tuple], ...] = ({"hold": (0.8, 0.9)},)
 
 
 def _grid(base: dict[str, Any], stage: dict[str, tuple]) -> list[dict[str, Any]]:
-    grids = np.meshgrid(*[np.arange(len(v)) for v in stage.values()], indexing="ij")
-    out = []
-    for idx in zip(*(g.ravel() for g in grids)):
-        out.append({**base, **{k: stage[k][int(i)] for k, i in zip(stage, idx)}})
-    return out
+    return [{**base, **dict(zip(stage, values))} for values in itertools.product(*stage.values())]
 
 
 def _key(setting: dict[str, Any]) -> str:

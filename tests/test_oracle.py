@@ -48,8 +48,7 @@ _PLAN_SETTINGS = ("alphas", "starts", "n_random", "n_continue", "continue_tol", 
 
 
 def _plan_settings(pol: OraclePolicy) -> dict:
-    return {k: np.asarray(v).tolist() if k == "alphas" else getattr(pol, k) for k in _PLAN_SETTINGS
-            for v in [getattr(pol, k)]}
+    return {k: np.asarray(getattr(pol, k)).tolist() if k == "alphas" else getattr(pol, k) for k in _PLAN_SETTINGS}
 
 
 def test_cli_oracle_plans_as_the_v2_references():

@@ -85,7 +85,8 @@ def run_job(job: Job) -> dict[str, Any]:
     from baselines.evaluation.rollout import run_episode
     from baselines.leaderboard.suite import load_suite
 
-    cfg = load_suite(job.suite).task(job.task).config
+    suite = load_suite(job.suite)
+    cfg = suite.task(job.task).config
     key = (job.policy, job.kwargs)
     if key not in _POLICIES:
         _POLICIES[key] = make_policy(job.policy, **json.loads(job.kwargs))
@@ -95,7 +96,7 @@ def run_job(job: Job) -> dict[str, Any]:
     out: dict[str, Any] = {"task": job.task, "policy": job.policy, "run": job.run, "seed": job.seed}
     out.update({k: float(metrics[k]) for k in RECORD_FIELDS})
     out.update({k: metrics[k] for k in _ORACLE_FIELDS if k in metrics})
-    factor = load_suite(job.suite).raw.get("fine_quadrature_factor")
+    factor = suite.raw.get("fine_quadrature_factor")
     if factor:  # the suite reports each episode's J on a finer grid beside the env's (pe-bench-v2 on)
         out["J_hard_fine"] = record.j_hard_refined(int(factor))
     out["wall_s"] = time.perf_counter() - t0
