@@ -148,7 +148,9 @@ class PursuitEvasionEnv(ParallelEnv):
 
     * v0: initial release (benchmark suite ``pe-bench-v1``). ``state()`` later gained the targets'
       accelerations (for centralised critics), and ``reset()``'s infos the step infos' keys (zeros, not
-      ``t`` alone); J, observations and actions are unchanged, so v0 stands.
+      ``t`` alone); J, observations and actions are unchanged, so v0 stands. pe-bench-v2 (new references,
+      more test seeds) is frozen on v0 too: its references' J on a 10× finer quadrature is within 0.6 %
+      of the env's 10-point quadrature on every task, so ``quadrature_points`` stayed.
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": f"pursuit_evasion_v{ENV_VERSION}", "is_parallelizable": True,
