@@ -39,7 +39,8 @@ from baselines.leaderboard.suite import load_suite  # noqa: E402
 
 SECTIONS = ("mpc", "learners")
 FIGURE = ROOT / "docs" / "img" / "imitation.png"
-LEARNERS = ("bc_oracle_nohist", "bc_oracle", "dagger_oracle", "kickstart_oracle")
+LEARNERS = ("bc_oracle", "bc_oracle_acc", "bc_oracle_hist", "dagger_oracle", "kickstart_oracle",
+            "kickstart_oracle_long", "kickstart_oracle_hist")
 
 
 def teacher_test_j(suite: str, task: str, seeds: list[int], teacher: str = "oracle-fast",

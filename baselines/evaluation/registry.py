@@ -23,6 +23,7 @@ POLICIES: dict[str, str] = {
     "oracle-mpc": "baselines.policies.oracle:MPCOraclePolicy",
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
+    "student": "baselines.policies.ppo:StudentPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",
     "benchmarl": "baselines.policies.benchmarl:BenchmarlPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",

@@ -155,7 +155,7 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
     runs = [a for a in artefacts if (a["path"] / "args.json").is_file() and (a["path"] / "evaluations.json").is_file()]
     if not runs or len(runs) != len(artefacts):
         return None
-    steps, walls, seeds, hyper, algorithms, backends = {}, [], set(), {}, set(), set()
+    steps, walls, seeds, hyper, algorithms, backends, demos = {}, [], set(), {}, set(), set(), {}
     for a in runs:
         args = json.loads((a["path"] / "args.json").read_text())
         ev = json.loads((a["path"] / "evaluations.json").read_text())
@@ -165,11 +165,20 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
         seeds.add(int(args["seed"]))
         algorithms.add(_algorithm(args))
         backends.add(args.get("backend", "sb3"))
+        if ev.get("imitation"):
+            # A teacher's privileged information reached training (its actions): the board says which, and from what.
+            im = ev["imitation"]
+            demos[key] = {"teacher": im["teacher"], "method": im["method"], "episodes": int(im["demo_episodes"]),
+                          "teacher_s": round(float(im["demo_teacher_s"]), 1), "dataset": Path(im["demos"]).name}
         hp_file = a["path"] / "hyperparams.json"
         if hp_file.is_file():
             hyper[key] = json.loads(hp_file.read_text())
     if len(backends) != 1:
         raise EntryError(f"--model runs come from several train.py backends {sorted(backends)}; accepted: one")
+    teachers = {d["teacher"] for d in demos.values()}
+    if len(teachers) > 1 or (demos and len(demos) != len(steps)):
+        raise EntryError(f"--model runs were trained with teachers {sorted(teachers)} on the tasks {sorted(demos)} of "
+                         f"{sorted(steps)}; accepted: one teacher on every task, or none")
     framework, packages = FRAMEWORKS[backends.pop()]
     versions = {"python": platform.python_version()}
     for name in packages:
@@ -180,7 +189,8 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
     hardware = f"{os.cpu_count()}-core {platform.machine()} CPU, 1 torch thread (the machine that made the entry)"
     return {"algorithm": ", ".join(sorted(algorithms)), "framework": framework,
             "framework_versions": versions, "agent_steps_per_run": steps, "wall_time_s_per_run": walls,
-            "hardware": hardware, "hyperparameters": hyper, "training_seeds": sorted(seeds)}
+            "hardware": hardware, "hyperparameters": hyper, "training_seeds": sorted(seeds),
+            "teacher": teachers.pop() if teachers else None, "demonstrations": demos}
 
 
 def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[str] | None = None,

@@ -17,7 +17,8 @@ from pe_env.config import PEConfig
 from pe_env.observation import state_slots
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["MODES", "PPOPolicy", "TeamActor", "batched_hard_j", "critic_width", "load_run", "shipped_model_dir"]
+__all__ = ["MODES", "PPOPolicy", "StudentPolicy", "TeamActor", "batched_hard_j", "critic_width", "load_run",
+           "shipped_model_dir"]
 
 MODES = ("shared", "centralised")
 
@@ -27,9 +28,14 @@ def critic_width(cfg: PEConfig, critic: str) -> int:
     return sum(sl.size for sl in state_slots(cfg)) if critic == "state" else 0
 
 
-def shipped_model_dir(scenario: str) -> Path:
-    """Run directory of the model shipped with the package for ``scenario`` (``baselines/models/<scenario>``)."""
-    return Path(__file__).resolve().parents[1] / "models" / scenario
+def shipped_model_dir(scenario: str, family: str = "") -> Path:
+    """Run directory of the model shipped with the package for ``scenario``.
+
+    ``baselines/models/<scenario>`` for plain PPO, ``baselines/models/<family>/<scenario>`` for another family of
+    runs (the oracle's students: ``student``).
+    """
+    root = Path(__file__).resolve().parents[1] / "models"
+    return (root / family if family else root) / scenario
 
 
 class TeamActor:
@@ -149,6 +155,7 @@ class PPOPolicy(Policy):
     """
 
     name = "ppo"
+    family = ""  # where the shipped models live (shipped_model_dir)
 
     def __init__(self, model: str | None = None, which: str = "best") -> None:
         self._run, self._which = model, which
@@ -164,9 +171,9 @@ class PPOPolicy(Policy):
     def check_config(self, config: PEConfig) -> None:
         # Without model=, the model to check is the scenario's shipped one, so load it now rather than at reset.
         if self._actor is None:
-            run = shipped_model_dir(config.name)
+            run = shipped_model_dir(config.name, self.family)
             if not run.is_dir():
-                raise ValueError(f"no shipped ppo model for scenario {config.name!r}; pass model=RUN_DIR "
+                raise ValueError(f"no shipped {self.name} model for scenario {config.name!r}; pass model=RUN_DIR "
                                  f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
             self._load(run)
         check_trained_game(self._cfg, config, self._run, shape_only=True)
@@ -180,3 +187,16 @@ class PPOPolicy(Policy):
         if self._actor is None:
             raise RuntimeError("act() called before reset()")
         return self._actor(np.asarray(obs, dtype=np.float32)[None])[0]
+
+
+class StudentPolicy(PPOPolicy):
+    """The oracle's student: PPO kickstarted from ``oracle-fast``'s demonstrations (``train.py --recipe
+    kickstart_oracle``, ``baselines.training.imitation``), deterministic actions.
+
+    It acts on the agents' observations only (learned track); the teacher's privileged information reached
+    its training through the teacher's actions. Without ``model=`` it plays the model shipped for the episode's
+    scenario, ``baselines/models/student/<scenario>`` (one run of the leaderboard entry ``student``).
+    """
+
+    name = "student"
+    family = "student"

@@ -40,7 +40,8 @@ from baselines.training.warmstart import BCSpec, Demonstrations, behaviour_clone
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 
-__all__ = ["METHODS", "ImitationSpec", "imitate", "imitation_error", "kickstart_callback", "teacher_slots"]
+__all__ = ["METHODS", "ImitationSpec", "imitate", "imitation_error", "imitation_spec", "kickstart_callback",
+           "teacher_slots"]
 
 METHODS = ("bc", "dagger", "kickstart")
 
@@ -112,6 +113,16 @@ class ImitationSpec:
         """The fit's settings as ``warmstart.BCSpec`` (with ``epochs`` instead of the block's, if given)."""
         return BCSpec(expert="oracle", episodes=self.episodes, epochs=epochs or self.epochs,
                       batch_size=self.batch_size, learning_rate=self.learning_rate, vf_coef=self.vf_coef)
+
+
+def imitation_spec(hp: dict[str, Any]) -> ImitationSpec:
+    """A recipe's ``imitation`` block over the scenario block's ``demos`` mapping (the task's demonstration
+    counts, ``episodes`` and ``held_out``; the recipe's own keys win)."""
+    demos = dict(hp.get("demos") or {})
+    unknown = set(demos) - {"episodes", "held_out"}
+    if unknown:
+        raise ValueError(f"demos={demos!r} is invalid: unknown keys {sorted(unknown)}; accepted: episodes, held_out")
+    return ImitationSpec(**{**demos, **hp["imitation"]})
 
 
 def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) -> Demonstrations:
@@ -218,7 +229,7 @@ def imitate(model: Any, env: Any, cfg: PEConfig, features: SlotFeatures, hp: dic
     from baselines.evaluation.registry import make_policy
     from baselines.policies.ppo import TeamActor
 
-    spec = ImitationSpec(**hp["imitation"])
+    spec = imitation_spec(hp)
     path = Path(spec.demos.format(scenario=cfg.name))
     try:
         data = load_demonstrations(path)

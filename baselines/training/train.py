@@ -37,7 +37,7 @@ SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 # Keys of a hyperparameter block that are not PPO's own arguments.
 _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc",
-             "prev_action", "critic", "curriculum", "target_acc", "imitation")
+             "prev_action", "critic", "curriculum", "target_acc", "imitation", "demos")
 CRITICS = ("own", "state")
 RECIPES_KEY = "recipes"
 RESUME_FILE = Path("checkpoints") / "resume.pt"
@@ -346,11 +346,11 @@ def _imitation(model, env, cfg: PEConfig, features: SlotFeatures, hp: dict[str, 
     Returns:
         (the PPO timesteps that follow: 0 for bc and dagger, the statistics, extra PPO callbacks).
     """
-    from baselines.training.imitation import ImitationSpec, imitate, kickstart_callback
+    from baselines.training.imitation import imitate, imitation_spec, kickstart_callback
 
     if args.mode != "shared" or hp.get("critic", "own") != "own" or hp.get("bc") or hp.get("curriculum"):
         raise ValueError("imitation needs mode='shared', critic 'own', and no bc or curriculum block")
-    spec = ImitationSpec(**hp["imitation"])
+    spec = imitation_spec(hp)
 
     def dev_j(m) -> float:
         return float(batched_hard_j(TeamActor(m, env.normalize_obs, "shared", features), cfg, EVAL_SEED,

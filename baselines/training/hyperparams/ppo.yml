@@ -31,7 +31,10 @@ random: &recipe
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
-paper: *recipe
+paper:
+  <<: *recipe
+  # 150 demonstrations: 130 fitted, 20 held out (the paper's targets are the same in every episode).
+  demos: {episodes: 130, held_out: 20}
 small:
   <<: *recipe
   n_steps: 60
@@ -40,6 +43,8 @@ small:
 large:
   <<: *recipe
   n_envs: 8
+  # 30 demonstrations (about 30 s of planning each): 25 fitted, 5 held out; each holds 16 agents' tracks.
+  demos: {episodes: 25, held_out: 5}
 
 # train.py --recipe NAME: one of these applied over the scenario's block (issue 10's methods).
 recipes:
@@ -53,24 +58,33 @@ recipes:
     critic: state
     curriculum: {alpha_start: 10.0, alpha_end: 100.0, smooth_fraction: 0.25}
 
-  # Issue 16: learning from the oracle (baselines.training.imitation, the imitation block's keys:
-  # ImitationSpec); the demonstrations come from demos.py (runs/demos/<scenario>/oracle-fast by default).
-  # target_acc: the targets' accelerations over the last step; with prev_action, a one-step history.
+  # Issue 16 and 22: learning from the oracle (baselines.training.imitation, the imitation block's keys:
+  # ImitationSpec); the demonstrations come from demos.py (runs/demos/<scenario>/oracle-fast by default) and a
+  # scenario block's `demos` mapping says how many of them a task fits and holds out.
+  # The student sees no history by default: with its previous action in the input the clone copies itself
+  # (issue 22: BC -0.608 with the history, -0.251 without, on small). The _hist variants keep it for the ablation.
   bc_oracle:
+    imitation: {method: bc}
+  # The history inputs: prev_action (its previous action) and target_acc (the targets' accelerations over
+  # the last step); target_acc alone is the remedy that keeps no copy of the student's own action.
+  bc_oracle_hist:
     prev_action: true
     target_acc: true
     imitation: {method: bc}
-  # The same fit without the history: what the student needs to see.
-  bc_oracle_nohist:
+  bc_oracle_acc:
+    target_acc: true
     imitation: {method: bc}
   # DAgger: the re-planning oracle (oracle-mpc, every: 1) labels every state the student visits.
   dagger_oracle:
-    prev_action: true
-    target_acc: true
-    imitation: {method: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 1, stages: 8}, rounds: 2,
-                round_episodes: 8, round_epochs: 10}
+    imitation: {method: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 1, stages: 8}, rounds: 6,
+                round_episodes: 16, round_epochs: 10}
   # PPO from the cloned actor and critic, with a decaying imitation term (kickstarting).
   kickstart_oracle:
+    imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
+  # The same, the imitation term held over the whole run (the dev-seed comparison of issue 22).
+  kickstart_oracle_long:
+    imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 1.0}
+  kickstart_oracle_hist:
     prev_action: true
     target_acc: true
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
