@@ -16,6 +16,12 @@ on held-out teacher states, the cloned policy's J against the teacher's (``oracl
 same test seeds), what each DAgger round recovers (dev J) and what PPO fine-tuning keeps or loses (dev J at its
 start, best, end). Figure: ``docs/img/imitation.png``. ``--quick`` (CI): bc_oracle and dagger_oracle on the
 sample demonstrations, tiny fits, one seed, 4 test seeds.
+
+``tasks``: one learner (``--entry-recipe``, default ``kickstart_oracle``) on every task of the suite, the runs
+of the leaderboard entry (``ROOT/<task>/<recipe>/seed<S>``, trained beforehand: the queue in
+``docs/imitation.md``): per task its test scores with intervals over runs, and the chain step by step (the
+clone's dev J, fine-tuning's start, best and end) against greedy on the same dev seeds. Figure:
+``docs/img/imitation_tasks.png``.
 """
 
 from __future__ import annotations
@@ -37,8 +43,9 @@ from report import add_output_args, measured, parse_sections, provenance, publis
 
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
-SECTIONS = ("mpc", "learners")
+SECTIONS = ("mpc", "learners", "tasks")
 FIGURE = ROOT / "docs" / "img" / "imitation.png"
+TASKS_FIGURE = ROOT / "docs" / "img" / "imitation_tasks.png"
 LEARNERS = ("bc_oracle", "bc_oracle_acc", "bc_oracle_hist", "dagger_oracle", "kickstart_oracle",
             "kickstart_oracle_long", "kickstart_oracle_hist")
 
@@ -71,7 +78,8 @@ def chain(run: Path) -> dict[str, Any]:
     im = ev.get("imitation", {})
     out = {"method": im.get("method"), "train_mse": im["bc"]["train_mse"], "held_out_mse": im["bc"]["held_out_mse"],
            "bc_dev_J": im["bc"]["dev_J"], "teacher_J_held_out": im.get("teacher_J_held_out"),
-           "demo_teacher_s": im["demo_teacher_s"], "label_s": im["label_s"], "fit_s": im["fit_s"],
+           "demo_teacher_s": im["demo_teacher_s"], "demo_episodes": im["demo_episodes"], "label_s": im["label_s"],
+           "fit_s": im["fit_s"],
            "dev_curve": [[h["timesteps"], h["J_mean"]] for h in ev["history"]]}
     if "dagger" in im:
         out["dagger"] = [{k: r[k] for k in ("round", "student_J", "dev_J", "label_mse_before", "held_out_mse")}
@@ -188,6 +196,79 @@ def plot_learners(r: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def run_tasks(suite: str, root: Path, recipe: str, seeds: list[int], tasks: list[str]) -> dict[str, Any]:
+    """Every task's finished runs of ``recipe``: test scores (``bench_recipes.compare``), chain, dev greedy J."""
+    from bench_recipes import compare, run_dir
+
+    out: dict[str, Any] = {"recipe": recipe, "seeds": seeds, "suite": suite, "tasks": {}}
+    for task in tasks:
+        res = compare(root, task, [recipe], seeds, None, suite)
+        if recipe not in res["recipes"]:
+            continue
+        rec = res["recipes"][recipe]
+        greedy_dev = []
+        for r in rec["runs"]:
+            run = run_dir(root, task, recipe, r["seed"])
+            r["chain"] = chain(run)
+            ev = json.loads((run / "evaluations.json").read_text())
+            greedy_dev.append(ev.get("references", {}).get("greedy", {}).get("J_mean"))
+            done = run / ".done"  # the training queue's record: wall seconds and the load average at the end
+            r["queue_record"] = done.read_text().strip() if done.is_file() else None
+        out["tasks"][task] = {**rec, "test_seeds": res["test_seeds"], "references_test": res["references_test"],
+                              "ranked": res["ranked"], "greedy_dev_J": greedy_dev[0]}
+    return out
+
+
+def render_tasks(r: dict[str, Any]) -> list[str]:
+    """The per-task table of one learner, and where its chain stands on each task."""
+    lines = [f"`{r['recipe']}` on every task of {r['suite']} ({len(r['seeds'])} training seeds; s on each task's test "
+             "seeds with the suite's greedy and oracle references; 95 % bootstrap intervals over runs; dev J on 20 "
+             f"dev seeds, greedy played on the same seeds). {measured(r)}:", "",
+             "| task | runs | agent-steps/run | demos (episodes fitted, teacher s) | test J̄ per run | "
+             "mean s [95 % CI] | IQM s [95 % CI] | dev J: greedy / clone / fine-tuning start → best → end | train s/run |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for task, rec in r["tasks"].items():
+        ch = [x["chain"] for x in rec["runs"]]
+        curves = [np.array(c["dev_curve"])[:, 1] for c in ch]
+        js = ", ".join(f"{x['test_J_mean']:.1f}" for x in rec["runs"])
+        lines.append(
+            f"| {task} | {len(rec['runs'])} | {rec['runs'][0]['timesteps']:,} | "
+            f"{ch[0]['demo_episodes']}, {ch[0]['demo_teacher_s']:.0f} | {js} | "
+            f"{rec['mean']:.3f} [{rec['mean_ci'][0]:.3f}, {rec['mean_ci'][1]:.3f}] | "
+            f"{rec['IQM']:.3f} [{rec['IQM_ci'][0]:.3f}, {rec['IQM_ci'][1]:.3f}] | "
+            f"{rec['greedy_dev_J']:.1f} / {np.mean([c['bc_dev_J'] for c in ch]):.1f} / "
+            f"{np.mean([c[0] for c in curves]):.1f} → {np.mean([c.min() for c in curves]):.1f} → "
+            f"{np.mean([c[-1] for c in curves]):.1f} | {np.mean([x['train_seconds'] for x in rec['runs']]):.0f} |")
+    lines += ["", f"Figure: `docs/img/{TASKS_FIGURE.name}`."]
+    return lines
+
+
+def plot_tasks(r: dict[str, Any], path: Path) -> None:
+    """Per task: each run's dev J along training (the clone at 0) against greedy's dev J."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(r["tasks"])
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.4), dpi=120, squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        rec = r["tasks"][task]
+        for x in rec["runs"]:
+            cur = np.array(x["chain"]["dev_curve"])
+            ax.plot(cur[:, 0] / 1e6, cur[:, 1], "o-", ms=2, lw=1, alpha=0.8, label=f"seed {x['seed']}")
+        ax.axhline(rec["greedy_dev_J"], color="k", ls="--", lw=1, label=f"greedy ({rec['greedy_dev_J']:.1f})")
+        ax.set_title(f"{task}: s IQM {rec['IQM']:.2f} [{rec['IQM_ci'][0]:.2f}, {rec['IQM_ci'][1]:.2f}]", fontsize=9)
+        ax.set_xlabel("PPO agent-steps (M); 0: the clone")
+        ax.set_ylabel("hard J, dev seeds (lower is better)")
+        ax.legend(fontsize=6)
+    fig.suptitle(f"{r['recipe']}: the oracle's student on every task", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_mpc(task: str, seeds: list[int], every: list[int], suite: str | None = None) -> dict[str, Any]:
     """Open-loop ``oracle-fast`` and ``oracle-mpc`` (every K steps) on ``seeds`` of ``task``: J and seconds."""
     from baselines.evaluation.registry import make_policy
@@ -234,6 +315,8 @@ def render(results: dict[str, Any]) -> str:
         lines += render_mpc(results["mpc"]) + [""]
     if "learners" in results:
         lines += render_learners(results["learners"]) + [""]
+    if "tasks" in results:
+        lines += render_tasks(results["tasks"]) + [""]
     return "\n".join(lines)
 
 
@@ -250,6 +333,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=500_000, help="PPO agent-steps of kickstart")
     parser.add_argument("--eval-freq", type=int, default=100_000)
     parser.add_argument("--root", default=str(ROOT / "runs" / "imitation"))
+    parser.add_argument("--entry-recipe", default="kickstart_oracle", help="the learner of the tasks section")
+    parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks section")
     parser.add_argument("--test-seeds", type=int, default=None, help="score on the first this many test seeds "
                         "(default: all of the task's)")
     parser.add_argument("--teacher-metrics", default=None, help="oracle_seeds.py metrics.json of the teacher on "
@@ -311,14 +396,20 @@ def main(argv: list[str] | None = None) -> None:
                                               a.eval_freq, dev_episodes, test_seeds, hyperparams, n_envs,
                                               None if a.quick else a.teacher_metrics),
                                **provenance("bench_imitation.py", argv_used)}
+    if "tasks" in sections and not a.quick:
+        results["tasks"] = {**run_tasks(suite.name, Path(a.root), a.entry_recipe, seeds,
+                                        [t for t in a.tasks.split(",") if t]),
+                            **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil
 
         shutil.rmtree(tmp)
     print(render(results))
-    if publish("bench_imitation", results, render(results), a.out, a.quick) and a.out is None \
-            and "learners" in results:
-        plot_learners(results["learners"], FIGURE)
+    if publish("bench_imitation", results, render(results), a.out, a.quick) and a.out is None:
+        if "learners" in sections:
+            plot_learners(results["learners"], FIGURE)
+        if "tasks" in sections:
+            plot_tasks(results["tasks"], TASKS_FIGURE)
 
 
 if __name__ == "__main__":

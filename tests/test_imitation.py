@@ -15,8 +15,8 @@ import pe_env
 from baselines.policies.features import SlotFeatures, sort_targets, target_accelerations, target_order
 from baselines.policies.ppo import load_run
 from baselines.training.demos import DemoArgs, build_demonstrations, load_demonstrations
-from baselines.training.imitation import ImitationSpec, teacher_slots
-from baselines.training.train import TrainArgs, train
+from baselines.training.imitation import ImitationSpec, imitation_spec, teacher_slots
+from baselines.training.train import TrainArgs, load_hyperparams, recipe_names, train
 from pe_env.env import PursuitEvasionEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,6 +127,31 @@ def test_kickstart_runs_ppo_with_a_decaying_imitation_term(tmp_path):
     hist = ev["imitation"]["kickstart"]["timesteps_weight_loss"]
     assert len(hist) >= 2 and hist[0][1] > hist[-1][1] >= 0  # the weight decays
     assert ev["history"][-1]["timesteps"] >= 960
+
+
+def test_the_teacher_recipes_are_history_free_and_take_each_tasks_demo_counts():
+    """Issue 22: the clone with its previous action copies itself, so the default student sees no history."""
+    for name in ("bc_oracle", "dagger_oracle", "kickstart_oracle"):
+        hp = load_hyperparams(None, "small", name)
+        assert not hp.get("prev_action") and not hp.get("target_acc"), name
+    assert {"bc_oracle_hist", "kickstart_oracle_hist", "bc_oracle_acc"} <= set(recipe_names())
+    dagger = imitation_spec(load_hyperparams(None, "small", "dagger_oracle"))
+    assert dagger.rounds >= 6 and dagger.round_episodes >= 16
+    large = imitation_spec(load_hyperparams(None, "large", "kickstart_oracle"))
+    assert (large.episodes, large.held_out) == (8, 2)  # the scenario block's demos mapping
+    assert imitation_spec({"demos": {"episodes": 9}, "imitation": {"method": "bc", "episodes": 7}}).episodes == 7
+    with pytest.raises(ValueError, match="demos=.*unknown keys"):
+        imitation_spec({"demos": {"episode": 9}, "imitation": {"method": "bc"}})
+
+
+def test_an_imitation_runs_entry_names_its_teacher(tmp_path):
+    from baselines.leaderboard.entries import _training_block
+
+    run = _train(tmp_path, "bc", {"method": "bc", **FIT, "epochs": 2})
+    block = _training_block([{"path": run, "task": "small", "run": 0}])
+    assert block["teacher"] == "oracle-fast"
+    demo = block["demonstrations"]["small"]
+    assert demo["episodes"] == 5 and demo["method"] == "bc" and demo["teacher_s"] > 0
 
 
 def test_bad_imitation_blocks():

@@ -31,20 +31,25 @@ random: &recipe
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
+  # The imitation recipes' demonstration counts (demos.py sets of oracle-fast; docs/imitation.md): 200 on
+  # random, 170 fitted and 30 held out.
+  demos: {episodes: 170, held_out: 30}
 paper:
   <<: *recipe
-  # 150 demonstrations: 130 fitted, 20 held out (the paper's targets are the same in every episode).
-  demos: {episodes: 130, held_out: 20}
+  # 40 demonstrations: 32 fitted, 8 held out (the paper's targets are the same in every episode).
+  demos: {episodes: 32, held_out: 8}
 small:
   <<: *recipe
   n_steps: 60
   n_timesteps: 2.0e+6
+  demos: {episodes: 400, held_out: 50}
 # 8 copies of 16 agents: the same 128 slots, rollout and agent-step budget as random's 32 copies of 4.
 large:
   <<: *recipe
   n_envs: 8
-  # 30 demonstrations (about 30 s of planning each): 25 fitted, 5 held out; each holds 16 agents' tracks.
-  demos: {episodes: 25, held_out: 5}
+  # 10 demonstrations (about a minute of planning each on one loaded core): 8 fitted, 2 held out; each holds
+  # 16 agents' tracks.
+  demos: {episodes: 8, held_out: 2}
 
 # train.py --recipe NAME: one of these applied over the scenario's block (issue 10's methods).
 recipes:
