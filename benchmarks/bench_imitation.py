@@ -225,7 +225,8 @@ def render_tasks(r: dict[str, Any]) -> list[str]:
              "seeds with the suite's greedy and oracle references; 95 % bootstrap intervals over runs; dev J on 20 "
              f"dev seeds, greedy played on the same seeds). {measured(r)}:", "",
              "| task | runs | agent-steps/run | demos (episodes fitted, teacher s) | test J̄ per run | "
-             "mean s [95 % CI] | IQM s [95 % CI] | dev J: greedy / clone / fine-tuning start → best → end | train s/run |",
+             "mean s [95 % CI] | IQM s [95 % CI] | dev J: greedy / clone / fine-tuning start → best → end | "
+             "train s/run |",
              "|---|---|---|---|---|---|---|---|---|"]
     for task, rec in r["tasks"].items():
         ch = [x["chain"] for x in rec["runs"]]
