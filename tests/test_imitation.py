@@ -197,3 +197,21 @@ def test_history_inputs_agree_between_training_env_demonstrations_and_actor():
         assert np.allclose(seen[t], demo.obs[t], atol=1e-5), t
         assert np.allclose(rec.inputs[t], demo.obs[t], atol=1e-5), t
     assert np.abs(demo.obs[2][:, -SMALL.n_agents - 2 * SMALL.n_targets:-SMALL.n_agents]).max() > 0  # accelerations
+
+
+@pytest.mark.parametrize("scenario", sorted(pe_env.SCENARIOS))
+def test_the_student_plays_its_shipped_model_on_every_scenario(scenario):
+    """``evaluate``'s ``student`` plays the shipped run of each scenario: its J on the first dev seed is the one its
+    training's model selection measured for the kept model (the batched evaluation and the ParallelEnv agree)."""
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import run_episode
+    from baselines.policies.ppo import shipped_model_dir
+
+    run = shipped_model_dir(scenario, "student")
+    policy = make_policy("student")
+    assert policy.track == "learned" and not policy.uses_privileged_info
+    hist = json.loads((run / "evaluations.json").read_text())
+    best = [h for h in hist["history"] if h["J_mean"] <= min(x["J_mean"] for x in hist["history"])][-1]
+    record, _ = run_episode(pe_env.make_config(scenario), policy, seed=hist["eval_seed"])
+    assert record.metrics()["J_hard"] == pytest.approx(best["J"][0], rel=1e-6)
+    assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
