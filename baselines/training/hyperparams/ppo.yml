@@ -31,9 +31,9 @@ random: &recipe
   vf_coef: 0.5
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -1.2}
-  # The imitation recipes' demonstration counts (demos.py sets of oracle-fast; docs/imitation.md): 200 on
-  # random, 170 fitted and 30 held out.
-  demos: {episodes: 170, held_out: 30}
+  # The imitation recipes' demonstration counts (demos.py sets of oracle-fast; docs/imitation.md): 150 on
+  # random, 125 fitted and 25 held out.
+  demos: {episodes: 125, held_out: 25}
 paper:
   <<: *recipe
   # 40 demonstrations: 32 fitted, 8 held out (the paper's targets are the same in every episode).
