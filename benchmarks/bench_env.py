@@ -77,7 +77,7 @@ def batched_stepper(scenario: str, num_envs: int, smooth_infos: bool = True) -> 
         if state["done"]:
             env.reset()
         acts = rng.uniform(-1, 1, size=(num_envs, cfg.n_agents, 2))
-        state["done"] = env.step(acts)[2]
+        state["done"] = env.step(acts)[2].all()
         return num_envs
 
     return step

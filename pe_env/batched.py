@@ -26,9 +26,11 @@ __all__ = ["BatchedPursuitEvasion"]
 class BatchedPursuitEvasion:
     """B copies of ``PursuitEvasionEnv`` with array-in, array-out steps.
 
-    Copy i has its own ``numpy.random.Generator``; ``reset(seed=s)`` seeds copy i with s + i, so copy
-    i reproduces ``PursuitEvasionEnv.reset(seed=s + i)`` step for step. Every copy has the same
-    horizon, so all copies truncate together after ``config.n_steps`` steps.
+    Copy i has its own ``numpy.random.Generator``; ``reset(seed=s)`` (or ``seed(s)`` before a reset)
+    seeds copy i with s + i, so copy i reproduces ``PursuitEvasionEnv.reset(seed=s + i)`` step for step.
+    Every copy has its own clock: ``reset(mask=...)`` starts new episodes in some copies while the others
+    play on, and copy i truncates ``config.n_steps`` steps after its own reset (copies reset together
+    truncate together).
 
     Args:
         config: the game.
@@ -58,19 +60,27 @@ class BatchedPursuitEvasion:
         self.agent_parts = bool(agent_parts)
         self.obs_low, self.obs_high = slot_bounds(observation_slots(config))
         self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
-        self._k = 0
+        self._k = np.zeros(self.num_envs, dtype=np.int64)
         self._x = np.zeros((self.num_envs, config.n_agents, 2))
+        self._a: np.ndarray | None = None
 
     @property
     def t(self) -> np.ndarray:
         """(B,) current times in h."""
-        return np.full(self.num_envs, self.config.t0 + self._k * self.config.dt)
+        return self.config.t0 + self._k * self.config.dt
 
-    def _now(self) -> np.float64:
-        return np.float64(self.config.t0 + self._k * self.config.dt)
+    @property
+    def truncated(self) -> np.ndarray:
+        """(B,) bool: copy i has reached tf (its episode is over until it is reset)."""
+        return self._k >= self.config.n_steps
 
-    def _world(self, t: np.float64) -> tuple[np.ndarray, ...]:
-        """(ξ (B, M, 2), dξ/dt (B, M, 2), s (P, 2), b (P, 2)) at the common time t."""
+    def _now(self) -> np.ndarray:
+        """The copies' time in h: a scalar while every copy is at the same step (the usual case), else (B,)."""
+        k = self._k[0] if (self._k == self._k[0]).all() else self._k
+        return self.config.t0 + k * self.config.dt
+
+    def _world(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(ξ (B, M, 2), dξ/dt (B, M, 2), s (..., P, 2), b (..., P, 2)) at time t (a scalar or (B,))."""
         a, b = self._a, self._b
         return (target_positions(a, b, self._c, t), target_velocities(a, b, t), observer_positions(self.config, t),
                 boresights(self.config, t))
@@ -84,31 +94,66 @@ class BatchedPursuitEvasion:
         """Copy i's privileged information (see ``PursuitEvasionEnv.privileged``)."""
         return PrivilegedInfo(self.config, self._a[i], self._b[i], self._c[i], self._x0[i])
 
+    def seed(self, seed: int | Sequence[int] | None = None) -> None:
+        """Give copy i a new generator: seed + i for an int, seed[i] for B ints, fresh entropy for None.
+
+        The generators draw each copy's next episodes; nothing else changes until the next reset.
+        """
+        self._rngs = [np.random.default_rng(s) for s in self._seeds(seed)]
+
+    def _seeds(self, seed: int | Sequence[int] | None) -> list[int | None]:
+        """Copy i's seed: seed + i, seed[i], or None (fresh entropy); ValueError for a wrong count."""
+        b = self.num_envs
+        if seed is None:
+            return [None] * b
+        seeds = [int(seed) + i for i in range(b)] if np.isscalar(seed) else [int(s) for s in seed]
+        if len(seeds) != b:
+            raise ValueError(f"seed must be an int or {b} ints, got {len(seeds)}")
+        return seeds
+
     def reset(
-        self, seed: int | Sequence[int] | None = None, options: Sequence[dict[str, Any] | None] | None = None
+        self, seed: int | Sequence[int] | None = None, options: Sequence[dict[str, Any] | None] | None = None,
+        mask: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Start a new episode in every copy.
+        """Start a new episode in every copy, or in the copies ``mask`` selects.
 
         Args:
-            seed: None (continue each copy's generator), an int s (copy i gets s + i) or B ints.
-            options: None or B option dicts, as ``PursuitEvasionEnv.reset`` takes.
+            seed: None (continue each copy's generator), or as ``seed()`` (an int s: copy i gets s + i;
+                or B ints); with ``mask``, only the selected copies are re-seeded.
+            options: None or B option dicts, as ``PursuitEvasionEnv.reset`` takes (with ``mask``, the
+                selected copies' entries are used).
+            mask: None (every copy) or (B,) bool: the copies that start a new episode; the others keep
+                their state and clock. The first reset must cover every copy.
 
         Returns:
-            (B, N, D) float32 observations.
+            (B, N, D) float32 observations of every copy.
         """
         b = self.num_envs
-        if seed is not None:
-            seeds = [int(seed) + i for i in range(b)] if np.isscalar(seed) else [int(s) for s in seed]
-            if len(seeds) != b:
-                raise ValueError(f"seed must be an int or {b} ints, got {len(seeds)}")
-            self._rngs = [np.random.default_rng(s) for s in seeds]
+        if mask is None:
+            idx = np.arange(b)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (b,) or mask.dtype != bool:
+                raise ValueError(f"mask must be None or a ({b},) bool array, got {mask.dtype} {mask.shape}")
+            idx = np.flatnonzero(mask)
+            if self._a is None and idx.size < b:
+                raise RuntimeError("reset(mask=...) before the first reset of every copy; call reset() first")
         if options is not None and len(options) != b:
             raise ValueError(f"options must be None or {b} dicts, got {len(options)}")
-        draws = [reset_options(self.config, rng, None if options is None else options[i])
-                 for i, rng in enumerate(self._rngs)]
-        self._x0, self._a, self._b, self._c = (np.stack(d) for d in zip(*draws))
-        self._x = self._x0.copy()
-        self._k = 0
+        if seed is not None:
+            seeds = self._seeds(seed)
+            for i in idx:  # B generators, one per copy (numpy has no batched Generator)
+                self._rngs[i] = np.random.default_rng(seeds[i])
+        draws = [reset_options(self.config, self._rngs[i], None if options is None else options[i]) for i in idx]
+        if not draws:
+            return self.observe()
+        x0, a, b_, c = (np.stack(d) for d in zip(*draws))
+        if idx.size == b:
+            self._x0, self._a, self._b, self._c = x0, a, b_, c
+            self._x = x0.copy()
+        else:
+            self._x0[idx], self._a[idx], self._b[idx], self._c[idx], self._x[idx] = x0, a, b_, c, x0
+        self._k[idx] = 0
         return self.observe()
 
     def observe(self) -> np.ndarray:
@@ -120,29 +165,31 @@ class BatchedPursuitEvasion:
         xi, xi_dot, s, bk = self._world(self._now())
         return encode_state(self.config, self.t, self._x, xi, xi_dot, 2.0 * self._a, s, bk)
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, dict[str, np.ndarray]]:
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Advance every copy by one control step.
 
         Args:
             actions: (B, N, 2) actions in [-1, 1].
 
         Returns:
-            (observations (B, N, D) float32, team rewards (B,), truncated (True at tf for every
-            copy), infos: the step's cost parts as (B,) arrays, as in the ParallelEnv's infos, plus
+            (observations (B, N, D) float32, team rewards (B,), truncated (B,) bool (True for the copies
+            now at tf), infos: the step's cost parts as (B,) arrays, as in the ParallelEnv's infos, plus
             the (B, N) per-agent parts with ``agent_parts``).
         """
-        if self._k >= self.config.n_steps:
-            raise RuntimeError("step() called on finished episodes; call reset() first")
+        if self._a is None or self.truncated.any():
+            raise RuntimeError(f"step() called on finished or unstarted episodes (copies "
+                               f"{np.flatnonzero(self.truncated).tolist()[:10]} at tf); call reset() first")
         act = check_actions(actions, self.config.n_agents)
         if act.shape[0] != self.num_envs:
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.config.n_agents}, 2), got {act.shape}")
         cfg = self.config
-        tq = quadrature_times(cfg, self._now())  # (Q,), shared by every copy
+        tq = quadrature_times(cfg, self._now())  # (Q,) shared by every copy, or (B, Q)
         # Targets at (Q, B): the inner loop of the broadcast runs over the batch; then viewed as (B, Q).
-        xi_q = target_positions(self._a, self._b, self._c, tq[:, None]).transpose(1, 0, 2, 3)
+        tq_qb = tq[:, None] if tq.ndim == 1 else tq.T
+        xi_q = target_positions(self._a, self._b, self._c, tq_qb).transpose(1, 0, 2, 3)
         world = (xi_q, observer_positions(cfg, tq), boresights(cfg, tq))
         self._x, _, parts = advance(cfg, self._x, act, *world, smooth=self.smooth_infos, agents=self.agent_parts)
         self._k += 1
         info = step_info(self.config, parts)
         reward = -info["cost_hard" if self.config.indicator == "hard" else "cost_smooth"]
-        return self.observe(), reward, self._k >= self.config.n_steps, info
+        return self.observe(), reward, self.truncated, info

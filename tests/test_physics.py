@@ -175,7 +175,7 @@ def test_batched_equals_single_step_for_step(scenario):
             obs_s[i], rew, _, trunc, info = env.step(dict(zip(env.possible_agents, acts[i])))
             assert rew["agent_0"] == pytest.approx(rew_b[i], rel=1e-12, abs=1e-14)
             assert info["agent_0"]["missed_smooth"] == pytest.approx(info_b["missed_smooth"][i], rel=1e-12)
-            assert trunc["agent_0"] == done
+            assert trunc["agent_0"] == done[i]
         if k > 40:  # a stretch of the episode is enough; the last step is checked below
             break
     np.testing.assert_allclose(batch.positions[2], singles[2].positions, rtol=0, atol=1e-12)
@@ -185,16 +185,52 @@ def test_batched_truncates_at_tf_and_reset_continues_generators():
     cfg = make_config("small")
     batch = pe_env.BatchedPursuitEvasion(cfg, num_envs=2)
     first = batch.reset(seed=5)
-    done, k = False, 0
-    while not done and k < cfg.n_steps + 1:
+    done, k = np.zeros(2, bool), 0
+    while not done.any() and k < cfg.n_steps + 1:
         _, _, done, _ = batch.step(np.zeros((2, cfg.n_agents, 2)))
         k += 1
-    assert done and k == cfg.n_steps
+    assert done.all() and k == cfg.n_steps
     with pytest.raises(RuntimeError):
         batch.step(np.zeros((2, cfg.n_agents, 2)))
     second = batch.reset()
     assert not np.array_equal(first, second)
     assert np.array_equal(first, pe_env.BatchedPursuitEvasion(cfg, 2).reset(seed=5))
+
+
+def test_batched_partial_reset_restarts_only_the_masked_copies_on_their_own_clock():
+    """Copy 1 restarts mid-episode (seed 40 + 1); copies 0 and 2 play on; each matches its own ParallelEnv."""
+    cfg = make_config("small")
+    batch = pe_env.BatchedPursuitEvasion(cfg, num_envs=3)
+    with pytest.raises(RuntimeError, match="first reset"):
+        batch.reset(mask=np.array([False, True, False]))
+    batch.reset(seed=[7, 8, 9])
+    singles = [pe_env.PursuitEvasionEnv(cfg) for _ in range(3)]
+    for env, s in zip(singles, [7, 8, 9]):
+        env.reset(seed=s)
+    rng = np.random.default_rng(0)
+    lag = 5
+    for k in range(cfg.n_steps + lag):  # copy 1 ends `lag` steps after the others
+        if k == lag:
+            batch.reset(seed=40, mask=np.array([False, True, False]))
+            singles[1].reset(seed=41)
+        if k == cfg.n_steps:
+            batch.reset(mask=np.array([True, False, True]))
+            singles[0].reset()
+            singles[2].reset()
+        acts = rng.uniform(-1, 1, size=(3, cfg.n_agents, 2))
+        obs_b, rew_b, done, info_b = batch.step(acts)
+        for i, env in enumerate(singles):
+            obs, rew, _, trunc, info = env.step(dict(zip(env.possible_agents, acts[i])))
+            np.testing.assert_allclose(obs_b[i], np.stack(list(obs.values())), rtol=0, atol=1e-5)
+            assert rew["agent_0"] == pytest.approx(rew_b[i], rel=1e-12, abs=1e-14)
+            assert info["agent_0"]["t"] == pytest.approx(batch.t[i], abs=1e-12)
+            assert trunc["agent_0"] == done[i]
+        np.testing.assert_allclose(batch.state()[1], singles[1].state(), atol=1e-5)
+    assert done.tolist() == [False, True, False]
+    with pytest.raises(RuntimeError, match=r"copies \[1\] at tf"):
+        batch.step(np.zeros((3, cfg.n_agents, 2)))
+    with pytest.raises(ValueError, match="mask must be"):
+        batch.reset(mask=np.array([1, 0, 1]))
 
 
 def test_agent_shares_add_up_and_sole_coverage_is_the_counterfactual():

@@ -186,7 +186,8 @@ class PEVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
-        obs, reward, truncated, info = self.batched.step(self._actions)
+        obs, reward, ended, info = self.batched.step(self._actions)
+        truncated = bool(ended.all())  # every copy resets together here, so all end together
         self._prev = self._actions.astype(np.float32)
         self._actions = None
         self._ret += reward
