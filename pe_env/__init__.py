@@ -22,6 +22,7 @@ __all__ = [
     "env",
     "make_config",
     "parallel_env",
+    "torchrl_env",
 ]
 __version__ = "0.1.0"
 
@@ -37,6 +38,18 @@ def parallel_env(scenario: str = "paper", render_mode: str | None = None, **over
         **overrides: ``PEConfig`` fields; unknown keys raise TypeError, bad values ValueError.
     """
     return PursuitEvasionEnv(make_config(scenario, **overrides), render_mode=render_mode)
+
+
+def torchrl_env(scenario: str = "paper", num_envs: int = 1, device: Any = "cpu", seed: int | None = None,
+                **overrides: Any):
+    """The game as a batched TorchRL env, ``batch_size [num_envs]`` (``torchrl_batched.PursuitEvasionTorchRLEnv``).
+
+    Needs torchrl (the ``torchrl`` extra); imported here, on the call, so that ``import pe_env`` never loads
+    torch. Copy i of ``seed`` s plays ``parallel_env(scenario, **overrides).reset(seed=s + i)``'s episodes.
+    """
+    from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
+
+    return PursuitEvasionTorchRLEnv(make_config(scenario, **overrides), num_envs=num_envs, device=device, seed=seed)
 
 
 def env(scenario: str = "paper", render_mode: str | None = None, **overrides: Any):

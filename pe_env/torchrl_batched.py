@@ -1,0 +1,137 @@
+"""pe_env as a native batched TorchRL environment: B game copies of ``BatchedPursuitEvasion`` in one ``EnvBase``.
+
+Needs torchrl (the ``torchrl`` extra, or BenchMARL's pin); ``import pe_env`` does not import it
+(``pe_env.torchrl_env(...)`` does, when called).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from pe_env.batched import BatchedPursuitEvasion
+from pe_env.config import PEConfig, make_config
+from pe_env.core import StepParts
+from pe_env.env import step_info
+from pe_env.observation import slot_bounds, state_slots
+
+__all__ = ["DONE_KEYS", "PursuitEvasionTorchRLEnv"]
+
+DONE_KEYS = ("done", "terminated", "truncated")
+
+
+class PursuitEvasionTorchRLEnv(EnvBase):
+    """B copies of the game as one TorchRL env with ``batch_size [B]``, stepped in one numpy call.
+
+    Keys (B copies, N agents, D observation and S state entries, all float32 unless stated):
+
+    | key | shape | meaning |
+    |---|---|---|
+    | (group, "observation") | (B, N, D) | each agent's observation (the ParallelEnv's Box) |
+    | (group, "action") | (B, N, 2) | actions in [-1, 1]; outside it, NaN or inf: ValueError |
+    | (group, "reward") | (B, N, 1) | the team reward −∫L dt of the step, for every agent |
+    | (group, "done" / "terminated" / "truncated") | (B, N, 1) bool | per agent |
+    | "done" / "terminated" / "truncated" | (B, 1) bool | per copy (truncated at tf; never terminated) |
+    | "state" | (B, S) | the global state for centralised critics (``PursuitEvasionEnv.state()``) |
+    | ("info", k) | (B,) float64 | the ParallelEnv's infos: the step's integrals, costs and ``t`` (h) |
+
+    Seeds: ``set_seed(s)`` gives copy i the generator ``numpy.random.default_rng(s + i)``, so copy i plays
+    ``PursuitEvasionEnv.reset(seed=s + i)``'s episodes; ``None`` draws fresh entropy. Resets: a ``"_reset"``
+    (B, 1) or ``(group, "_reset")`` (B, N, 1) mask restarts only those copies (their agents restart together);
+    the others play on, each copy on its own clock.
+
+    Args:
+        config: the game (default: the paper's).
+        num_envs: B, in [1, 1e6].
+        device: where the tensors live (the game itself runs in numpy on the CPU).
+        seed: seeds the copies as ``set_seed`` (None: fresh entropy).
+        group: the name of the agents' group.
+        smooth_infos: also report the smooth-indicator parts (``BatchedPursuitEvasion``); False halves the
+            cost of a step and drops ``missed_smooth``, ``detect_smooth`` and ``cost_smooth`` from the infos.
+    """
+
+    def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
+                 seed: int | None = None, group: str = "agents", smooth_infos: bool = True) -> None:
+        cfg = config if config is not None else make_config("paper")
+        self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos)
+        if not isinstance(group, str) or not group or group in DONE_KEYS + ("state", "info", "_reset"):
+            raise ValueError(f"group={group!r} is invalid; accepted: a non-empty name other than the root keys "
+                             f"{list(DONE_KEYS + ('state', 'info'))}")
+        super().__init__(device=device, batch_size=torch.Size([self.batched.num_envs]))
+        self.config, self.group = cfg, group
+        b, n = self.batched.num_envs, cfg.n_agents
+        self._info = self._zero_info()
+        obs_low, obs_high = (torch.as_tensor(v) for v in (self.batched.obs_low, self.batched.obs_high))
+        st_low, st_high = (torch.as_tensor(v) for v in slot_bounds(state_slots(cfg)))
+        dev = self.device
+        self.full_observation_spec = Composite(
+            {group: Composite(observation=Bounded(obs_low.expand(b, n, -1), obs_high.expand(b, n, -1),
+                                                  shape=(b, n, obs_low.numel()), dtype=torch.float32, device=dev),
+                              shape=(b, n), device=dev),
+             "state": Bounded(st_low.expand(b, -1), st_high.expand(b, -1), shape=(b, st_low.numel()),
+                              dtype=torch.float32, device=dev),
+             "info": Composite({k: Unbounded(shape=(b,), dtype=torch.float64, device=dev) for k in self._info},
+                               shape=(b,), device=dev)},
+            shape=(b,), device=dev)
+        self.full_action_spec = Composite(
+            {group: Composite(action=Bounded(-1.0, 1.0, shape=(b, n, 2), dtype=torch.float32, device=dev),
+                              shape=(b, n), device=dev)}, shape=(b,), device=dev)
+        self.full_reward_spec = Composite(
+            {group: Composite(reward=Unbounded(shape=(b, n, 1), dtype=torch.float32, device=dev), shape=(b, n),
+                              device=dev)}, shape=(b,), device=dev)
+        flags = {k: Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev) for k in DONE_KEYS}
+        agent_flags = {k: Categorical(2, shape=(b, n, 1), dtype=torch.bool, device=dev) for k in DONE_KEYS}
+        self.full_done_spec = Composite({**flags, group: Composite(agent_flags, shape=(b, n), device=dev)},
+                                        shape=(b,), device=dev)
+        self.set_seed(seed)
+
+    def _zero_info(self) -> dict[str, np.ndarray]:
+        """The infos of a step of length zero at t0 (as the ParallelEnv's reset infos), (B,) float64 each."""
+        zero = np.zeros(self.batched.num_envs)
+        smooth = zero if self.batched.smooth_infos else None
+        info = step_info(self.config, StepParts(zero, zero, zero, smooth, smooth))
+        return {**{k: np.asarray(v, dtype=np.float64) for k, v in info.items()}, "t": self.batched.t.copy()}
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.batched.seed(seed)
+
+    def _output(self, obs: np.ndarray, reward: np.ndarray | None) -> TensorDictBase:
+        """The TensorDict of every copy's current observation, state, flags, infos and (after a step) reward."""
+        b, n = self.batched.num_envs, self.config.n_agents
+        ended = self.batched.truncated[:, None]  # (B, 1)
+        never = np.zeros_like(ended)
+        flags = dict(zip(DONE_KEYS, (ended, never, ended)))
+        agents = {"observation": obs, **{k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}}
+        if reward is not None:
+            agents["reward"] = np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1)
+        out = TensorDict(
+            {self.group: TensorDict({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=(b, n)),
+             "state": torch.from_numpy(self.batched.state()),
+             "info": TensorDict({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=(b,)),
+             **{k: torch.from_numpy(v) for k, v in flags.items()}},
+            batch_size=(b,))
+        return out if self.device is None or self.device.type == "cpu" else out.to(self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        mask = None
+        if tensordict is not None:
+            parts = [tensordict.get(k, None) for k in ("_reset", (self.group, "_reset"))]
+            parts = [p.reshape(self.batched.num_envs, -1).any(-1) for p in parts if p is not None]
+            if parts:
+                mask = torch.stack(parts).any(0).cpu().numpy()
+        obs = self.batched.reset(mask=None if mask is None or mask.all() else mask)
+        fresh = self._zero_info()
+        keep = np.zeros(self.batched.num_envs, bool) if mask is None else ~mask
+        self._info = {k: np.where(keep, self._info[k], v) for k, v in fresh.items()}
+        return self._output(obs, None)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get((self.group, "action")).detach().cpu().numpy()
+        obs, reward, _, info = self.batched.step(action)
+        self._info = {**info, "t": self.batched.t.copy()}
+        return self._output(obs, reward)

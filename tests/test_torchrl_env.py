@@ -1,0 +1,150 @@
+"""pe_env as a batched TorchRL env (``pe_env.torchrl_env``): specs, the ParallelEnv's episodes, resets, a collector.
+
+Runs in the main venv (torchrl 0.15) and in BenchMARL's (torchrl 0.11; ``.ci/run``).
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("torchrl")
+
+from torchrl.envs.utils import check_env_specs  # noqa: E402
+
+import pe_env  # noqa: E402
+from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = pe_env.make_config("small")
+
+
+@pytest.mark.parametrize("smooth_infos", [True, False])
+def test_specs_pass_torchrls_own_check(smooth_infos):
+    env = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=0, smooth_infos=smooth_infos)
+    check_env_specs(env, seed=0)
+    n, d = SMALL.n_agents, env.batched.obs_low.shape[0]
+    assert env.batch_size == (3,)
+    assert env.full_observation_spec["agents", "observation"].shape == (3, n, d)
+    assert env.full_action_spec["agents", "action"].shape == (3, n, 2)
+    assert env.full_reward_spec["agents", "reward"].shape == (3, n, 1)
+    assert env.full_done_spec["agents", "truncated"].shape == (3, n, 1) and env.full_done_spec["done"].shape == (3, 1)
+    assert ("cost_smooth" in env.full_observation_spec["info"].keys()) == smooth_infos
+
+
+def test_same_seeds_play_the_parallel_envs_episodes_and_infos():
+    """Copy i of seed s is ParallelEnv.reset(seed=s + i), step for step, over a whole episode and into the next."""
+    b, seed = 3, 21
+    env = pe_env.torchrl_env("small", num_envs=b, seed=seed)
+    singles = [pe_env.parallel_env("small") for _ in range(b)]
+    refs = [s.reset(seed=seed + i)[0] for i, s in enumerate(singles)]
+    td = env.reset()
+    rng = np.random.default_rng(5)
+    j, j_ref = np.zeros(b), np.zeros(b)
+    for k in range(SMALL.n_steps + 3):  # the episode, then the first steps of each copy's next one
+        obs = td["agents", "observation"].numpy()
+        for i, s in enumerate(singles):
+            np.testing.assert_allclose(obs[i], np.stack([refs[i][a] for a in s.possible_agents]), rtol=0, atol=1e-5)
+            np.testing.assert_allclose(td["state"][i].numpy(), s.state(), rtol=0, atol=1e-5)
+        act = rng.uniform(-1, 1, size=(b, SMALL.n_agents, 2)).astype(np.float32)
+        td["agents", "action"] = torch.from_numpy(act)
+        td = env.step(td)
+        nxt = td["next"]
+        for i, s in enumerate(singles):
+            refs[i], rew, term, trunc, info = s.step(dict(zip(s.possible_agents, act[i])))
+            for key, value in info["agent_0"].items():
+                assert abs(float(nxt["info", key][i]) - value) <= 1e-9, (k, i, key)
+            np.testing.assert_allclose(nxt["agents", "reward"][i].numpy(),
+                                       np.full((SMALL.n_agents, 1), rew["agent_0"]), rtol=1e-6)
+            j_ref[i] += info["agent_0"]["cost_hard"]
+            assert bool(nxt["truncated"][i]) == trunc["agent_0"] and not bool(nxt["terminated"][i])
+            assert nxt["agents", "done"][i].squeeze(-1).tolist() == [trunc["agent_0"]] * SMALL.n_agents
+        j += nxt["info", "cost_hard"].numpy()
+        if k == SMALL.n_steps - 1:
+            assert nxt["done"].all()
+            np.testing.assert_allclose(j, j_ref, rtol=0, atol=1e-9)
+            td = env.reset()
+            refs = [s.reset()[0] for s in singles]
+        else:
+            td = nxt
+    assert np.all(np.isfinite(j)) and np.all(j > 0)
+
+
+def test_episode_J_matches_the_rollout_module():
+    """J summed from the float64 infos of a TorchRL rollout equals the ParallelEnv's, to 1e-9 (zero actions)."""
+    from baselines.evaluation.rollout import run_episode
+    from baselines.policies.simple import StationaryPolicy
+
+    env = pe_env.torchrl_env("small", num_envs=2, seed=40)
+    td = env.rollout(SMALL.n_steps, policy=lambda td: td.set(("agents", "action"),
+                                                               torch.zeros(2, SMALL.n_agents, 2)))
+    j = td["next", "info", "cost_hard"].sum(-1).numpy()
+    for i in range(2):
+        ref = run_episode(SMALL, StationaryPolicy(), 40 + i)[0].metrics()["J_hard"]
+        assert abs(j[i] - ref) <= 1e-9
+
+
+def test_partial_reset_restarts_only_the_masked_copies():
+    env = pe_env.torchrl_env("small", num_envs=3, seed=0)
+    td = env.reset()
+    for _ in range(4):
+        td = env.step(env.rand_action(td))["next"]
+    before = td["agents", "observation"].clone()
+    reset = torch.tensor([[False], [True], [False]])
+    out = env.reset(td.set("_reset", reset))
+    single = pe_env.parallel_env("small")
+    single.reset(seed=1)  # copy 1's generator: its second episode follows
+    expected, _ = single.reset()
+    np.testing.assert_allclose(out["agents", "observation"][1].numpy(), np.stack(list(expected.values())), atol=1e-5)
+    torch.testing.assert_close(out["agents", "observation"][[0, 2]], before[[0, 2]])
+    assert out["info", "t"].tolist() == [SMALL.t0 + 4 * SMALL.dt, SMALL.t0, SMALL.t0 + 4 * SMALL.dt]
+    # A group-level mask restarts the whole copy (its agents restart together).
+    group_reset = torch.zeros(3, SMALL.n_agents, 1, dtype=torch.bool)
+    group_reset[2, 0] = True
+    out = env.reset(out.exclude("_reset").set(("agents", "_reset"), group_reset))
+    assert out["info", "t"].tolist() == [SMALL.t0 + 4 * SMALL.dt, SMALL.t0, SMALL.t0]
+
+
+def test_seeding_is_deterministic_and_refuses_bad_actions():
+    a = PursuitEvasionTorchRLEnv(SMALL, num_envs=2)
+    b = PursuitEvasionTorchRLEnv(SMALL, num_envs=2)
+    a.set_seed(9)
+    b.set_seed(9)
+    zero = lambda td: td.set(("agents", "action"), torch.zeros(2, SMALL.n_agents, 2))  # noqa: E731
+    ra, rb = a.rollout(5, policy=zero), b.rollout(5, policy=zero)
+    torch.testing.assert_close(ra["next", "state"], rb["next", "state"])
+    b.set_seed(10)
+    assert not torch.equal(b.reset()["state"], ra[:, 0]["state"])
+    td = a.reset()
+    for bad, match in ((float("nan"), "finite"), (1.5, r"\[-1, 1\]")):
+        act = torch.zeros(2, SMALL.n_agents, 2)
+        act[1, 0, 0] = bad
+        with pytest.raises(ValueError, match=match):
+            a.step(td.set(("agents", "action"), act))
+    with pytest.raises(ValueError, match="num_envs=0 is invalid"):
+        PursuitEvasionTorchRLEnv(SMALL, num_envs=0)
+    with pytest.raises(ValueError, match="group='done' is invalid"):
+        PursuitEvasionTorchRLEnv(SMALL, num_envs=1, group="done")
+
+
+def test_importing_pe_env_does_not_load_torch():
+    code = "import sys, pe_env; assert 'torch' not in sys.modules, 'torch loaded'; print('ok')"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+def test_the_documented_collector_example_runs_verbatim():
+    """docs/clients.md's TorchRL block, as written: a SyncDataCollector stepping every copy at once."""
+    text = (ROOT / "docs" / "clients.md").read_text().split("## TorchRL", 1)[1].split("\n## ", 1)[0]
+    (code,) = re.findall(r"```python\n(.*?)```", text, re.S)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("batch (8, 30)") for line in lines), lines
