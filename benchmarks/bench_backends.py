@@ -42,7 +42,7 @@ _VERSIONS = {"sb3": ("stable_baselines3", "torch"), "rllib1": ("ray", "torch"), 
 def sb3_side(scenario: str, n_envs: int, iterations: int) -> dict[str, float]:
     from bench_rllib import sb3_rate
 
-    from baselines.training.train import TrainArgs
+    from baselines.training.rundir import TrainArgs
 
     t0 = time.perf_counter()
     row = sb3_rate(TrainArgs(scenario=scenario, n_envs=n_envs, progress_bar=False), iterations)
@@ -52,7 +52,7 @@ def sb3_side(scenario: str, n_envs: int, iterations: int) -> dict[str, float]:
 def rllib_side(scenario: str, n_envs: int, iterations: int, runners: int) -> dict[str, float]:
     from bench_rllib import rllib_rate
 
-    from baselines.training.train import TrainArgs
+    from baselines.training.rundir import TrainArgs
 
     t0 = time.perf_counter()
     row = rllib_rate(TrainArgs(scenario=scenario, n_envs=n_envs, progress_bar=False), runners, iterations)
@@ -85,7 +85,7 @@ def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) 
     import torch
 
     from baselines.training.benchmarl import DEFAULT_HYPERPARAMS, benchmarl_settings, build_experiment
-    from baselines.training.train import load_hyperparams
+    from baselines.training.rundir import load_hyperparams
 
     torch.set_num_threads(1)
     cfg = make_config(scenario)
@@ -196,7 +196,7 @@ def main() -> None:
             if SIDES[side] not in rows or row.get("env_steps_per_s", -1.0) > rows[SIDES[side]].get("env_steps_per_s",
                                                                                                      -1.0):
                 rows[SIDES[side]] = row
-    from baselines.training.train import load_hyperparams
+    from baselines.training.rundir import load_hyperparams
 
     results = {**provenance("bench_backends.py", sys.argv[1:]), "quick": a.quick, "scenario": a.scenario,
                "n_agents": make_config(a.scenario).n_agents, "n_envs": a.n_envs,

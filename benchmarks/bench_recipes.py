@@ -41,7 +41,7 @@ from baselines.files import atomic_path  # noqa: E402
 from baselines.leaderboard.references import load_references, ranking  # noqa: E402
 from baselines.leaderboard.stats import interval_estimates, normalised, poi_interval  # noqa: E402
 from baselines.leaderboard.suite import load_suite  # noqa: E402
-from baselines.training.train import load_hyperparams  # noqa: E402
+from baselines.training.rundir import load_hyperparams  # noqa: E402
 
 BASELINE = "baseline"
 REPS, BOOT_SEED = 20_000, 0
@@ -52,7 +52,7 @@ REFERENCE_STYLES = (("greedy", "--"), ("greedy-avoid", ":"), ("oracle", "-."))
 
 def recipes_available() -> list[str]:
     """``baseline`` and every recipe of the shipped hyperparameter file."""
-    from baselines.training.train import recipe_names
+    from baselines.training.rundir import recipe_names
 
     return [BASELINE, *recipe_names()]
 
@@ -122,7 +122,7 @@ def dev_references(cfg, names: list[str], episodes: int) -> dict[str, Any]:
     greedy J matches the one played here, i.e. the same episodes; its entry says so.
     """
     from baselines.policies.ppo import shipped_model_dir
-    from baselines.training.train import EVAL_SEED, reference_scores
+    from baselines.training.rundir import EVAL_SEED, reference_scores
 
     out: dict[str, Any] = {n: r["J_mean"] for n, r in reference_scores(cfg, names, episodes).items() if "J_mean" in r}
     shipped = shipped_model_dir(cfg.name) / "evaluations.json"

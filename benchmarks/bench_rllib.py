@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from report import add_output_args, check_at_least, measured, provenance, publish  # noqa: E402
 
-from baselines.training.train import TrainArgs, build_model, load_hyperparams  # noqa: E402
+from baselines.training.rundir import TrainArgs, load_hyperparams  # noqa: E402
+from baselines.training.sb3 import build_model  # noqa: E402
 from pe_env.config import make_config  # noqa: E402
 
 SB3 = "SB3 (train.py, PEVecEnv)"

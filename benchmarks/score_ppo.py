@@ -24,7 +24,7 @@ from tqdm import tqdm
 from baselines.evaluation.registry import make_policy
 from baselines.evaluation.rollout import run_episode
 from baselines.files import write_atomic
-from baselines.training.train import TEST_SEED
+from baselines.training.rundir import TEST_SEED
 from pe_env.config import make_config
 
 # J is O(10..100); an oracle that returns the greedy plan ties greedy to rounding, and a ratio over a

@@ -25,7 +25,7 @@ import pe_env  # noqa: E402
 from baselines.benchmarl_task import GROUP, PursuitEvasionTask  # noqa: E402
 from baselines.cli import UsageError  # noqa: E402
 from baselines.training.benchmarl import Diagnostics, benchmarl_settings, train_benchmarl  # noqa: E402
-from baselines.training.train import EVAL_SEED, TrainArgs  # noqa: E402
+from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL_EPISODES = 2

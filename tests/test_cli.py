@@ -168,7 +168,7 @@ def test_evaluate_names_a_missing_or_corrupt_model_file_and_a_model_for_another_
 
 @requires_rl
 def test_ship_says_what_it_replaces_and_leaves_no_file_of_the_old_model(tmp_path, capsys):
-    from baselines.training.train import ship
+    from baselines.training.sb3 import ship
 
     run, dest = tmp_path / "run", tmp_path / "models" / "small"
     run.mkdir()

@@ -16,7 +16,8 @@ from baselines.policies.features import SlotFeatures, sort_targets, target_accel
 from baselines.policies.ppo import load_run
 from baselines.training.demos import DemoArgs, build_demonstrations, load_demonstrations
 from baselines.training.imitation import ImitationSpec, teacher_slots
-from baselines.training.train import TrainArgs, train
+from baselines.training.rundir import TrainArgs
+from baselines.training.train import train
 from pe_env.env import PursuitEvasionEnv
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -24,8 +24,10 @@ from baselines.evaluation.rollout import run_episode  # noqa: E402
 from baselines.leaderboard.tamper import RESUME_HP  # noqa: E402
 from baselines.policies.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
 from baselines.policies.simple import RandomPolicy, StationaryPolicy  # noqa: E402
+from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
+from baselines.training.sb3 import build_model  # noqa: E402
 from baselines.training.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
-from baselines.training.train import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
+from baselines.training.train import train  # noqa: E402
 from pe_env.observation import observation_slots, slot_slice  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -281,7 +283,7 @@ def test_difference_reward_is_each_agents_counterfactual_credit():
 
 def test_behaviour_clone_fits_the_expert_and_the_normaliser():
     """The warm start moves the actor's mean towards the expert's actions and feeds VecNormalize its data."""
-    from baselines.training.train import make_train_env
+    from baselines.training.sb3 import make_train_env
     from baselines.training.warmstart import BCSpec, behaviour_clone, collect_demonstrations
 
     feats = SlotFeatures(SMALL, agent_ids=True, sort_targets="assigned")

@@ -12,8 +12,10 @@ import pe_env
 from baselines.policies.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run
 from baselines.training.curriculum import CurriculumSpec
 from baselines.training.mappo import CentralCriticPolicy
+from baselines.training.rundir import TrainArgs
+from baselines.training.sb3 import build_model
 from baselines.training.sb3_vec_env import PEVecEnv, SlotFeatures
-from baselines.training.train import TrainArgs, build_model, train
+from baselines.training.train import train
 from pe_env.core import step_costs, trajectory_parts
 
 SMALL = pe_env.make_config("small")
@@ -100,14 +102,14 @@ def test_curriculum_schedule_is_the_yaml_block(tmp_path):
 
 def test_recipes_of_the_shipped_file_apply_over_the_block():
     from baselines.cli import UsageError
-    from baselines.training.train import _prepare_run, load_hyperparams
+    from baselines.training.rundir import load_hyperparams, prepare_run
 
     base = load_hyperparams(None, "random")
     cur = load_hyperparams(None, "random", "mappo_curriculum")
     assert cur["critic"] == "state" and CurriculumSpec.from_dict(cur["curriculum"]).alpha_end == 100.0
     assert {k: v for k, v in cur.items() if k not in ("critic", "curriculum")} == base
     with pytest.raises(UsageError, match=r"--recipe='nope'.*accepted: \[.*'mappo'"):
-        _prepare_run(TrainArgs(scenario="random", recipe="nope"))
+        prepare_run(TrainArgs(scenario="random", recipe="nope"))
 
 
 def test_recipe_round_trip_and_equal_seeds_give_equal_training(tmp_path):

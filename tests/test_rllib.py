@@ -21,7 +21,7 @@ from baselines.cli import UsageError  # noqa: E402
 from baselines.evaluation.registry import make_policy  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
 from baselines.training.rllib import SeededCopyEnv, rllib_settings, train_rllib  # noqa: E402
-from baselines.training.train import EVAL_SEED, TrainArgs  # noqa: E402
+from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
 
 EVAL_EPISODES = 2
 ROOT = Path(__file__).resolve().parents[1]

@@ -33,7 +33,7 @@ from baselines.benchmarl_task import GROUP, PursuitEvasionTask
 from baselines.leaderboard.suite import load_suite
 from baselines.policies.benchmarl import BEST_CHECKPOINT, BenchmarlActor
 from baselines.policies.ppo import batched_hard_j
-from baselines.training.train import EVAL_SEED, TrainArgs, _prepare_run, finish_run, load_hyperparams
+from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run
 
 __all__ = ["ALGORITHMS", "DEFAULT_HYPERPARAMS", "Diagnostics", "benchmarl_settings", "build_experiment",
            "train_benchmarl"]
@@ -206,7 +206,7 @@ def train_benchmarl(args: TrainArgs) -> Path:
     _check(args)
     args = replace(args, hyperparams=args.hyperparams or str(DEFAULT_HYPERPARAMS),
                    out=args.out or f"runs/benchmarl_{args.algorithm}_{args.scenario}_seed{args.seed}")
-    run_dir = _prepare_run(args)
+    run_dir = prepare_run(args)
     hp = load_hyperparams(args.hyperparams, args.scenario, args.recipe)
     if args.n_envs is not None:
         hp["n_envs"] = args.n_envs

@@ -29,7 +29,7 @@ except ImportError as err:  # train.py imports this module only for --backend rl
                      "torch==2.13.0 && pip install -e \".[rllib]\")") from None
 from baselines.policies.ppo import batched_hard_j
 from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir
-from baselines.training.train import EVAL_SEED, TrainArgs, _prepare_run, finish_run, load_hyperparams
+from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
 
@@ -162,7 +162,7 @@ def train_rllib(args: TrainArgs) -> Path:
     import torch
 
     _check(args)
-    run_dir = _prepare_run(replace(args, out=args.out or f"runs/rllib_{args.scenario}_seed{args.seed}"))
+    run_dir = prepare_run(replace(args, out=args.out or f"runs/rllib_{args.scenario}_seed{args.seed}"))
     hp = load_hyperparams(args.hyperparams, args.scenario)
     if args.n_envs is not None:
         hp["n_envs"] = args.n_envs
