@@ -12,32 +12,37 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from benchmarl.environments.pettingzoo.common import PettingZooClass
+from benchmarl.environments.common import TaskClass
+from torchrl.data import Composite
 from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
-from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
 import pe_env
+from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
 
 __all__ = ["GROUP", "PursuitEvasionTask"]
 
-# TorchRL's PettingZooWrapper puts pe_env's agents (all alike) in one group of this name.
+# The agents' group (all alike). The name TorchRL's PettingZooWrapper gave it, which the task used before it
+# was batched: the shipped BenchMARL models' weights are stored under it.
 GROUP = "agent"
 
 
-class PursuitEvasionTask(PettingZooClass):
-    """pe_env's ParallelEnv through TorchRL's ``PettingZooWrapper``, with the global state for critics.
+class PursuitEvasionTask(TaskClass):
+    """pe_env as one batched TorchRL env (``pe_env.torchrl_env``), as BenchMARL's VMAS tasks are.
+
+    ``get_env_fun(num_envs, ...)`` returns an env with ``batch_size [num_envs]``, so BenchMARL's collector
+    steps every game copy in one numpy call (no ``SerialEnv`` of single games); the global state feeds
+    MAPPO's critic.
 
     Args (of ``TaskClass``):
         name: a label for BenchMARL's experiment names (e.g. the scenario).
         config: ``pe_env.parallel_env`` arguments: ``scenario`` and any ``PEConfig`` overrides.
         reward_scale: the factor on the team reward the learner sees (> 0; 1 keeps the env's reward).
 
-    Seeds: the k-th game copy an env factory (``get_env_fun``) builds is seeded with ``seed + k`` and
-    continues its own generator, so the copies of a run play different games (BenchMARL hands every
-    copy the same seed). TorchRL's wrapper spends that seeded reset on building its specs, so a copy's
-    first played episode is its generator's second. Actions: the env accepts [-1, 1] only; the env's
-    transform clips what the policy sends into that box (an unbounded Normal's samples, a TanhNormal's
-    rounding), while the policy's log-probabilities stay those of the unclipped sample, as in SB3 and RLlib.
+    Seeds: game copy k of an env built with ``seed`` S plays ``parallel_env(...).reset(seed=S + k)``'s
+    episodes, then continues its own generator (BenchMARL would give every copy the same seed). Actions:
+    the env accepts [-1, 1] only; the env's transform clips what the policy sends into that box (an
+    unbounded Normal's samples, a TanhNormal's rounding), while the policy's log-probabilities stay those
+    of the unclipped sample, as in SB3 and RLlib.
 
     Raises:
         TypeError, ValueError: ``config`` is not a valid scenario and overrides, or ``reward_scale`` is not
@@ -53,13 +58,10 @@ class PursuitEvasionTask(PettingZooClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
-        config, copies = dict(self.config), iter(range(1 << 62))
-
-        def make() -> EnvBase:
-            copy_seed = None if seed is None else seed + next(copies)
-            return PettingZooWrapper(pe_env.parallel_env(**config), return_state=True, seed=copy_seed, device=device)
-
-        return make
+        game = self.game
+        # The smooth-indicator infos are not used by the learner (they would double the cost of a step).
+        return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
+                                                smooth_infos=False)
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         key = (GROUP, "action")
@@ -74,14 +76,31 @@ class PursuitEvasionTask(PettingZooClass):
     def supports_discrete_actions(self) -> bool:
         return False
 
-    def has_state(self) -> bool:
-        return True
-
     def has_render(self, env: EnvBase) -> bool:
         return False
 
     def max_steps(self, env: EnvBase) -> int:
         return self.game.n_steps
+
+    def group_map(self, env: EnvBase) -> dict[str, list[str]]:
+        return {GROUP: [f"agent_{i}" for i in range(self.game.n_agents)]}
+
+    def observation_spec(self, env: EnvBase) -> Composite:
+        """The agents' observations, unbatched: ``{GROUP: {"observation": (N, D)}}``."""
+        return Composite({GROUP: env.full_observation_spec_unbatched[GROUP].clone()})
+
+    def state_spec(self, env: EnvBase) -> Composite:
+        """The global state for centralised critics, unbatched: ``{"state": (S,)}``."""
+        return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
+
+    def info_spec(self, env: EnvBase) -> None:
+        return None  # the infos are per game copy (the env's root "info"), not per agent
+
+    def action_spec(self, env: EnvBase) -> Composite:
+        return env.full_action_spec_unbatched
+
+    def action_mask_spec(self, env: EnvBase) -> None:
+        return None
 
     @staticmethod
     def env_name() -> str:

@@ -20,6 +20,7 @@ pytest.importorskip("benchmarl")
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from torchrl.envs import TransformedEnv  # noqa: E402
+from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 import pe_env  # noqa: E402
 from baselines.benchmarl_task import GROUP, PursuitEvasionTask  # noqa: E402
@@ -78,27 +79,34 @@ def test_reload_in_a_new_process_from_another_directory_plays_the_recorded_episo
     assert {p: p.stat().st_mtime_ns for p in run_dir.rglob("*")} == before, "loading the run wrote into it"
 
 
-def test_copies_of_a_run_get_consecutive_seeds():
-    make = PursuitEvasionTask("small", {"scenario": "small"}).get_env_fun(3, True, 7, "cpu")
+def test_the_task_is_one_batched_env_whose_copies_get_consecutive_seeds():
+    task = PursuitEvasionTask("small", {"scenario": "small"})
+    env = task.get_env_fun(3, True, 7, "cpu")()
+    assert env.batch_size == (3,) and task.group_map(env) == {GROUP: ["agent_0", "agent_1"]}
+    check_env_specs(env)
+    env.set_seed(7)  # check_env_specs played on; the task's seed again
+    obs = env.reset()[GROUP, "observation"].numpy()
     for k in range(3):
-        obs = make().reset()[GROUP, "observation"].numpy()
-        game = pe_env.parallel_env("small")
-        game.reset(seed=7 + k)  # TorchRL's wrapper spends the seeded reset on building its specs
-        expected, _ = game.reset()
-        np.testing.assert_allclose(obs, np.stack(list(expected.values())), rtol=1e-6)
+        expected, _ = pe_env.parallel_env("small").reset(seed=7 + k)
+        np.testing.assert_allclose(obs[k], np.stack(list(expected.values())), rtol=0, atol=1e-5)
+    # BenchMARL's models read unbatched specs: (N, D) observations, (S,) state, (N, 2) actions.
+    n, d = 2, obs.shape[-1]
+    assert task.observation_spec(env)[GROUP, "observation"].shape == (n, d)
+    assert task.state_spec(env)["state"].shape == env.full_observation_spec["state"].shape[1:]
+    assert task.action_spec(env)[GROUP, "action"].shape == (n, 2)
 
 
 def test_the_clip_keeps_the_sample_and_a_nan_action_never_passes():
     task = PursuitEvasionTask("small", {"scenario": "small"})
     env = TransformedEnv(task.get_env_fun(1, True, 0, "cpu")(), task.get_env_transforms(None)[0])
     td = env.reset()
-    td[GROUP, "action"] = torch.tensor([[3.0, -2.0], [0.5, 0.0]])
+    td[GROUP, "action"] = torch.tensor([[[3.0, -2.0], [0.5, 0.0]]])
     out = env.step(td)
     # The env played the clipped action; the policy's record keeps its own sample (its log-prob is of that one).
-    assert out[GROUP, "action"].tolist() == [[3.0, -2.0], [0.5, 0.0]]
+    assert out[GROUP, "action"].tolist() == [[[3.0, -2.0], [0.5, 0.0]]]
     assert bool(torch.isfinite(out["next", GROUP, "reward"]).all())
     td = env.reset()
-    td[GROUP, "action"] = torch.tensor([[float("nan"), 0.0], [0.0, 0.0]])
+    td[GROUP, "action"] = torch.tensor([[[float("nan"), 0.0], [0.0, 0.0]]])
     with pytest.raises(ValueError, match="finite"):
         env.step(td)
 
