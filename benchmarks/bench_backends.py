@@ -1,7 +1,7 @@
 """Training throughput of every ``train.py`` backend on one task, side by side: SB3, RLlib (1, 2 runners), BenchMARL.
 
 Run: ``python benchmarks/bench_backends.py [--scenario random] [--n-envs 16] [--iterations 2] [--rounds 1]
-[--rllib-python PY] [--benchmarl-python PY] [--quick] [--out DIR]``.
+[--sweep 16,64,256,1024] [--rllib-python PY] [--benchmarl-python PY] [--quick] [--out DIR]``.
 The backends need different virtual envs (ray[rllib] pins an older gymnasium, BenchMARL an older torchrl), so
 each side runs in a child process of its interpreter (``--rllib-python``, ``--benchmarl-python``; default this
 one; a backend whose interpreter lacks it is an error naming the flag). Every side collects the same iteration,
@@ -9,9 +9,16 @@ one; a backend whose interpreter lacks it is an error naming the flag). Every si
 shipped settings (SB3 and RLlib: ``ppo.yml``'s epochs and minibatch; BenchMARL: ``benchmarl.yml``'s). Each rate
 is over ``--iterations`` timed iterations (collection + update) after a warm-up one, the best of interleaved
 ``--rounds``; start-up (building the learner, Ray's start) is reported apart. One env-step moves every agent.
+For BenchMARL the script also splits each timed iteration into collection (the collector stepping the
+batched env with the policy) and update (the PPO epochs), from callbacks at the end of each.
+
+The sweep (``--sweep``, in the BenchMARL interpreter) measures the batched TorchRL env alone
+(``pe_env.torchrl_env``, with the BenchMARL task's settings: no smooth infos) at each B, random actions
+through ``env.rollout`` over whole episodes, beside the numpy ``BatchedPursuitEvasion`` it wraps.
 
 Results go to ``benchmarks/results/bench_backends.json`` and the table in ``docs/results.md``; ``--out DIR``
-writes ``DIR/bench_backends.json`` only. ``--quick`` (CI) runs one iteration on ``small`` with 2 copies.
+writes ``DIR/bench_backends.json`` only. ``--quick`` (CI) runs one iteration on ``small`` with 2 copies, and a
+sweep of B = 2, 16 over one episode each.
 """
 
 from __future__ import annotations
@@ -36,7 +43,13 @@ SIDES = {"sb3": "SB3 (train.py, PEVecEnv)", "rllib1": "RLlib, 1 env runner", "rl
 _PYTHON = {"sb3": "python", "rllib1": "rllib_python", "rllib2": "rllib_python", "mappo": "benchmarl_python",
            "ippo": "benchmarl_python"}
 _VERSIONS = {"sb3": ("stable_baselines3", "torch"), "rllib1": ("ray", "torch"), "rllib2": ("ray", "torch"),
-             "mappo": ("benchmarl", "torchrl", "torch"), "ippo": ("benchmarl", "torchrl", "torch")}
+             "mappo": ("benchmarl", "torchrl", "torch"), "ippo": ("benchmarl", "torchrl", "torch"),
+             "sweep": ("torchrl", "torch")}
+
+
+def _sizes(text: str) -> list[int]:
+    """The B values of ``--sweep`` ("16,64"; "" for none)."""
+    return [int(v) for v in text.split(",") if v]
 
 
 def sb3_side(scenario: str, n_envs: int, iterations: int) -> dict[str, float]:
@@ -60,13 +73,17 @@ def rllib_side(scenario: str, n_envs: int, iterations: int, runners: int) -> dic
 
 
 def _clock():
-    """A BenchMARL callback recording when each iteration's update ends (``ends``, perf_counter seconds)."""
+    """A BenchMARL callback recording when each iteration's collection (``collected``) and update (``ends``) end."""
     from benchmarl.experiment.callback import Callback
 
     class Clock(Callback):
         def __init__(self) -> None:
             super().__init__()
+            self.collected: list[float] = []
             self.ends: list[float] = []
+
+        def on_batch_collected(self, batch) -> None:
+            self.collected.append(time.perf_counter())
 
         def on_train_end(self, training_td, group: str) -> None:
             self.ends.append(time.perf_counter())
@@ -100,8 +117,52 @@ def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) 
         startup = time.perf_counter() - t0
         experiment.run()
     frames = settings["frames_per_iteration"] * iterations
+    # Timed iteration i (after the warm-up one) collects from the previous update's end to its batch, then updates.
+    collect = [c - e for c, e in zip(clock.collected[1:], clock.ends[:-1])]
+    update = [e - c for c, e in zip(clock.collected[1:], clock.ends[1:])]
     return {"env_steps_per_s": frames / (clock.ends[-1] - clock.ends[0]), "startup_s": startup,
-            "sample_env_steps_per_s": None, "wall_s": time.perf_counter() - t0}
+            "sample_env_steps_per_s": settings["frames_per_iteration"] * len(collect) / sum(collect),
+            "collection_s": sum(collect) / len(collect), "update_s": sum(update) / len(update),
+            "wall_s": time.perf_counter() - t0}
+
+
+def sweep_side(scenario: str, sizes: list[int], env_steps: int) -> dict[str, dict[str, float]]:
+    """Env-steps/s of the batched TorchRL env alone and of the numpy env it wraps, at each B in ``sizes``.
+
+    Random actions over whole episodes (resets included), at least ``env_steps`` env-steps per B; wall time,
+    1 torch thread. The TorchRL env has the BenchMARL task's settings (no smooth infos).
+    """
+    import numpy as np
+    import torch
+
+    from pe_env.batched import BatchedPursuitEvasion
+    from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
+
+    torch.set_num_threads(1)
+    cfg = make_config(scenario)
+    out = {}
+    for b in sizes:
+        episodes = max(1, -(-env_steps // (b * cfg.n_steps)))
+        env = PursuitEvasionTorchRLEnv(cfg, num_envs=b, seed=0, smooth_infos=False)
+        shape = (b, cfg.n_agents, 2)
+
+        def policy(td):
+            return td.set(("agents", "action"), torch.rand(td.batch_size + (cfg.n_agents, 2)) * 2.0 - 1.0)
+
+        t0 = time.perf_counter()
+        for _ in range(episodes):
+            env.rollout(cfg.n_steps, policy=policy)
+        torchrl_rate = episodes * b * cfg.n_steps / (time.perf_counter() - t0)
+        raw, rng = BatchedPursuitEvasion(cfg, b, smooth_infos=False), np.random.default_rng(0)
+        t0 = time.perf_counter()
+        for _ in range(episodes):
+            raw.reset(seed=0)
+            for _ in range(cfg.n_steps):
+                raw.step(rng.uniform(-1.0, 1.0, size=shape))
+        numpy_rate = episodes * b * cfg.n_steps / (time.perf_counter() - t0)
+        out[str(b)] = {"torchrl_env_steps_per_s": torchrl_rate, "numpy_env_steps_per_s": numpy_rate,
+                       "env_steps": episodes * b * cfg.n_steps}
+    return out
 
 
 def run_child(side: str, python: str, a: argparse.Namespace) -> dict:
@@ -111,20 +172,23 @@ def run_child(side: str, python: str, a: argparse.Namespace) -> dict:
     Ray's start-up timing out on a loaded machine) comes back as ``{"error": its last line}``, shown in the table.
     """
     cmd = [python, __file__, "--child", side, "--scenario", a.scenario, "--n-envs", str(a.n_envs), "--iterations",
-           str(a.iterations)]
+           str(a.iterations), "--sweep", a.sweep, *(["--quick"] if a.quick else [])]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         tail = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "no output"
         if "ModuleNotFoundError" in tail or "needs" in tail:
-            raise SystemExit(f"bench_backends.py: {SIDES[side]} failed under {python} ({tail}); accepted: an "
-                             f"interpreter with the backend installed (--{_PYTHON[side].replace('_', '-')})")
+            raise SystemExit(f"bench_backends.py: {SIDES.get(side, side)} failed under {python} ({tail}); accepted: "
+                             "an interpreter with the backend installed "
+                             f"(--{_PYTHON.get(side, 'benchmarl_python').replace('_', '-')})")
         return {"error": tail}
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def child(side: str, a: argparse.Namespace) -> None:
     """Measure ``side`` in this process and print its row (with the versions it ran) as one JSON line."""
-    if side == "sb3":
+    if side == "sweep":
+        row = {"sizes": sweep_side(a.scenario, _sizes(a.sweep), 2_000 if a.quick else 200_000)}
+    elif side == "sb3":
         row = sb3_side(a.scenario, a.n_envs, a.iterations)
     elif side.startswith("rllib"):
         row = rllib_side(a.scenario, a.n_envs, a.iterations, int(side[-1]))
@@ -159,6 +223,26 @@ def render(r: dict) -> str:
         ratio = "—" if base is None else f"{row['env_steps_per_s'] / base:.2f}"
         lines.append(f"| {name} | {versions} | {row['env_steps_per_s']:,.0f} | "
                      f"{row['env_steps_per_s'] * r['n_agents']:,.0f} | {ratio} | {row['startup_s']:.0f} |")
+    split = [(name, rows[name]) for name in (SIDES["mappo"], SIDES["ippo"]) if "collection_s" in rows.get(name, {})]
+    if split:
+        lines += ["", "Where a timed BenchMARL iteration's time goes (callbacks at the end of its collection and of "
+                  "its update):", "", "| backend | collection (s) | update (s) | collection share | collection "
+                  "alone (env-steps/s) |", "|---|---|---|---|---|"]
+        for name, row in split:
+            c, u = row["collection_s"], row["update_s"]
+            lines.append(f"| {name} | {c:.2f} | {u:.2f} | {c / (c + u):.0%} | {row['sample_env_steps_per_s']:,.0f} |")
+    sweep = (r.get("sweep") or {}).get("sizes")
+    if (r.get("sweep") or {}).get("error"):
+        lines += ["", f"The batched TorchRL env alone: failed ({r['sweep']['error']})."]
+    if sweep:
+        versions = ", ".join(f"{k} {v}" for k, v in sorted(r["sweep"]["versions"].items()))
+        lines += ["", f"The batched TorchRL env alone (`pe_env.torchrl_env`, the BenchMARL task's settings: hard "
+                  f"infos only; {versions}) against the numpy `BatchedPursuitEvasion` it wraps, random actions over "
+                  "whole episodes, 1 torch thread:", "", "| B | TorchRL env (env-steps/s) | numpy env (env-steps/s) | "
+                  "TorchRL / numpy |", "|---|---|---|---|"]
+        for b, row in sweep.items():
+            t, n = row["torchrl_env_steps_per_s"], row["numpy_env_steps_per_s"]
+            lines.append(f"| {b} | {t:,.0f} | {n:,.0f} | {t / n:.2f} |")
     return "\n".join(lines)
 
 
@@ -169,6 +253,8 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2, help="timed iterations per side")
     parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds (best one reported)")
     parser.add_argument("--sides", default=",".join(SIDES), help=f"comma-separated subset of {','.join(SIDES)}")
+    parser.add_argument("--sweep", default="16,64,256,1024", help="batch sizes B of the batched TorchRL env alone, "
+                        "comma-separated ('' for none; in the --benchmarl-python interpreter)")
     parser.add_argument("--rllib-python", default=sys.executable, help="interpreter with the rllib extra")
     parser.add_argument("--benchmarl-python", default=sys.executable, help="interpreter with the benchmarl extra")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
@@ -178,8 +264,15 @@ def main() -> None:
         child(a.child, a)
         return
     if a.quick:
-        a.scenario, a.n_envs, a.iterations, a.rounds = "small", 2, 1, 1
+        a.scenario, a.n_envs, a.iterations, a.rounds, a.sweep = "small", 2, 1, 1, "2,16"
     check_at_least(parser, {"--n-envs": a.n_envs, "--iterations": a.iterations, "--rounds": a.rounds})
+    try:
+        sizes = _sizes(a.sweep)
+    except ValueError:
+        sizes = [0]
+    if any(not 1 <= b <= 1_000_000 for b in sizes):
+        parser.error(f"argument --sweep: invalid value {a.sweep!r}; accepted: comma-separated integers in [1, 1e6], "
+                     "or ''")
     sides = [s for s in a.sides.split(",") if s]
     if not sides or any(s not in SIDES for s in sides):
         parser.error(f"argument --sides: invalid value {a.sides!r}; accepted: a comma-separated subset of "
@@ -196,12 +289,16 @@ def main() -> None:
             if SIDES[side] not in rows or row.get("env_steps_per_s", -1.0) > rows[SIDES[side]].get("env_steps_per_s",
                                                                                                      -1.0):
                 rows[SIDES[side]] = row
+    sweep = None
+    if sizes:
+        sweep = run_child("sweep", a.benchmarl_python, a)
+        print(f"batched TorchRL env alone: {sweep.get('sizes', sweep.get('error'))}", flush=True)
     from baselines.training.rundir import load_hyperparams
 
     results = {**provenance("bench_backends.py", sys.argv[1:]), "quick": a.quick, "scenario": a.scenario,
                "n_agents": make_config(a.scenario).n_agents, "n_envs": a.n_envs,
                "n_steps": int(load_hyperparams(None, a.scenario)["n_steps"]), "iterations": a.iterations,
-               "rounds": a.rounds, "rows": rows}
+               "rounds": a.rounds, "rows": rows, "sweep": sweep}
     table = render(results)
     print(table)
     publish("bench_backends", results, table, a.out, a.quick)

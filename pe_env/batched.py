@@ -63,6 +63,7 @@ class BatchedPursuitEvasion:
         self._k = np.zeros(self.num_envs, dtype=np.int64)
         self._x = np.zeros((self.num_envs, config.n_agents, 2))
         self._a: np.ndarray | None = None
+        self._world_now: tuple[np.ndarray, ...] | None = None  # the world at the copies' time, until they move on
 
     @property
     def t(self) -> np.ndarray:
@@ -154,15 +155,22 @@ class BatchedPursuitEvasion:
         else:
             self._x0[idx], self._a[idx], self._b[idx], self._c[idx], self._x[idx] = x0, a, b_, c, x0
         self._k[idx] = 0
+        self._world_now = None
         return self.observe()
+
+    def _current_world(self) -> tuple[np.ndarray, ...]:
+        """``_world`` at the copies' time, computed once between two steps or resets (observe and state share it)."""
+        if self._world_now is None:
+            self._world_now = self._world(self._now())
+        return self._world_now
 
     def observe(self) -> np.ndarray:
         """(B, N, D) float32 observations of the current state."""
-        return encode_observations(self.config, self.t, self._x, *self._world(self._now()))
+        return encode_observations(self.config, self.t, self._x, *self._current_world())
 
     def state(self) -> np.ndarray:
         """(B, S) float32 global states."""
-        xi, xi_dot, s, bk = self._world(self._now())
+        xi, xi_dot, s, bk = self._current_world()
         return encode_state(self.config, self.t, self._x, xi, xi_dot, 2.0 * self._a, s, bk)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -190,6 +198,7 @@ class BatchedPursuitEvasion:
         world = (xi_q, observer_positions(cfg, tq), boresights(cfg, tq))
         self._x, _, parts = advance(cfg, self._x, act, *world, smooth=self.smooth_infos, agents=self.agent_parts)
         self._k += 1
+        self._world_now = None
         info = step_info(self.config, parts)
         reward = -info["cost_hard" if self.config.indicator == "hard" else "cost_smooth"]
         return self.observe(), reward, self.truncated, info

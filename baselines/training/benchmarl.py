@@ -170,8 +170,12 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     model = MlpConfig.get_from_yaml()
     for key, value in settings["model"].items():
         setattr(model, key, value)
-    return Experiment(task=task, algorithm_config=algo, model_config=model, critic_model_config=model, seed=seed,
-                      config=config, callbacks=callbacks)
+    experiment = Experiment(task=task, algorithm_config=algo, model_config=model, critic_model_config=model, seed=seed,
+                            config=config, callbacks=callbacks)
+    # BenchMARL's TransformedEnv around the task's env leaves its specs unlocked, and TorchRL then rebuilds its
+    # step_mdp helper at every step (a fifth of the collection); nothing changes the specs after set-up.
+    experiment.collector.env.set_spec_lock_(True)
+    return experiment
 
 
 def _check(args: TrainArgs) -> None:
