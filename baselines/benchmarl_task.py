@@ -12,11 +12,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from benchmarl.environments.common import TaskClass
 from torchrl.data import Composite
 from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
 
 import pe_env
+from pe_env.observation import observation_slots, slot_bounds, to_unit_box
 from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
 
 __all__ = ["GROUP", "PursuitEvasionTask"]
@@ -37,6 +39,8 @@ class PursuitEvasionTask(TaskClass):
         name: a label for BenchMARL's experiment names (e.g. the scenario).
         config: ``pe_env.parallel_env`` arguments: ``scenario`` and any ``PEConfig`` overrides.
         reward_scale: the factor on the team reward the learner sees (> 0; 1 keeps the env's reward).
+        unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes
+            (``PursuitEvasionTorchRLEnv(unit_box=True)``); ``policy_input`` applies the same map for evaluation.
 
     Seeds: game copy k of an env built with ``seed`` S plays ``parallel_env(...).reset(seed=S + k)``'s
     episodes, then continues its own generator (BenchMARL would give every copy the same seed). Actions:
@@ -49,19 +53,25 @@ class PursuitEvasionTask(TaskClass):
             positive (checked at once).
     """
 
-    def __init__(self, name: str, config: dict[str, Any], reward_scale: float = 1.0) -> None:
+    def __init__(self, name: str, config: dict[str, Any], reward_scale: float = 1.0, unit_box: bool = False) -> None:
         super().__init__(name=name, config=config)
         if not (reward_scale > 0 and reward_scale < float("inf")):
             raise ValueError(f"reward_scale={reward_scale!r} is invalid; accepted: a finite number > 0")
         self.game = pe_env.make_config(**self.config)
-        self.reward_scale = float(reward_scale)
+        self.reward_scale, self.unit_box = float(reward_scale), bool(unit_box)
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
-        game = self.game
+        game, unit_box = self.game, self.unit_box
         # The smooth-indicator infos are not used by the learner (they would double the cost of a step).
         return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
-                                                smooth_infos=False)
+                                                smooth_infos=False, unit_box=unit_box)
+
+    def policy_input(self, obs: np.ndarray) -> np.ndarray:
+        """The policy's input for (..., N, D) float32 observations of the game: as the env hands them to it."""
+        if not self.unit_box:
+            return obs
+        return to_unit_box(obs, *slot_bounds(observation_slots(self.game)))
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         key = (GROUP, "action")
@@ -108,7 +118,8 @@ class PursuitEvasionTask(TaskClass):
 
     def __getstate__(self) -> dict[str, Any]:
         # The config is re-derived on unpickling, so a pickle never carries a stale copy of it.
-        return {"name": self.name, "config": self.config, "reward_scale": self.reward_scale}
+        return {"name": self.name, "config": self.config, "reward_scale": self.reward_scale, "unit_box": self.unit_box}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(state["name"], state["config"], state.get("reward_scale", 1.0))
+        # Pickles from before a key existed reload with its old behaviour.
+        self.__init__(state["name"], state["config"], state.get("reward_scale", 1.0), state.get("unit_box", False))

@@ -11,6 +11,7 @@ from pe_env.config import PEConfig
 
 __all__ = [
     "Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "slot_slice", "state_slots",
+    "to_unit_box",
 ]
 
 # float32 rounding of a difference can overshoot an exact bound by an ulp.
@@ -77,6 +78,20 @@ def slot_bounds(slots: list[Slot]) -> tuple[np.ndarray, np.ndarray]:
     low = np.concatenate([np.full(sl.size, sl.low - _SLACK * max(1.0, abs(sl.low))) for sl in slots])
     high = np.concatenate([np.full(sl.size, sl.high + _SLACK * max(1.0, abs(sl.high))) for sl in slots])
     return low.astype(np.float32), high.astype(np.float32)
+
+
+def to_unit_box(values: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The affine map of the box [low, high] onto [-1, 1], entry by entry (``slot_bounds``' vectors); float32.
+
+    Args:
+        values: (..., K) values in their physical units.
+        low, high: (K,) the box's bounds (low < high).
+
+    Returns:
+        (..., K) float32 values, in [-1, 1] for values inside the box.
+    """
+    mid, half = 0.5 * (high.astype(np.float64) + low), 0.5 * (high.astype(np.float64) - low)
+    return ((values - mid) / half).astype(np.float32)
 
 
 @functools.cache

@@ -18,7 +18,7 @@ from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig, make_config
 from pe_env.core import StepParts
 from pe_env.env import step_info
-from pe_env.observation import slot_bounds, state_slots
+from pe_env.observation import slot_bounds, state_slots, to_unit_box
 
 __all__ = ["DONE_KEYS", "PursuitEvasionTorchRLEnv"]
 
@@ -53,21 +53,28 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         group: the name of the agents' group.
         smooth_infos: also report the smooth-indicator parts (``BatchedPursuitEvasion``); False halves the
             cost of a step and drops ``missed_smooth``, ``detect_smooth`` and ``cost_smooth`` from the infos.
+        unit_box: report the observation and the state mapped from their boxes onto [-1, 1]
+            (``observation.to_unit_box``; the physical units' magnitudes, up to tens, saturate a tanh network).
     """
 
     def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
-                 seed: int | None = None, group: str = "agents", smooth_infos: bool = True) -> None:
+                 seed: int | None = None, group: str = "agents", smooth_infos: bool = True,
+                 unit_box: bool = False) -> None:
         cfg = config if config is not None else make_config("paper")
         self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos)
         if not isinstance(group, str) or not group or group in DONE_KEYS + ("state", "info", "_reset"):
             raise ValueError(f"group={group!r} is invalid; accepted: a non-empty name other than the root keys "
                              f"{list(DONE_KEYS + ('state', 'info'))}")
         super().__init__(device=device, batch_size=torch.Size([self.batched.num_envs]))
-        self.config, self.group = cfg, group
+        self.config, self.group, self.unit_box = cfg, group, bool(unit_box)
         b, n = self.batched.num_envs, cfg.n_agents
         self._info = self._zero_info()
-        obs_low, obs_high = (torch.as_tensor(v) for v in (self.batched.obs_low, self.batched.obs_high))
-        st_low, st_high = (torch.as_tensor(v) for v in slot_bounds(state_slots(cfg)))
+        self.obs_box = (self.batched.obs_low, self.batched.obs_high)
+        self.state_box = slot_bounds(state_slots(cfg))
+        boxes = [self.obs_box, self.state_box]
+        if self.unit_box:  # the boxes' own images, with float32 rounding's slack
+            boxes = [tuple(to_unit_box(v, *box) + (1e-6 if k else -1e-6) for k, v in enumerate(box)) for box in boxes]
+        (obs_low, obs_high), (st_low, st_high) = ((torch.as_tensor(v) for v in box) for box in boxes)
         dev = self.device
         self.full_observation_spec = Composite(
             {group: Composite(observation=Bounded(obs_low.expand(b, n, -1), obs_high.expand(b, n, -1),
@@ -103,6 +110,9 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     def _output(self, obs: np.ndarray, reward: np.ndarray | None) -> TensorDictBase:
         """The TensorDict of every copy's current observation, state, flags, infos and (after a step) reward."""
         b, n = self.batched.num_envs, self.config.n_agents
+        state = self.batched.state()
+        if self.unit_box:
+            obs, state = to_unit_box(obs, *self.obs_box), to_unit_box(state, *self.state_box)
         ended = self.batched.truncated[:, None]  # (B, 1)
         never = np.zeros_like(ended)
         flags = dict(zip(DONE_KEYS, (ended, never, ended)))
@@ -111,7 +121,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             agents["reward"] = np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1)
         out = TensorDict(
             {self.group: TensorDict({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=(b, n)),
-             "state": torch.from_numpy(self.batched.state()),
+             "state": torch.from_numpy(state),
              "info": TensorDict({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=(b,)),
              **{k: torch.from_numpy(v) for k, v in flags.items()}},
             batch_size=(b,))

@@ -38,6 +38,21 @@ def test_specs_pass_torchrls_own_check(smooth_infos):
     assert ("cost_smooth" in env.full_observation_spec["info"].keys()) == smooth_infos
 
 
+def test_unit_box_maps_observation_and_state_onto_minus_one_one():
+    raw = PursuitEvasionTorchRLEnv(SMALL, num_envs=4, seed=3)
+    unit = PursuitEvasionTorchRLEnv(SMALL, num_envs=4, seed=3, unit_box=True)
+    check_env_specs(unit, seed=3)
+    unit.set_seed(3)
+    zero = lambda td: td.set(("agents", "action"), torch.zeros(4, SMALL.n_agents, 2))  # noqa: E731
+    r, u = raw.rollout(SMALL.n_steps, policy=zero), unit.rollout(SMALL.n_steps, policy=zero)
+    for key, box in ((("agents", "observation"), raw.obs_box), ("state", raw.state_box)):
+        low, high = (torch.as_tensor(v, dtype=torch.float64) for v in box)
+        expected = (r[key].double() - (high + low) / 2) / ((high - low) / 2)
+        torch.testing.assert_close(u[key].double(), expected, rtol=0, atol=1e-5)
+        assert float(u[key].abs().max()) <= 1.0 + 1e-6
+    torch.testing.assert_close(u["next", "info", "cost_hard"], r["next", "info", "cost_hard"], rtol=0, atol=0)
+
+
 def test_same_seeds_play_the_parallel_envs_episodes_and_infos():
     """Copy i of seed s is ParallelEnv.reset(seed=s + i), step for step, over a whole episode and into the next."""
     b, seed = 3, 21

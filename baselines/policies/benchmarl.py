@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import re
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -84,10 +85,12 @@ class BenchmarlActor:
         policy: the experiment's policy (``Experiment.policy``), a TensorDict module reading
             ``(group, "observation")`` and writing ``(group, "action")``.
         group: the agent group (pe_env's agents are one group).
+        policy_input: maps the game's observations to the policy's input, as the task's env does
+            (``PursuitEvasionTask.policy_input``); None passes them unchanged.
     """
 
-    def __init__(self, policy, group: str) -> None:
-        self.policy, self.group = policy, group
+    def __init__(self, policy, group: str, policy_input: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.policy, self.group, self.policy_input = policy, group, policy_input
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
@@ -96,6 +99,8 @@ class BenchmarlActor:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
         b = obs.shape[0]
+        if self.policy_input is not None:
+            obs = self.policy_input(obs)
         td = TensorDict({self.group: TensorDict({"observation": torch.as_tensor(obs, dtype=torch.float32)},
                                                 batch_size=obs.shape[:2])}, batch_size=[b])
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -143,7 +148,7 @@ class BenchmarlPolicy(Policy):
         run_config = Path(model) / "config.json"
         if run_config.is_file():  # a train.py run: its config.json is the game it trained on, as for ppo and rllib
             self._cfg = PEConfig(**json.loads(run_config.read_text()))
-        self._actor = BenchmarlActor(experiment.policy, GROUP)
+        self._actor = BenchmarlActor(experiment.policy, GROUP, experiment.task.policy_input)
 
     def check_config(self, config: PEConfig) -> None:
         check_trained_game(self._cfg, config, self._run, shape_only=True)

@@ -40,7 +40,8 @@ __all__ = ["ALGORITHMS", "DEFAULT_HYPERPARAMS", "Diagnostics", "benchmarl_settin
 
 ALGORITHMS = {"mappo": MappoConfig, "ippo": IppoConfig}
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "benchmarl.yml"
-_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "experiment", "algorithm", "model")
+_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "normalize_advantage", "experiment",
+               "algorithm", "model")
 
 
 def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) -> dict[str, Any]:
@@ -63,7 +64,8 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
                   "on_policy_collected_frames_per_batch": frames,
                   "max_n_iters": max(1, math.ceil(total_timesteps / (frames * n_agents))), "max_n_frames": None}
     return {"frames_per_iteration": frames, "iterations": experiment["max_n_iters"],
-            "reward_scale": float(hp.get("reward_scale", 1.0)), "experiment": experiment,
+            "reward_scale": float(hp.get("reward_scale", 1.0)), "unit_box": bool(hp.get("unit_box", False)),
+            "normalize_advantage": bool(hp.get("normalize_advantage", False)), "experiment": experiment,
             "algorithm": dict(hp.get("algorithm", {})), "model": dict(hp.get("model", {}))}
 
 
@@ -97,6 +99,8 @@ class Diagnostics(Callback):
             raise ValueError(f"iteration {self.experiment.n_iters_performed + 1}: the policy sampled non-finite "
                              "actions (training diverged); stopped before they reach the env")
         self._collected = {"action_clipped_fraction": float((act.abs() >= 1.0).float().mean()),
+                           # a TanhNormal's samples never leave the box; this share is near its edges
+                           "action_saturated_fraction": float((act.abs() >= 0.99).float().mean()),
                            "scale_mean": float(scale.mean()), "scale_min": float(scale.min()),
                            "loc_abs_max": float(batch.get((GROUP, "loc")).abs().max()),
                            "log_prob_max": float(batch.get((GROUP, "log_prob")).max())}
@@ -124,7 +128,8 @@ class Diagnostics(Callback):
         import torch
 
         self.experiment.policy.eval()
-        j = batched_hard_j(BenchmarlActor(self.experiment.policy, GROUP), self.cfg, EVAL_SEED, self.eval_episodes)
+        actor = BenchmarlActor(self.experiment.policy, GROUP, self.experiment.task.policy_input)
+        j = batched_hard_j(actor, self.cfg, EVAL_SEED, self.eval_episodes)
         self.experiment.policy.train()
         self.history.append({"timesteps": steps, "wall_s": time.perf_counter() - self._t0, "J_mean": float(j.mean()),
                              "J_std": float(j.std()), "J": j.tolist()})
@@ -154,7 +159,7 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     """
     overrides = {k: v for k, v in cfg.to_dict().items() if k != "name"}
     task = PursuitEvasionTask(name=cfg.name, config={"scenario": cfg.name, **overrides},
-                              reward_scale=settings["reward_scale"])
+                              reward_scale=settings["reward_scale"], unit_box=settings.get("unit_box", False))
     config = ExperimentConfig.get_from_yaml()
     for key, value in {**settings["experiment"], "loggers": ["csv"], "create_json": False, "evaluation": False,
                        "render": False, "train_device": "cpu", "sampling_device": "cpu", "buffer_device": "cpu",
@@ -175,6 +180,9 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     # BenchMARL's TransformedEnv around the task's env leaves its specs unlocked, and TorchRL then rebuilds its
     # step_mdp helper at every step (a fifth of the collection); nothing changes the specs after set-up.
     experiment.collector.env.set_spec_lock_(True)
+    # BenchMARL builds MAPPO's and IPPO's losses with normalize_advantage=False and has no setting for it.
+    for loss in experiment.losses.values():
+        loss.normalize_advantage = settings.get("normalize_advantage", False)
     return experiment
 
 

@@ -2,13 +2,18 @@
 # n_envs: game copies; n_steps: steps of each copy per iteration (an iteration collects n_envs·n_steps
 # env-steps, BenchMARL's "frames"); n_timesteps: agent-steps per run (as SB3's shared mode counts them);
 # reward_scale: the factor on the team reward the learner sees (J is scored on the env's own cost);
+# unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes (the role of
+# SB3's VecNormalize of the observations; the physical units reach 64 km/h on `small`);
+# normalize_advantage: standardise each minibatch's advantages, as SB3 does (BenchMARL's MAPPO and IPPO do not);
 # experiment / algorithm / model: BenchMARL's ExperimentConfig, Mappo/IppoConfig and MlpConfig fields, over
-# BenchMARL's own yaml defaults. Why these differ from BenchMARL's defaults: docs/clients.md, "Stable settings".
-random: &stable
+# BenchMARL's own yaml defaults. Why these differ from BenchMARL's defaults: docs/clients.md, "Settings".
+random: &shipped
   n_envs: 16
   n_steps: 180
   n_timesteps: 2.0e+6
   reward_scale: 0.05
+  unit_box: true
+  normalize_advantage: true
   experiment:
     lr: 3.0e-4
     gamma: 0.995
@@ -16,25 +21,39 @@ random: &stable
     on_policy_minibatch_size: 960
     clip_grad_val: 0.5
   algorithm:
-    use_tanh_normal: false
-    entropy_coef: 0.003
+    # A TanhNormal: samples stay in [-1, 1], so no clip hides the scale from the gradient, and its entropy
+    # (with tanh's Jacobian) falls as samples pile up at the edges, so the entropy bonus pulls them back.
+    use_tanh_normal: true
+    entropy_coef: 0.001
     lmbda: 0.95
-    scale_mapping: biased_softplus_0.3
+    scale_mapping: biased_softplus_0.5
   model:
     num_cells: [128, 128]
-paper: *stable
+paper: *shipped
 small:
-  <<: *stable
+  <<: *shipped
   n_steps: 60
 
 # train.py --recipe NAME: one of these over the scenario's block.
 recipes:
+  # The same, with issue 19's action distribution: an unbounded Normal (starting scale 0.3, as SB3's log_std_init
+  # -1.2) whose samples the task clips into [-1, 1]. Its scale drifted to 4.65 in issue 24's MAPPO run on `small`
+  # (without unit_box and normalize_advantage).
+  clipped_normal:
+    algorithm: {use_tanh_normal: false, entropy_coef: 0.003, lmbda: 0.95, scale_mapping: biased_softplus_0.3}
+  # Issue 19's shipped settings, for comparison: clipped Normal, raw observations, raw advantages.
+  issue19:
+    unit_box: false
+    normalize_advantage: false
+    algorithm: {use_tanh_normal: false, entropy_coef: 0.003, lmbda: 0.95, scale_mapping: biased_softplus_0.3}
   # BenchMARL's own defaults (its yaml files): 10 copies, 6000 frames an iteration, 45 epochs of 400-frame
   # minibatches, lr 5e-5, no entropy bonus, TanhNormal actions, the raw reward. Diverges (docs/clients.md).
   defaults:
     n_envs: 10
     n_steps: 600
     reward_scale: 1.0
+    unit_box: false
+    normalize_advantage: false
     experiment: {}
     algorithm: {}
     model: {}
