@@ -6,7 +6,7 @@
 # SB3's VecNormalize of the observations; the physical units reach 64 km/h on `small`);
 # normalize_advantage: standardise each minibatch's advantages, as SB3 does (BenchMARL's MAPPO and IPPO do not);
 # experiment / algorithm / model: BenchMARL's ExperimentConfig, Mappo/IppoConfig and MlpConfig fields, over
-# BenchMARL's own yaml defaults. Why these differ from BenchMARL's defaults: docs/clients.md, "Settings".
+# BenchMARL's own yaml defaults. Why these differ from BenchMARL's defaults: docs/clients.md, "Settings that learn".
 random: &shipped
   n_envs: 16
   n_steps: 180
