@@ -25,8 +25,13 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 import pe_env  # noqa: E402
 from baselines.benchmarl_task import GROUP, PursuitEvasionTask  # noqa: E402
 from baselines.cli import UsageError  # noqa: E402
-from baselines.training.benchmarl import Diagnostics, benchmarl_settings, train_benchmarl  # noqa: E402
-from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
+from baselines.training.benchmarl import (  # noqa: E402
+    DEFAULT_HYPERPARAMS,
+    Diagnostics,
+    benchmarl_settings,
+    train_benchmarl,
+)
+from baselines.training.rundir import EVAL_SEED, TrainArgs, load_hyperparams  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL_EPISODES = 2
@@ -129,12 +134,31 @@ def test_settings_refuse_unknown_keys_and_count_agent_steps():
     hp = {"n_envs": 4, "n_steps": 60, "experiment": {"lr": 1e-3}, "algorithm": {}, "model": {}}
     s = benchmarl_settings(hp, n_agents=2, total_timesteps=4800)
     assert s["frames_per_iteration"] == 240 and s["iterations"] == 10 and s["experiment"]["lr"] == 1e-3
+    assert s["unit_box"] is False and s["normalize_advantage"] is False  # BenchMARL's own behaviour unless asked
+    shipped = benchmarl_settings(load_hyperparams(DEFAULT_HYPERPARAMS, "small"), 2, 4800)
+    assert shipped["unit_box"] and shipped["normalize_advantage"] and shipped["algorithm"]["use_tanh_normal"]
     with pytest.raises(UsageError, match="unknown experiment keys"):
         benchmarl_settings({**hp, "experiment": {"learning_rate": 1e-3}}, 2, 4800)
     with pytest.raises(UsageError, match="unknown keys"):
         benchmarl_settings({**hp, "ent_coef": 0.0}, 2, 4800)
     with pytest.raises(UsageError, match="--algorithm='masac'"):
         train_benchmarl(TrainArgs(scenario="small", backend="benchmarl", algorithm="masac"))
+
+
+def test_the_driver_sets_what_benchmarl_has_no_setting_for(tmp_path):
+    """Standardised advantages on every group's loss, and the collector env's specs locked (step_mdp cached)."""
+    from baselines.training.benchmarl import build_experiment
+
+    cfg = pe_env.make_config("small")
+    hp = {**load_hyperparams(DEFAULT_HYPERPARAMS, "small"), "n_envs": 2}
+    for flag in (True, False):
+        settings = benchmarl_settings({**hp, "normalize_advantage": flag}, cfg.n_agents, 240)
+        (tmp_path / str(flag)).mkdir()
+        experiment = build_experiment(cfg, "ippo", settings, 0, tmp_path / str(flag))
+        assert [(loss.normalize_advantage, loss.normalize_advantage_exclude_dims)
+                for loss in experiment.losses.values()] == [(flag, (-2,))]
+        assert experiment.collector.env.is_spec_locked and experiment.collector.env.batch_size == (2,)
+        experiment.close()
 
 
 def test_the_documented_route_runs_verbatim(tmp_path):

@@ -180,9 +180,11 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     # BenchMARL's TransformedEnv around the task's env leaves its specs unlocked, and TorchRL then rebuilds its
     # step_mdp helper at every step (a fifth of the collection); nothing changes the specs after set-up.
     experiment.collector.env.set_spec_lock_(True)
-    # BenchMARL builds MAPPO's and IPPO's losses with normalize_advantage=False and has no setting for it.
+    # BenchMARL builds MAPPO's and IPPO's losses with normalize_advantage=False and has no setting for it. Each
+    # agent's advantages are standardised on their own (the advantage is (minibatch, N, 1): dim -2 is the agent).
     for loss in experiment.losses.values():
         loss.normalize_advantage = settings.get("normalize_advantage", False)
+        loss.normalize_advantage_exclude_dims = (-2,)
     return experiment
 
 
