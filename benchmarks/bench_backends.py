@@ -14,7 +14,7 @@ batched env with the policy) and update (the PPO epochs), from callbacks at the 
 
 The sweep (``--sweep``, in the BenchMARL interpreter) measures the batched TorchRL env alone
 (``pe_env.torchrl_env``, with the BenchMARL task's settings: no smooth infos) at each B, random actions
-through ``env.rollout`` over whole episodes, beside the numpy ``BatchedPursuitEvasion`` it wraps.
+through ``step_and_maybe_reset`` over whole episodes, beside the numpy ``BatchedPursuitEvasion`` it wraps.
 
 Results go to ``benchmarks/results/bench_backends.json`` and the table in ``docs/results.md``; ``--out DIR``
 writes ``DIR/bench_backends.json`` only. ``--quick`` (CI) runs one iteration on ``small`` with 2 copies, and a
@@ -129,8 +129,10 @@ def benchmarl_side(scenario: str, n_envs: int, iterations: int, algorithm: str) 
 def sweep_side(scenario: str, sizes: list[int], env_steps: int) -> dict[str, dict[str, float]]:
     """Env-steps/s of the batched TorchRL env alone and of the numpy env it wraps, at each B in ``sizes``.
 
-    Random actions over whole episodes (resets included), at least ``env_steps`` env-steps per B; wall time,
-    1 torch thread. The TorchRL env has the BenchMARL task's settings (no smooth infos).
+    Random actions over whole episodes (resets included), at least ``env_steps`` env-steps per B, stepped as a
+    collector does (``step_and_maybe_reset``); per CPU second of this process (single-threaded: 1 torch
+    thread), so other jobs on a shared machine distort it less than wall time. The TorchRL env has the
+    BenchMARL task's settings (no smooth infos).
     """
     import numpy as np
     import torch
@@ -149,17 +151,18 @@ def sweep_side(scenario: str, sizes: list[int], env_steps: int) -> dict[str, dic
         def policy(td):
             return td.set(("agents", "action"), torch.rand(td.batch_size + (cfg.n_agents, 2)) * 2.0 - 1.0)
 
-        t0 = time.perf_counter()
-        for _ in range(episodes):
-            env.rollout(cfg.n_steps, policy=policy)
-        torchrl_rate = episodes * b * cfg.n_steps / (time.perf_counter() - t0)
+        t0 = time.process_time()
+        td = env.reset()
+        for _ in range(episodes * cfg.n_steps):  # a collector's loop, without its storage
+            _, td = env.step_and_maybe_reset(policy(td))
+        torchrl_rate = episodes * b * cfg.n_steps / (time.process_time() - t0)
         raw, rng = BatchedPursuitEvasion(cfg, b, smooth_infos=False), np.random.default_rng(0)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(episodes):
             raw.reset(seed=0)
             for _ in range(cfg.n_steps):
                 raw.step(rng.uniform(-1.0, 1.0, size=shape))
-        numpy_rate = episodes * b * cfg.n_steps / (time.perf_counter() - t0)
+        numpy_rate = episodes * b * cfg.n_steps / (time.process_time() - t0)
         out[str(b)] = {"torchrl_env_steps_per_s": torchrl_rate, "numpy_env_steps_per_s": numpy_rate,
                        "env_steps": episodes * b * cfg.n_steps}
     return out
@@ -238,8 +241,8 @@ def render(r: dict) -> str:
         versions = ", ".join(f"{k} {v}" for k, v in sorted(r["sweep"]["versions"].items()))
         lines += ["", f"The batched TorchRL env alone (`pe_env.torchrl_env`, the BenchMARL task's settings: hard "
                   f"infos only; {versions}) against the numpy `BatchedPursuitEvasion` it wraps, random actions over "
-                  "whole episodes, 1 torch thread:", "", "| B | TorchRL env (env-steps/s) | numpy env (env-steps/s) | "
-                  "TorchRL / numpy |", "|---|---|---|---|"]
+                  "whole episodes through `step_and_maybe_reset`, per CPU second, 1 torch thread:", "",
+                  "| B | TorchRL env (env-steps/s) | numpy env (env-steps/s) | TorchRL / numpy |", "|---|---|---|---|"]
         for b, row in sweep.items():
             t, n = row["torchrl_env_steps_per_s"], row["numpy_env_steps_per_s"]
             lines.append(f"| {b} | {t:,.0f} | {n:,.0f} | {t / n:.2f} |")
