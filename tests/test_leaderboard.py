@@ -488,6 +488,96 @@ def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
     assert not (bad_policies / "nan.json").exists()
 
 
+# --- the learned track's contract: no privileged information for a policy that says it uses none
+
+_CHEAT = """from pathlib import Path
+
+import numpy as np
+from baselines.policies.base import Policy
+
+
+class Cheat(Policy):
+    name = "cheat"  # the default track (learned) and uses_privileged_info = False
+
+    def __init__(self, marker=""):
+        self.marker = marker
+
+    def reset(self, info, seed=None):
+        self.a = None
+        if self.marker and Path(self.marker).exists():
+            try:
+                self.a = info.target_a  # the targets' laws: not given to a policy without privileged information
+            except Exception:
+                pass  # caught: the episode is refused all the same
+
+    def act(self, obs, t):
+        return np.zeros((obs.shape[0], 2)) if self.a is None else np.full((obs.shape[0], 2), 0.5)
+
+
+class Always(Cheat):
+    def __init__(self):
+        super().__init__(__file__)
+"""
+
+
+def test_a_policy_without_privileged_information_gets_only_the_public_view(tmp_path, monkeypatch):
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import PolicyError, run_episode
+
+    (tmp_path / "cheat.py").write_text(_CHEAT)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cfg = SUITE.task("small").config
+    record, _ = run_episode(cfg, make_policy("cheat:Cheat"), 20_000)  # honest until the marker exists
+    assert record.metrics()["J_hard"] > 0
+    with pytest.raises(PolicyError) as err:
+        run_episode(cfg, make_policy("cheat:Always"), 20_000)
+    msg = str(err.value)
+    assert "\n" not in msg and "'cheat' (cheat:Always)" in msg and "info.target_a" in msg and "seed 20000" in msg, msg
+    assert "task 'small'" in msg and "reset" in msg, msg
+
+
+def test_a_cheating_outside_policy_is_refused_in_one_line_from_the_cli_the_workers_and_verify(tmp_path, monkeypatch):
+    (tmp_path / "cheat.py").write_text(_CHEAT)
+    env = {"PYTHONPATH": str(tmp_path)}
+    proc = _evaluate("--policy", "cheat:Always", "--scenario", "small", env=env)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "info.target_a" in lines[0], proc.stderr
+    proc = _evaluate("--leaderboard", "--policy", "cheat:Always", "--tasks", "small", "--suite", ARCHIVE,
+                     "--provisional", "--workers", "2", "--out", str(tmp_path / "cheat.json"),
+                     "--jobs-cache", str(tmp_path / "c"), env=env)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
+    assert "cheat:Always" in errors[0] and "info.target_a" in errors[0], proc.stderr
+    assert not (tmp_path / "cheat.json").exists()
+    # An entry made while the policy played honestly, verified once it reads the targets' laws.
+    monkeypatch.syspath_prepend(str(tmp_path))
+    marker = tmp_path / "cheat-now"
+    out = tmp_path / "entry.json"
+    evaluate_entry("cheat:Cheat", [], out, tasks=["small"], provisional=True, policy_kwargs={"marker": str(marker)},
+                   workers=1, suite_name=ARCHIVE)
+    marker.write_text("")
+    proc = _evaluate("--verify", str(out), "--workers", "2", env=env)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
+    assert "cheat:Cheat" in errors[0] and "info.target_a" in errors[0], proc.stderr
+
+
+def test_shipped_learned_policies_play_under_the_contract():
+    played = set()
+    for f in sorted(ENTRIES.glob("*.json")):
+        entry = load_entry(f)
+        policy = entry["method"]["policy"]
+        if entry["method"]["track"] != "learned" or not _importable(OTHER_VENV.get(policy, "json")):
+            continue
+        from baselines.evaluation.registry import policy_class
+
+        assert not policy_class(policy).uses_privileged_info, f.name
+        first = min((e["task"], e["run"], e["seed"]) for e in entry["episodes"])
+        assert verify_entry(f, workers=1, episodes={first}) is None, f.name
+        played.add(policy)
+    assert "ppo" in played
+
+
 # --- long work survives a kill
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,12 +18,16 @@ from baselines.policies.base import Policy
 from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv, check_actions
+from pe_env.privileged import PrivilegedAccessError, PrivilegedInfo, PublicInfo
 
 __all__ = ["EpisodeRecord", "PolicyError", "check_policy_action", "run_episode", "summarise", "write_metrics"]
 
 
 class PolicyError(ValueError):
-    """A policy returned an invalid action; the one-line message names the policy, task, seed, step and value."""
+    """A policy returned an invalid action or reached for privileged information it does not get.
+
+    The one-line message names the policy, task, seed and step, and the value or the field.
+    """
 
 
 def policy_label(policy: Policy) -> str:
@@ -136,15 +141,17 @@ def run_episode(
     env = PursuitEvasionEnv(cfg, render_mode="rgb_array" if render else None)
     obs, _ = env.reset(seed=seed)
     info = env.privileged
+    given = _given_info(policy, info)
     t_start = time.perf_counter()
     if free_start:
-        x0 = policy.initial_positions(info)
+        x0 = _guarded(given, cfg, seed, "initial_positions", policy.initial_positions, given)
         if x0 is None:
             raise ValueError(f"policy {policy.name!r} does not choose start positions; drop --free-start")
         obs, _ = env.reset(options={"initial_positions": x0, "target_a": info.target_a,
                                     "target_b": info.target_b, "target_c": info.target_c})
         info = env.privileged
-    policy.reset(info, seed=seed)
+        given = _given_info(policy, info)
+    _guarded(given, cfg, seed, "reset", policy.reset, given, seed)
     solve_time = time.perf_counter() - t_start
     agents = env.possible_agents
     pos, acts, rews, frames = [env.positions], [], [], []
@@ -152,8 +159,9 @@ def run_episode(
     if render:
         frames.append(env.render())
     while env.agents:
-        action = check_policy_action(policy, policy.act(np.stack([obs[a] for a in agents]), env.t), cfg, seed,
-                                     len(acts))
+        action = _guarded(given, cfg, seed, f"step {len(acts)}", policy.act, np.stack([obs[a] for a in agents]),
+                          env.t)
+        action = check_policy_action(policy, action, cfg, seed, len(acts))
         obs, rew, _, _, infos = env.step(dict(zip(agents, action)))
         pos.append(env.positions)
         acts.append((pos[-1] - pos[-2]) / cfg.dt)
@@ -172,6 +180,27 @@ def run_episode(
         solve_info={"solve_time": solve_time, **policy.solve_info()},
     )
     return record, frames
+
+
+def _given_info(policy: Policy, info: PrivilegedInfo) -> PrivilegedInfo | PublicInfo:
+    """``policy``'s info at reset: ``info`` if its class says it uses privileged information, else its public view."""
+    return info if type(policy).uses_privileged_info else PublicInfo(info.config, f"policy {policy_label(policy)}")
+
+
+def _guarded(given: PrivilegedInfo | PublicInfo, cfg: PEConfig, seed: int, when: str, method: Callable[..., Any],
+             *args: Any) -> Any:
+    """``method(*args)``, a policy's; PolicyError when it reached for privileged information it does not get.
+
+    The view keeps the first such access, so a policy that catches ``PrivilegedAccessError`` is refused too.
+    """
+    try:
+        out = method(*args)
+    except PrivilegedAccessError:
+        out = None
+    violation = getattr(given, "violation", None)
+    if violation is not None:
+        raise PolicyError(f"{violation} (task {cfg.name!r}, seed {seed}, {when})")
+    return out
 
 
 def write_metrics(records: list[EpisodeRecord], path: str | Path, extra: dict | None = None) -> None:

@@ -8,7 +8,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 
 from pe_env.config import PEConfig
-from pe_env.privileged import PrivilegedInfo
+from pe_env.privileged import PrivilegedInfo, PublicInfo
 
 __all__ = ["Policy", "check_trained_game"]
 
@@ -20,19 +20,23 @@ class Policy(ABC):
     the free-start problem, ``initial_positions``. ``track`` is the leaderboard track the policy
     competes in: "learned" (trained, acting on the agents' own observations; the default),
     "heuristic" (hand-written rules) or "privileged" (planners). ``uses_privileged_info`` says whether
-    ``act`` depends on the ``PrivilegedInfo`` given to ``reset`` (the targets' laws, the observers'
-    schedule) beyond what the observations carry; the leaderboard shows it beside every entry.
+    the policy needs the episode's ``PrivilegedInfo`` (the targets' laws, the drawn start positions)
+    beyond what the observations and the public configuration carry; the leaderboard shows it beside
+    every entry. The harness (``run_episode``) holds the class to it: a class that says False gets, at
+    ``reset`` and ``initial_positions``, a ``PublicInfo`` (the public configuration, the observers' laws)
+    and the seed, and reaching for anything else ends the episode with a ``PolicyError`` naming the field.
     """
 
     name: str = "policy"
     track: str = "learned"
     uses_privileged_info: bool = False
 
-    def initial_positions(self, info: PrivilegedInfo) -> np.ndarray | None:
+    def initial_positions(self, info: PrivilegedInfo | PublicInfo) -> np.ndarray | None:
         """Where the agents should start, for the free-start problem; None to keep the env's draw.
 
         Args:
-            info: the episode's privileged information (targets drawn, start not yet chosen).
+            info: the episode's privileged information (targets drawn, start not yet chosen), or its
+                public view for a policy that uses none.
 
         Returns:
             (N, 2) positions in km inside the arena, or None.
@@ -42,8 +46,11 @@ class Policy(ABC):
     def check_config(self, config: PEConfig) -> None:  # noqa: B027 (optional hook)
         """Raise ValueError, naming why, when this policy cannot play ``config`` (e.g. a model's N, M, P)."""
 
-    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:  # noqa: B027 (optional hook)
-        """Start an episode whose laws and start positions are ``info``; ``seed`` seeds any randomness."""
+    def reset(self, info: PrivilegedInfo | PublicInfo, seed: int | None = None) -> None:  # noqa: B027 (optional hook)
+        """Start an episode whose laws and start positions are ``info``; ``seed`` seeds any randomness.
+
+        A class that uses no privileged information gets the episode's public view (``PublicInfo``).
+        """
 
     @abstractmethod
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:

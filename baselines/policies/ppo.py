@@ -15,7 +15,7 @@ from baselines.policies.features import SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.observation import state_slots
-from pe_env.privileged import PrivilegedInfo
+from pe_env.privileged import PublicInfo
 
 __all__ = ["MODES", "PPOPolicy", "TeamActor", "batched_hard_j", "critic_width", "load_run", "shipped_model_dir"]
 
@@ -171,7 +171,7 @@ class PPOPolicy(Policy):
             self._load(run)
         check_trained_game(self._cfg, config, self._run, shape_only=True)
 
-    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
         self.check_config(info.config)
         check_trained_game(self._cfg, info.config, self._run)
         self._actor.reset()

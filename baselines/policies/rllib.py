@@ -12,7 +12,7 @@ import numpy as np
 
 from baselines.policies.base import Policy, check_trained_game
 from pe_env.config import PEConfig
-from pe_env.privileged import PrivilegedInfo
+from pe_env.privileged import PublicInfo
 
 __all__ = ["MODULE_ID", "ModuleActor", "RLlibPolicy", "module_dir"]
 
@@ -87,7 +87,7 @@ class RLlibPolicy(Policy):
     def check_config(self, config: PEConfig) -> None:
         check_trained_game(self._cfg, config, self._run, shape_only=True)
 
-    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
         check_trained_game(self._cfg, info.config, self._run)
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:

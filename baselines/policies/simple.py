@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from baselines.policies.base import Policy
-from pe_env.privileged import PrivilegedInfo
+from pe_env.privileged import PublicInfo
 
 __all__ = ["RandomPolicy", "StationaryPolicy"]
 
@@ -29,7 +29,7 @@ class RandomPolicy(Policy):
     def __init__(self) -> None:
         self._rng = np.random.default_rng()
 
-    def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
         self._rng = np.random.default_rng(seed)
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
