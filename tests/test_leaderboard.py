@@ -763,6 +763,16 @@ def test_submit_verifies_copies_rebuilds_and_refuses_to_overwrite(tmp_path, monk
     assert proc.returncode == 2 and "does not verify" in proc.stderr and "J_hard" in proc.stderr, proc.stderr
     assert not (board / "leaderboard" / "entries" / "const-2.json").exists()
     assert not (board / "leaderboard" / "models" / "const-2").exists()
+    assert not (board / "leaderboard" / "policies" / "const-2").exists()
+    # The policy's code stays with the entry: the board rebuilds and the entry verifies without the outside module.
+    kept = board / "leaderboard" / "policies" / "const" / "submitpolicy.py"
+    assert kept.read_text() == _MODEL_POLICY and load_entry(copied)["method"]["code"]["path"] == "../policies/const"
+    (tmp_path / "submitpolicy.py").unlink()
+    built = (board / "leaderboard.json").read_bytes()
+    proc = _evaluate("--build-leaderboard", "--overwrite", *args[:4], "--suite", SUBMIT_SUITE)
+    assert proc.returncode == 0 and (board / "leaderboard.json").read_bytes() == built, proc.stderr
+    proc = _evaluate("--verify", str(copied), "--workers", "2")
+    assert proc.returncode == 0 and "every per-episode record matches" in proc.stdout, proc.stderr
 
 
 def test_rank_of_the_shipped_board():

@@ -65,8 +65,9 @@ class EvalArgs:
         "help": "re-run the entry from its artefacts; exit 0 when every per-episode J matches to 1e-9, else 1",
         "metavar": "ENTRY.json"})
     submit: str | None = field(default=None, metadata={
-        "help": "verify the entry (re-run every episode), copy it and its artefacts into --entries and its "
-                "sibling models/, rebuild the board in --out (default .) and print the entry's scores and rank",
+        "help": "verify the entry (re-run every episode), copy it, its artefacts and an outside policy's code into "
+                "--entries and its siblings models/ and policies/, rebuild the board in --out (default .) and print "
+                "the entry's scores and rank",
         "metavar": "ENTRY.json"})
     build_leaderboard: bool = field(default=False, metadata={
         "help": "write LEADERBOARD.md, leaderboard.json, leaderboard/figures/ and leaderboard/site/ from --entries"})
@@ -241,7 +242,8 @@ def _submit(args: EvalArgs) -> None:
     name = json.loads(Path(args.submit).read_text())["method"]["name"]
     row = next(m for m in payload["methods"] if m["name"] == name)
     print(f"submitted {name}: every episode re-ran equal to 1e-9; wrote {Path(args.entries) / row['file']}"
-          + (f" and its models under {Path(args.entries).parent / 'models'}" if row["artefacts"] else "")
+          + (f", its models under {Path(args.entries).parent / 'models'}" if row["artefacts"] else "")
+          + (f", its code under {Path(args.entries).parent / 'policies'}" if row["method"].get("code") else "")
           + f"; rebuilt {out / 'LEADERBOARD.md'} and {out / 'leaderboard' / 'site'}")
     print(format_scores(row, payload["ranked_tasks"], rank_of(payload, name)))
     print(f"  your row: {out / 'leaderboard' / 'site' / page_name('entry', name)}")

@@ -7,11 +7,13 @@ outside policy needs no edit to the project.
 from __future__ import annotations
 
 import importlib
+import sys
+from pathlib import Path
 from typing import Any
 
 from baselines.policies.base import Policy
 
-__all__ = ["POLICIES", "make_policy", "policy_class"]
+__all__ = ["POLICIES", "add_code_path", "make_policy", "policy_class"]
 
 # name -> "module:Class"; imported lazily so optional dependencies load only when used.
 POLICIES: dict[str, str] = {
@@ -28,6 +30,14 @@ POLICIES: dict[str, str] = {
     "greedy": "baselines.policies.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",
 }
+
+
+def add_code_path(path: str | Path) -> None:
+    """Put the folder ``path`` first on the import path (once): where a submitted entry keeps its policy's code."""
+    folder = str(Path(path).resolve())
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+        importlib.invalidate_caches()
 
 
 def policy_class(name: str) -> type[Policy]:

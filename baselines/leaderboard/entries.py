@@ -80,6 +80,12 @@ def policy_code(policy: str) -> dict[str, Any] | None:
     Raises:
         ValueError: the policy does not import (``registry.policy_class``'s message).
     """
+    source = policy_source(policy)
+    return None if source is None else source[0]
+
+
+def policy_source(policy: str) -> tuple[dict[str, Any], Path] | None:
+    """``policy_code``'s identity and the folder its file names are relative to (the one to import from)."""
     from baselines.evaluation.registry import POLICIES, policy_class
 
     cls = policy_class(policy)
@@ -94,8 +100,15 @@ def policy_code(policy: str) -> dict[str, Any] | None:
     else:
         files = [Path(inspect.getfile(mod))]
         base = files[0].parent
-    return {"module": top, "sha256": {p.relative_to(base).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+    code = {"module": top, "sha256": {p.relative_to(base).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
                                       for p in files}}
+    return code, base
+
+
+def code_path(entry: dict[str, Any], base: Path) -> str:
+    """The folder that holds the entry's kept policy code (``method.code.path``, relative to ``base``), or ""."""
+    rel = entry["method"].get("code", {}).get("path")
+    return str((base / rel).resolve()) if rel else ""
 
 
 def run_models(models: list[str], tasks: list[str]) -> list[dict[str, Any]]:
@@ -132,7 +145,8 @@ def entry_jobs(entry: dict[str, Any], base: Path, tasks: list[str] | None = None
         model = _model_for(entry["artefacts"], base, rec["run"], rec["task"])
         if model is not None:
             kwargs["model"] = model
-        jobs.append(job_of(rec["task"], method["policy"], kwargs, rec["run"], rec["seed"], ev["suite"]))
+        jobs.append(job_of(rec["task"], method["policy"], kwargs, rec["run"], rec["seed"], ev["suite"],
+                           code_path(entry, base)))
     return jobs
 
 
@@ -270,8 +284,8 @@ def _is_provisional(track: str, runs: int) -> bool:
 
 def _cache_path(cache: str | Path, jobs: list[Job], context: dict[str, Any]) -> Path:
     method = {k: v for k, v in context["method"].items() if k not in ("name", "description", "url")}
-    key = canonical_hash({"jobs": [list(j.__dict__.values()) for j in jobs], "method": method,
-                          "artefacts": context["artefacts"], "versions": context["versions"]})
+    key = canonical_hash({"jobs": [[j.task, j.policy, j.kwargs, j.run, j.seed, j.suite] for j in jobs],
+                          "method": method, "artefacts": context["artefacts"], "versions": context["versions"]})
     return Path(cache) / f"{key[:24]}.jsonl"
 
 
@@ -424,7 +438,7 @@ def validate_entry(entry: Any, base: Path) -> None:
     if unknown:
         raise EntryError(f"field evaluation.tasks: {unknown[0][:80]!r} is not a task of {suite.name}; accepted: "
                          f"{sorted(suite.tasks)}")
-    cls = _check_method(method)
+    cls = _check_method(method, base)
     runs = _check_runs(entry, cls)
     _check_episodes(entry, suite)
     derived = {"provisional": _is_provisional(cls.track, runs),
@@ -442,16 +456,28 @@ def validate_entry(entry: Any, base: Path) -> None:
         _check_reference(entry, suite)
 
 
-def _check_method(method: dict[str, Any]) -> type:
-    """The entry's policy class, after checking the track, privileged-info and code fields against it."""
-    from baselines.evaluation.registry import policy_class
+def _check_method(method: dict[str, Any], base: Path) -> type:
+    """The entry's policy class, after checking the track, privileged-info and code fields against it.
 
+    An entry whose ``method.code.path`` names the folder that keeps its code (``--submit`` writes it)
+    imports the policy from there; any other outside policy is found on the import path (``PYTHONPATH``).
+    """
+    from baselines.evaluation.registry import add_code_path, policy_class
+
+    kept = method.get("code", {}).get("path")
+    if kept is not None:
+        folder = base / kept
+        if Path(kept).is_absolute() or not folder.is_dir():
+            raise EntryError(f"field method.code.path: {kept[:200]!r} is not a folder next to the entry; accepted: "
+                             "the folder --submit keeps the policy's code in (../policies/<name>)")
+        add_code_path(folder)
     try:
         cls = policy_class(method["policy"])
         code = policy_code(method["policy"])
     except ValueError as err:
         raise EntryError(f"field method.policy: {' '.join(str(err).split())[:300]} (the track and privileged-info "
-                         "fields are re-derived from the class: put its module on PYTHONPATH)") from None
+                         "fields are re-derived from the class: put its module on PYTHONPATH, or keep its code "
+                         "with the entry through --submit)") from None
     for key, value in (("track", cls.track), ("uses_privileged_info", cls.uses_privileged_info)):
         if method[key] != value:
             raise EntryError(f"field method.{key}: {method[key]!r}, but {method['policy']} says {value!r}")

@@ -44,6 +44,8 @@ class Job:
         run: index of the training run (0 for policies with one run).
         seed: the env's reset seed.
         suite: the suite name.
+        path: a folder put first on the import path before the policy is imported (a submitted entry's
+            kept code, ``method.code.path``); "" for none.
     """
 
     task: str
@@ -52,6 +54,7 @@ class Job:
     run: int
     seed: int
     suite: str
+    path: str = ""
 
 
 def job_key(rec: dict[str, Any]) -> tuple[str, int, int]:
@@ -81,7 +84,7 @@ def run_job(job: Job) -> dict[str, Any]:
     Returns:
         {task, policy, run, seed, J_hard, J_smooth, energy, m_bar, n_bar, return, wall_s, [oracle fields]}.
     """
-    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.registry import add_code_path, make_policy
     from baselines.evaluation.rollout import run_episode
     from baselines.leaderboard.suite import load_suite
 
@@ -89,6 +92,8 @@ def run_job(job: Job) -> dict[str, Any]:
     cfg = suite.task(job.task).config
     key = (job.policy, job.kwargs)
     if key not in _POLICIES:
+        if job.path:
+            add_code_path(job.path)
         _POLICIES[key] = make_policy(job.policy, **json.loads(job.kwargs))
     t0 = time.perf_counter()
     record, _ = run_episode(cfg, _POLICIES[key], job.seed)
@@ -175,9 +180,9 @@ def run_jobs(jobs: Iterable[Job], workers: int | None = None, backend: str = "pr
     return sorted(records, key=lambda r: (r["policy"], *job_key(r)))
 
 
-def job_of(task: str, policy: str, kwargs: dict[str, Any], run: int, seed: int, suite: str) -> Job:
+def job_of(task: str, policy: str, kwargs: dict[str, Any], run: int, seed: int, suite: str, path: str = "") -> Job:
     """A ``Job`` with ``kwargs`` serialised canonically."""
-    return Job(task, policy, json.dumps(kwargs, sort_keys=True), run, seed, suite)
+    return Job(task, policy, json.dumps(kwargs, sort_keys=True), run, seed, suite, path)
 
 
 def append_record(path: str | Path, rec: dict[str, Any]) -> None:

@@ -1,9 +1,11 @@
 """Submitting an entry to the board: verify it, copy it and its artefacts in, rebuild, report its scores.
 
 ``submit`` re-runs every episode of the entry from its artefacts (``entries.verify_entry``), copies the
-entry to ``<entries>/<name>.json`` and each artefact's hashed files to ``<entries>/../models/<name>/run<k>/
-[<task>]`` (the entry's artefact paths rewritten to point there, hashes unchanged), refuses anything that
-would replace another entry or its models, and rebuilds the board. What it writes is what an outside
+entry to ``<entries>/<name>.json``, each artefact's hashed files to ``<entries>/../models/<name>/run<k>/
+[<task>]`` (the entry's artefact paths rewritten to point there, hashes unchanged) and an outside
+policy's hashed code to ``<entries>/../policies/<name>/`` (``method.code.path``, from where the board
+imports it: no ``PYTHONPATH`` needed once submitted), refuses anything that would replace another entry,
+its models, its code or its module name, and rebuilds the board. What it writes is what an outside
 group's pull request holds.
 """
 
@@ -16,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from baselines.files import write_atomic
-from baselines.leaderboard.entries import EntryError, load_entry, verify_entry
+from baselines.leaderboard.entries import EntryError, load_entry, policy_source, verify_entry
 from baselines.leaderboard.site import page_name
 from baselines.leaderboard.suite import DEFAULT_SUITE
 
@@ -95,20 +97,37 @@ def submit(entry_path: str | Path, entries_dir: str | Path, out: str | Path, rea
     entries_dir = Path(entries_dir)
     dest = entries_dir / f"{_slug(name)}.json"
     models = entries_dir.parent / "models" / _slug(name)
+    code = entry["method"].get("code")
+    kept = entries_dir.parent / "policies" / _slug(name)
     if dest.exists():
         raise EntryError(f"{dest} exists: the board already holds an entry of that name; accepted: an entry with "
                          "another method.name")
     for other in sorted(entries_dir.glob("*.json")):
-        if json.loads(other.read_text()).get("method", {}).get("name") == name:
+        method = json.loads(other.read_text()).get("method", {})
+        if method.get("name") == name:
             raise EntryError(f"method.name {name!r} is taken by {other}; accepted: a name no entry on the board has")
+        theirs = method.get("code", {})
+        if code and theirs.get("module") == code["module"] and theirs.get("sha256") != code["sha256"]:
+            raise EntryError(f"method.code.module {code['module']!r} is the module of {other}'s policy, with other "
+                             "files; accepted: another top-level module name (one process imports one of them)")
     if entry["artefacts"] and models.exists():
         raise EntryError(f"{models} exists: another entry's models; accepted: an entry with another method.name")
+    if code and kept.exists():
+        raise EntryError(f"{kept} exists: another entry's code; accepted: an entry with another method.name")
     mismatch = verify_entry(src, workers=workers, backend=backend, address=address)
     if mismatch:
         raise EntryError(f"entry {src} does not verify: {mismatch}")
     base = src.resolve().parent
-    copied, made_models = [], not models.exists()
+    copied, made = [], [d for d in (models, kept) if not d.exists()]
     try:
+        if code:  # the files whose hashes the entry holds, from where the policy was imported
+            code_base = policy_source(entry["method"]["policy"])[1]
+            for file in sorted(code["sha256"]):
+                target = kept / file
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(code_base / file, target)
+                copied.append(target)
+            code["path"] = Path(os.path.relpath(kept, entries_dir)).as_posix()
         for art in entry["artefacts"]:
             rel = Path(f"run{art['run']}") / (art["task"] or "")
             for file in sorted(art["sha256"]):
@@ -126,6 +145,7 @@ def submit(entry_path: str | Path, entries_dir: str | Path, out: str | Path, rea
     except Exception:
         for path in copied:
             path.unlink(missing_ok=True)
-        if made_models and models.exists():
-            shutil.rmtree(models)
+        for folder in made:
+            if folder.exists():
+                shutil.rmtree(folder)
         raise
