@@ -228,6 +228,30 @@ def test_verify_passes_and_catches_a_changed_record(stationary_entry, tmp_path):
     assert proc.returncode == 1 and "seed 20007" in proc.stderr and "J_hard" in proc.stderr
 
 
+def _consistent_edit(entry: dict, index: int, path: Path) -> Path:
+    """``entry`` with episode ``index``'s J, energy and return moved together (its parts agree), written to ``path``."""
+    edited = json.loads(json.dumps(entry))
+    rec = edited["episodes"][index]
+    rec.update(J_hard=rec["J_hard"] + 1.0, energy=rec["energy"] + 1.0 / SUITE.task("small").config.w_energy,
+               **{"return": rec["return"] - 1.0})
+    path.write_text(json.dumps(edited))
+    return path
+
+
+def test_verify_finds_tampering_early(stationary_entry, tmp_path):
+    entry = json.loads(stationary_entry.read_text())
+    seeds = [e["seed"] for e in entry["episodes"]]
+    edited = json.loads(json.dumps(entry))
+    edited["episodes"][40]["J_hard"] -= 1.0  # J alone: its parts disagree, and no episode is played
+    (tmp_path / "j.json").write_text(json.dumps(edited))
+    said = verify_entry(tmp_path / "j.json", workers=1)
+    assert f"seed {seeds[40]}" in said and "J_hard" in said and "no episode re-run" in said, said
+    said = verify_entry(_consistent_edit(entry, 0, tmp_path / "first.json"), workers=1)  # the first is sampled
+    assert f"seed {seeds[0]}" in said and "the sample of 8 episodes" in said, said
+    said = verify_entry(_consistent_edit(entry, 1, tmp_path / "second.json"), workers=2)  # the second is not
+    assert f"seed {seeds[1]}" in said and f"the other {len(seeds) - 8} episodes" in said, said
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda e: e["method"].pop("track"), "field method: 'track' is a required property"),
     (lambda e: e["episodes"][3].update(J_hard="low"), "field episodes[3].J_hard"),

@@ -5,8 +5,9 @@ per-episode record and its artefacts (model directories with the SHA-256 of each
 to the entry file), and for an outside policy the SHA-256 of its code. An entry is trusted only for what
 is re-derived: loading one recomputes every field that decides rank or status (track, privileged
 information, reference status, run count, provisional, partial, suite, seeds, artefact and code hashes)
-and refuses it, naming the field, where the file disagrees. ``verify`` then re-runs every episode from the
-artefacts and requires each per-episode number to match.
+and refuses it, naming the field, where the file disagrees. ``verify`` then checks each record's internal
+consistency, re-runs a sample of the episodes from the artefacts, then the rest, and requires each
+per-episode number to match.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entr
 SCHEMA_PATH = Path(__file__).resolve().parent / "entry.schema.json"
 MIN_RUNS = 5  # a learned method is at least this many independent training runs, unless provisional
 VERIFY_TOL = 1e-9
+VERIFY_SAMPLE = 8  # episodes --verify re-runs before the rest, spread over the entry's tasks and runs
 PROJECT_PACKAGES = ("baselines", "pe_env")  # code identified by the entry's code_commit, not hashed
 MAX_ENTRY_BYTES = 64 * 2**20
 CHECKPOINT_RULE = ("best_model.zip: the best of train.py's evaluations (every --eval-freq steps) on the first 20 "
@@ -582,13 +584,17 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
                  episodes: set[tuple[str, int, int]] | None = None) -> str | None:
     """Re-run every episode of the entry at ``path`` (optionally only ``tasks``) from its artefacts.
 
+    Cheap checks first, so that a tampered entry is refused early: each record's internal consistency
+    (J_hard = w_E E + w_m m̄ + w_n n̄ and the return = −J of the task's indicator; no episode played), then a
+    sample of ``VERIFY_SAMPLE`` episodes spread over the tasks and runs, then the rest.
+
     Args:
         episodes: only these (task, run, seed) episodes (a sample, e.g. CI's check that no entry rots);
             ValueError when one of them is not in the entry.
 
     Returns:
         None when every per-episode number matches to ``VERIFY_TOL`` (relative to max(1, |value|)),
-        else a one-line description of the first mismatch.
+        else a one-line description of the first mismatch and of the stage that found it.
     """
     path = Path(path)
     entry = load_entry(path)
@@ -598,14 +604,37 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
         if missing:
             raise ValueError(f"episodes={sorted(missing)[:3]} are not in entry {path}")
         jobs = [j for j in jobs if (j.task, j.run, j.seed) in episodes]
-    records = {job_key(r): r for r in run_jobs(jobs, workers=workers, backend=backend, address=address,
-                                                desc="verifying")}
-    for rec in sorted(entry["episodes"], key=job_key):
-        if job_key(rec) not in records:
+    recorded = {job_key(rec): rec for rec in entry["episodes"]}
+    suite = load_suite(entry["evaluation"]["suite"])
+    for job in jobs:
+        wrong = _inconsistency(recorded[job.task, job.run, job.seed], suite.task(job.task).config)
+        if wrong is not None:
+            return f"{wrong} (internal consistency: no episode re-run)"
+    n = min(len(jobs), VERIFY_SAMPLE)
+    picked = [jobs[round(i * (len(jobs) - 1) / max(1, n - 1))] for i in range(n)]  # distinct: the step is >= 1
+    chosen = set(picked)
+    rest = [j for j in jobs if j not in chosen]
+    for stage, part in ((f"the sample of {len(picked)} episodes re-run first", picked),
+                        (f"the other {len(rest)} episodes", rest)):
+        if not part:
             continue
-        new = records[job_key(rec)]
-        for k in RECORD_FIELDS:
-            if abs(new[k] - rec[k]) > VERIFY_TOL * max(1.0, abs(rec[k])):
-                return (f"task {rec['task']} run {rec['run']} seed {rec['seed']}: {k} = {new[k]!r} re-run, "
-                        f"{rec[k]!r} in the entry")
+        for new in run_jobs(part, workers=workers, backend=backend, address=address, desc="verifying"):
+            rec = recorded[job_key(new)]
+            for k in RECORD_FIELDS:
+                if abs(new[k] - rec[k]) > VERIFY_TOL * max(1.0, abs(rec[k])):
+                    return (f"task {rec['task']} run {rec['run']} seed {rec['seed']}: {k} = {new[k]!r} re-run, "
+                            f"{rec[k]!r} in the entry (found in {stage})")
+    return None
+
+
+def _inconsistency(rec: dict[str, Any], cfg: Any) -> str | None:
+    """Where the record disagrees with itself: J_hard against its parts, the return against the task's J."""
+    where = f"task {rec['task']} run {rec['run']} seed {rec['seed']}"
+    parts = cfg.w_energy * rec["energy"] + cfg.w_missed * rec["m_bar"] + cfg.w_detect * rec["n_bar"]
+    if abs(parts - rec["J_hard"]) > VERIFY_TOL * max(1.0, abs(rec["J_hard"])):
+        return (f"{where}: J_hard = {rec['J_hard']!r} in the entry, but its parts give w_E E + w_m m_bar + w_n n_bar "
+                f"= {parts!r}")
+    key = "J_hard" if cfg.indicator == "hard" else "J_smooth"
+    if abs(rec["return"] + rec[key]) > VERIFY_TOL * max(1.0, abs(rec[key])):
+        return f"{where}: return = {rec['return']!r} in the entry, but {key} = {rec[key]!r} (the return is -{key})"
     return None
