@@ -341,6 +341,31 @@ def test_shipped_leaderboard_rebuilds_byte_identical(name, tmp_path):
         assert top.split("<!-- /leaderboard:top -->")[0] in readme.read_text()
 
 
+def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
+    entries = tmp_path / "leaderboard" / "entries"
+    entries.mkdir(parents=True)
+    shutil.copy(ENTRIES / "greedy.json", entries)
+    for name, teacher in (("ppo", None), ("student", "oracle-fast")):
+        entry = json.loads((ENTRIES / "ppo.json").read_text())
+        for art in entry["artefacts"]:  # the shipped models, from the new folder
+            art["path"] = Path(os.path.relpath(ENTRIES / art["path"], entries)).as_posix()
+        entry["method"]["name"] = name
+        if teacher:
+            entry["training"]["teacher"] = teacher
+        (entries / f"{name}.json").write_text(json.dumps(entry))
+    payload = build(entries, tmp_path, suite_name=SUITE.name)
+    assert {m["name"]: m["teacher"] for m in payload["methods"]} == {"greedy": None, "ppo": "none",
+                                                                     "student": "oracle-fast"}
+    md = (tmp_path / "LEADERBOARD.md").read_text()
+    head = next(line for line in md.splitlines() if line.startswith("| rank |")).split(" | ")
+    column = head.index("teacher")
+    rows = {cells[1]: cells[column] for line in md.splitlines()
+            if line.startswith("| ") and len(cells := line.split(" | ")) == len(head) and cells[0] != "| rank"}
+    assert rows == {"student": "oracle-fast", "ppo": "none", "greedy": "–"}, rows
+    index = (tmp_path / "leaderboard" / "site" / "index.html").read_text()
+    assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wide">' in index
+
+
 def test_reference_anchors_score_zero_and_one():
     payload = json.loads((ROOT / "leaderboard.json").read_text())
     by = {m["name"]: m for m in payload["methods"]}

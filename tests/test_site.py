@@ -227,7 +227,16 @@ def test_screenshots_are_not_blank(site, browser, tmp_path):
         assert pixel_std(png) > 10, (page, browser.width_label)
         width = browser.execute_script("return window.innerWidth;")
         assert width == WIDTHS[browser.width_label][0]
-    if browser.width_label == "desktop":  # the whole main table shows on a laptop screen, no sideways scroll
-        browser.get((site / "index.html").as_uri())
-        assert browser.execute_script("var s = document.querySelector('table.board').parentNode;"
-                                      "return s.scrollWidth <= s.clientWidth;")
+    # The main table shows without sideways scrolling: all of it on a laptop screen; on a phone rank, method
+    # and IQM with its interval.
+    browser.get((site / "index.html").as_uri())
+    assert browser.execute_script("var s = document.querySelector('table.board').parentNode;"
+                                  "return s.scrollWidth <= s.clientWidth;"), browser.width_label
+    shown = browser.execute_script("return Array.from(document.querySelector('table.board').tHead.rows[0].cells)"
+                                   ".filter(c => c.offsetWidth > 0).map(c => c.textContent);")
+    if browser.width_label == "desktop":
+        assert len(shown) == 13 and "teacher" in shown, shown
+    else:
+        assert shown == ["rank", "method", "IQM"], shown
+        ci = browser.find_element("css selector", "table.board tbody tr td:nth-child(3) .ci")
+        assert ci.is_displayed() and re.fullmatch(r" ?\[.+, .+\]", ci.text), ci.text

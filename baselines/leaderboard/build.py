@@ -59,6 +59,12 @@ class Method:
         return "runs" if self.runs > 1 else "episodes"
 
     @property
+    def teacher(self) -> str | None:
+        """What the entry was trained with: its teacher's name (``training.teacher``), "none"; None if untrained."""
+        training = self.entry["training"]
+        return None if training is None else training.get("teacher") or "none"
+
+    @property
     def status(self) -> str:
         ev, m = self.entry["evaluation"], self.entry["method"]
         flags = [f for f, on in (("reference", m.get("reference", False)), ("partial", ev["partial"]),
@@ -167,15 +173,15 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
             continue
         lines += [f"## Track: {track}", "",
                   "| rank | method | IQM [95 % CI] | mean [95 % CI] | optimality gap [95 % CI] | P(>greedy) | P(>ppo) "
-                  "| CI unit | runs × episodes | privileged info | status | commit |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| CI unit | runs × episodes | privileged info | teacher | status | commit |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for k, m in enumerate(rows, 1):
             a = m.aggregates
             eps = sum(a["per_task"][t]["episodes"] for t in ranked) // m.runs
             lines.append(f"| {k} | {m.name} | {_fmt(a['IQM'])} | {_fmt(a['mean'])} | {_fmt(a['optimality_gap'])} | "
                          f"{_fmt(a.get('P(>greedy)'), 2)} | {_fmt(a.get('P(>ppo)'), 2)} | {a['ci_unit']} | "
                          f"{m.runs} × {eps} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
-                         f"{m.status} | `{m.entry['method']['code_commit'][:10]}` |")
+                         f"{m.teacher or '–'} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
         lines.append("")
     partial = [m for m in methods if not m.ranked]
     if partial:
@@ -376,7 +382,8 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "test_seeds": {t: [suite.task(t).test.first, suite.task(t).test.last] for t in suite.tasks},
         "reference_means": {t: {p: _r(v) for p, v in d.items()} for t, d in means.items()},
         "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
-                     "ranked": m.ranked, "method": m.entry["method"], "training": m.entry["training"],
+                     "ranked": m.ranked, "teacher": m.teacher, "method": m.entry["method"],
+                     "training": m.entry["training"],
                      "evaluation": m.entry["evaluation"], "artefacts": m.entry["artefacts"], **m.aggregates}
                     for m in methods],
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},

@@ -118,11 +118,11 @@ def _episodes_per_run(m: dict[str, Any], tasks: list[str]) -> int:
 
 def _board_table(payload: dict[str, Any], link: bool) -> str:
     """The main table: one row per entry, ranked by IQM (unranked entries last, without aggregates)."""
-    # The scores first: on a phone the table scrolls sideways and the first columns are what shows.
-    cols = [("rank", "num", ""), ("method", "text", ""), ("IQM", "num", ""), ("mean", "num", ""),
-            ("optimality gap", "num", ""), ("CI unit", "text", ""), ("track", "text", ""),
-            ("privileged info", "text", ""), ("P(>greedy)", "num", "wide"), ("P(>ppo)", "num", "wide"),
-            ("runs × episodes", "num", "wide"), ("status", "text", "wide")]
+    # The scores first; a phone shows rank, method and IQM with its interval (the "wide" columns are hidden).
+    cols = [("rank", "num", ""), ("method", "text", ""), ("IQM", "num", ""), ("mean", "num", "wide"),
+            ("optimality gap", "num", "wide"), ("CI unit", "text", "wide"), ("track", "text", "wide"),
+            ("privileged info", "text", "wide"), ("P(>greedy)", "num", "wide"), ("P(>ppo)", "num", "wide"),
+            ("runs × episodes", "num", "wide"), ("teacher", "text", "wide"), ("status", "text", "wide")]
     head = "".join(f'<th data-type="{kind}"' + (f' class="{cls}"' if cls else "") + f' aria-sort="none">'
                    f'<button type="button">{_e(label)}</button></th>' for label, kind, cls in cols)
     rows = []
@@ -133,18 +133,19 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
             rank += 1
         name = (f'<a href="{page_name("entry", m["name"])}">{_e(m["name"])}</a>' if link else _e(m["name"]))
         runs_eps = f'{m["runs"]} × {_episodes_per_run(m, payload["ranked_tasks"])}'
+        status = m["status"] if m["ranked"] else f'not ranked ({m["status"]})'  # "partial" says why
         cells = [
             (str(rank) if m["ranked"] else "", str(rank) if m["ranked"] else "–", "num"),
             (m["name"], _swatch(m) + name, ""),
-            *[(_sortkey(m.get(k)), _interval(m.get(k)), "num") for k, _ in _AGGS],
-            (m.get("ci_unit", ""), _e(m.get("ci_unit", "–")), ""),
-            (m["track"], _e(m["track"]), ""),
-            (priv, priv, ""),
+            *[(_sortkey(m.get(k)), _interval(m.get(k)), "num" if k == "IQM" else "num wide") for k, _ in _AGGS],
+            (m.get("ci_unit", ""), _e(m.get("ci_unit", "–")), "wide"),
+            (m["track"], _e(m["track"]), "wide"),
+            (priv, priv, "wide"),
             (_sortkey(m.get("P(>greedy)")), _interval(m.get("P(>greedy)"), 2), "num wide"),
             (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num wide"),
             (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num wide"),
-            (m["status"] if m["ranked"] else f'{m["status"]}, not ranked',
-             _e(m["status"] if m["ranked"] else f'{m["status"]}, not ranked (partial)'), "wide wrap"),
+            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wide"),  # absent from boards built before it
+            (status, _e(status), "wide wrap"),
         ]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
         rows.append(f'<tr data-i="{i}" data-track="{_e(m["track"])}" data-priv="{priv}">{tds}</tr>')
