@@ -48,7 +48,8 @@ def paths(tmp_path: Path) -> dict[str, str]:
     (tmp_path / "full" / "keep.txt").write_text("x")
     (tmp_path / "hp.yml").write_text("other: {n_envs: 2, n_timesteps: 256}\n")
     return {"<file>": str(tmp_path / "file.txt"), "<full>": str(tmp_path / "full"),
-            "<missing>": str(tmp_path / "nope"), "<hp>": str(tmp_path / "hp.yml"), "<new>": str(tmp_path / "new")}
+            "<missing>": str(tmp_path / "nope"), "<hp>": str(tmp_path / "hp.yml"), "<new>": str(tmp_path / "new"),
+            "<new.json>": str(tmp_path / "new.json")}
 
 
 @pytest.mark.parametrize(("args", "flag"), [
@@ -66,6 +67,13 @@ def paths(tmp_path: Path) -> dict[str, str]:
     (("--policy", "benchmarl", "--model", "<full>"), "--model"),  # not an experiment folder (or no benchmarl here)
     (("--out", "<file>"), "--out"),
     (("--out", "<full>"), "--out"),
+    (("--policy", "greedy", "--policy-kwargs", "[1]"), "--policy-kwargs"),
+    (("--policy", "greedy", "--policy-kwargs", '{"hld": 0.5}'), "--policy-kwargs"),
+    (("--policy", "greedy", "--policy-kwargs", '{"hold": 2}'), "--policy-kwargs"),
+    (("--policy", "oracle-mpc", "--policy-kwargs", '{"every": 0}'), "every=0"),
+    (("--policy", "ppo", "--policy-kwargs", '{"model": "x"}'), "--policy-kwargs"),
+    (("--leaderboard", "--policy", "greedy", "--policy-kwargs", '{"hld": 0.5}', "--out", "<new.json>"),
+     "--policy-kwargs"),
 ])
 def test_evaluate_refuses_bad_input_in_one_line(paths, args, flag):
     res = _run("evaluate.py", *EVAL_FAST, *(paths.get(a, a) for a in args))
@@ -125,6 +133,14 @@ def test_evaluate_out_is_cleared_only_with_overwrite_and_metrics_json_has_summar
     j = [e["J_hard"] for e in payload["episodes"]]
     assert payload["summary"]["J_hard"] == pytest.approx({"mean": np.mean(j), "std": np.std(j, ddof=1), "n": 2})
     assert "seed" not in payload["summary"] and set(payload["summary"]) >= {"J_smooth", "energy", "m_bar", "n_bar"}
+
+
+def test_policy_kwargs_reach_the_policy():
+    said = [_run("evaluate.py", "--policy", "greedy", "--scenario", "small", "--seed", "20000", *extra)
+            for extra in ((), ("--policy-kwargs", '{"hold": 0.5}'))]
+    assert all(r.returncode == 0 for r in said), [r.stderr for r in said]
+    rows = [r.stdout.splitlines()[-1].split() for r in said]
+    assert rows[0][0] == rows[1][0] == "20000" and rows[0][1] != rows[1][1], rows  # another hold, another J
 
 
 def test_summary_std_is_null_with_one_episode():

@@ -7,12 +7,12 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from tqdm import tqdm
 
-from baselines.cli import UsageError, parse_args, parse_config, prepare_out, run_cli
+from baselines.cli import UsageError, parse_args, parse_config, parse_json_object, prepare_out, run_cli
 from baselines.evaluation.registry import POLICIES, make_policy, policy_class
 from baselines.evaluation.rollout import EpisodeRecord, PolicyError, run_episode, write_metrics
 from baselines.leaderboard.jobs import BACKENDS
@@ -51,6 +51,9 @@ class EvalArgs:
         "help": "run directory of a trained model (ppo, or any policy taking model=); with --leaderboard once per "
                 "training run, a run directory holding one subdirectory per task or one model for all tasks"})
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
+    policy_kwargs: str | None = field(default=None, metadata={
+        "help": "JSON object of the policy's constructor arguments besides model (e.g. '{\"every\": 5}' for "
+                "oracle-mpc); evaluate and --leaderboard (kept in the entry's method.policy_kwargs)"})
     leaderboard: bool = field(default=False, metadata={
         "help": "evaluate --policy on the suite's test seeds and write the leaderboard entry --out ENTRY.json"})
     tasks: str | None = field(default=None, metadata={
@@ -89,7 +92,8 @@ class EvalArgs:
         "modes (at most one; without one: evaluate --policy on seeds S … S+K−1)": (
             "leaderboard", "verify", "submit", "build_leaderboard", "build_references"),
         "output (every mode)": ("out", "overwrite"),
-        "evaluate (no mode)": ("policy", "scenario", "episodes", "seed", "free_start", "model", "config"),
+        "evaluate (no mode)": ("policy", "policy_kwargs", "scenario", "episodes", "seed", "free_start", "model",
+                               "config"),
         "entries (--leaderboard, --verify, --submit)": ("tasks", "name", "description", "url", "provisional"),
         "the board (--submit, --build-leaderboard, --build-references)": ("entries", "cache", "suite"),
         "jobs (--leaderboard, --verify, --submit, --build-references)": ("workers", "backend", "address",
@@ -124,12 +128,29 @@ def _takes_model(cls: type[Policy]) -> bool:
     return "model" in inspect.signature(cls.__init__).parameters
 
 
+def _policy_kwargs(args: EvalArgs, cls: type[Policy]) -> dict[str, Any]:
+    """``--policy-kwargs`` as a dict that ``cls``'s constructor takes; UsageError naming the flag otherwise."""
+    if args.policy_kwargs is None:
+        return {}
+    kwargs = parse_json_object(args.policy_kwargs, "--policy-kwargs")
+    flag = f"--policy-kwargs={args.policy_kwargs!r}"
+    if "model" in kwargs:
+        raise UsageError(f"{flag} names model; accepted: the other constructor arguments (the model is --model)")
+    try:
+        inspect.signature(cls).bind_partial(**kwargs)
+    except TypeError as err:
+        names = [n for n in inspect.signature(cls).parameters if n not in ("self", "model")]
+        raise UsageError(f"{flag}: {err}; accepted: a JSON object of {args.policy}'s arguments {names}") from None
+    return kwargs
+
+
 def _policy(args: EvalArgs, cfg: PEConfig) -> Policy:
     """The policy of ``args``, loaded and checked against ``cfg``; UsageError naming the flag otherwise."""
     try:
         cls = policy_class(args.policy)
     except ValueError as err:
         raise UsageError(f"--policy: {err}") from None
+    kwargs = _policy_kwargs(args, cls)
     if args.model and not _takes_model(cls):
         raise UsageError(f"--model is invalid for --policy={args.policy!r}; accepted: a policy that loads a model "
                          f"(one whose constructor takes model=, e.g. ppo)")
@@ -144,8 +165,10 @@ def _policy(args: EvalArgs, cfg: PEConfig) -> Policy:
             raise UsageError(f"--model={args.model[0]!r} is not a directory; accepted: a train.py run directory")
     # Without --model, what fails to load or to fit the game is the policy's own (e.g. shipped) model.
     flag = f"--model={args.model[0]!r}" if args.model else f"--policy={args.policy!r}"
+    if kwargs:
+        flag = f"--policy-kwargs={args.policy_kwargs!r}"
     try:
-        policy = make_policy(args.policy, **({"model": args.model[0]} if args.model else {}))
+        policy = make_policy(args.policy, **kwargs, **({"model": args.model[0]} if args.model else {}))
     except Exception as err:  # a model file that does not load: the loaders' messages name the file
         raise UsageError(f"{flag}: cannot load ({type(err).__name__}: {' '.join(str(err).split())})") from None
     try:
@@ -205,12 +228,14 @@ def _leaderboard(args: EvalArgs) -> None:
     if Path(args.out).exists() and not args.overwrite:
         raise UsageError(f"--out={args.out!r} exists; accepted: a new file, or --overwrite to replace it")
     try:
-        policy_class(args.policy)
+        cls = policy_class(args.policy)
     except ValueError as err:
         raise UsageError(f"--policy: {err}") from None
+    kwargs = _policy_kwargs(args, cls)
     try:
         entry = evaluate_entry(args.policy, args.model, args.out, tasks=_tasks(args), name=args.name,
                                description=args.description, url=args.url, provisional=args.provisional,
+                               policy_kwargs=kwargs,
                                workers=args.workers, backend=args.backend, address=args.address, suite_name=args.suite,
                                cache=args.jobs_cache)
     except EntryError as err:
