@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("benchmarl")
+pytest.importorskip("benchmarl", reason="benchmarl not installed (its own virtual env: .ci/run builds "
+                    ".venv-benchmarl)")
 
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402

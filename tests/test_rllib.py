@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("ray.rllib")
+pytest.importorskip("ray.rllib", reason="rllib not installed (its own virtual env: .ci/run builds .venv-rllib)")
 
 from ray.rllib.env.env_context import EnvContext  # noqa: E402
 
