@@ -39,11 +39,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from report import add_output_args, check_at_least, measured, parse_sections, provenance, publish  # noqa: E402
+from tamper import FAULTY_POLICIES, RESUME_HP, TAMPERS, fuzz  # noqa: E402
 
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, verify_entry  # noqa: E402
 from baselines.leaderboard.jobs import read_records  # noqa: E402
 from baselines.leaderboard.suite import DEFAULT_SUITE  # noqa: E402
-from baselines.leaderboard.tamper import FAULTY_POLICIES, RESUME_HP, TAMPERS, fuzz  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ("faults", "tamper", "fuzz")

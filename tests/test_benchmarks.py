@@ -157,6 +157,7 @@ QUICK = [
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
+            "tamper.py": "the injected faults and tampered entries that bench_faults.py and the tests share",
             "bench_rllib.py": "it needs ray[rllib], which lives in its own venv, never in the test install",
             "bench_backends.py": "it needs the rllib and benchmarl venvs; .ci/run runs its --quick in the latter"}
 

@@ -24,10 +24,12 @@ from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
-from baselines.leaderboard.tamper import FAULTY_POLICIES, TAMPERS, fuzz
 from pe_env import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the injected faults and tampers, shared with bench_faults.py
+from tamper import FAULTY_POLICIES, TAMPERS, fuzz  # noqa: E402
+
 SUITE = load_suite()
 ENTRIES = ROOT / "leaderboard" / "entries"
 # Each shipped board: (suite, entries folder, the folder its LEADERBOARD.md and leaderboard.json are built in).

@@ -21,12 +21,14 @@ from stable_baselines3 import PPO  # noqa: E402
 
 import pe_env  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
-from baselines.leaderboard.tamper import RESUME_HP  # noqa: E402
 from baselines.policies.ppo import PPOPolicy, TeamActor, batched_hard_j, load_run, shipped_model_dir  # noqa: E402
 from baselines.policies.simple import RandomPolicy, StationaryPolicy  # noqa: E402
 from baselines.training.sb3_vec_env import PEVecEnv, SlotFeatures, sort_targets, target_claims  # noqa: E402
 from baselines.training.train import EVAL_SEED, TrainArgs, build_model, train  # noqa: E402
 from pe_env.observation import observation_slots, slot_slice  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # shared with bench_faults.py
+from tamper import RESUME_HP  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = pe_env.make_config("small")
