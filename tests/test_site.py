@@ -10,13 +10,13 @@ from __future__ import annotations
 import html
 import json
 import re
-import shutil
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
 import pytest
 
 from baselines.leaderboard.browser import WIDTHS, chromium, pixel_std, screenshot
+from baselines.leaderboard.palette import colour
 from baselines.leaderboard.site import find_archives, page_name, write_site
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,12 +33,11 @@ def site(tmp_path_factory) -> Path:
     for suite in ("pe-bench-v0", "pe-bench-v999"):  # an older and a newer suite's board: only the older is archived
         (root / "leaderboard" / suite).mkdir(parents=True)
         (root / "leaderboard" / suite / "leaderboard.json").write_text(json.dumps({**PAYLOAD, "suite": suite}))
-    shutil.copytree(ROOT / "leaderboard" / "figures", root / "leaderboard" / "figures")
     archives = {**find_archives(ROOT / "leaderboard", PAYLOAD["suite"]),
                 **find_archives(root / "leaderboard", PAYLOAD["suite"])}
     assert "pe-bench-v0" in archives and "pe-bench-v999" not in archives
     out = root / "leaderboard" / "site"
-    write_site(PAYLOAD, out, archives, entries=ENTRIES)
+    write_site(PAYLOAD, out, archives, entries=ENTRIES, figures=ROOT / "leaderboard" / "figures")
     return out
 
 
@@ -85,7 +84,8 @@ def _click_header(driver, label: str) -> None:
 def test_site_is_byte_identical_offline_and_covers_every_entry_and_task(site, tmp_path):
     again = tmp_path / "again"
     archives = {**find_archives(ROOT / "leaderboard", PAYLOAD["suite"]), **find_archives(site.parent, PAYLOAD["suite"])}
-    write_site(json.loads(json.dumps(PAYLOAD)), again, archives, entries=ENTRIES)
+    write_site(json.loads(json.dumps(PAYLOAD)), again, archives, entries=ENTRIES,
+               figures=ROOT / "leaderboard" / "figures")
     names = sorted(p.name for p in site.iterdir())
     assert names == sorted(p.name for p in again.iterdir())
     for name in names:
@@ -95,11 +95,14 @@ def test_site_is_byte_identical_offline_and_covers_every_entry_and_task(site, tm
     for t in PAYLOAD["test_seeds"]:
         assert (site / page_name("task", t)).is_file()
     assert (site / page_name("archive", "pe-bench-v0")).is_file()
-    for f in site.iterdir():  # nothing that a browser would fetch from the network
+    assert (site / "performance_profile.png").read_bytes() == (ROOT / "leaderboard" / "figures" /
+                                                                "performance_profile.png").read_bytes()
+    for f in (p for p in site.iterdir() if p.suffix != ".png"):  # nothing fetched from the network or outside
         text = f.read_text()
         assert not re.search(r"""(?:src|href)\s*=\s*["']?(?:https?:)?//""", text.replace(
             'xmlns="http://www.w3.org/2000/svg"', "")), f.name
         assert "@import" not in text and "url(http" not in text, f.name
+        assert not re.search(r"""(?:src|href)\s*=\s*["']?\.\./""", text), f"{f.name} reaches outside the site"
 
 
 def test_entry_pages_hold_training_artefacts_and_commands_that_name_real_files(site):
@@ -117,6 +120,16 @@ def test_entry_pages_hold_training_artefacts_and_commands_that_name_real_files(s
         if m["training"]:
             for part in (m["training"]["algorithm"], m["training"]["hardware"], "teacher", "Wall time per run"):
                 assert part in text, (m["name"], part)
+
+
+def test_the_shipped_learned_entries_have_distinct_colours():
+    rgb = {m["name"]: [int(c[i:i + 2], 16) for i in (1, 3, 5)]
+           for m in PAYLOAD["methods"] if m["track"] == "learned" and (c := colour(m["name"], m["track"]))}
+    assert len(rgb) >= 2
+    for a in rgb:
+        for b in rgb:
+            if a < b:
+                assert sum((x - y) ** 2 for x, y in zip(rgb[a], rgb[b])) ** 0.5 > 80, (a, b)
 
 
 def test_a_new_entry_recolours_no_other_method(tmp_path):

@@ -20,7 +20,7 @@ from baselines.leaderboard import stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
 from baselines.leaderboard.palette import WINDOWS, colour
 from baselines.leaderboard.references import load_references, ranking
-from baselines.leaderboard.site import entries_label, find_archives, write_site
+from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
 __all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "entry_scores", "outputs", "reference_entry_paths",
@@ -134,9 +134,9 @@ def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
     if not agg:
         return "–"
     if agg["ci"] is None:
-        return f"{agg['point']:.{nd}f}"
+        return fixed(agg["point"], nd)
     lo, hi = agg["ci"]
-    return f"{agg['point']:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+    return f"{fixed(agg['point'], nd)} [{fixed(lo, nd)}, {fixed(hi, nd)}]"
 
 
 def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str]) -> str:
@@ -199,7 +199,7 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
                       key=lambda m: (m.aggregates["per_task"][t]["J_hard_mean"], m.name))
         for m in rows:
             p = m.aggregates["per_task"][t]
-            score = f"{p['score']:.3f}" if t in ranked else "–"
+            score = fixed(p["score"]) if t in ranked else "–"
             lines.append(f"| {m.name} | {m.track} | {score} | {p['J_hard_mean']:.2f} ± {p['J_hard_sd']:.2f} | "
                          f"{p['energy_mean']:.2f} | {p['m_bar_mean']:.3f} | {p['n_bar_mean']:.3f} |")
         lines.append("")
@@ -396,7 +396,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
     write_site(payload, out / "leaderboard" / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
-               entries=entries_label(entries_dir, out))
+               entries=entries_label(entries_dir, out), figures=out / "leaderboard" / "figures")
     return payload
 
 

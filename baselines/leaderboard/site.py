@@ -25,11 +25,12 @@ from typing import Any
 from baselines.files import write_atomic
 from baselines.leaderboard.palette import WINDOWS, colour
 
-__all__ = ["entries_label", "entry_commands", "find_archives", "interval_svg", "page_name", "task_svg", "write_site"]
+__all__ = ["entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name", "task_svg",
+           "write_site"]
 
 _AGGS = (("IQM", "IQM"), ("mean", "mean"), ("optimality_gap", "optimality gap"))
 _TRACKS = ("learned", "heuristic", "privileged")
-_GENERATED = ("*.html", "*.svg", "*.css", "*.js")
+_GENERATED = ("*.html", "*.svg", "*.css", "*.js", "*.png")
 DEFAULT_ENTRIES = "leaderboard/entries"
 
 
@@ -48,13 +49,14 @@ def page_name(kind: str, name: str) -> str:
     return f"{kind}-{_slug(name)}.html"
 
 
-def _num(x: float | None, nd: int = 3) -> str:
-    if x is None:
-        return "–"
+def fixed(x: float, nd: int = 3) -> str:
+    """``x`` with ``nd`` decimals, without the sign of a value that rounds to zero ("0.000", never "-0.000")."""
     text = f"{x:.{nd}f}"
-    if float(text) == 0.0:  # no "−0.000" for a value that rounds to zero
-        text = text.lstrip("-")
-    return text.replace("-", "−")
+    return text.lstrip("-") if float(text) == 0.0 else text
+
+
+def _num(x: float | None, nd: int = 3) -> str:
+    return "–" if x is None else fixed(x, nd).replace("-", "−")
 
 
 def _interval(agg: dict[str, Any] | None, nd: int = 3) -> str:
@@ -186,7 +188,7 @@ def _intro(payload: dict[str, Any]) -> str:
 _FONT = 'font-family="system-ui, sans-serif" font-size="12"'
 
 
-def _text_width(s: str, px: float = 6.8) -> float:
+def _text_width(s: str, px: float = 7.6) -> float:  # an upper bound on a character's width at the SVGs' font
     return len(s) * px
 
 
@@ -302,7 +304,7 @@ def _nice_step(hi: float) -> float:
 # --- pages
 
 
-def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]]) -> str:
+def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]], profile: bool) -> str:
     tasks = "".join(f'<li><a href="{page_name("task", t)}">{_e(t)}</a> '
                     f'({"ranked" if t in payload["ranked_tasks"] else "not ranked"}; test seeds '
                     f'{payload["test_seeds"][t][0]}–{payload["test_seeds"][t][1]})</li>' for t in _tasks(payload))
@@ -311,8 +313,8 @@ def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]]) -> str:
     body = (_intro(payload) + _filters(payload) + _board_table(payload, link=True)
             + '<h2>Interval estimates</h2>\n<div class="plotbox"><img class="plot" src="intervals.svg" '
               'alt="Interval estimates of the ranked entries"></div>\n'
-            + '<h2>Performance profile</h2>\n<p><img class="plot" src="../figures/performance_profile.png" '
-              'alt="Performance profile of the ranked entries"></p>\n'
+            + ('<h2>Performance profile</h2>\n<p><img class="plot" src="performance_profile.png" '
+               'alt="Performance profile of the ranked entries"></p>\n' if profile else "")
             + f"<h2>Tasks</h2>\n<ul>{tasks}</ul>\n"
             + (f"<h2>Older suite versions</h2>\n<ul>{old}</ul>\n" if old else "")
             + '<h2>Enter</h2>\n<p>Evaluate, submit, and see your row (the protocol is docs/leaderboard.md in '
@@ -391,7 +393,9 @@ def entry_commands(payload: dict[str, Any], m: dict[str, Any], entries: str = DE
             parts.append(f"{flag} {q(meth[key])}")
     if ev["provisional"]:
         parts.append("--provisional")
-    parts += [f"--suite {q(payload['suite'])}", f"--out {q(path)}"]
+    if meth.get("policy_kwargs"):
+        parts.append(f"--policy-kwargs {q(json.dumps(meth['policy_kwargs'], sort_keys=True))}")
+    parts += [f"--suite {q(payload['suite'])}", f"--out {q('reproduced-' + m['file'])}"]
     return {"reproduce": " \\\n    ".join(parts), "verify": verify}
 
 
@@ -444,10 +448,16 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
              ("url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url) else
               (_e(url) or "–")),
              ("code commit", f"<code>{_e(meth['code_commit'])}</code>"), ("status", _e(m["status"]))]
+    if meth.get("code"):
+        code = meth["code"]
+        items.append(("code", f"module <code>{_e(code['module'])}</code>"
+                      + (f" in <code>{_e(code['path'])}</code> (relative to the entry)" if code.get("path") else "")
+                      + "".join(f'<br><code>{_e(f)}</code> sha256 <code class="hash">{_e(h)}</code>'
+                                for f, h in sorted(code["sha256"].items()))))
     if meth.get("task_kwargs"):
         items.append(("per-task arguments", _json_block(meth["task_kwargs"])))
-    aggs = "".join(f"<tr><td>{_e(label)}</td><td class=\"num\">{_interval(m.get(k))}</td></tr>" for k, label in
-                   [*_AGGS, ("P(>greedy)", "P(>greedy)"), ("P(>ppo)", "P(>ppo)")])
+    aggs = "".join(f"<tr><td>{_e(label)}</td><td class=\"num\">{_interval(m.get(k), nd)}</td></tr>" for k, label, nd in
+                   [*((k, label, 3) for k, label in _AGGS), ("P(>greedy)", "P(>greedy)", 2), ("P(>ppo)", "P(>ppo)", 2)])
     aggregates = (f"<p>CI unit: {_e(m['ci_unit'])}.</p>\n<div class=\"scroll\"><table><tbody>{aggs}</tbody></table>"
                   "</div>\n" if m["ranked"] else "<p>Not ranked: the entry leaves out a ranked task (partial).</p>\n")
     per_task = "".join(
@@ -503,7 +513,7 @@ def _archive_page(payload: dict[str, Any], suite: str, old: dict[str, Any],
               f'alt="Interval estimates on {_e(suite)}"></div>\n'
             + '<h2>Raw mean hard J per task</h2>\n<div class="scroll"><table><thead><tr><th>method</th>'
               f"{raw_head}</tr></thead><tbody>{raw_rows}</tbody></table></div>\n")
-    return _page(f"Archive: {suite}", body, _nav(payload, archives), _footer(payload))
+    return _page(f"Archive: {suite}", body, _nav(payload, archives), _footer(old))
 
 
 def _older(name: str, current: str) -> bool:
@@ -533,7 +543,7 @@ def entries_label(entries_dir: str | Path, out: str | Path) -> str:
 
 
 def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dict[str, Any]] | None = None,
-               entries: str = DEFAULT_ENTRIES) -> list[Path]:
+               entries: str = DEFAULT_ENTRIES, figures: str | Path | None = None) -> list[Path]:
     """Write the site for ``payload`` (leaderboard.json's content) into ``out``; stale pages are removed.
 
     Args:
@@ -541,6 +551,8 @@ def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dic
         out: the site folder (``leaderboard/site``).
         archives: suite name -> built payload of each older suite, for its archive page.
         entries: the entries folder from the repository's root, for the pages' commands.
+        figures: the folder of the board's PNG figures; its performance profile is copied into the site,
+            which then stands alone (None: no profile).
 
     Returns:
         The files written, sorted.
@@ -551,9 +563,12 @@ def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dic
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     assets = Path(__file__).resolve().parent / "site_assets"
-    files: dict[str, str] = {"style.css": (assets / "style.css").read_text(),
+    files: dict[str, str | bytes] = {"style.css": (assets / "style.css").read_text(),
                              "app.js": (assets / "app.js").read_text(),
-                             "index.html": _index(payload, archives), "intervals.svg": interval_svg(payload)}
+                             "index.html": _index(payload, archives, figures is not None),
+                             "intervals.svg": interval_svg(payload)}
+    if figures is not None:
+        files["performance_profile.png"] = (Path(figures) / "performance_profile.png").read_bytes()
     for t in _tasks(payload):
         files[page_name("task", t)] = _task_page(payload, t, archives)
         files[f"{_slug(t)}-J.svg"] = task_svg(payload, t)

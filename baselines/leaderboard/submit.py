@@ -19,7 +19,7 @@ from typing import Any
 
 from baselines.files import write_atomic
 from baselines.leaderboard.entries import EntryError, load_entry, policy_source, verify_entry
-from baselines.leaderboard.site import page_name
+from baselines.leaderboard.site import fixed, page_name
 from baselines.leaderboard.suite import DEFAULT_SUITE
 
 __all__ = ["format_scores", "rank_of", "submit"]
@@ -33,8 +33,8 @@ def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
     if not agg:
         return "–"
     if agg.get("ci") is None:
-        return f"{agg['point']:.{nd}f}"
-    return f"{agg['point']:.{nd}f} [{agg['ci'][0]:.{nd}f}, {agg['ci'][1]:.{nd}f}]"
+        return fixed(agg["point"], nd)
+    return f"{fixed(agg['point'], nd)} [{fixed(agg['ci'][0], nd)}, {fixed(agg['ci'][1], nd)}]"
 
 
 def rank_of(payload: dict[str, Any], name: str) -> tuple[int, int, int, int] | None:
