@@ -681,6 +681,38 @@ def test_a_cache_line_torn_by_a_kill_is_dropped_and_the_next_record_starts_a_lin
     assert read_records(path) == [{"seed": 1}, {"seed": 3}]
 
 
+_DIE_ALWAYS = """import os
+
+from dieonce import DieOnce
+
+
+class DieAlways(DieOnce):
+    def reset(self, info, seed=None):
+        if seed == 20002:
+            os._exit(1)
+"""
+
+
+def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path, monkeypatch):
+    from baselines.evaluation.rollout import PolicyError
+
+    (tmp_path / "dieonce.py").write_text(FAULTY_POLICIES)
+    (tmp_path / "diealways.py").write_text(_DIE_ALWAYS)
+    monkeypatch.syspath_prepend(str(tmp_path))  # the pool's workers fork from this process
+    marker = tmp_path / "died"
+    faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
+                            policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
+    assert marker.exists()  # a worker did die
+    clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
+                           policy_kwargs={"marker": str(marker)}, workers=1, suite_name=ARCHIVE)
+    assert faulty == clean
+    assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
+    with pytest.raises(PolicyError, match="seed 20002: the worker process playing it died 4 times") as err:
+        evaluate_entry("diealways:DieAlways", [], tmp_path / "always.json", tasks=["small"],
+                       policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
+    assert "\n" not in str(err.value) and not (tmp_path / "always.json").exists()
+
+
 def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path):
     ray = pytest.importorskip("ray")
     from baselines.evaluation.rollout import PolicyError

@@ -13,6 +13,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,13 +22,13 @@ from tqdm import tqdm
 
 from baselines.evaluation.rollout import PolicyError
 
-__all__ = ["BACKENDS", "RAY_RETRIES", "RECORD_FIELDS", "Job", "append_record", "job_key", "job_of", "read_records",
+__all__ = ["BACKENDS", "RECORD_FIELDS", "RETRIES", "Job", "append_record", "job_key", "job_of", "read_records",
            "run_job", "run_jobs"]
 
 BACKENDS = ("process", "ray")
-# A Ray task whose worker process dies (killed, out of memory, os._exit) is run again this many times; an
-# episode is a pure function of its job, so the retried record is the same.
-RAY_RETRIES = 3
+# A job whose worker process dies (killed, out of memory, os._exit) is run again up to this many times, on
+# Ray and in the process pool alike; an episode is a pure function of its job, so the retried record is the same.
+RETRIES = 3
 # Per-episode fields kept in records: deterministic functions of the job (no wall times).
 RECORD_FIELDS = ("J_hard", "J_smooth", "energy", "m_bar", "n_bar", "return")
 _ORACLE_FIELDS = ("solver_status", "J_hard_planned", "el_residual", "ipopt_iterations", "best")
@@ -114,14 +115,28 @@ def _process(jobs: list[Job], workers: int) -> Iterator[dict[str, Any]]:
         for job in jobs:
             yield run_job(job)
         return
-    with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread) as pool:
-        futures = [pool.submit(run_job, job) for job in jobs]
-        try:
-            for fut in as_completed(futures):
-                yield fut.result()
-        except PolicyError as err:  # the worker's one line, without concurrent.futures' remote traceback
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise PolicyError(str(err)) from None
+    todo, tries = list(jobs), dict.fromkeys(jobs, 0)
+    while todo:
+        # A dead worker breaks the whole pool: every job it had not finished is run again in a new one, each
+        # at most RETRIES more times (which job killed the worker, the pool cannot tell).
+        with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread) as pool:
+            futures = {pool.submit(run_job, job): job for job in todo}
+            todo = []
+            try:
+                for fut in as_completed(futures):
+                    try:
+                        yield fut.result()
+                    except BrokenProcessPool:
+                        todo.append(futures[fut])
+            except PolicyError as err:  # the worker's one line, without concurrent.futures' remote traceback
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise PolicyError(str(err)) from None
+        for job in todo:
+            tries[job] += 1
+            if tries[job] > RETRIES:
+                raise PolicyError(f"policy {job.policy!r} on task {job.task!r}, run {job.run}, seed {job.seed}: the "
+                                  f"worker process playing it died {tries[job]} times; accepted: at most {RETRIES} "
+                                  "retries")
 
 
 def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
@@ -133,7 +148,7 @@ def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[st
         ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False,
                  log_to_driver=False, runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}})
 
-    @ray.remote(num_cpus=1, max_retries=RAY_RETRIES)
+    @ray.remote(num_cpus=1, max_retries=RETRIES)
     def remote(job: Job) -> dict[str, Any]:
         _single_thread()
         return run_job(job)
