@@ -24,10 +24,12 @@ from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
-from baselines.leaderboard.tamper import FAULTY_POLICIES, TAMPERS, fuzz
 from pe_env import make_config
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the injected faults and tampers, shared with bench_faults.py
+from tamper import FAULTY_POLICIES, TAMPERS, fuzz  # noqa: E402
+
 SUITE = load_suite()
 ENTRIES = ROOT / "leaderboard" / "entries"
 # Each shipped board: (suite, entries folder, the folder its LEADERBOARD.md and leaderboard.json are built in).
@@ -228,6 +230,30 @@ def test_verify_passes_and_catches_a_changed_record(stationary_entry, tmp_path):
     assert proc.returncode == 1 and "seed 20007" in proc.stderr and "J_hard" in proc.stderr
 
 
+def _consistent_edit(entry: dict, index: int, path: Path) -> Path:
+    """``entry`` with episode ``index``'s J, energy and return moved together (its parts agree), written to ``path``."""
+    edited = json.loads(json.dumps(entry))
+    rec = edited["episodes"][index]
+    rec.update(J_hard=rec["J_hard"] + 1.0, energy=rec["energy"] + 1.0 / SUITE.task("small").config.w_energy,
+               **{"return": rec["return"] - 1.0})
+    path.write_text(json.dumps(edited))
+    return path
+
+
+def test_verify_finds_tampering_early(stationary_entry, tmp_path):
+    entry = json.loads(stationary_entry.read_text())
+    seeds = [e["seed"] for e in entry["episodes"]]
+    edited = json.loads(json.dumps(entry))
+    edited["episodes"][40]["J_hard"] -= 1.0  # J alone: its parts disagree, and no episode is played
+    (tmp_path / "j.json").write_text(json.dumps(edited))
+    said = verify_entry(tmp_path / "j.json", workers=1)
+    assert f"seed {seeds[40]}" in said and "J_hard" in said and "no episode re-run" in said, said
+    said = verify_entry(_consistent_edit(entry, 0, tmp_path / "first.json"), workers=1)  # the first is sampled
+    assert f"seed {seeds[0]}" in said and "the sample of 8 episodes" in said, said
+    said = verify_entry(_consistent_edit(entry, 1, tmp_path / "second.json"), workers=2)  # the second is not
+    assert f"seed {seeds[1]}" in said and f"the other {len(seeds) - 8} episodes" in said, said
+
+
 @pytest.mark.parametrize("edit, message", [
     (lambda e: e["method"].pop("track"), "field method: 'track' is a required property"),
     (lambda e: e["episodes"][3].update(J_hard="low"), "field episodes[3].J_hard"),
@@ -315,6 +341,31 @@ def test_shipped_leaderboard_rebuilds_byte_identical(name, tmp_path):
     if name == SUITE.name:
         top = (ROOT / "README.md").read_text().split("<!-- leaderboard:top -->")[1]
         assert top.split("<!-- /leaderboard:top -->")[0] in readme.read_text()
+
+
+def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
+    entries = tmp_path / "leaderboard" / "entries"
+    entries.mkdir(parents=True)
+    shutil.copy(ENTRIES / "greedy.json", entries)
+    for name, teacher in (("ppo", None), ("student", "oracle-fast")):
+        entry = json.loads((ENTRIES / "ppo.json").read_text())
+        for art in entry["artefacts"]:  # the shipped models, from the new folder
+            art["path"] = Path(os.path.relpath(ENTRIES / art["path"], entries)).as_posix()
+        entry["method"]["name"] = name
+        if teacher:
+            entry["training"]["teacher"] = teacher
+        (entries / f"{name}.json").write_text(json.dumps(entry))
+    payload = build(entries, tmp_path, suite_name=SUITE.name)
+    assert {m["name"]: m["teacher"] for m in payload["methods"]} == {"greedy": None, "ppo": "none",
+                                                                     "student": "oracle-fast"}
+    md = (tmp_path / "LEADERBOARD.md").read_text()
+    head = next(line for line in md.splitlines() if line.startswith("| rank |")).split(" | ")
+    column = head.index("teacher")
+    rows = {cells[1]: cells[column] for line in md.splitlines()
+            if line.startswith("| ") and len(cells := line.split(" | ")) == len(head) and cells[0] != "| rank"}
+    assert rows == {"student": "oracle-fast", "ppo": "none", "greedy": "–"}, rows
+    index = (tmp_path / "leaderboard" / "site" / "index.html").read_text()
+    assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wide">' in index
 
 
 def test_reference_anchors_score_zero_and_one():
@@ -488,6 +539,96 @@ def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
     assert not (bad_policies / "nan.json").exists()
 
 
+# --- the learned track's contract: no privileged information for a policy that says it uses none
+
+_CHEAT = """from pathlib import Path
+
+import numpy as np
+from baselines.policies.base import Policy
+
+
+class Cheat(Policy):
+    name = "cheat"  # the default track (learned) and uses_privileged_info = False
+
+    def __init__(self, marker=""):
+        self.marker = marker
+
+    def reset(self, info, seed=None):
+        self.a = None
+        if self.marker and Path(self.marker).exists():
+            try:
+                self.a = info.target_a  # the targets' laws: not given to a policy without privileged information
+            except Exception:
+                pass  # caught: the episode is refused all the same
+
+    def act(self, obs, t):
+        return np.zeros((obs.shape[0], 2)) if self.a is None else np.full((obs.shape[0], 2), 0.5)
+
+
+class Always(Cheat):
+    def __init__(self):
+        super().__init__(__file__)
+"""
+
+
+def test_a_policy_without_privileged_information_gets_only_the_public_view(tmp_path, monkeypatch):
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import PolicyError, run_episode
+
+    (tmp_path / "cheat.py").write_text(_CHEAT)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cfg = SUITE.task("small").config
+    record, _ = run_episode(cfg, make_policy("cheat:Cheat"), 20_000)  # honest until the marker exists
+    assert record.metrics()["J_hard"] > 0
+    with pytest.raises(PolicyError) as err:
+        run_episode(cfg, make_policy("cheat:Always"), 20_000)
+    msg = str(err.value)
+    assert "\n" not in msg and "'cheat' (cheat:Always)" in msg and "info.target_a" in msg and "seed 20000" in msg, msg
+    assert "task 'small'" in msg and "reset" in msg, msg
+
+
+def test_a_cheating_outside_policy_is_refused_in_one_line_from_the_cli_the_workers_and_verify(tmp_path, monkeypatch):
+    (tmp_path / "cheat.py").write_text(_CHEAT)
+    env = {"PYTHONPATH": str(tmp_path)}
+    proc = _evaluate("--policy", "cheat:Always", "--scenario", "small", env=env)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "info.target_a" in lines[0], proc.stderr
+    proc = _evaluate("--leaderboard", "--policy", "cheat:Always", "--tasks", "small", "--suite", ARCHIVE,
+                     "--provisional", "--workers", "2", "--out", str(tmp_path / "cheat.json"),
+                     "--jobs-cache", str(tmp_path / "c"), env=env)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
+    assert "cheat:Always" in errors[0] and "info.target_a" in errors[0], proc.stderr
+    assert not (tmp_path / "cheat.json").exists()
+    # An entry made while the policy played honestly, verified once it reads the targets' laws.
+    monkeypatch.syspath_prepend(str(tmp_path))
+    marker = tmp_path / "cheat-now"
+    out = tmp_path / "entry.json"
+    evaluate_entry("cheat:Cheat", [], out, tasks=["small"], provisional=True, policy_kwargs={"marker": str(marker)},
+                   workers=1, suite_name=ARCHIVE)
+    marker.write_text("")
+    proc = _evaluate("--verify", str(out), "--workers", "2", env=env)
+    errors = [line for line in proc.stderr.splitlines() if "error:" in line]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
+    assert "cheat:Cheat" in errors[0] and "info.target_a" in errors[0], proc.stderr
+
+
+def test_shipped_learned_policies_play_under_the_contract():
+    played = set()
+    for f in sorted(ENTRIES.glob("*.json")):
+        entry = load_entry(f)
+        policy = entry["method"]["policy"]
+        if entry["method"]["track"] != "learned" or not _importable(OTHER_VENV.get(policy, "json")):
+            continue
+        from baselines.evaluation.registry import policy_class
+
+        assert not policy_class(policy).uses_privileged_info, f.name
+        first = min((e["task"], e["run"], e["seed"]) for e in entry["episodes"])
+        assert verify_entry(f, workers=1, episodes={first}) is None, f.name
+        played.add(policy)
+    assert "ppo" in played
+
+
 # --- long work survives a kill
 
 
@@ -538,6 +679,38 @@ def test_a_cache_line_torn_by_a_kill_is_dropped_and_the_next_record_starts_a_lin
     assert read_records(path) == [{"seed": 1}]
     append_record(path, {"seed": 3})
     assert read_records(path) == [{"seed": 1}, {"seed": 3}]
+
+
+_DIE_ALWAYS = """import os
+
+from dieonce import DieOnce
+
+
+class DieAlways(DieOnce):
+    def reset(self, info, seed=None):
+        if seed == 20002:
+            os._exit(1)
+"""
+
+
+def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path, monkeypatch):
+    from baselines.evaluation.rollout import PolicyError
+
+    (tmp_path / "dieonce.py").write_text(FAULTY_POLICIES)
+    (tmp_path / "diealways.py").write_text(_DIE_ALWAYS)
+    monkeypatch.syspath_prepend(str(tmp_path))  # the pool's workers fork from this process
+    marker = tmp_path / "died"
+    faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
+                            policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
+    assert marker.exists()  # a worker did die
+    clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
+                           policy_kwargs={"marker": str(marker)}, workers=1, suite_name=ARCHIVE)
+    assert faulty == clean
+    assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
+    with pytest.raises(PolicyError, match="seed 20002: the worker process playing it died 4 times") as err:
+        evaluate_entry("diealways:DieAlways", [], tmp_path / "always.json", tasks=["small"],
+                       policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
+    assert "\n" not in str(err.value) and not (tmp_path / "always.json").exists()
 
 
 def test_ray_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path):
@@ -673,6 +846,16 @@ def test_submit_verifies_copies_rebuilds_and_refuses_to_overwrite(tmp_path, monk
     assert proc.returncode == 2 and "does not verify" in proc.stderr and "J_hard" in proc.stderr, proc.stderr
     assert not (board / "leaderboard" / "entries" / "const-2.json").exists()
     assert not (board / "leaderboard" / "models" / "const-2").exists()
+    assert not (board / "leaderboard" / "policies" / "const-2").exists()
+    # The policy's code stays with the entry: the board rebuilds and the entry verifies without the outside module.
+    kept = board / "leaderboard" / "policies" / "const" / "submitpolicy.py"
+    assert kept.read_text() == _MODEL_POLICY and load_entry(copied)["method"]["code"]["path"] == "../policies/const"
+    (tmp_path / "submitpolicy.py").unlink()
+    built = (board / "leaderboard.json").read_bytes()
+    proc = _evaluate("--build-leaderboard", "--overwrite", *args[:4], "--suite", SUBMIT_SUITE)
+    assert proc.returncode == 0 and (board / "leaderboard.json").read_bytes() == built, proc.stderr
+    proc = _evaluate("--verify", str(copied), "--workers", "2")
+    assert proc.returncode == 0 and "every per-episode record matches" in proc.stdout, proc.stderr
 
 
 def test_rank_of_the_shipped_board():

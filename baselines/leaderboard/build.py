@@ -20,7 +20,7 @@ from baselines.leaderboard import stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
 from baselines.leaderboard.palette import WINDOWS, colour
 from baselines.leaderboard.references import load_references, ranking
-from baselines.leaderboard.site import entries_label, find_archives, write_site
+from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
 __all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "entry_scores", "outputs", "reference_entry_paths",
@@ -57,6 +57,12 @@ class Method:
     @property
     def unit(self) -> str:
         return "runs" if self.runs > 1 else "episodes"
+
+    @property
+    def teacher(self) -> str | None:
+        """What the entry was trained with: its teacher's name (``training.teacher``), "none"; None if untrained."""
+        training = self.entry["training"]
+        return None if training is None else training.get("teacher") or "none"
 
     @property
     def status(self) -> str:
@@ -128,9 +134,9 @@ def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
     if not agg:
         return "–"
     if agg["ci"] is None:
-        return f"{agg['point']:.{nd}f}"
+        return fixed(agg["point"], nd)
     lo, hi = agg["ci"]
-    return f"{agg['point']:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+    return f"{fixed(agg['point'], nd)} [{fixed(lo, nd)}, {fixed(hi, nd)}]"
 
 
 def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str]) -> str:
@@ -167,15 +173,15 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
             continue
         lines += [f"## Track: {track}", "",
                   "| rank | method | IQM [95 % CI] | mean [95 % CI] | optimality gap [95 % CI] | P(>greedy) | P(>ppo) "
-                  "| CI unit | runs × episodes | privileged info | status | commit |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| CI unit | runs × episodes | privileged info | teacher | status | commit |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for k, m in enumerate(rows, 1):
             a = m.aggregates
             eps = sum(a["per_task"][t]["episodes"] for t in ranked) // m.runs
             lines.append(f"| {k} | {m.name} | {_fmt(a['IQM'])} | {_fmt(a['mean'])} | {_fmt(a['optimality_gap'])} | "
                          f"{_fmt(a.get('P(>greedy)'), 2)} | {_fmt(a.get('P(>ppo)'), 2)} | {a['ci_unit']} | "
                          f"{m.runs} × {eps} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
-                         f"{m.status} | `{m.entry['method']['code_commit'][:10]}` |")
+                         f"{m.teacher or '–'} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
         lines.append("")
     partial = [m for m in methods if not m.ranked]
     if partial:
@@ -193,7 +199,7 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
                       key=lambda m: (m.aggregates["per_task"][t]["J_hard_mean"], m.name))
         for m in rows:
             p = m.aggregates["per_task"][t]
-            score = f"{p['score']:.3f}" if t in ranked else "–"
+            score = fixed(p["score"]) if t in ranked else "–"
             lines.append(f"| {m.name} | {m.track} | {score} | {p['J_hard_mean']:.2f} ± {p['J_hard_sd']:.2f} | "
                          f"{p['energy_mean']:.2f} | {p['m_bar_mean']:.3f} | {p['n_bar_mean']:.3f} |")
         lines.append("")
@@ -376,7 +382,8 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "test_seeds": {t: [suite.task(t).test.first, suite.task(t).test.last] for t in suite.tasks},
         "reference_means": {t: {p: _r(v) for p, v in d.items()} for t, d in means.items()},
         "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
-                     "ranked": m.ranked, "method": m.entry["method"], "training": m.entry["training"],
+                     "ranked": m.ranked, "teacher": m.teacher, "method": m.entry["method"],
+                     "training": m.entry["training"],
                      "evaluation": m.entry["evaluation"], "artefacts": m.entry["artefacts"], **m.aggregates}
                     for m in methods],
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
@@ -389,7 +396,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
     write_site(payload, out / "leaderboard" / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
-               entries=entries_label(entries_dir, out))
+               entries=entries_label(entries_dir, out), figures=out / "leaderboard" / "figures")
     return payload
 
 

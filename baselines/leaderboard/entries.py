@@ -5,8 +5,9 @@ per-episode record and its artefacts (model directories with the SHA-256 of each
 to the entry file), and for an outside policy the SHA-256 of its code. An entry is trusted only for what
 is re-derived: loading one recomputes every field that decides rank or status (track, privileged
 information, reference status, run count, provisional, partial, suite, seeds, artefact and code hashes)
-and refuses it, naming the field, where the file disagrees. ``verify`` then re-runs every episode from the
-artefacts and requires each per-episode number to match.
+and refuses it, naming the field, where the file disagrees. ``verify`` then checks each record's internal
+consistency, re-runs a sample of the episodes from the artefacts, then the rest, and requires each
+per-episode number to match.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entr
 SCHEMA_PATH = Path(__file__).resolve().parent / "entry.schema.json"
 MIN_RUNS = 5  # a learned method is at least this many independent training runs, unless provisional
 VERIFY_TOL = 1e-9
+VERIFY_SAMPLE = 8  # episodes --verify re-runs before the rest, spread over the entry's tasks and runs
 PROJECT_PACKAGES = ("baselines", "pe_env")  # code identified by the entry's code_commit, not hashed
 MAX_ENTRY_BYTES = 64 * 2**20
 CHECKPOINT_RULE = ("best_model.zip: the best of train.py's evaluations (every --eval-freq steps) on the first 20 "
@@ -80,6 +82,12 @@ def policy_code(policy: str) -> dict[str, Any] | None:
     Raises:
         ValueError: the policy does not import (``registry.policy_class``'s message).
     """
+    source = policy_source(policy)
+    return None if source is None else source[0]
+
+
+def policy_source(policy: str) -> tuple[dict[str, Any], Path] | None:
+    """``policy_code``'s identity and the folder its file names are relative to (the one to import from)."""
     from baselines.evaluation.registry import POLICIES, policy_class
 
     cls = policy_class(policy)
@@ -94,8 +102,15 @@ def policy_code(policy: str) -> dict[str, Any] | None:
     else:
         files = [Path(inspect.getfile(mod))]
         base = files[0].parent
-    return {"module": top, "sha256": {p.relative_to(base).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+    code = {"module": top, "sha256": {p.relative_to(base).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
                                       for p in files}}
+    return code, base
+
+
+def code_path(entry: dict[str, Any], base: Path) -> str:
+    """The folder that holds the entry's kept policy code (``method.code.path``, relative to ``base``), or ""."""
+    rel = entry["method"].get("code", {}).get("path")
+    return str((base / rel).resolve()) if rel else ""
 
 
 def run_models(models: list[str], tasks: list[str]) -> list[dict[str, Any]]:
@@ -132,7 +147,8 @@ def entry_jobs(entry: dict[str, Any], base: Path, tasks: list[str] | None = None
         model = _model_for(entry["artefacts"], base, rec["run"], rec["task"])
         if model is not None:
             kwargs["model"] = model
-        jobs.append(job_of(rec["task"], method["policy"], kwargs, rec["run"], rec["seed"], ev["suite"]))
+        jobs.append(job_of(rec["task"], method["policy"], kwargs, rec["run"], rec["seed"], ev["suite"],
+                           code_path(entry, base)))
     return jobs
 
 
@@ -280,8 +296,8 @@ def _is_provisional(track: str, runs: int) -> bool:
 
 def _cache_path(cache: str | Path, jobs: list[Job], context: dict[str, Any]) -> Path:
     method = {k: v for k, v in context["method"].items() if k not in ("name", "description", "url")}
-    key = canonical_hash({"jobs": [list(j.__dict__.values()) for j in jobs], "method": method,
-                          "artefacts": context["artefacts"], "versions": context["versions"]})
+    key = canonical_hash({"jobs": [[j.task, j.policy, j.kwargs, j.run, j.seed, j.suite] for j in jobs],
+                          "method": method, "artefacts": context["artefacts"], "versions": context["versions"]})
     return Path(cache) / f"{key[:24]}.jsonl"
 
 
@@ -434,7 +450,7 @@ def validate_entry(entry: Any, base: Path) -> None:
     if unknown:
         raise EntryError(f"field evaluation.tasks: {unknown[0][:80]!r} is not a task of {suite.name}; accepted: "
                          f"{sorted(suite.tasks)}")
-    cls = _check_method(method)
+    cls = _check_method(method, base)
     runs = _check_runs(entry, cls)
     _check_episodes(entry, suite)
     derived = {"provisional": _is_provisional(cls.track, runs),
@@ -452,16 +468,28 @@ def validate_entry(entry: Any, base: Path) -> None:
         _check_reference(entry, suite)
 
 
-def _check_method(method: dict[str, Any]) -> type:
-    """The entry's policy class, after checking the track, privileged-info and code fields against it."""
-    from baselines.evaluation.registry import policy_class
+def _check_method(method: dict[str, Any], base: Path) -> type:
+    """The entry's policy class, after checking the track, privileged-info and code fields against it.
 
+    An entry whose ``method.code.path`` names the folder that keeps its code (``--submit`` writes it)
+    imports the policy from there; any other outside policy is found on the import path (``PYTHONPATH``).
+    """
+    from baselines.evaluation.registry import add_code_path, policy_class
+
+    kept = method.get("code", {}).get("path")
+    if kept is not None:
+        folder = base / kept
+        if Path(kept).is_absolute() or not folder.is_dir():
+            raise EntryError(f"field method.code.path: {kept[:200]!r} is not a folder next to the entry; accepted: "
+                             "the folder --submit keeps the policy's code in (../policies/<name>)")
+        add_code_path(folder)
     try:
         cls = policy_class(method["policy"])
         code = policy_code(method["policy"])
     except ValueError as err:
         raise EntryError(f"field method.policy: {' '.join(str(err).split())[:300]} (the track and privileged-info "
-                         "fields are re-derived from the class: put its module on PYTHONPATH)") from None
+                         "fields are re-derived from the class: put its module on PYTHONPATH, or keep its code "
+                         "with the entry through --submit)") from None
     for key, value in (("track", cls.track), ("uses_privileged_info", cls.uses_privileged_info)):
         if method[key] != value:
             raise EntryError(f"field method.{key}: {method[key]!r}, but {method['policy']} says {value!r}")
@@ -566,13 +594,17 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
                  episodes: set[tuple[str, int, int]] | None = None) -> str | None:
     """Re-run every episode of the entry at ``path`` (optionally only ``tasks``) from its artefacts.
 
+    Cheap checks first, so that a tampered entry is refused early: each record's internal consistency
+    (J_hard = w_E E + w_m m̄ + w_n n̄ and the return = −J of the task's indicator; no episode played), then a
+    sample of ``VERIFY_SAMPLE`` episodes spread over the tasks and runs, then the rest.
+
     Args:
         episodes: only these (task, run, seed) episodes (a sample, e.g. CI's check that no entry rots);
             ValueError when one of them is not in the entry.
 
     Returns:
         None when every per-episode number matches to ``VERIFY_TOL`` (relative to max(1, |value|)),
-        else a one-line description of the first mismatch.
+        else a one-line description of the first mismatch and of the stage that found it.
     """
     path = Path(path)
     entry = load_entry(path)
@@ -582,14 +614,37 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
         if missing:
             raise ValueError(f"episodes={sorted(missing)[:3]} are not in entry {path}")
         jobs = [j for j in jobs if (j.task, j.run, j.seed) in episodes]
-    records = {job_key(r): r for r in run_jobs(jobs, workers=workers, backend=backend, address=address,
-                                                desc="verifying")}
-    for rec in sorted(entry["episodes"], key=job_key):
-        if job_key(rec) not in records:
+    recorded = {job_key(rec): rec for rec in entry["episodes"]}
+    suite = load_suite(entry["evaluation"]["suite"])
+    for job in jobs:
+        wrong = _inconsistency(recorded[job.task, job.run, job.seed], suite.task(job.task).config)
+        if wrong is not None:
+            return f"{wrong} (internal consistency: no episode re-run)"
+    n = min(len(jobs), VERIFY_SAMPLE)
+    picked = [jobs[round(i * (len(jobs) - 1) / max(1, n - 1))] for i in range(n)]  # distinct: the step is >= 1
+    chosen = set(picked)
+    rest = [j for j in jobs if j not in chosen]
+    for stage, part in ((f"the sample of {len(picked)} episodes re-run first", picked),
+                        (f"the other {len(rest)} episodes", rest)):
+        if not part:
             continue
-        new = records[job_key(rec)]
-        for k in RECORD_FIELDS:
-            if abs(new[k] - rec[k]) > VERIFY_TOL * max(1.0, abs(rec[k])):
-                return (f"task {rec['task']} run {rec['run']} seed {rec['seed']}: {k} = {new[k]!r} re-run, "
-                        f"{rec[k]!r} in the entry")
+        for new in run_jobs(part, workers=workers, backend=backend, address=address, desc="verifying"):
+            rec = recorded[job_key(new)]
+            for k in RECORD_FIELDS:
+                if abs(new[k] - rec[k]) > VERIFY_TOL * max(1.0, abs(rec[k])):
+                    return (f"task {rec['task']} run {rec['run']} seed {rec['seed']}: {k} = {new[k]!r} re-run, "
+                            f"{rec[k]!r} in the entry (found in {stage})")
+    return None
+
+
+def _inconsistency(rec: dict[str, Any], cfg: Any) -> str | None:
+    """Where the record disagrees with itself: J_hard against its parts, the return against the task's J."""
+    where = f"task {rec['task']} run {rec['run']} seed {rec['seed']}"
+    parts = cfg.w_energy * rec["energy"] + cfg.w_missed * rec["m_bar"] + cfg.w_detect * rec["n_bar"]
+    if abs(parts - rec["J_hard"]) > VERIFY_TOL * max(1.0, abs(rec["J_hard"])):
+        return (f"{where}: J_hard = {rec['J_hard']!r} in the entry, but its parts give w_E E + w_m m_bar + w_n n_bar "
+                f"= {parts!r}")
+    key = "J_hard" if cfg.indicator == "hard" else "J_smooth"
+    if abs(rec["return"] + rec[key]) > VERIFY_TOL * max(1.0, abs(rec[key])):
+        return f"{where}: return = {rec['return']!r} in the entry, but {key} = {rec[key]!r} (the return is -{key})"
     return None
