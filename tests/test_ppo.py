@@ -62,7 +62,7 @@ def test_vec_env_matches_batched_env_and_ends_episodes():
         ref_obs, ref_rew, trunc, _ = ref.step(act.reshape(3, n, 2))
         np.testing.assert_allclose(rew, np.repeat(ref_rew, n).astype(np.float32))
         last = k == SMALL.n_steps - 1
-        assert dones.all() == last and dones.any() == last and trunc == last
+        assert dones.all() == last and dones.any() == last and trunc.tolist() == [last] * 3
         if not last:
             assert "terminal_observation" not in infos[0]
             np.testing.assert_array_equal(obs[:, :d], ref_obs.reshape(3 * n, d))
