@@ -115,7 +115,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             obs, state = to_unit_box(obs, *self.obs_box), to_unit_box(state, *self.state_box)
         ended = self.batched.truncated[:, None]  # (B, 1)
         never = np.zeros_like(ended)
-        flags = dict(zip(DONE_KEYS, (ended, never, ended)))
+        flags = dict(zip(DONE_KEYS, (ended, never, ended.copy())))  # no two keys share memory
         agents = {"observation": obs, **{k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}}
         if reward is not None:
             agents["reward"] = np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1)
