@@ -228,6 +228,10 @@ def test_save_load_round_trip_gives_identical_actions(tmp_path):
     obs = pe_env.BatchedPursuitEvasion(SMALL, 5).reset(seed=3)
     np.testing.assert_array_equal(live(obs), loaded(obs))
     assert np.abs(live(obs)).max() > 0
+    # the actor's direct call (no set_training_mode walk each step) gives predict's numbers
+    assert not loaded.model.policy.training
+    x = loaded.normalize(loaded.features(obs, None, None).reshape(5 * SMALL.n_agents, -1))
+    np.testing.assert_array_equal(loaded._predict(x), loaded.model.predict(x, deterministic=True)[0])
     with pytest.raises(ValueError, match="best_model.zip"):
         load_run(tmp_path, "best")
 

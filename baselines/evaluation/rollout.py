@@ -50,16 +50,18 @@ def check_policy_action(policy: Policy, action: object, cfg: PEConfig, seed: int
     except (ValueError, TypeError) as err:
         raise PolicyError(f"{where}: act returned {type(action).__name__} that is not an array ({err}); {want}") \
             from None
-    shown = " ".join(np.array2string(arr, precision=4, threshold=8, separator=",").split())
+    def shown() -> str:  # formatted only for a refusal: array2string on every step is a sixth of an episode
+        return " ".join(np.array2string(arr, precision=4, threshold=8, separator=",").split())
+
     if arr.dtype.kind not in "fiu":
-        raise PolicyError(f"{where}: act returned dtype {arr.dtype} ({shown}); {want}")
+        raise PolicyError(f"{where}: act returned dtype {arr.dtype} ({shown()}); {want}")
     if arr.shape != (n, 2):
-        raise PolicyError(f"{where}: act returned shape {arr.shape} ({shown}); {want}")
+        raise PolicyError(f"{where}: act returned shape {arr.shape} ({shown()}); {want}")
     try:
         return check_actions(arr.astype(float), n)
     except ValueError:
         bad = "NaN or inf" if not np.all(np.isfinite(arr)) else f"max |a| = {np.abs(arr).max():.6g}"
-        raise PolicyError(f"{where}: act returned {bad} ({shown}); {want}") from None
+        raise PolicyError(f"{where}: act returned {bad} ({shown()}); {want}") from None
 
 
 @dataclass

@@ -68,6 +68,23 @@ class TeamActor:
         """Forget the previous actions and observations (a new episode starts)."""
         self._prev = self._prev_obs = None
 
+    def _predict(self, x: np.ndarray) -> np.ndarray:
+        """The deterministic actions (S, 2) of slot inputs ``x`` (S, D').
+
+        An SB3 policy is called as its ``predict`` does, less the per-call ``set_training_mode`` walk over the
+        modules (a third of an evaluation episode's time): the same numbers, as the policies here have no
+        dropout or batch norm (``tests/test_ppo.py`` checks the two agree).
+        """
+        from stable_baselines3.common.policies import BasePolicy
+
+        policy = getattr(self.model, "policy", None)
+        if not isinstance(policy, BasePolicy) or policy.training:
+            return self.model.predict(x, deterministic=True)[0]
+        import torch
+
+        with torch.no_grad():
+            return policy._predict(torch.as_tensor(x, device=policy.device), deterministic=True).cpu().numpy()
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
@@ -79,7 +96,7 @@ class TeamActor:
             x = obs.reshape(b, -1)
         if self.normalize is not None:
             x = self.normalize(x)
-        act, _ = self.model.predict(x, deterministic=True)
+        act = self._predict(x)
         act = np.clip(act.reshape(b, n, 2), -1.0, 1.0)
         self._prev, self._prev_obs = act.astype(np.float32), obs
         return act
