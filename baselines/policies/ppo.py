@@ -191,7 +191,7 @@ class PPOPolicy(Policy):
             run = shipped_model_dir(config.name, self.family)
             if not run.is_dir():
                 raise ValueError(f"no shipped {self.name} model for scenario {config.name!r}; pass model=RUN_DIR "
-                                 f"(shipped: {sorted(p.name for p in run.parent.glob('*') if p.is_dir())})")
+                                 f"(shipped: {sorted(p.parent.name for p in run.parent.glob('*/best_model.zip'))})")
             self._load(run)
         check_trained_game(self._cfg, config, self._run, shape_only=True)
 
