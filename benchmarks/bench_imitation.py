@@ -17,6 +17,10 @@ same test seeds), what each DAgger round recovers (dev J) and what PPO fine-tuni
 start, best, end). Figure: ``docs/img/imitation.png``. ``--quick`` (CI): bc_oracle and dagger_oracle on the
 sample demonstrations, tiny fits, one seed, 4 test seeds.
 
+``ablation``: a dev-seed ablation of what the student sees on one task (``--task``, ``--learners``, ``--seeds``;
+the runs trained beforehand, e.g. by ``train.py --recipe bc_oracle_acc``): per learner its imitation errors and
+dev J against greedy's on the same dev seeds, from each run's evaluations.json; nothing is played on test seeds.
+
 ``tasks``: one learner (``--entry-recipe``, default ``kickstart_oracle``) on every task of the suite, the runs
 of the leaderboard entry (``ROOT/<task>/<recipe>/seed<S>``, trained beforehand: the queue in
 ``docs/imitation.md``): per task its test scores with intervals over runs, and the chain step by step (the
@@ -43,7 +47,7 @@ from report import add_output_args, measured, parse_sections, provenance, publis
 
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
-SECTIONS = ("mpc", "learners", "tasks")
+SECTIONS = ("mpc", "learners", "ablation", "tasks")
 FIGURE = ROOT / "docs" / "img" / "imitation.png"
 TASKS_FIGURE = ROOT / "docs" / "img" / "imitation_tasks.png"
 LEARNERS = ("bc_oracle", "bc_oracle_acc", "bc_oracle_hist", "dagger_oracle", "kickstart_oracle",
@@ -196,6 +200,44 @@ def plot_learners(r: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def run_ablation(root: Path, task: str, learners: list[str], seeds: list[int]) -> dict[str, Any]:
+    """Each learner's finished runs on ``task``: imitation errors and dev J (evaluations.json), greedy's dev J."""
+    from bench_recipes import run_dir
+
+    out: dict[str, Any] = {"task": task, "seeds": seeds, "learners": {}}
+    for name in learners:
+        runs = []
+        for s in seeds:
+            run = run_dir(root, task, name, s)
+            if not (run / "evaluations.json").is_file():
+                raise SystemExit(f"--sections ablation: {run} has no evaluations.json; train it first "
+                                 f"(python train.py --scenario {task} --recipe {name} --seed {s} --out {run})")
+            ev = json.loads((run / "evaluations.json").read_text())
+            runs.append({"seed": s, **chain(run), "dev_J": ev["history"][-1]["J_mean"],
+                         "greedy_dev_J": ev.get("references", {}).get("greedy", {}).get("J_mean"),
+                         "train_seconds": ev["train_seconds"]})
+        out["learners"][name] = runs
+    return out
+
+
+def render_ablation(r: dict[str, Any]) -> list[str]:
+    """The dev-seed ablation table: one row per learner, means over runs with their spread."""
+    first = next(iter(r["learners"].values()))
+    lines = [f"What the student sees, on `{r['task']}`'s dev seeds ({len(r['seeds'])} training seeds each; dev J on "
+             f"20 dev seeds, greedy {first[0]['greedy_dev_J']:.1f} on the same seeds; MSE of the actor's mean "
+             f"action against the teacher's, actions in [-1, 1]²; ± one standard deviation over runs). "
+             f"{measured(r)}:", "",
+             "| learner | fit MSE | held-out teacher-state MSE | dev J per run | dev J mean ± sd | fit s/run |",
+             "|---|---|---|---|---|---|"]
+    for name, runs in r["learners"].items():
+        js = np.array([x["dev_J"] for x in runs])
+        lines.append(f"| {name} | {np.mean([x['train_mse'] for x in runs]):.4f} | "
+                     f"{np.mean([x['held_out_mse'] for x in runs]):.4f} | {', '.join(f'{j:.1f}' for j in js)} | "
+                     f"{js.mean():.1f} ± {js.std(ddof=1) if len(js) > 1 else 0.0:.1f} | "
+                     f"{np.mean([x['train_seconds'] for x in runs]):.0f} |")
+    return lines
+
+
 def run_tasks(suite: str, root: Path, recipe: str, seeds: list[int], tasks: list[str]) -> dict[str, Any]:
     """Every task's finished runs of ``recipe``: test scores (``bench_recipes.compare``), chain, dev greedy J."""
     from bench_recipes import compare, run_dir
@@ -316,6 +358,8 @@ def render(results: dict[str, Any]) -> str:
         lines += render_mpc(results["mpc"]) + [""]
     if "learners" in results:
         lines += render_learners(results["learners"]) + [""]
+    if "ablation" in results:
+        lines += render_ablation(results["ablation"]) + [""]
     if "tasks" in results:
         lines += render_tasks(results["tasks"]) + [""]
     return "\n".join(lines)
@@ -396,6 +440,9 @@ def main(argv: list[str] | None = None) -> None:
         results["learners"] = {**run_learners(suite.name, Path(a.root), a.task, learners, seeds, a.timesteps,
                                               a.eval_freq, dev_episodes, test_seeds, hyperparams, n_envs,
                                               None if a.quick else a.teacher_metrics),
+                               **provenance("bench_imitation.py", argv_used)}
+    if "ablation" in sections and not a.quick:
+        results["ablation"] = {**run_ablation(Path(a.root), a.task, learners, seeds),
                                **provenance("bench_imitation.py", argv_used)}
     if "tasks" in sections and not a.quick:
         results["tasks"] = {**run_tasks(suite.name, Path(a.root), a.entry_recipe, seeds,

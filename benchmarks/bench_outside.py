@@ -1,0 +1,136 @@
+"""Do the outside learners learn? BenchMARL's MAPPO and IPPO runs of ``train.py --backend benchmarl``, read back.
+
+Run: ``python benchmarks/bench_outside.py [--root runs/bm24] [--tasks small] [--algorithms mappo,ippo]
+[--seeds 0] [--out DIR]``.
+
+Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained beforehand, e.g.
+``train.py --backend benchmarl --algorithm mappo --scenario small --total-timesteps 2000000 --eval-freq 100000
+--references greedy --out runs/bm24/small/mappo/seed0``; nothing is trained or played here) and reports, per
+run, the dev J along training against greedy's on the same dev seeds, and the health of the action
+distribution from the per-iteration diagnostics (``evaluations.json``'s ``train_returns``): its scale, the
+share of saturated actions, the PPO clip fraction and KL, and whether any logged value was non-finite. Table:
+``docs/results.md``; figure: ``docs/img/benchmarl_curves.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from report import measured, provenance, publish  # noqa: E402
+
+FIGURE = ROOT / "docs" / "img" / "benchmarl_curves.png"
+
+
+def read_run(run: Path) -> dict[str, Any]:
+    """One run's dev curve, greedy's dev J and its diagnostics' summary, from ``run/evaluations.json``."""
+    path = run / "evaluations.json"
+    if not path.is_file():
+        raise SystemExit(f"--root: {run} has no evaluations.json; train it first (docs/clients.md)")
+    ev = json.loads(path.read_text())
+    tr = ev["train_returns"]
+    finite = all(math.isfinite(v) for it in tr for v in it.values() if isinstance(v, float))
+    done = run / ".done"  # the training queue's record: wall seconds and the load average at the end
+    curve = [[h["timesteps"], h["J_mean"]] for h in ev["history"]]
+    js = np.array([c[1] for c in curve])
+    return {"curve": curve, "J_start": float(js[0]), "J_best": float(js.min()), "J_end": float(js[-1]),
+            "best_at": int(curve[int(js.argmin())][0]),
+            "greedy_dev_J": ev.get("references", {}).get("greedy", {}).get("J_mean"),
+            "timesteps": ev["total_timesteps"], "train_seconds": ev["train_seconds"],
+            "queue_record": done.read_text().strip() if done.is_file() else None,
+            "scale": [[it["timesteps"], it["scale_mean"]] for it in tr],
+            "saturated_max": max(it["action_saturated_fraction"] for it in tr),
+            "clip_fraction_last": float(np.mean([it["clip_fraction"] for it in tr[-50:]])),
+            "kl_last": float(np.mean([it["kl_approx"] for it in tr[-50:]])), "finite": finite}
+
+
+def render(r: dict[str, Any]) -> str:
+    """The docs table of the runs."""
+    lines = [f"BenchMARL runs with the shipped settings (`benchmarl.yml`), read from their run directories; dev J on "
+             f"20 dev seeds, greedy played on the same seeds; the action scale is the policy's mean Gaussian scale "
+             f"(pre-tanh) per iteration; clip fraction and KL: means over the last 50 iterations. {measured(r)}:", "",
+             "| task | algorithm | seed | agent-steps | train s (load) | dev J: start → best (at) → end | greedy dev J "
+             "| scale: start → end | max saturated | clip fraction, KL (end) | all finite |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for x in r["runs"]:
+        load = x["queue_record"].split("load ")[-1] if x["queue_record"] else "–"
+        g = f"{x['greedy_dev_J']:.1f}" if x["greedy_dev_J"] is not None else "–"
+        lines.append(f"| {x['task']} | {x['algorithm']} | {x['seed']} | {x['timesteps']:,} | "
+                     f"{x['train_seconds']:.0f} ({load}) | {x['J_start']:.1f} → {x['J_best']:.1f} "
+                     f"({x['best_at'] / 1e6:.1f} M) → {x['J_end']:.1f} | {g} | {x['scale'][0][1]:.3f} → "
+                     f"{x['scale'][-1][1]:.3f} | {x['saturated_max']:.3f} | {x['clip_fraction_last']:.3f}, "
+                     f"{x['kl_last']:.4f} | {'yes' if x['finite'] else 'NO'} |")
+    lines += ["", f"Figure: `docs/img/{FIGURE.name}`."]
+    return "\n".join(lines)
+
+
+def plot(r: dict[str, Any], path: Path) -> None:
+    """Per task: dev J along training against greedy's (left), the action scale (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({x["task"] for x in r["runs"]})
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.6 * len(tasks)), dpi=120, squeeze=False)
+    for (ax, bx), task in zip(axes, tasks):
+        runs = [x for x in r["runs"] if x["task"] == task]
+        for x in runs:
+            cur, sc = np.array(x["curve"]), np.array(x["scale"])
+            label = f"{x['algorithm']} seed {x['seed']}"
+            ax.plot(cur[:, 0] / 1e6, cur[:, 1], "o-", ms=2, lw=1, label=label)
+            bx.plot(sc[:, 0] / 1e6, sc[:, 1], lw=1, label=label)
+        g = runs[0]["greedy_dev_J"]
+        if g is not None:
+            ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
+        ax.set_title(f"{task}: dev J (20 dev seeds)", fontsize=9)
+        ax.set_xlabel("agent-steps (M)")
+        ax.set_ylabel("hard J (lower is better)")
+        ax.legend(fontsize=7)
+        bx.set_yscale("log")
+        bx.set_title(f"{task}: the policy's mean action scale", fontsize=9)
+        bx.set_xlabel("agent-steps (M)")
+        bx.set_ylabel("scale (pre-tanh)")
+        bx.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: read the runs, save the results, the docs block and the figure."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", default=str(ROOT / "runs" / "bm24"), help="folder of <task>/<algorithm>/seed<S>")
+    parser.add_argument("--tasks", default="small", help="comma-separated tasks")
+    parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms")
+    parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
+    parser.add_argument("--out", default=None, help="directory for bench_outside.json only (default: "
+                        "benchmarks/results and docs/results.md)")
+    a = parser.parse_args(argv)
+    try:
+        seeds = [int(s) for s in a.seeds.split(",") if s]
+    except ValueError:
+        parser.error(f"argument --seeds: invalid value {a.seeds!r}; accepted: comma-separated integers")
+    runs = [{"task": t, "algorithm": alg, "seed": s, **read_run(Path(a.root) / t / alg / f"seed{s}")}
+            for t in a.tasks.split(",") if t for alg in a.algorithms.split(",") if alg for s in seeds]
+    if not runs:
+        parser.error("--tasks, --algorithms and --seeds name no run")
+    results = {**provenance("bench_outside.py", sys.argv[1:] if argv is None else argv), "runs": runs}
+    print(render(results))
+    if publish("bench_outside", results, render(results), a.out, False) and a.out is None:
+        plot(results, FIGURE)
+
+
+if __name__ == "__main__":
+    main()
