@@ -613,6 +613,52 @@ def test_a_cheating_outside_policy_is_refused_in_one_line_from_the_cli_the_worke
     assert "cheat:Cheat" in errors[0] and "info.target_a" in errors[0], proc.stderr
 
 
+_REBUILD = """import numpy as np
+from baselines.policies.base import Policy
+from pe_env.env import PursuitEvasionEnv
+
+
+class Rebuild(Policy):
+    name = "rebuild"  # the default track (learned) and uses_privileged_info = False
+
+    def reset(self, info, seed=None):  # re-draws the episode from the public configuration and the seed it gets
+        env = PursuitEvasionEnv(info.config)
+        env.reset(seed=seed)
+        self.seen = seed, env.privileged.target_a.copy(), env.privileged.target_b.copy()
+
+    def act(self, obs, t):
+        return np.zeros((obs.shape[0], 2))
+
+
+class Planner(Rebuild):
+    name = "rebuild-privileged"
+    track = "privileged"
+    uses_privileged_info = True
+"""
+
+
+def test_a_learned_policy_cannot_redraw_the_episode_from_its_seed(tmp_path, monkeypatch):
+    from baselines.evaluation.registry import make_policy
+    from baselines.evaluation.rollout import own_seed, run_episode
+
+    (tmp_path / "rebuild.py").write_text(_REBUILD)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cfg = SUITE.task("small").config
+    seeds = []
+    for _ in range(2):
+        policy = make_policy("rebuild:Rebuild")
+        record, _ = run_episode(cfg, policy, 20_000)
+        seed, a, b = policy.seen
+        assert seed != 20_000 and not np.allclose(a, record.target_a) and not np.allclose(b, record.target_b)
+        seeds.append(seed)
+    assert seeds[0] == seeds[1] == own_seed(20_000)  # its own randomness reproduces
+    assert own_seed(20_001) != own_seed(20_000)
+    planner = make_policy("rebuild:Planner")  # a privileged policy gets the episode's seed: the re-draw works
+    record, _ = run_episode(cfg, planner, 20_000)
+    seed, a, b = planner.seen
+    assert seed == 20_000 and np.array_equal(a, record.target_a) and np.array_equal(b, record.target_b)
+
+
 def test_shipped_learned_policies_play_under_the_contract():
     played = set()
     for f in sorted(ENTRIES.glob("*.json")):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -20,7 +21,8 @@ from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv, check_actions
 from pe_env.privileged import PrivilegedAccessError, PrivilegedInfo, PublicInfo
 
-__all__ = ["EpisodeRecord", "PolicyError", "check_policy_action", "run_episode", "summarise", "write_metrics"]
+__all__ = ["EpisodeRecord", "PolicyError", "check_policy_action", "own_seed", "run_episode", "summarise",
+           "write_metrics"]
 
 
 class PolicyError(ValueError):
@@ -132,7 +134,8 @@ def run_episode(
     Args:
         cfg: the game.
         policy: the team policy.
-        seed: the env's reset seed (it draws targets and, for fixed start, positions).
+        seed: the env's reset seed (it draws targets and, for fixed start, positions); a learned-track policy
+            that uses no privileged information gets ``own_seed(seed)`` at reset instead.
         free_start: let the policy choose the initial positions (the paper's problem); the env is
             reset again with those positions and the same targets.
         render: also return the env's rgb_array frames, one per state.
@@ -153,7 +156,7 @@ def run_episode(
                                     "target_b": info.target_b, "target_c": info.target_c})
         info = env.privileged
         given = _given_info(policy, info)
-    _guarded(given, cfg, seed, "reset", policy.reset, given, seed)
+    _guarded(given, cfg, seed, "reset", policy.reset, given, _given_seed(policy, seed))
     solve_time = time.perf_counter() - t_start
     agents = env.possible_agents
     pos, acts, rews, frames = [env.positions], [], [], []
@@ -187,6 +190,23 @@ def run_episode(
 def _given_info(policy: Policy, info: PrivilegedInfo) -> PrivilegedInfo | PublicInfo:
     """``policy``'s info at reset: ``info`` if its class says it uses privileged information, else its public view."""
     return info if type(policy).uses_privileged_info else PublicInfo(info.config, f"policy {policy_label(policy)}")
+
+
+def own_seed(seed: int) -> int:
+    """The seed a learned-track policy without privileged information gets at reset, for its own randomness.
+
+    The first 4 bytes of SHA-256 of the episode's seed (an integer in [0, 2**32)): the same episode gives the
+    same seed, so runs reproduce and verify, but re-seeding the env with it draws another episode. (It is no
+    secret: the test seeds are public, and a policy could search them, for the one whose hash this is or whose
+    first observation matches its own; the outside code kept with an entry is there to be read.)
+    """
+    return int.from_bytes(hashlib.sha256(f"pe_env policy seed {int(seed)}".encode()).digest()[:4], "big")
+
+
+def _given_seed(policy: Policy, seed: int) -> int:
+    """``policy``'s seed at reset: the episode's, or ``own_seed`` of it for a learned one on the public view."""
+    cls = type(policy)
+    return own_seed(seed) if cls.track == "learned" and not cls.uses_privileged_info else seed
 
 
 def _guarded(given: PrivilegedInfo | PublicInfo, cfg: PEConfig, seed: int, when: str, method: Callable[..., Any],

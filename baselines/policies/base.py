@@ -23,8 +23,10 @@ class Policy(ABC):
     the policy needs the episode's ``PrivilegedInfo`` (the targets' laws, the drawn start positions)
     beyond what the observations and the public configuration carry; the leaderboard shows it beside
     every entry. The harness (``run_episode``) holds the class to it: a class that says False gets, at
-    ``reset`` and ``initial_positions``, a ``PublicInfo`` (the public configuration, the observers' laws)
-    and the seed, and reaching for anything else ends the episode with a ``PolicyError`` naming the field.
+    ``reset`` and ``initial_positions``, a ``PublicInfo`` (the public configuration, the observers' laws),
+    and reaching for anything else ends the episode with a ``PolicyError`` naming the field. On the learned
+    track such a class gets at ``reset`` not the episode's seed (from which the env would re-draw the laws)
+    but a seed of its own, a one-way hash of it (``baselines.evaluation.rollout.own_seed``).
     """
 
     name: str = "policy"
@@ -49,7 +51,8 @@ class Policy(ABC):
     def reset(self, info: PrivilegedInfo | PublicInfo, seed: int | None = None) -> None:  # noqa: B027 (optional hook)
         """Start an episode whose laws and start positions are ``info``; ``seed`` seeds any randomness.
 
-        A class that uses no privileged information gets the episode's public view (``PublicInfo``).
+        A class that uses no privileged information gets the episode's public view (``PublicInfo``); on the
+        learned track its ``seed`` is its own (a hash of the episode's), not the env's.
         """
 
     @abstractmethod
