@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from baselines.leaderboard import stats
-from baselines.leaderboard.build import build
+from baselines.leaderboard.build import FIGURES, board_folder, build
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, validate_entry, verify_entry
 from baselines.leaderboard.jobs import job_of, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
@@ -329,12 +329,16 @@ def test_shipped_leaderboard_rebuilds_byte_identical(name, tmp_path):
     entries, built = BOARDS[name]
     readme = tmp_path / "README.md"
     readme.write_text("x\n<!-- leaderboard:top -->\nold\n<!-- /leaderboard:top -->\ny\n")
-    build(entries, tmp_path, readme=readme, suite_name=name)
+    board = board_folder(built)  # the main board's figures and site are in leaderboard/, an archive's beside it
+    assert board == (ROOT / "leaderboard" if built == ROOT else built)
+    build(entries, tmp_path, readme=readme, suite_name=name, board=tmp_path / board.relative_to(built))
     for fname in ("LEADERBOARD.md", "leaderboard.json"):
         assert (tmp_path / fname).read_bytes() == (built / fname).read_bytes(), fname
-    for png in sorted((built / "leaderboard" / "figures").glob("*.png")):
-        assert png.read_bytes() == (tmp_path / "leaderboard" / "figures" / png.name).read_bytes(), png.name
-    site, shipped = tmp_path / "leaderboard" / "site", built / "leaderboard" / "site"
+    figures = sorted((board / "figures").glob("*.png"))
+    assert [p.name for p in figures] == sorted(FIGURES)
+    for png in figures:
+        assert png.read_bytes() == (tmp_path / board.relative_to(built) / "figures" / png.name).read_bytes(), png.name
+    site, shipped = tmp_path / board.relative_to(built) / "site", board / "site"
     assert sorted(p.name for p in site.iterdir()) == sorted(p.name for p in shipped.iterdir())
     for page in sorted(site.iterdir()):
         assert page.read_bytes() == (shipped / page.name).read_bytes(), page.name
@@ -364,7 +368,7 @@ def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
     rows = {cells[1]: cells[column] for line in md.splitlines()
             if line.startswith("| ") and len(cells := line.split(" | ")) == len(head) and cells[0] != "| rank"}
     assert rows == {"student": "oracle-fast", "ppo": "none", "greedy": "–"}, rows
-    index = (tmp_path / "leaderboard" / "site" / "index.html").read_text()
+    index = (tmp_path / "site" / "index.html").read_text()
     assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wide">' in index
 
 
@@ -468,13 +472,13 @@ def test_fuzzed_entries_are_refused_in_one_line_or_accepted_never_crash(archived
 
 def test_build_leaderboard_and_references_refuse_to_overwrite(tmp_path):
     out = tmp_path / "board"
-    (out / "leaderboard" / "figures").mkdir(parents=True)
-    (out / "leaderboard" / "figures" / "per_task_J.png").write_text("an earlier build")
+    (out / "figures").mkdir(parents=True)
+    (out / "figures" / "per_task_J.png").write_text("an earlier build")
     proc = _evaluate("--build-leaderboard", "--out", str(out))  # --overwrite is a plain switch: no --no-overwrite
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "per_task_J.png exists" in lines[0], proc.stderr
     assert "--overwrite" in lines[0]
-    assert (out / "leaderboard" / "figures" / "per_task_J.png").read_text() == "an earlier build"
+    assert (out / "figures" / "per_task_J.png").read_text() == "an earlier build"
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == ["per_task_J.png"]
     proc = _evaluate("--build-references", "--suite", ARCHIVE, "--entries", str(out), "--cache", str(tmp_path / "c"))
     lines = proc.stderr.strip().splitlines()
@@ -877,7 +881,8 @@ def test_submit_verifies_copies_rebuilds_and_refuses_to_overwrite(tmp_path, monk
     assert (board / "leaderboard" / "models" / "const" / "run0" / "speed.json").read_text() == '{"v": 0.2}'
     payload = json.loads((board / "leaderboard.json").read_text())
     assert {m["name"] for m in payload["methods"]} == {"greedy", "const"}
-    assert (board / "leaderboard" / "site" / "entry-const.html").is_file()
+    assert (board / "site" / "entry-const.html").is_file() and not (board / "leaderboard" / "site").exists()
+    assert "![Per-task J](figures/per_task_J.png)" in (board / "LEADERBOARD.md").read_text()
     before = copied.read_bytes()
     proc = _evaluate("--submit", str(entry), *args, env=env)  # the name is taken now
     lines = proc.stderr.strip().splitlines()

@@ -73,7 +73,8 @@ class EvalArgs:
                 "the entry's scores and rank",
         "metavar": "ENTRY.json"})
     build_leaderboard: bool = field(default=False, metadata={
-        "help": "write LEADERBOARD.md, leaderboard.json, leaderboard/figures/ and leaderboard/site/ from --entries"})
+        "help": "write LEADERBOARD.md and leaderboard.json in --out, and figures/ and site/ beside them (in "
+                "leaderboard/ when --out is the checkout's root) from --entries"})
     entries: str = field(default="leaderboard/entries", metadata={"help": "folder of entry files"})
     build_references: bool = field(default=False, metadata={
         "help": "compute the suite's reference episodes (resumable cache --cache), then write the references "
@@ -251,6 +252,7 @@ def _leaderboard(args: EvalArgs) -> None:
 
 
 def _submit(args: EvalArgs) -> None:
+    from baselines.leaderboard.build import board_folder
     from baselines.leaderboard.entries import EntryError
     from baselines.leaderboard.site import page_name
     from baselines.leaderboard.submit import format_scores, rank_of, submit
@@ -269,9 +271,9 @@ def _submit(args: EvalArgs) -> None:
     print(f"submitted {name}: every episode re-ran equal to 1e-9; wrote {Path(args.entries) / row['file']}"
           + (f", its models under {Path(args.entries).parent / 'models'}" if row["artefacts"] else "")
           + (f", its code under {Path(args.entries).parent / 'policies'}" if row["method"].get("code") else "")
-          + f"; rebuilt {out / 'LEADERBOARD.md'} and {out / 'leaderboard' / 'site'}")
+          + f"; rebuilt {out / 'LEADERBOARD.md'} and {board_folder(out) / 'site'}")
     print(format_scores(row, payload["ranked_tasks"], rank_of(payload, name)))
-    print(f"  your row: {out / 'leaderboard' / 'site' / page_name('entry', name)}")
+    print(f"  your row: {board_folder(out) / 'site' / page_name('entry', name)}")
 
 
 def _verify(args: EvalArgs) -> None:
@@ -289,7 +291,7 @@ def _verify(args: EvalArgs) -> None:
 
 
 def _build(args: EvalArgs) -> None:
-    from baselines.leaderboard.build import build
+    from baselines.leaderboard.build import board_folder, build
     from baselines.leaderboard.entries import EntryError
 
     out = Path(args.out or ".")
@@ -303,8 +305,8 @@ def _build(args: EvalArgs) -> None:
             from None
     except EntryError as err:
         raise UsageError(str(err)) from None
-    print(f"wrote {out / 'LEADERBOARD.md'}, {out / 'leaderboard.json'}, {out / 'leaderboard' / 'figures'} and "
-          f"{out / 'leaderboard' / 'site'} "
+    print(f"wrote {out / 'LEADERBOARD.md'}, {out / 'leaderboard.json'}, {board_folder(out) / 'figures'} and "
+          f"{board_folder(out) / 'site'} "
           f"({len(payload['methods'])} entries; ranked tasks {', '.join(payload['ranked_tasks'])})")
 
 

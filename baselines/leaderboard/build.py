@@ -9,6 +9,7 @@ shown in raw J.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,8 +24,8 @@ from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "entry_scores", "outputs", "reference_entry_paths",
-           "refuse_existing", "write_reference_entries"]
+__all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_scores", "outputs",
+           "reference_entry_paths", "refuse_existing", "write_reference_entries"]
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
 BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
@@ -139,7 +140,8 @@ def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
     return f"{fixed(agg['point'], nd)} [{fixed(lo, nd)}, {fixed(hi, nd)}]"
 
 
-def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str]) -> str:
+def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str],
+              figures: str = "figures") -> str:
     boot = BOOTSTRAP
     seeds = ", ".join(f"{t} {suite.task(t).test.first}–{suite.task(t).test.last}" for t in suite.tasks)
     lines = [
@@ -203,9 +205,9 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
             lines.append(f"| {m.name} | {m.track} | {score} | {p['J_hard_mean']:.2f} ± {p['J_hard_sd']:.2f} | "
                          f"{p['energy_mean']:.2f} | {p['m_bar_mean']:.3f} | {p['n_bar_mean']:.3f} |")
         lines.append("")
-    lines += ["## Figures", "", "![Interval estimates](leaderboard/figures/interval_estimates.png)", "",
-              "![Performance profile](leaderboard/figures/performance_profile.png)", "",
-              "![Per-task J](leaderboard/figures/per_task_J.png)", ""]
+    lines += ["## Figures", "", f"![Interval estimates]({figures}/interval_estimates.png)", "",
+              f"![Performance profile]({figures}/performance_profile.png)", "",
+              f"![Per-task J]({figures}/per_task_J.png)", ""]
     return "\n".join(lines)
 
 
@@ -301,11 +303,23 @@ def reference_entry_paths(entries_dir: str | Path, suite_name: str = DEFAULT_SUI
     return [Path(entries_dir) / f"{policy}.json" for policy in load_suite(suite_name).references]
 
 
-def outputs(out: str | Path) -> list[Path]:
-    """The files ``build`` writes under ``out`` (the README's block aside)."""
+def board_folder(out: str | Path) -> Path:
+    """Where ``build`` writes ``figures/`` and ``site/`` for the board in ``out``.
+
+    ``out/leaderboard`` when ``out`` is a checkout's root (it holds evaluate.py; the root keeps only
+    LEADERBOARD.md and leaderboard.json, beside the README), else ``out`` itself (an archived suite's
+    folder, ``leaderboard/<suite>/``, or any other).
+    """
     out = Path(out)
-    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(out / "leaderboard" / "figures" / f for f in FIGURES),
-            out / "leaderboard" / "site" / "index.html"]
+    return out / "leaderboard" if (out / "evaluate.py").is_file() else out
+
+
+def outputs(out: str | Path, board: str | Path | None = None) -> list[Path]:
+    """The files ``build`` writes in ``out`` and ``board`` (default ``board_folder(out)``), the README's block aside."""
+    out = Path(out)
+    board = board_folder(out) if board is None else Path(board)
+    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(board / "figures" / f for f in FIGURES),
+            board / "site" / "index.html"]
 
 
 def refuse_existing(paths: list[Path], overwrite: bool) -> None:
@@ -348,8 +362,8 @@ def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_S
 
 
 def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = None,
-          suite_name: str = DEFAULT_SUITE, overwrite: bool = False) -> dict[str, Any]:
-    """Write ``LEADERBOARD.md``, ``leaderboard.json``, ``leaderboard/figures/*.png`` and ``leaderboard/site/``.
+          suite_name: str = DEFAULT_SUITE, overwrite: bool = False, board: str | Path | None = None) -> dict[str, Any]:
+    """Write ``LEADERBOARD.md`` and ``leaderboard.json`` in ``out``, ``figures/*.png`` and ``site/`` in ``board``.
 
     Args:
         entries_dir: folder of entry files (``*.json``); every one is validated first (``load_entry``,
@@ -358,11 +372,15 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         readme: a README whose ``<!-- leaderboard:top -->`` block gets the ranked rows, or None.
         suite_name: the suite.
         overwrite: replace existing output files; otherwise FileExistsError before anything is written.
+        board: the folder of ``figures/`` and ``site/``; default ``board_folder(out)`` (``out/leaderboard`` at a
+            checkout's root, else ``out``).
 
     Returns:
         The leaderboard.json payload.
     """
-    refuse_existing(outputs(out), overwrite)
+    out = Path(out)
+    board = board_folder(out) if board is None else Path(board)
+    refuse_existing(outputs(out, board), overwrite)
     suite = load_suite(suite_name)
     refs = load_references(suite)
     files = sorted(Path(entries_dir).glob("*.json"))
@@ -374,7 +392,6 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         raise EntryError(f"method names must be unique across {entries_dir}: {sorted(names)}")
     means, ranked, unranked = ranking(suite, refs)
     _analyse(methods, suite, means, ranked)
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     payload = {
         "suite": suite.name, "suite_sha256": suite.sha256, "env_version": suite.env_version,
@@ -390,13 +407,15 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
                      "references": refs["policies"]},
     }
     write_atomic(out / "leaderboard.json", json.dumps(payload, indent=1, sort_keys=True) + "\n")
-    write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked))
-    _figures(methods, suite, means, ranked, out / "leaderboard" / "figures")
+    figures = board / "figures"
+    write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked,
+                                                   Path(os.path.relpath(figures, out)).as_posix()))
+    _figures(methods, suite, means, ranked, figures)
     if readme is not None:
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
-    write_site(payload, out / "leaderboard" / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
-               entries=entries_label(entries_dir, out), figures=out / "leaderboard" / "figures")
+    write_site(payload, board / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
+               entries=entries_label(entries_dir, out), figures=figures)
     return payload
 
 

@@ -548,7 +548,7 @@ def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dic
 
     Args:
         payload: what ``build`` wrote to leaderboard.json.
-        out: the site folder (``leaderboard/site``).
+        out: the site folder (``leaderboard/site``; an archived board's is ``leaderboard/<suite>/site``).
         archives: suite name -> built payload of each older suite, for its archive page.
         entries: the entries folder from the repository's root, for the pages' commands.
         figures: the folder of the board's PNG figures; its performance profile is copied into the site,

@@ -75,7 +75,8 @@ def submit(entry_path: str | Path, entries_dir: str | Path, out: str | Path, rea
     Args:
         entry_path: the entry file (its artefact paths relative to it).
         entries_dir: the board's entries folder; models go to its sibling ``models/``.
-        out: the folder ``build`` writes (LEADERBOARD.md, leaderboard.json, leaderboard/).
+        out: the folder ``build`` writes (LEADERBOARD.md, leaderboard.json; figures/ and site/ in
+            ``board_folder(out)``).
         readme: passed to ``build``.
         suite_name: the board's suite; an entry made on another is refused.
         workers, backend, address: see ``jobs.run_jobs``.
