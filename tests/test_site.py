@@ -13,14 +13,17 @@ import re
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
+import numpy as np
 import pytest
 
+from baselines.leaderboard import axis
 from baselines.leaderboard.browser import WIDTHS, chromium, pixel_std, screenshot
 from baselines.leaderboard.palette import colour
-from baselines.leaderboard.site import find_archives, page_name, write_site
+from baselines.leaderboard.site import find_archives, interval_svg, page_name, write_site
 
 ROOT = Path(__file__).resolve().parents[1]
 PAYLOAD = json.loads((ROOT / "leaderboard.json").read_text())
+BOARDS = [PAYLOAD, *(json.loads(p.read_text()) for p in sorted((ROOT / "leaderboard").glob("*/leaderboard.json")))]
 MAX_PAGES = 200  # a cap on the link crawl
 # The shipped board's entries: leaderboard/entries, or an older suite's folder while its board is the main one.
 ENTRIES = next(d for d in ("leaderboard/entries", f"leaderboard/{PAYLOAD['suite']}/entries")
@@ -120,6 +123,69 @@ def test_entry_pages_hold_training_artefacts_and_commands_that_name_real_files(s
         if m["training"]:
             for part in (m["training"]["algorithm"], m["training"]["hardware"], "teacher", "Wall time per run"):
                 assert part in text, (m["name"], part)
+
+
+def test_the_score_axis_is_linear_near_greedy_and_the_oracle_and_logarithmic_beyond():
+    x = np.array([-250.0, -11.2, -1.6, -1.5, -0.3, 0.0, 1.0, 1.5, 2.0, 10.5])
+    assert np.allclose(axis.unsquash(axis.squash(x)), x)
+    assert np.all(np.diff(axis.squash(x)) > 0)
+    inner = np.linspace(-axis.LINEAR, axis.LINEAR, 7)
+    assert np.array_equal(axis.squash(inner), inner)
+    assert -4 * axis.LINEAR < axis.squash(-250.0) < -2 * axis.LINEAR  # a few linear widths away, not 170
+    for agg in axis.WINDOWS:
+        assert axis.window(agg, []) == axis.WINDOWS[agg]
+        lo, hi = axis.window(agg, [-11.2, 0.4, 10.5])
+        assert lo < -11.2 and hi > 10.5
+        ticks = axis.ticks(lo, hi)
+        assert {0.0, 1.0} <= set(ticks) and all(lo <= t <= hi for t in ticks)
+        gaps = np.diff(axis.squash(ticks))
+        assert gaps.min() >= 0.12 * (axis.squash(hi) - axis.squash(lo)) - 1e-12
+
+
+@pytest.mark.parametrize("board", range(len(BOARDS)))
+def test_the_interval_plot_shows_every_interval_inside_its_panel(board):
+    payload = BOARDS[board]
+    rows = [m for m in payload["methods"] if m["ranked"]]
+    svg = interval_svg(payload)
+    panels = [(float(x), float(x) + float(w)) for x, w in re.findall(
+        r'<rect x="([\d.]+)" y="[\d.]+" width="([\d.]+)" height="[\d.]+" fill="none"', svg)]
+    bars = [(float(a), float(b)) for a, b in re.findall(
+        r'<line x1="([\d.]+)" y1="[\d.]+" x2="([\d.]+)" y2="[\d.]+" stroke="#[0-9a-f]{6}" stroke-opacity', svg)]
+    assert len(panels) == 3 and len(bars) == 3 * len(rows)
+    assert "<path" not in svg  # no arrow heads: nothing is cut at the panel's edge
+    assert any(axis.far(m["IQM"]["point"]) for m in rows)  # the shipped boards have far rows (random actions)
+    for k, (left, right) in enumerate(panels):
+        for x1, x2 in bars[k * len(rows):(k + 1) * len(rows)]:
+            assert left <= x1 < x2 <= right, (payload["suite"], k, x1, x2, left, right)
+    for agg, (left, right) in zip(("IQM", "mean"), panels):
+        # Readable where the methods are close: greedy (0) to the oracle (1) spans a sixth of the panel or more.
+        x0, x1 = (float(re.search(rf'<text x="([\d.]+)" y="[\d.]+" text-anchor="middle" font-size="10">{t}</text>',
+                                  svg[svg.index(f">{agg}<"):]).group(1)) for t in ("0", "1"))
+        assert x1 - x0 >= (right - left) / 6, (payload["suite"], agg, x1 - x0)
+    for m in rows:  # a far row's value is written beside it
+        for agg in ("IQM", "mean", "optimality_gap"):
+            if axis.far(m[agg]["point"]):
+                assert html.escape(axis.label(m[agg]["point"], m[agg]["ci"])) in svg, (m["name"], agg)
+
+
+def test_entry_pages_render_descriptions_and_fold_long_arguments(site):
+    seen = 0
+    for m in PAYLOAD["methods"]:
+        text = (site / page_name("entry", m["name"])).read_text()
+        desc = re.search(r"<dt>description</dt><dd>(.*?)</dd>", text, re.S).group(1)
+        assert "`" not in desc, (m["name"], desc)  # docstring markup rendered, never shown raw
+        if "``" in m["method"]["description"]:
+            assert re.search(r"<code>[^<]+</code>", desc), desc
+        kwargs = m["method"].get("task_kwargs")
+        if not kwargs:
+            continue
+        seen += 1
+        dd = re.search(r"<dt>per-task arguments</dt><dd>(.*?)</dd>", text, re.S).group(1)
+        shown, folded = dd.split("<details>")
+        assert "\n" not in shown and shown.count("<li>") + shown.count("<p>") <= len(kwargs) + 1, shown
+        full = re.search(r"<pre[^>]*><code>(.*?)</code></pre>", folded, re.S).group(1)
+        assert json.loads(html.unescape(full)) == kwargs  # the full values, folded away
+    assert seen >= 2  # greedy's and the oracle's
 
 
 def test_the_shipped_learned_entries_have_distinct_colours():
@@ -231,6 +297,21 @@ def test_every_link_resolves_and_reaches_every_page(site, desktop):
     assert {Path(unquote(urlsplit(u).path)).name for u in seen} == {p.name for p in _pages(site)}
     urls = {m["method"].get("url") for m in PAYLOAD["methods"]} - {""}
     assert set(external) <= urls  # the only outside links are entries' own URLs, never loaded here
+
+
+def test_an_entry_page_keeps_long_arguments_short_until_unfolded(site, browser):
+    m = max(PAYLOAD["methods"], key=lambda m: len(json.dumps(m["method"].get("task_kwargs", {}))))
+    browser.get((site / page_name("entry", m["name"])).as_uri())
+    dd = browser.execute_script("return Array.from(document.querySelectorAll('dt'))"
+                                ".find(d => d.textContent === 'per-task arguments').nextElementSibling;")
+    folded = dd.size["height"]
+    assert folded < 0.4 * WIDTHS[browser.width_label][1], (m["name"], browser.width_label, folded)
+    details = dd.find_element("tag name", "details")
+    assert details.get_attribute("open") is None
+    details.find_element("tag name", "summary").click()
+    assert details.get_attribute("open") is not None and dd.size["height"] > folded
+    overflow = browser.execute_script("return document.documentElement.scrollWidth - window.innerWidth;")
+    assert overflow <= 0, (browser.width_label, overflow)
 
 
 def test_screenshots_are_not_blank(site, browser, tmp_path):

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from baselines.files import atomic_path, write_atomic
-from baselines.leaderboard import stats
+from baselines.leaderboard import axis, stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
-from baselines.leaderboard.palette import WINDOWS, colour
+from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
@@ -224,6 +224,7 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     out.mkdir(parents=True, exist_ok=True)
     save = {"metadata": {"Software": None}, "dpi": 120}
@@ -231,29 +232,31 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     colors = {m.name: colour(m.name, m.track) for m in methods}
     fig, axes = plt.subplots(1, 3, figsize=(11, 0.45 * len(agg) + 1.4), sharey=True)
     for ax, name in zip(axes, stats.AGGREGATES):
-        lo, hi = WINDOWS[name]
+        lo, hi = axis.window(name, [v for m in agg for v in (m.aggregates[name]["point"], *m.aggregates[name]["ci"])])
+        ax.set_xscale("function", functions=(axis.squash, axis.unsquash))
+        for b0, b1 in ((lo, -axis.LINEAR), (axis.LINEAR, hi)):  # the logarithmic parts, shaded
+            if b0 < b1:
+                ax.axvspan(b0, b1, color="0.95", lw=0, zorder=0)
         for y, m in enumerate(agg):
             a = m.aggregates[name]
-            ci = np.clip(a["ci"], lo, hi)
-            if ci[1] > ci[0]:
-                ax.plot(ci, [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-            if lo <= a["point"] <= hi:
-                ax.plot([a["point"]], [y], "k|", ms=12)
-            else:  # off the window: a bar to the edge in the row's colour, an arrow head, and the value
-                edge = lo if a["point"] < lo else hi
-                inner = edge + (0.12 if edge == lo else -0.12) * (hi - lo)
-                ax.plot([edge, inner], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-                ax.plot([edge], [y], "<" if edge == lo else ">", color=colors[m.name], ms=8, clip_on=False)
-                ax.annotate(f"{_fmt(a, 1)}", (inner, y), xytext=(3 if edge == lo else -3, 0),
-                            textcoords="offset points", ha="left" if edge == lo else "right", va="center",
-                            fontsize=7)
+            ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
+            ax.plot([a["point"]], [y], "k|", ms=12)
+            if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
+                inwards = a["point"] < 0
+                ax.annotate(axis.label(a["point"], a["ci"]), (a["ci"][1] if inwards else a["ci"][0], y),
+                            xytext=(5 if inwards else -5, 0), textcoords="offset points",
+                            ha="left" if inwards else "right", va="center", fontsize=7)
         ax.set_xlim(lo, hi)
+        ticks = axis.ticks(lo, hi)
+        ax.set_xticks(ticks, [axis.tick_label(t) for t in ticks])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_title(name.replace("_", " "), fontsize=10)
         ax.axvline(0 if name != "optimality_gap" else 1, color="0.7", lw=0.8, ls=":")
         ax.grid(axis="x", alpha=0.3)
         ax.set_xlabel("oracle-normalised score")
     axes[0].set_yticks(range(len(agg)), [f"{m.name} ({m.unit})" for m in agg])
-    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)})", fontsize=10)
+    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)}); shaded: the axis "
+                 f"is logarithmic beyond ±{axis.tick_label(axis.LINEAR)}", fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "interval_estimates.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)

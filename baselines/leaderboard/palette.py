@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 
-__all__ = ["TRACK_PALETTES", "WINDOWS", "colour"]
+__all__ = ["TRACK_PALETTES", "colour"]
 
 # Tableau/ColorBrewer-derived hues, split by track: blues, purples and teals for learned (no two alike: blue,
 # dark purple, cyan, navy, purple, teal, slate blue, mauve), greens-oranges-browns for heuristics, reds for
@@ -26,7 +26,3 @@ def colour(name: str, track: str) -> str:
     """The ``#rrggbb`` colour of method ``name`` on ``track`` (the same for the same pair, on any machine)."""
     palette = TRACK_PALETTES.get(track, _OTHER)
     return palette[int(hashlib.sha256(name.encode()).hexdigest()[:8], 16) % len(palette)]
-
-# The interval plots' x windows around [greedy = 0, oracle = 1]: far-off rows (random actions) would squash
-# the rest, so they are drawn to the edge with their value.
-WINDOWS: dict[str, tuple[float, float]] = {"IQM": (-1.5, 1.5), "mean": (-1.5, 1.5), "optimality_gap": (-0.25, 2.5)}

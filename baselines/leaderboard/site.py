@@ -14,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import html
 import json
-import math
 import os
 import posixpath
 import re
@@ -23,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from baselines.files import write_atomic
-from baselines.leaderboard.palette import WINDOWS, colour
+from baselines.leaderboard import axis
+from baselines.leaderboard.palette import colour
 
 __all__ = ["entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name", "task_svg",
            "write_site"]
@@ -203,32 +203,36 @@ def interval_svg(payload: dict[str, Any]) -> str:
     rows = [m for m in _rank_order(payload["methods"]) if m["ranked"]]
     labels = [f'{m["name"]} ({m["ci_unit"]})' for m in rows]
     left = 12 + max((_text_width(s) for s in labels), default=40)
-    panel, gap, top, row_h = 250.0, 24.0, 34.0, 26.0
+    panel, gap, top, row_h = 280.0, 24.0, 34.0, 26.0
     width = left + 3 * panel + 2 * gap + 12
-    height = top + row_h * len(rows) + 40
+    height = top + row_h * len(rows) + 58
     out = []
     for y, s in enumerate(labels):
         out.append(f'<text x="{left - 8:.1f}" y="{top + row_h * (y + 0.5) + 4:.1f}" text-anchor="end">{_e(s)}</text>')
     for k, (agg, title) in enumerate(_AGGS):
-        lo, hi = WINDOWS[agg]
+        lo, hi = axis.window(agg, [v for m in rows for v in (m[agg]["point"], *(m[agg].get("ci") or ()))])
         x0 = left + k * (panel + gap)
+        a0, a1 = float(axis.squash(lo)), float(axis.squash(hi))
 
-        def sx(v: float, x0: float = x0, lo: float = lo, hi: float = hi) -> float:
-            return x0 + (min(max(v, lo), hi) - lo) / (hi - lo) * panel
+        def sx(v: float, x0: float = x0, a0: float = a0, a1: float = a1) -> float:
+            return x0 + (float(axis.squash(v)) - a0) / (a1 - a0) * panel
 
         bottom = top + row_h * len(rows)
         out.append(f'<text x="{x0 + panel / 2:.1f}" y="20" text-anchor="middle" font-weight="600">{_e(title)}</text>')
+        for b0, b1 in ((lo, -axis.LINEAR), (axis.LINEAR, hi)):  # the logarithmic parts, shaded
+            if b0 < b1:
+                out.append(f'<rect x="{sx(b0):.1f}" y="{top:.1f}" width="{sx(b1) - sx(b0):.1f}" '
+                           f'height="{bottom - top:.1f}" fill="#f2f2f2"/>')
         out.append(f'<rect x="{x0:.1f}" y="{top:.1f}" width="{panel:.1f}" height="{bottom - top:.1f}" fill="none" '
                    'stroke="#888"/>')
         ref = 1.0 if agg == "optimality_gap" else 0.0
         out.append(f'<line x1="{sx(ref):.1f}" y1="{top:.1f}" x2="{sx(ref):.1f}" y2="{bottom:.1f}" stroke="#aaa" '
                    'stroke-dasharray="2 3"/>')
-        ticks = [k * 0.5 for k in range(math.ceil(lo / 0.5), math.floor(hi / 0.5) + 1)]
-        for t in ticks:
+        for t in axis.ticks(lo, hi):
             out.append(f'<line x1="{sx(t):.1f}" y1="{bottom:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" '
                        'stroke="#888"/>')
             out.append(f'<text x="{sx(t):.1f}" y="{bottom + 16:.1f}" text-anchor="middle" font-size="10">'
-                       f'{_num(t, 1)}</text>')
+                       f'{_e(axis.tick_label(t))}</text>')
         out.append(f'<text x="{x0 + panel / 2:.1f}" y="{bottom + 32:.1f}" text-anchor="middle" font-size="11">'
                    "oracle-normalised score</text>")
         for y, m in enumerate(rows):
@@ -236,21 +240,14 @@ def interval_svg(payload: dict[str, Any]) -> str:
             ci_lo, ci_hi = a["ci"] if a.get("ci") else (a["point"], a["point"])
             out.append(f'<line x1="{sx(ci_lo):.1f}" y1="{cy:.1f}" x2="{sx(ci_hi):.1f}" y2="{cy:.1f}" stroke="{c}" '
                        'stroke-opacity="0.65" stroke-width="9"/>')
-            if lo <= a["point"] <= hi:
-                out.append(f'<line x1="{sx(a["point"]):.1f}" y1="{cy - 8:.1f}" x2="{sx(a["point"]):.1f}" '
-                           f'y2="{cy + 8:.1f}" stroke="#000" stroke-width="1.5"/>')
-                continue
-            # Off the window: a bar to the edge, an arrow head on the edge and the value beside it.
-            edge = lo if a["point"] < lo else hi
-            ex, inner = sx(edge), sx(edge + (0.12 if edge == lo else -0.12) * (hi - lo))
-            tip = -6 if edge == lo else 6
-            out.append(f'<line x1="{ex:.1f}" y1="{cy:.1f}" x2="{inner:.1f}" y2="{cy:.1f}" stroke="{c}" '
-                       'stroke-opacity="0.65" stroke-width="9"/>')
-            out.append(f'<path d="M{ex + tip:.1f},{cy:.1f} L{ex:.1f},{cy - 6:.1f} L{ex:.1f},{cy + 6:.1f} Z" '
-                       f'fill="{c}"/>')
-            value = html.unescape(re.sub(r"<[^>]+>", "", _interval(a, 1)))
-            anchor, tx = ("start", inner + 4) if edge == lo else ("end", inner - 4)
-            out.append(f'<text x="{tx:.1f}" y="{cy + 4:.1f}" text-anchor="{anchor}" font-size="10">{_e(value)}</text>')
+            out.append(f'<line x1="{sx(a["point"]):.1f}" y1="{cy - 8:.1f}" x2="{sx(a["point"]):.1f}" '
+                       f'y2="{cy + 8:.1f}" stroke="#000" stroke-width="1.5"/>')
+            if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
+                anchor, tx = ("start", sx(ci_hi) + 5) if a["point"] < 0 else ("end", sx(ci_lo) - 5)
+                out.append(f'<text x="{tx:.1f}" y="{cy + 4:.1f}" text-anchor="{anchor}" font-size="10">'
+                           f'{_e(axis.label(a["point"], a.get("ci")))}</text>')
+    out.append(f'<text x="{left:.1f}" y="{height - 6:.1f}" font-size="11" fill="#555">Shaded: the axis is '
+               f"logarithmic beyond ±{_e(axis.tick_label(axis.LINEAR))} (linear between).</text>")
     return _svg(width, height, out, f"{payload['suite']}: interval estimates over the ranked tasks")
 
 
@@ -407,6 +404,71 @@ def _json_block(x: Any) -> str:
     return f"<pre><code>{_e(json.dumps(x, indent=1, sort_keys=True))}</code></pre>"
 
 
+def _inline(text: str) -> str:
+    """A description as HTML: escaped, with the docstrings' ````code```` and ```code``` marks as ``<code>``."""
+    return re.sub(r"``(.+?)``|`([^`]+)`", lambda mo: f"<code>{mo.group(1) or mo.group(2)}</code>", _e(text))
+
+
+def _scalar(v: Any) -> bool:
+    return v is None or isinstance(v, str | int | float)
+
+
+def _short(v: Any) -> str:
+    """A constructor argument's value in a few characters: JSON, a long list or mapping as its length."""
+    if isinstance(v, float) and not isinstance(v, bool):
+        return f"{v:.4g}"
+    if isinstance(v, list) and not (len(v) <= 3 and all(map(_scalar, v))):
+        return f"[{len(v)} items]"
+    if isinstance(v, dict) and not (len(v) <= 2 and all(map(_scalar, v.values()))):
+        return f"{{{len(v)} keys}}"
+    return json.dumps(v, sort_keys=True)
+
+
+def _kwargs_line(kw: dict[str, Any]) -> str:
+    """``kw`` as one line of ``name=value`` (values shortened by ``_short``), HTML."""
+    return ", ".join(f"<code>{_e(k)}={_e(_short(v))}</code>" for k, v in sorted(kw.items()))
+
+
+def _full_json(kw: dict[str, Any], depth: int) -> str:
+    """``kw`` as JSON with one key per line down to ``depth`` levels and every value below on one line."""
+    def dump(x: Any, level: int) -> str:
+        if level == depth or not isinstance(x, dict) or not x:
+            return json.dumps(x, sort_keys=True)
+        pad = " " * (level + 1)
+        inner = ",\n".join(f"{pad}{json.dumps(k)}: {dump(v, level + 1)}" for k, v in sorted(x.items()))
+        return "{\n" + inner + "\n" + " " * level + "}"
+    return dump(kw, 0)
+
+
+def _arguments(kw: dict[str, Any]) -> str:
+    """The constructor arguments: one line, and the full values folded away when the line shortens any."""
+    if not kw:
+        return "none"
+    line = _kwargs_line(kw)
+    if all(_short(v) == json.dumps(v, sort_keys=True) for v in kw.values()):
+        return line
+    return (f'{line}<details><summary>full values (JSON)</summary><pre class="wrap"><code>'
+            f"{_e(_full_json(kw, 1))}</code></pre></details>")
+
+
+def _task_arguments(task_kwargs: dict[str, dict[str, Any]], order: list[str]) -> str:
+    """The per-task constructor arguments: those every task shares on one line, then a line with the rest for
+    each group of tasks that agree on it, then the full values folded away."""
+    tasks = [t for t in order if t in task_kwargs] + sorted(set(task_kwargs) - set(order))
+    keys = sorted({k for t in tasks for k in task_kwargs[t]})
+    shared = {k: task_kwargs[tasks[0]][k] for k in keys if len(tasks) > 1 and all(
+        k in task_kwargs[t] and task_kwargs[t][k] == task_kwargs[tasks[0]][k] for t in tasks)}
+    out = f"<p>every task: {_kwargs_line(shared)}</p>" if shared else ""
+    groups: dict[str, list[str]] = {}  # the rest's line -> the tasks that have it, in task order
+    for t in tasks:
+        groups.setdefault(_kwargs_line({k: v for k, v in task_kwargs[t].items() if k not in shared}), []).append(t)
+    if any(groups):
+        out += "<ul>" + "".join(f"<li><b>{_e(', '.join(ts))}</b>: {line or '–'}</li>" for line, ts in groups.items())
+        out += "</ul>"
+    return (out + f'<details><summary>full values (JSON)</summary><pre class="wrap"><code>'
+            f"{_e(_full_json(task_kwargs, 2))}</code></pre></details>")
+
+
 def _training(tr: dict[str, Any] | None) -> str:
     if not tr:
         return "<p>None: the policy is not trained (no training block).</p>\n"
@@ -443,8 +505,9 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
     url = meth.get("url") or ""
     yes = {True: "yes", False: "no"}
     items = [("track", _e(m["track"])), ("uses privileged information", yes[bool(meth["uses_privileged_info"])]),
-             ("description", _e(meth.get("description") or "–")), ("policy", f"<code>{_e(meth['policy'])}</code>"),
-             ("constructor arguments", _json_block(meth.get("policy_kwargs", {}))),
+             ("description", _inline(meth.get("description") or "–")),
+             ("policy", f"<code>{_e(meth['policy'])}</code>"),
+             ("constructor arguments", _arguments(meth.get("policy_kwargs", {}))),
              ("url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url) else
               (_e(url) or "–")),
              ("code commit", f"<code>{_e(meth['code_commit'])}</code>"), ("status", _e(m["status"]))]
@@ -455,7 +518,7 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
                       + "".join(f'<br><code>{_e(f)}</code> sha256 <code class="hash">{_e(h)}</code>'
                                 for f, h in sorted(code["sha256"].items()))))
     if meth.get("task_kwargs"):
-        items.append(("per-task arguments", _json_block(meth["task_kwargs"])))
+        items.append(("per-task arguments", _task_arguments(meth["task_kwargs"], _tasks(payload))))
     aggs = "".join(f"<tr><td>{_e(label)}</td><td class=\"num\">{_interval(m.get(k), nd)}</td></tr>" for k, label, nd in
                    [*((k, label, 3) for k, label in _AGGS), ("P(>greedy)", "P(>greedy)", 2), ("P(>ppo)", "P(>ppo)", 2)])
     aggregates = (f"<p>CI unit: {_e(m['ci_unit'])}.</p>\n<div class=\"scroll\"><table><tbody>{aggs}</tbody></table>"
