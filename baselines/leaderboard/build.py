@@ -9,6 +9,7 @@ shown in raw J.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,15 +17,15 @@ from typing import Any
 import numpy as np
 
 from baselines.files import atomic_path, write_atomic
-from baselines.leaderboard import stats
+from baselines.leaderboard import axis, stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
-from baselines.leaderboard.palette import WINDOWS, colour
+from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["BOOTSTRAP", "FIGURES", "Method", "build", "entry_scores", "outputs", "reference_entry_paths",
-           "refuse_existing", "write_reference_entries"]
+__all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_scores", "outputs",
+           "reference_entry_paths", "refuse_existing", "write_reference_entries"]
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
 BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
@@ -139,7 +140,8 @@ def _fmt(agg: dict[str, Any] | None, nd: int = 3) -> str:
     return f"{fixed(agg['point'], nd)} [{fixed(lo, nd)}, {fixed(hi, nd)}]"
 
 
-def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str]) -> str:
+def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str], unranked: dict[str, str],
+              figures: str = "figures") -> str:
     boot = BOOTSTRAP
     seeds = ", ".join(f"{t} {suite.task(t).test.first}–{suite.task(t).test.last}" for t in suite.tasks)
     lines = [
@@ -203,9 +205,9 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
             lines.append(f"| {m.name} | {m.track} | {score} | {p['J_hard_mean']:.2f} ± {p['J_hard_sd']:.2f} | "
                          f"{p['energy_mean']:.2f} | {p['m_bar_mean']:.3f} | {p['n_bar_mean']:.3f} |")
         lines.append("")
-    lines += ["## Figures", "", "![Interval estimates](leaderboard/figures/interval_estimates.png)", "",
-              "![Performance profile](leaderboard/figures/performance_profile.png)", "",
-              "![Per-task J](leaderboard/figures/per_task_J.png)", ""]
+    lines += ["## Figures", "", f"![Interval estimates]({figures}/interval_estimates.png)", "",
+              f"![Performance profile]({figures}/performance_profile.png)", "",
+              f"![Per-task J]({figures}/per_task_J.png)", ""]
     return "\n".join(lines)
 
 
@@ -222,6 +224,7 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     out.mkdir(parents=True, exist_ok=True)
     save = {"metadata": {"Software": None}, "dpi": 120}
@@ -229,29 +232,31 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     colors = {m.name: colour(m.name, m.track) for m in methods}
     fig, axes = plt.subplots(1, 3, figsize=(11, 0.45 * len(agg) + 1.4), sharey=True)
     for ax, name in zip(axes, stats.AGGREGATES):
-        lo, hi = WINDOWS[name]
+        lo, hi = axis.window(name, [v for m in agg for v in (m.aggregates[name]["point"], *m.aggregates[name]["ci"])])
+        ax.set_xscale("function", functions=(axis.squash, axis.unsquash))
+        for b0, b1 in ((lo, -axis.LINEAR), (axis.LINEAR, hi)):  # the logarithmic parts, shaded
+            if b0 < b1:
+                ax.axvspan(b0, b1, color="0.95", lw=0, zorder=0)
         for y, m in enumerate(agg):
             a = m.aggregates[name]
-            ci = np.clip(a["ci"], lo, hi)
-            if ci[1] > ci[0]:
-                ax.plot(ci, [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-            if lo <= a["point"] <= hi:
-                ax.plot([a["point"]], [y], "k|", ms=12)
-            else:  # off the window: a bar to the edge in the row's colour, an arrow head, and the value
-                edge = lo if a["point"] < lo else hi
-                inner = edge + (0.12 if edge == lo else -0.12) * (hi - lo)
-                ax.plot([edge, inner], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-                ax.plot([edge], [y], "<" if edge == lo else ">", color=colors[m.name], ms=8, clip_on=False)
-                ax.annotate(f"{_fmt(a, 1)}", (inner, y), xytext=(3 if edge == lo else -3, 0),
-                            textcoords="offset points", ha="left" if edge == lo else "right", va="center",
-                            fontsize=7)
+            ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
+            ax.plot([a["point"]], [y], "k|", ms=12)
+            if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
+                inwards = a["point"] < 0
+                ax.annotate(axis.label(a["point"], a["ci"]), (a["ci"][1] if inwards else a["ci"][0], y),
+                            xytext=(5 if inwards else -5, 0), textcoords="offset points",
+                            ha="left" if inwards else "right", va="center", fontsize=7)
         ax.set_xlim(lo, hi)
+        ticks = axis.ticks(lo, hi)
+        ax.set_xticks(ticks, [axis.tick_label(t) for t in ticks])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_title(name.replace("_", " "), fontsize=10)
         ax.axvline(0 if name != "optimality_gap" else 1, color="0.7", lw=0.8, ls=":")
         ax.grid(axis="x", alpha=0.3)
         ax.set_xlabel("oracle-normalised score")
     axes[0].set_yticks(range(len(agg)), [f"{m.name} ({m.unit})" for m in agg])
-    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)})", fontsize=10)
+    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)}); shaded: the axis "
+                 f"is logarithmic beyond ±{axis.tick_label(axis.LINEAR)}", fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "interval_estimates.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
@@ -301,11 +306,23 @@ def reference_entry_paths(entries_dir: str | Path, suite_name: str = DEFAULT_SUI
     return [Path(entries_dir) / f"{policy}.json" for policy in load_suite(suite_name).references]
 
 
-def outputs(out: str | Path) -> list[Path]:
-    """The files ``build`` writes under ``out`` (the README's block aside)."""
+def board_folder(out: str | Path) -> Path:
+    """Where ``build`` writes ``figures/`` and ``site/`` for the board in ``out``.
+
+    ``out/leaderboard`` when ``out`` is a checkout's root (it holds evaluate.py; the root keeps only
+    LEADERBOARD.md and leaderboard.json, beside the README), else ``out`` itself (an archived suite's
+    folder, ``leaderboard/<suite>/``, or any other).
+    """
     out = Path(out)
-    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(out / "leaderboard" / "figures" / f for f in FIGURES),
-            out / "leaderboard" / "site" / "index.html"]
+    return out / "leaderboard" if (out / "evaluate.py").is_file() else out
+
+
+def outputs(out: str | Path, board: str | Path | None = None) -> list[Path]:
+    """The files ``build`` writes in ``out`` and ``board`` (default ``board_folder(out)``), the README's block aside."""
+    out = Path(out)
+    board = board_folder(out) if board is None else Path(board)
+    return [out / "LEADERBOARD.md", out / "leaderboard.json", *(board / "figures" / f for f in FIGURES),
+            board / "site" / "index.html"]
 
 
 def refuse_existing(paths: list[Path], overwrite: bool) -> None:
@@ -348,8 +365,8 @@ def write_reference_entries(entries_dir: str | Path, suite_name: str = DEFAULT_S
 
 
 def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = None,
-          suite_name: str = DEFAULT_SUITE, overwrite: bool = False) -> dict[str, Any]:
-    """Write ``LEADERBOARD.md``, ``leaderboard.json``, ``leaderboard/figures/*.png`` and ``leaderboard/site/``.
+          suite_name: str = DEFAULT_SUITE, overwrite: bool = False, board: str | Path | None = None) -> dict[str, Any]:
+    """Write ``LEADERBOARD.md`` and ``leaderboard.json`` in ``out``, ``figures/*.png`` and ``site/`` in ``board``.
 
     Args:
         entries_dir: folder of entry files (``*.json``); every one is validated first (``load_entry``,
@@ -358,11 +375,15 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         readme: a README whose ``<!-- leaderboard:top -->`` block gets the ranked rows, or None.
         suite_name: the suite.
         overwrite: replace existing output files; otherwise FileExistsError before anything is written.
+        board: the folder of ``figures/`` and ``site/``; default ``board_folder(out)`` (``out/leaderboard`` at a
+            checkout's root, else ``out``).
 
     Returns:
         The leaderboard.json payload.
     """
-    refuse_existing(outputs(out), overwrite)
+    out = Path(out)
+    board = board_folder(out) if board is None else Path(board)
+    refuse_existing(outputs(out, board), overwrite)
     suite = load_suite(suite_name)
     refs = load_references(suite)
     files = sorted(Path(entries_dir).glob("*.json"))
@@ -374,7 +395,6 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         raise EntryError(f"method names must be unique across {entries_dir}: {sorted(names)}")
     means, ranked, unranked = ranking(suite, refs)
     _analyse(methods, suite, means, ranked)
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     payload = {
         "suite": suite.name, "suite_sha256": suite.sha256, "env_version": suite.env_version,
@@ -390,13 +410,15 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
                      "references": refs["policies"]},
     }
     write_atomic(out / "leaderboard.json", json.dumps(payload, indent=1, sort_keys=True) + "\n")
-    write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked))
-    _figures(methods, suite, means, ranked, out / "leaderboard" / "figures")
+    figures = board / "figures"
+    write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked,
+                                                   Path(os.path.relpath(figures, out)).as_posix()))
+    _figures(methods, suite, means, ranked, figures)
     if readme is not None:
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
-    write_site(payload, out / "leaderboard" / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
-               entries=entries_label(entries_dir, out), figures=out / "leaderboard" / "figures")
+    write_site(payload, board / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
+               entries=entries_label(entries_dir, out), figures=figures)
     return payload
 
 
