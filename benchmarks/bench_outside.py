@@ -1,7 +1,7 @@
 """Do the outside learners learn? BenchMARL's MAPPO and IPPO runs of ``train.py --backend benchmarl``, read back.
 
 Run: ``python benchmarks/bench_outside.py [--root runs/bm24] [--tasks small] [--algorithms mappo,ippo]
-[--seeds 0] [--out DIR]``.
+[--seeds 0] [--quick] [--out DIR]``.
 
 Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained beforehand, e.g.
 ``train.py --backend benchmarl --algorithm mappo --scenario small --total-timesteps 2000000 --eval-freq 100000
@@ -9,7 +9,8 @@ Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained 
 run, the dev J along training against greedy's on the same dev seeds, and the health of the action
 distribution from the per-iteration diagnostics (``evaluations.json``'s ``train_returns``): its scale, the
 share of saturated actions, the PPO clip fraction and KL, and whether any logged value was non-finite. Table:
-``docs/results.md``; figure: ``docs/img/benchmarl_curves.png``.
+``docs/results.md``; figure: ``docs/img/benchmarl_curves.png``. ``--quick`` (CI) reads the shipped provisional
+BenchMARL runs instead (``leaderboard/models/benchmarl-<algorithm>/seed0/small``).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from report import measured, provenance, publish  # noqa: E402
+from report import add_output_args, measured, provenance, publish  # noqa: E402
 
 FIGURE = ROOT / "docs" / "img" / "benchmarl_curves.png"
 
@@ -49,7 +50,9 @@ def read_run(run: Path) -> dict[str, Any]:
             "timesteps": ev["total_timesteps"], "train_seconds": ev["train_seconds"],
             "queue_record": done.read_text().strip() if done.is_file() else None,
             "scale": [[it["timesteps"], it["scale_mean"]] for it in tr],
-            "saturated_max": max(it["action_saturated_fraction"] for it in tr),
+            # runs of issue 19's settings logged no saturation
+            "saturated_max": max((it["action_saturated_fraction"] for it in tr if "action_saturated_fraction" in it),
+                                 default=None),
             "clip_fraction_last": float(np.mean([it["clip_fraction"] for it in tr[-50:]])),
             "kl_last": float(np.mean([it["kl_approx"] for it in tr[-50:]])), "finite": finite}
 
@@ -65,10 +68,11 @@ def render(r: dict[str, Any]) -> str:
     for x in r["runs"]:
         load = x["queue_record"].split("load ")[-1] if x["queue_record"] else "–"
         g = f"{x['greedy_dev_J']:.1f}" if x["greedy_dev_J"] is not None else "–"
+        sat = f"{x['saturated_max']:.3f}" if x["saturated_max"] is not None else "–"
         lines.append(f"| {x['task']} | {x['algorithm']} | {x['seed']} | {x['timesteps']:,} | "
                      f"{x['train_seconds']:.0f} ({load}) | {x['J_start']:.1f} → {x['J_best']:.1f} "
                      f"({x['best_at'] / 1e6:.1f} M) → {x['J_end']:.1f} | {g} | {x['scale'][0][1]:.3f} → "
-                     f"{x['scale'][-1][1]:.3f} | {x['saturated_max']:.3f} | {x['clip_fraction_last']:.3f}, "
+                     f"{x['scale'][-1][1]:.3f} | {sat} | {x['clip_fraction_last']:.3f}, "
                      f"{x['kl_last']:.4f} | {'yes' if x['finite'] else 'NO'} |")
     lines += ["", f"Figure: `docs/img/{FIGURE.name}`."]
     return "\n".join(lines)
@@ -115,20 +119,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tasks", default="small", help="comma-separated tasks")
     parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
-    parser.add_argument("--out", default=None, help="directory for bench_outside.json only (default: "
-                        "benchmarks/results and docs/results.md)")
+    add_output_args(parser, "bench_outside", "read the shipped provisional BenchMARL runs of small (CI)")
     a = parser.parse_args(argv)
     try:
         seeds = [int(s) for s in a.seeds.split(",") if s]
     except ValueError:
         parser.error(f"argument --seeds: invalid value {a.seeds!r}; accepted: comma-separated integers")
-    runs = [{"task": t, "algorithm": alg, "seed": s, **read_run(Path(a.root) / t / alg / f"seed{s}")}
+    if a.quick:
+        a.tasks, seeds = "small", [0]
+
+    def where(task: str, alg: str, seed: int) -> Path:
+        if a.quick:
+            return ROOT / "leaderboard" / "models" / f"benchmarl-{alg}" / f"seed{seed}" / task
+        return Path(a.root) / task / alg / f"seed{seed}"
+
+    runs = [{"task": t, "algorithm": alg, "seed": s, **read_run(where(t, alg, s))}
             for t in a.tasks.split(",") if t for alg in a.algorithms.split(",") if alg for s in seeds]
     if not runs:
         parser.error("--tasks, --algorithms and --seeds name no run")
     results = {**provenance("bench_outside.py", sys.argv[1:] if argv is None else argv), "runs": runs}
     print(render(results))
-    if publish("bench_outside", results, render(results), a.out, False) and a.out is None:
+    if publish("bench_outside", results, render(results), a.out, a.quick) and a.out is None:
         plot(results, FIGURE)
 
 

@@ -135,6 +135,13 @@ def _check_imitation(r: dict) -> None:
 
 
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
+def _check_outside(r: dict) -> None:
+    assert [(x["algorithm"], x["task"]) for x in r["runs"]] == [("mappo", "small"), ("ippo", "small")]
+    for x in r["runs"]:
+        assert x["finite"] and x["timesteps"] > 0 and x["J_best"] <= min(x["J_start"], x["J_end"])
+        assert len(x["scale"]) >= 1 and all(v > 0 for _, v in x["scale"])
+
+
 QUICK = [
     ("bench_env.py", (), "bench_env.json", ("runs",), _check_env),
     ("bench_train.py", (), "bench_train.json", ("agent_steps_per_s", "ratio_to_peer"), _check_train),
@@ -154,6 +161,7 @@ QUICK = [
 
     # Scored with the references of the archived suite (pe-bench-v2 has none shipped yet).
     ("bench_imitation.py", ("--suite", "pe-bench-v1"), "bench_imitation.json", ("mpc", "learners"), _check_imitation),
+    ("bench_outside.py", (), "bench_outside.json", ("runs",), _check_outside),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
