@@ -63,9 +63,10 @@ class PursuitEvasionTask(TaskClass):
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
         game, unit_box = self.game, self.unit_box
-        # The smooth-indicator infos are not used by the learner (they would double the cost of a step).
+        # BenchMARL reads no infos (it drops the root "info" from its training batches): none are reported, and
+        # the smooth-indicator parts, which would double the cost of a step, are not even computed.
         return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
-                                                smooth_infos=False, unit_box=unit_box)
+                                                smooth_infos=False, unit_box=unit_box, infos=False)
 
     def policy_input(self, obs: np.ndarray) -> np.ndarray:
         """The policy's input for (..., N, D) float32 observations of the game: as the env hands them to it."""
@@ -104,7 +105,7 @@ class PursuitEvasionTask(TaskClass):
         return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
 
     def info_spec(self, env: EnvBase) -> None:
-        return None  # the infos are per game copy (the env's root "info"), not per agent
+        return None  # the env reports no infos to BenchMARL (get_env_fun)
 
     def action_spec(self, env: EnvBase) -> Composite:
         return env.full_action_spec_unbatched

@@ -38,7 +38,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     | (group, "done" / "terminated" / "truncated") | (B, N, 1) bool | per agent |
     | "done" / "terminated" / "truncated" | (B, 1) bool | per copy (truncated at tf; never terminated) |
     | "state" | (B, S) | the global state for centralised critics (``PursuitEvasionEnv.state()``) |
-    | ("info", k) | (B,) float64 | the ParallelEnv's infos: the step's integrals, costs and ``t`` (h) |
+    | ("info", k) | (B,) float64 | the ParallelEnv's infos: the step's integrals, costs and ``t`` (h) (``infos``) |
 
     Seeds: ``set_seed(s)`` gives copy i the generator ``numpy.random.default_rng(s + i)``, so copy i plays
     ``PursuitEvasionEnv.reset(seed=s + i)``'s episodes; ``None`` draws fresh entropy. Resets: a ``"_reset"``
@@ -55,20 +55,22 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             cost of a step and drops ``missed_smooth``, ``detect_smooth`` and ``cost_smooth`` from the infos.
         unit_box: report the observation and the state mapped from their boxes onto [-1, 1]
             (``observation.to_unit_box``; the physical units' magnitudes, up to tens, saturate a tanh network).
+        infos: report the infos under "info"; False leaves them out of the specs and of every step (a learner
+            that never reads them, such as BenchMARL, then does not carry them through its collector).
     """
 
     def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
                  seed: int | None = None, group: str = "agents", smooth_infos: bool = True,
-                 unit_box: bool = False) -> None:
+                 unit_box: bool = False, infos: bool = True) -> None:
         cfg = config if config is not None else make_config("paper")
         self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos)
         if not isinstance(group, str) or not group or group in DONE_KEYS + ("state", "info", "_reset"):
             raise ValueError(f"group={group!r} is invalid; accepted: a non-empty name other than the root keys "
                              f"{list(DONE_KEYS + ('state', 'info'))}")
         super().__init__(device=device, batch_size=torch.Size([self.batched.num_envs]))
-        self.config, self.group, self.unit_box = cfg, group, bool(unit_box)
+        self.config, self.group, self.unit_box, self.infos = cfg, group, bool(unit_box), bool(infos)
         b, n = self.batched.num_envs, cfg.n_agents
-        self._info = self._zero_info()
+        self._info = self._zero_info()  # updated in place: EnvBase's (nn.Module's) __setattr__ is slow per step
         self.obs_box = (self.batched.obs_low, self.batched.obs_high)
         self.state_box = slot_bounds(state_slots(cfg))
         boxes = [self.obs_box, self.state_box]
@@ -76,14 +78,15 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             boxes = [tuple(to_unit_box(v, *box) + (1e-6 if k else -1e-6) for k, v in enumerate(box)) for box in boxes]
         (obs_low, obs_high), (st_low, st_high) = ((torch.as_tensor(v) for v in box) for box in boxes)
         dev = self.device
+        info = Composite({k: Unbounded(shape=(b,), dtype=torch.float64, device=dev) for k in self._info},
+                         shape=(b,), device=dev)
         self.full_observation_spec = Composite(
             {group: Composite(observation=Bounded(obs_low.expand(b, n, -1), obs_high.expand(b, n, -1),
                                                   shape=(b, n, obs_low.numel()), dtype=torch.float32, device=dev),
                               shape=(b, n), device=dev),
              "state": Bounded(st_low.expand(b, -1), st_high.expand(b, -1), shape=(b, st_low.numel()),
                               dtype=torch.float32, device=dev),
-             "info": Composite({k: Unbounded(shape=(b,), dtype=torch.float64, device=dev) for k in self._info},
-                               shape=(b,), device=dev)},
+             **({"info": info} if self.infos else {})},
             shape=(b,), device=dev)
         self.full_action_spec = Composite(
             {group: Composite(action=Bounded(-1.0, 1.0, shape=(b, n, 2), dtype=torch.float32, device=dev),
@@ -104,6 +107,12 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         info = step_info(self.config, StepParts(zero, zero, zero, smooth, smooth))
         return {**{k: np.asarray(v, dtype=np.float64) for k, v in info.items()}, "t": self.batched.t.copy()}
 
+    @classmethod
+    def _complete_done(cls, done_spec: Composite, data: TensorDictBase) -> TensorDictBase:
+        # _step and _reset emit every done key at its spec's shape, so EnvBase's completion (a walk over the done
+        # spec after every step and reset, filling in missing keys) has nothing to add; it cost a tenth of a step.
+        return data
+
     def _set_seed(self, seed: int | None) -> None:
         self.batched.seed(seed)
 
@@ -119,12 +128,14 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         agents = {"observation": obs, **{k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}}
         if reward is not None:
             agents["reward"] = np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1)
-        out = TensorDict(
-            {self.group: TensorDict({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=(b, n)),
-             "state": torch.from_numpy(state),
-             "info": TensorDict({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=(b,)),
-             **{k: torch.from_numpy(v) for k, v in flags.items()}},
-            batch_size=(b,))
+        # Every entry is a fresh CPU array of its spec's shape and dtype: TensorDict's per-entry validation is
+        # skipped, and the tree carries the CPU device, else EnvBase.step copies it all to set it as "next".
+        new, cpu, size = TensorDict._new_unsafe, torch.device("cpu"), torch.Size([b])  # unsafe: no tuple for a Size
+        root = {k: torch.from_numpy(v) for k, v in flags.items()}
+        if self.infos:
+            root["info"] = new({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=size, device=cpu)
+        group = new({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=torch.Size([b, n]), device=cpu)
+        out = new({self.group: group, "state": torch.from_numpy(state), **root}, batch_size=size, device=cpu)
         return out if self.device is None or self.device.type == "cpu" else out.to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
@@ -137,11 +148,11 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         obs = self.batched.reset(mask=None if mask is None or mask.all() else mask)
         fresh = self._zero_info()
         keep = np.zeros(self.batched.num_envs, bool) if mask is None else ~mask
-        self._info = {k: np.where(keep, self._info[k], v) for k, v in fresh.items()}
+        self._info.update({k: np.where(keep, self._info[k], v) for k, v in fresh.items()})
         return self._output(obs, None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((self.group, "action")).detach().cpu().numpy()
         obs, reward, _, info = self.batched.step(action)
-        self._info = {**info, "t": self.batched.t.copy()}
+        self._info.update(info, t=self.batched.t)
         return self._output(obs, reward)

@@ -53,6 +53,26 @@ def test_unit_box_maps_observation_and_state_onto_minus_one_one():
     torch.testing.assert_close(u["next", "info", "cost_hard"], r["next", "info", "cost_hard"], rtol=0, atol=0)
 
 
+def test_without_infos_the_rollout_is_the_same_less_the_infos():
+    """infos=False (the BenchMARL task's env) plays the same episodes and leaves out only the "info" entries."""
+    full = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=4)
+    lean = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=4, infos=False)
+    check_env_specs(lean, seed=4)
+    lean.set_seed(4)
+    assert "info" not in lean.full_observation_spec.keys()
+
+    def rollout(env):  # the same random actions for both, over an episode's end and a reset
+        gen = torch.Generator().manual_seed(0)
+        policy = lambda td: td.set(("agents", "action"), torch.rand(3, SMALL.n_agents, 2, generator=gen) * 2 - 1)
+        return env.rollout(SMALL.n_steps + 5, policy=policy, break_when_any_done=False)
+
+    with_infos, without = rollout(full), rollout(lean)
+    assert set(with_infos.keys(True, True)) - set(without.keys(True, True)) == {
+        k for k in with_infos.keys(True, True) if "info" in k}
+    for k in without.keys(True, True):
+        assert torch.equal(without[k], with_infos[k]), k
+
+
 def test_same_seeds_play_the_parallel_envs_episodes_and_infos():
     """Copy i of seed s is ParallelEnv.reset(seed=s + i), step for step, over a whole episode and into the next."""
     b, seed = 3, 21
