@@ -11,11 +11,11 @@ import hashlib
 
 __all__ = ["TRACK_PALETTES", "colour"]
 
-# Tableau/ColorBrewer-derived hues, split by track: blues, purples and teals for learned (no two alike: blue,
+# Tableau/ColorBrewer-derived hues, split by track: blues, purples and teals for learned (no two alike: light blue,
 # dark purple, cyan, navy, purple, teal, slate blue, mauve), greens-oranges-browns for heuristics, reds for
 # privileged planners.
 TRACK_PALETTES: dict[str, tuple[str, ...]] = {
-    "learned": ("#1f77b4", "#6a3d9a", "#17becf", "#08306b", "#9467bd", "#00a087", "#7b68ee", "#b07aa1"),
+    "learned": ("#9ecae1", "#6a3d9a", "#17becf", "#08306b", "#9467bd", "#00a087", "#7b68ee", "#b07aa1"),
     "heuristic": ("#2ca02c", "#ff7f0e", "#8c564b", "#bcbd22", "#e6a817", "#5d8a3a", "#b5651d", "#7f7f7f"),
     "privileged": ("#d62728", "#e377c2", "#a50f15", "#f0027f", "#c44e52", "#8b1a4a"),
 }
