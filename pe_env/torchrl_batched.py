@@ -38,7 +38,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     | (group, "done" / "terminated" / "truncated") | (B, N, 1) bool | per agent |
     | "done" / "terminated" / "truncated" | (B, 1) bool | per copy (truncated at tf; never terminated) |
     | "state" | (B, S) | the global state for centralised critics (``PursuitEvasionEnv.state()``) |
-    | ("info", k) | (B,) float64 | the ParallelEnv's infos: the step's integrals, costs and ``t`` (h) (``infos``) |
+    | ("info", k) | (B,) float64 | the ParallelEnv's infos: the step's integrals, costs and ``t`` (h) (``infos=True``) |
 
     Seeds: ``set_seed(s)`` gives copy i the generator ``numpy.random.default_rng(s + i)``, so copy i plays
     ``PursuitEvasionEnv.reset(seed=s + i)``'s episodes; ``None`` draws fresh entropy. Resets: a ``"_reset"``
@@ -110,7 +110,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     @classmethod
     def _complete_done(cls, done_spec: Composite, data: TensorDictBase) -> TensorDictBase:
         # _step and _reset emit every done key at its spec's shape, so EnvBase's completion (a walk over the done
-        # spec after every step and reset, filling in missing keys) has nothing to add; it cost a tenth of a step.
+        # spec after every step and reset, to fill in missing keys) has nothing to add; it cost 7 % of a step.
         return data
 
     def _set_seed(self, seed: int | None) -> None:
@@ -128,15 +128,17 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         agents = {"observation": obs, **{k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}}
         if reward is not None:
             agents["reward"] = np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1)
-        # Every entry is a fresh CPU array of its spec's shape and dtype: TensorDict's per-entry validation is
-        # skipped, and the tree carries the CPU device, else EnvBase.step copies it all to set it as "next".
-        new, cpu, size = TensorDict._new_unsafe, torch.device("cpu"), torch.Size([b])  # unsafe: no tuple for a Size
+        # Every entry is a fresh CPU array of its spec's shape and dtype, so the tree is built without TensorDict's
+        # per-entry validation (_new_unsafe takes the batch sizes as torch.Size, as given). It carries the env's
+        # device: without it, EnvBase.step would copy the whole tree to set it as "next".
+        on_cpu = self.device is None or self.device.type == "cpu"
+        new, dev, size = TensorDict._new_unsafe, self.device if on_cpu else torch.device("cpu"), torch.Size([b])
         root = {k: torch.from_numpy(v) for k, v in flags.items()}
         if self.infos:
-            root["info"] = new({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=size, device=cpu)
-        group = new({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=torch.Size([b, n]), device=cpu)
-        out = new({self.group: group, "state": torch.from_numpy(state), **root}, batch_size=size, device=cpu)
-        return out if self.device is None or self.device.type == "cpu" else out.to(self.device)
+            root["info"] = new({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=size, device=dev)
+        group = new({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=torch.Size([b, n]), device=dev)
+        out = new({self.group: group, "state": torch.from_numpy(state), **root}, batch_size=size, device=dev)
+        return out if on_cpu else out.to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         mask = None
