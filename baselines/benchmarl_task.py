@@ -63,8 +63,8 @@ class PursuitEvasionTask(TaskClass):
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
         game, unit_box = self.game, self.unit_box
-        # BenchMARL reads no infos (it drops the root "info" from its training batches): none are reported, and
-        # the smooth-indicator parts, which would double the cost of a step, are not even computed.
+        # BenchMARL trains on no infos (it drops the root "info" from its batches; only its csv logs showed their
+        # means): none are reported, and the smooth-indicator parts, which double the cost of a step, not computed.
         return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
                                                 smooth_infos=False, unit_box=unit_box, infos=False)
 

@@ -13,7 +13,7 @@ For BenchMARL the script also splits each timed iteration into collection (the c
 batched env with the policy) and update (the PPO epochs), from callbacks at the end of each.
 
 The sweep (``--sweep``, in the BenchMARL interpreter) measures the batched TorchRL env alone
-(``pe_env.torchrl_env``, with the BenchMARL task's settings: no smooth infos) at each B, random actions
+(``pe_env.torchrl_env``, with the BenchMARL task's settings: no infos) at each B, random actions
 through ``step_and_maybe_reset`` over whole episodes, beside the numpy ``BatchedPursuitEvasion`` it wraps.
 
 Results go to ``benchmarks/results/bench_backends.json`` and the table in ``docs/results.md``; ``--out DIR``
@@ -132,7 +132,7 @@ def sweep_side(scenario: str, sizes: list[int], env_steps: int) -> dict[str, dic
     Random actions over whole episodes (resets included), at least ``env_steps`` env-steps per B, stepped as a
     collector does (``step_and_maybe_reset``); per CPU second of this process (single-threaded: 1 torch
     thread), so other jobs on a shared machine distort it less than wall time. The TorchRL env has the
-    BenchMARL task's settings (no smooth infos).
+    BenchMARL task's settings (no infos, and none of the smooth parts computed).
     """
     import numpy as np
     import torch
@@ -145,7 +145,7 @@ def sweep_side(scenario: str, sizes: list[int], env_steps: int) -> dict[str, dic
     out = {}
     for b in sizes:
         episodes = max(1, -(-env_steps // (b * cfg.n_steps)))
-        env = PursuitEvasionTorchRLEnv(cfg, num_envs=b, seed=0, smooth_infos=False)
+        env = PursuitEvasionTorchRLEnv(cfg, num_envs=b, seed=0, smooth_infos=False, infos=False)
         shape = (b, cfg.n_agents, 2)
 
         def policy(td):
@@ -239,8 +239,8 @@ def render(r: dict) -> str:
         lines += ["", f"The batched TorchRL env alone: failed ({r['sweep']['error']})."]
     if sweep:
         versions = ", ".join(f"{k} {v}" for k, v in sorted(r["sweep"]["versions"].items()))
-        lines += ["", f"The batched TorchRL env alone (`pe_env.torchrl_env`, the BenchMARL task's settings: hard "
-                  f"infos only; {versions}) against the numpy `BatchedPursuitEvasion` it wraps, random actions over "
+        lines += ["", f"The batched TorchRL env alone (`pe_env.torchrl_env`, the BenchMARL task's settings: no "
+                  f"infos; {versions}) against the numpy `BatchedPursuitEvasion` it wraps, random actions over "
                   "whole episodes through `step_and_maybe_reset`, per CPU second, 1 torch thread:", "",
                   "| B | TorchRL env (env-steps/s) | numpy env (env-steps/s) | TorchRL / numpy |", "|---|---|---|---|"]
         for b, row in sweep.items():
