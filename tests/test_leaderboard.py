@@ -370,6 +370,15 @@ def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
     assert rows == {"student": "oracle-fast", "ppo": "none", "greedy": "–"}, rows
     index = (tmp_path / "site" / "index.html").read_text()
     assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wide">' in index
+    # The learned entries by library: one row each (the heuristic greedy has none), its per-task budget and wall time.
+    library = md.split("## Learned entries by library")[1].split("\n## ")[0]
+    rows = [line.split(" | ") for line in library.splitlines() if line.startswith("| stable-baselines3")]
+    assert sorted(r[1] for r in rows) == ["ppo", "student"]
+    training = json.loads((ENTRIES / "ppo.json").read_text())["training"]
+    walls = [w["seconds"] / 60 for w in training["wall_time_s_per_run"] if w["task"] == "small"]
+    cell = rows[0][6 + list(SUITE.tasks).index("small")]
+    assert cell == f"{training['agent_steps_per_run']['small']:,}, {np.mean(walls):.1f} min " \
+                   f"[{min(walls):.1f}–{max(walls):.1f}]", cell
 
 
 def test_reference_anchors_score_zero_and_one():

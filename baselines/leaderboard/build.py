@@ -190,6 +190,7 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
         lines += ["## Partial entries (not ranked)", "", "| method | track | tasks |", "|---|---|---|"]
         lines += [f"| {m.name} | {m.track} | {', '.join(m.j)} |" for m in partial]
         lines.append("")
+    lines += _by_library(suite, methods)
     lines += ["## Per task", "",
               "Score s (means over all runs' test episodes), raw hard J̄ ± sd over episodes, energy E (W·h), "
               "mean missed targets m̄ and detections n̄.", ""]
@@ -209,6 +210,36 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
               f"![Performance profile]({figures}/performance_profile.png)", "",
               f"![Per-task J]({figures}/per_task_J.png)", ""]
     return "\n".join(lines)
+
+
+def _by_library(suite: Suite, methods: list[Method]) -> list[str]:
+    """The learned entries grouped by training library: per task the agent-steps and wall time of one run."""
+    learned = sorted((m for m in methods if m.track == "learned" and m.entry["training"]),
+                     key=lambda m: (m.entry["training"].get("framework", ""), m.name))
+    if not learned:
+        return []
+    lines = ["## Learned entries by library", "",
+             "As each entry's training block records it: per task the agent-steps of one run, and its wall time in",
+             "minutes (mean over the runs [min–max]) on the entry's hardware, under whatever else that machine ran;",
+             "\"–\": not entered on that task.", "",
+             "| library | method | algorithm | versions | teacher | runs | " + " | ".join(suite.tasks) + " |",
+             "|---|---|---|---|---|---|" + "---|" * len(suite.tasks)]
+    for m in learned:
+        tr = m.entry["training"]
+        versions = ", ".join(f"{k} {v}" for k, v in sorted(tr.get("framework_versions", {}).items())
+                             if k != "python")
+        cells = []
+        for t in suite.tasks:
+            walls = [w["seconds"] / 60 for w in tr.get("wall_time_s_per_run", []) if w["task"] == t]
+            steps = tr.get("agent_steps_per_run", {}).get(t)
+            if t not in m.j or steps is None:
+                cells.append("–")
+                continue
+            spread = f" [{min(walls):.1f}–{max(walls):.1f}]" if len(walls) > 1 else ""
+            cells.append(f"{steps:,}, " + (f"{np.mean(walls):.1f} min{spread}" if walls else "time not recorded"))
+        lines.append(f"| {tr.get('framework', '–')} | {m.name} | {tr.get('algorithm', '–')} | {versions} | "
+                     f"{m.teacher} | {m.runs} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
 
 
 def _top_rows(methods: list[Method]) -> str:
