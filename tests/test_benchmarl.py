@@ -162,6 +162,39 @@ def test_the_driver_sets_what_benchmarl_has_no_setting_for(tmp_path):
         experiment.close()
 
 
+def test_a_linear_lr_schedule_decays_every_optimizer_as_sb3s(tmp_path):
+    """``lr_schedule: linear``: iteration k of n updates at lr · (1 − k / n), on every optimizer (SB3's ``lin_``)."""
+    from benchmarl.experiment.callback import Callback
+
+    from baselines.training.benchmarl import build_experiment
+
+    class Record(Callback):  # the learning rates each iteration's updates use
+        def __init__(self) -> None:
+            super().__init__()
+            self.lrs: list[list[float]] = []
+
+        def __reduce__(self):  # BenchMARL pickles its callbacks into config.pkl, and a local class does not pickle
+            return (Callback, ())
+
+        def on_train_end(self, training_td, group: str) -> None:
+            self.lrs.append([g["lr"] for opts in self.experiment.optimizers.values() for o in opts.values()
+                             for g in o.param_groups])
+
+    cfg = pe_env.make_config("small")
+    hp = {**load_hyperparams(DEFAULT_HYPERPARAMS, "small"), "n_envs": 2, "lr_schedule": "linear"}
+    settings = benchmarl_settings(hp, cfg.n_agents, 3 * 2 * 60 * cfg.n_agents)  # three iterations
+    assert settings["iterations"] == 3 and settings["lr_schedule"] == "linear"
+    record = Record()
+    experiment = build_experiment(cfg, "mappo", settings, 0, tmp_path, [record])
+    experiment.run()
+    lr = settings["experiment"]["lr"]
+    assert len(record.lrs) == 3 and len(record.lrs[0]) == 2  # MAPPO: the actor's and the critic's optimizer
+    for k, lrs in enumerate(record.lrs):
+        assert lrs == pytest.approx([lr * (1 - k / 3)] * 2, rel=1e-12)
+    with pytest.raises(UsageError, match="lr_schedule='cosine' is invalid; accepted"):
+        benchmarl_settings({**hp, "lr_schedule": "cosine"}, cfg.n_agents, 240)
+
+
 def test_the_documented_route_runs_verbatim(tmp_path):
     """docs/clients.md's BenchMARL code, as written: train, checkpoint, then evaluate from the saved folder."""
     text = (ROOT / "docs" / "clients.md").read_text().split("## BenchMARL", 1)[1]

@@ -35,13 +35,14 @@ from baselines.policies.benchmarl import BEST_CHECKPOINT, BenchmarlActor
 from baselines.policies.ppo import batched_hard_j
 from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run
 
-__all__ = ["ALGORITHMS", "DEFAULT_HYPERPARAMS", "Diagnostics", "benchmarl_settings", "build_experiment",
-           "train_benchmarl"]
+__all__ = ["ALGORITHMS", "DEFAULT_HYPERPARAMS", "LR_SCHEDULES", "Diagnostics", "LinearLR", "benchmarl_settings",
+           "build_experiment", "train_benchmarl"]
 
 ALGORITHMS = {"mappo": MappoConfig, "ippo": IppoConfig}
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "benchmarl.yml"
-_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "normalize_advantage", "experiment",
-               "algorithm", "model")
+_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "normalize_advantage", "lr_schedule",
+               "experiment", "algorithm", "model")
+LR_SCHEDULES = ("constant", "linear")
 
 
 def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) -> dict[str, Any]:
@@ -53,6 +54,9 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
     unknown = sorted(set(hp) - set(_BLOCK_KEYS))
     if unknown:
         raise UsageError(f"--hyperparams: unknown keys {unknown}; accepted: {list(_BLOCK_KEYS)}")
+    schedule = hp.get("lr_schedule", "constant")
+    if schedule not in LR_SCHEDULES:
+        raise UsageError(f"--hyperparams: lr_schedule={schedule!r} is invalid; accepted: {list(LR_SCHEDULES)}")
     n_envs, n_steps = int(hp["n_envs"]), int(hp["n_steps"])
     frames = n_envs * n_steps
     fields = {"experiment": ExperimentConfig, "algorithm": None, "model": MlpConfig}
@@ -65,8 +69,28 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
                   "max_n_iters": max(1, math.ceil(total_timesteps / (frames * n_agents))), "max_n_frames": None}
     return {"frames_per_iteration": frames, "iterations": experiment["max_n_iters"],
             "reward_scale": float(hp.get("reward_scale", 1.0)), "unit_box": bool(hp.get("unit_box", False)),
-            "normalize_advantage": bool(hp.get("normalize_advantage", False)), "experiment": experiment,
+            "normalize_advantage": bool(hp.get("normalize_advantage", False)), "lr_schedule": schedule,
+            "experiment": experiment,
             "algorithm": dict(hp.get("algorithm", {})), "model": dict(hp.get("model", {}))}
+
+
+class LinearLR(Callback):
+    """SB3's ``lin_<lr>`` schedule for BenchMARL: iteration k of n trains at lr · (1 − k / n), every optimizer."""
+
+    def __init__(self, lr: float) -> None:
+        super().__init__()
+        self.lr = lr
+
+    def __reduce__(self):
+        return (LinearLR, (self.lr,))
+
+    def on_batch_collected(self, batch) -> None:
+        # Called after iteration k's collection and before its updates (n_iters_performed is still k).
+        lr = self.lr * (1.0 - self.experiment.n_iters_performed / self.experiment.config.max_n_iters)
+        for optimizers in self.experiment.optimizers.values():
+            for optimizer in optimizers.values():
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
 
 
 class Diagnostics(Callback):
@@ -175,6 +199,9 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     model = MlpConfig.get_from_yaml()
     for key, value in settings["model"].items():
         setattr(model, key, value)
+    callbacks = list(callbacks or [])
+    if settings.get("lr_schedule", "constant") == "linear":
+        callbacks.append(LinearLR(config.lr))
     experiment = Experiment(task=task, algorithm_config=algo, model_config=model, critic_model_config=model, seed=seed,
                             config=config, callbacks=callbacks)
     # BenchMARL's TransformedEnv around the task's env leaves its specs unlocked, and TorchRL then rebuilds its

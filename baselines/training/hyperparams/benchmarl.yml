@@ -5,6 +5,7 @@
 # unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes (the role of
 # SB3's VecNormalize of the observations; the physical units reach 64 km/h on `small`);
 # normalize_advantage: standardise each minibatch's advantages, as SB3 does (BenchMARL's MAPPO and IPPO do not);
+# lr_schedule: constant (BenchMARL's) or linear (lr decays to 0 over the run, as SB3's lin_ schedules);
 # experiment / algorithm / model: BenchMARL's ExperimentConfig, Mappo/IppoConfig and MlpConfig fields, over
 # BenchMARL's own yaml defaults. Why these differ from BenchMARL's defaults: docs/clients.md, "Settings that learn".
 random: &shipped
@@ -36,6 +37,17 @@ small:
 
 # train.py --recipe NAME: one of these over the scenario's block.
 recipes:
+  # Issue 24's candidates against the collapse of the shipped settings' exploration on `small` (scale 0.50 -> 0.04
+  # by 2 M agent-steps while the clip fraction climbs to 0.2): one change each, for the dev seeds to choose.
+  # The learning rate decayed linearly to 0 over the run, as SB3's lin_ schedules.
+  lr_decay:
+    lr_schedule: linear
+  # Ten times the entropy bonus.
+  entropy:
+    algorithm: {use_tanh_normal: true, entropy_coef: 0.01, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
+  # A floor of 0.1 under the Gaussian's scale (pre-tanh): softplus(x + bias) + 0.1, still 0.5 at the start.
+  scale_floor:
+    algorithm: {use_tanh_normal: true, entropy_coef: 0.001, lmbda: 0.95, scale_mapping: biased_softplus_0.5_0.1}
   # The same, with issue 19's action distribution: an unbounded Normal (starting scale 0.3, as SB3's log_std_init
   # -1.2) whose samples the task clips into [-1, 1]. Its scale drifted to 4.65 in issue 24's MAPPO run on `small`
   # (without unit_box and normalize_advantage).
