@@ -8,9 +8,13 @@ Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained 
 --references greedy --out runs/bm24/small/mappo/seed0``; nothing is trained or played here) and reports, per
 run, the dev J along training against greedy's on the same dev seeds, and the health of the action
 distribution from the per-iteration diagnostics (``evaluations.json``'s ``train_returns``): its scale, the
-share of saturated actions, the PPO clip fraction and KL, and whether any logged value was non-finite. Table:
-``docs/results.md``; figure: ``docs/img/benchmarl_curves.png``. ``--quick`` (CI) reads the shipped provisional
-BenchMARL runs instead (``leaderboard/models/benchmarl-<algorithm>/seed0/small``).
+share of saturated actions, the PPO clip fraction and KL, and whether any logged value was non-finite. An
+``--algorithms`` item is an algorithm (its shipped settings) or ``<algorithm>_<recipe>`` (``train.py --recipe``,
+e.g. ``mappo_lr_decay``); with several seeds of one, a second table gives each variant's means and spread over
+seeds. A run whose directory is gone but which the saved results (``benchmarks/results/bench_outside.json``)
+hold is taken from them, marked with the date it was read. Table: ``docs/results.md``; figure:
+``docs/img/benchmarl_curves.png``. ``--quick`` (CI) reads the shipped provisional BenchMARL runs instead
+(``leaderboard/models/benchmarl-<algorithm>/seed0/small``).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ sys.path.insert(0, str(HERE))
 from report import add_output_args, measured, provenance, publish  # noqa: E402
 
 FIGURE = ROOT / "docs" / "img" / "benchmarl_curves.png"
+SAVED = HERE / "results" / "bench_outside.json"
 
 
 def read_run(run: Path) -> dict[str, Any]:
@@ -59,7 +64,8 @@ def read_run(run: Path) -> dict[str, Any]:
 
 def render(r: dict[str, Any]) -> str:
     """The docs table of the runs."""
-    lines = [f"BenchMARL runs with the shipped settings (`benchmarl.yml`), read from their run directories; dev J on "
+    lines = [f"BenchMARL runs with the shipped settings (`benchmarl.yml`; `<algorithm>_<recipe>`: its `--recipe`), "
+             f"read from their run directories (a date: read then, from the saved results); dev J on "
              f"20 dev seeds, greedy played on the same seeds; the action scale is the policy's mean Gaussian scale "
              f"(pre-tanh) per iteration; clip fraction and KL: means over the last 50 iterations. {measured(r)}:", "",
              "| task | algorithm | seed | agent-steps | train s (load) | dev J: start → best (at) → end | greedy dev J "
@@ -69,13 +75,38 @@ def render(r: dict[str, Any]) -> str:
         load = x["queue_record"].split("load ")[-1] if x["queue_record"] else "–"
         g = f"{x['greedy_dev_J']:.1f}" if x["greedy_dev_J"] is not None else "–"
         sat = f"{x['saturated_max']:.3f}" if x["saturated_max"] is not None else "–"
-        lines.append(f"| {x['task']} | {x['algorithm']} | {x['seed']} | {x['timesteps']:,} | "
+        seed = f"{x['seed']} ({x['read']})" if x.get("read") else f"{x['seed']}"
+        lines.append(f"| {x['task']} | {x['algorithm']} | {seed} | {x['timesteps']:,} | "
                      f"{x['train_seconds']:.0f} ({load}) | {x['J_start']:.1f} → {x['J_best']:.1f} "
                      f"({x['best_at'] / 1e6:.1f} M) → {x['J_end']:.1f} | {g} | {x['scale'][0][1]:.3f} → "
                      f"{x['scale'][-1][1]:.3f} | {sat} | {x['clip_fraction_last']:.3f}, "
                      f"{x['kl_last']:.4f} | {'yes' if x['finite'] else 'NO'} |")
+    variants = _variants(r["runs"])
+    if any(len(v) > 1 for v in variants.values()):
+        lines += ["", "Per variant, means ± sd over its seeds (dev J: the best evaluation and the last):", "",
+                  "| task | variant | seeds | dev J best | dev J end | scale end | clip fraction (end) |",
+                  "|---|---|---|---|---|---|---|"]
+        for (task, alg), xs in variants.items():
+            lines.append(f"| {task} | {alg} | {len(xs)} | {_spread([x['J_best'] for x in xs])} | "
+                         f"{_spread([x['J_end'] for x in xs])} | {_spread([x['scale'][-1][1] for x in xs], 3)} | "
+                         f"{_spread([x['clip_fraction_last'] for x in xs], 3)} |")
     lines += ["", f"Figure: `docs/img/{FIGURE.name}`."]
     return "\n".join(lines)
+
+
+def _spread(values: list[float], nd: int = 1) -> str:
+    """Mean ± sample sd (the value alone for one)."""
+    if len(values) == 1:
+        return f"{values[0]:.{nd}f}"
+    return f"{np.mean(values):.{nd}f} ± {np.std(values, ddof=1):.{nd}f}"
+
+
+def _variants(runs: list[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """The runs grouped by (task, algorithm or algorithm_recipe), in their order."""
+    out: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for x in runs:
+        out.setdefault((x["task"], x["algorithm"]), []).append(x)
+    return out
 
 
 def plot(r: dict[str, Any], path: Path) -> None:
@@ -117,7 +148,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", default=str(ROOT / "runs" / "bm24"), help="folder of <task>/<algorithm>/seed<S>")
     parser.add_argument("--tasks", default="small", help="comma-separated tasks")
-    parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms")
+    parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms, each "
+                        "bare (shipped settings) or <algorithm>_<recipe> (the run directory's name)")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
     add_output_args(parser, "bench_outside", "read the shipped provisional BenchMARL runs of small (CI)")
     a = parser.parse_args(argv)
@@ -133,8 +165,19 @@ def main(argv: list[str] | None = None) -> None:
             return ROOT / "leaderboard" / "models" / f"benchmarl-{alg}" / f"seed{seed}" / task
         return Path(a.root) / task / alg / f"seed{seed}"
 
-    runs = [{"task": t, "algorithm": alg, "seed": s, **read_run(where(t, alg, s))}
-            for t in a.tasks.split(",") if t for alg in a.algorithms.split(",") if alg for s in seeds]
+    saved = {} if a.quick or not SAVED.is_file() else json.loads(SAVED.read_text())
+    kept = {(x["task"], x["algorithm"], x["seed"]): {**x, "read": x.get("read") or saved["date"]}
+            for x in saved.get("runs", [])}
+    runs = []
+    for t in (t for t in a.tasks.split(",") if t):
+        for alg in (x for x in a.algorithms.split(",") if x):
+            for s in seeds:
+                run = where(t, alg, s)
+                if not (run / "evaluations.json").is_file() and (t, alg, s) in kept:
+                    print(f"{run}: gone; taken from {SAVED.name} ({kept[t, alg, s]['read']})", file=sys.stderr)
+                    runs.append(kept[t, alg, s])
+                    continue
+                runs.append({"task": t, "algorithm": alg, "seed": s, **read_run(run)})
     if not runs:
         parser.error("--tasks, --algorithms and --seeds name no run")
     results = {**provenance("bench_outside.py", sys.argv[1:] if argv is None else argv), "runs": runs}

@@ -218,3 +218,34 @@ def test_render_into_several_blocks(tmp_path: Path) -> None:
     assert doc.read_text() == once
     write_blocks(doc, "a", "one string")
     assert "<!-- bench:a -->\none string\n<!-- /bench:a -->" in doc.read_text() and "two" in doc.read_text()
+
+
+def test_outside_summarises_variants_and_keeps_saved_runs(tmp_path: Path, monkeypatch) -> None:
+    """bench_outside: ``<algorithm>_<recipe>`` folders, a per-variant table, a saved run kept when its folder went."""
+    import shutil
+
+    sys.path.insert(0, str(BENCH))
+    import bench_outside
+
+    shipped = ROOT / "leaderboard" / "models" / "benchmarl-mappo" / "seed0" / "small"
+    for seed in (0, 1):  # two seeds of one variant (the same run twice: the spread is 0)
+        shutil.copytree(shipped, tmp_path / "runs" / "small" / "mappo_lr_decay" / f"seed{seed}")
+    saved = {"date": "2026-01-02", "runs": [{**bench_outside.read_run(shipped), "task": "small", "algorithm": "ippo",
+                                             "seed": 7}]}
+    (tmp_path / "saved.json").write_text(json.dumps(saved))
+    monkeypatch.setattr(bench_outside, "SAVED", tmp_path / "saved.json")
+    bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "mappo_lr_decay", "--seeds", "0,1",
+                        "--out", str(tmp_path / "out")])
+    r = json.loads((tmp_path / "out" / "bench_outside.json").read_text())
+    assert [(x["algorithm"], x["seed"], x.get("read")) for x in r["runs"]] == [("mappo_lr_decay", 0, None),
+                                                                              ("mappo_lr_decay", 1, None)]
+    table = bench_outside.render(r)
+    best = r["runs"][0]["J_best"]
+    assert f"| small | mappo_lr_decay | 2 | {best:.1f} ± 0.0 |" in table
+    bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "ippo", "--seeds", "7",
+                        "--out", str(tmp_path / "out")])
+    (x,) = json.loads((tmp_path / "out" / "bench_outside.json").read_text())["runs"]
+    assert (x["algorithm"], x["seed"], x["read"], x["J_best"]) == ("ippo", 7, "2026-01-02", best)
+    with pytest.raises(SystemExit, match="has no evaluations.json"):
+        bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "mappo", "--seeds", "7",
+                            "--out", str(tmp_path / "out")])
