@@ -40,7 +40,7 @@ from report import provenance, publish  # noqa: E402
 from baselines.files import atomic_path  # noqa: E402
 from baselines.leaderboard.references import load_references, ranking  # noqa: E402
 from baselines.leaderboard.stats import interval_estimates, normalised, poi_interval  # noqa: E402
-from baselines.leaderboard.suite import load_suite  # noqa: E402
+from baselines.leaderboard.suite import Suite, load_suite  # noqa: E402
 from baselines.training.rundir import load_hyperparams  # noqa: E402
 
 BASELINE = "baseline"
@@ -137,37 +137,51 @@ def dev_references(cfg, names: list[str], episodes: int) -> dict[str, Any]:
     return out
 
 
+def task_references(suite: Suite, scenario: str, test_seeds: int | None) -> dict[str, Any]:
+    """A task's header: ranked or not, the test seeds scored and the references' mean hard J on them.
+
+    ``test_seeds``: the first this many of the task's test seeds (default all).
+    """
+    refs = load_references(suite)
+    _, ranked, _ = ranking(suite, refs)
+    n = test_seeds or suite.task(scenario).test.count
+    ref_j = {p: float(np.mean([r["J_hard"] for r in refs["policies"][p][scenario]][:n])) for p in suite.references}
+    return {"task": scenario, "ranked": scenario in ranked, "test_seeds": n, "references_test": ref_j}
+
+
+def run_record(seed: int, run: Path, j: np.ndarray, references: dict[str, float]) -> dict[str, Any]:
+    """One run's row: its training (``run``'s evaluations.json) and its score s on the test seeds' hard J ``j``."""
+    ev = json.loads((run / "evaluations.json").read_text())
+    return {"seed": seed, "train_seconds": ev["train_seconds"], "timesteps": ev["total_timesteps"],
+            "test_J_mean": float(np.mean(j)),
+            "score": float(normalised(np.mean(j), references["greedy"], references["oracle"])),
+            "curve": [[h["timesteps"], h["J_mean"]] for h in ev["history"]]}
+
+
+def over_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """A recipe's record: its runs (``run_record``), mean and IQM of their s with 95 % bootstrap intervals."""
+    point, ci = interval_estimates([np.array([r["score"] for r in runs])], REPS, BOOT_SEED)
+    return {"runs": runs, "mean": float(point[1]), "mean_ci": ci[:, 1].tolist(), "IQM": float(point[0]),
+            "IQM_ci": ci[:, 0].tolist()}
+
+
 def compare(root: Path, scenario: str, recipes: list[str], seeds: list[int], test_seeds: int | None,
             suite_name: str | None = None) -> dict[str, Any]:
     """Score every finished run and aggregate per recipe (see the module docstring), on ``suite_name``'s task."""
     suite = load_suite(*([suite_name] if suite_name else []))
-    refs = load_references(suite)
-    means, ranked, _ = ranking(suite, refs)
-    n = test_seeds or suite.task(scenario).test.count
-    ref_j = {p: float(np.mean([r["J_hard"] for r in refs["policies"][p][scenario]][:n])) for p in suite.references}
-    g, o = ref_j["greedy"], ref_j["oracle"]
-    out: dict[str, Any] = {"task": scenario, "ranked": scenario in ranked, "test_seeds": n,
-                           "references_test": ref_j, "recipes": {}, "order": []}
+    out: dict[str, Any] = {**task_references(suite, scenario, test_seeds), "recipes": {}, "order": []}
     scores: dict[str, np.ndarray] = {}
     for recipe in recipes:
         runs = []
         for s in seeds:
             run = run_dir(root, scenario, recipe, s)
-            if not _finished(run):
-                continue
-            ev = json.loads((run / "evaluations.json").read_text())
-            j = test_scores(run, scenario, n, suite.name)
-            runs.append({"seed": s, "train_seconds": ev["train_seconds"], "timesteps": ev["total_timesteps"],
-                         "test_J_mean": float(j.mean()), "score": float(normalised(j.mean(), g, o)),
-                         "curve": [[h["timesteps"], h["J_mean"]] for h in ev["history"]]})
+            if _finished(run):
+                j = test_scores(run, scenario, out["test_seeds"], suite.name)
+                runs.append(run_record(s, run, j, out["references_test"]))
         if not runs:
             continue
-        s = np.array([r["score"] for r in runs])
-        point, ci = interval_estimates([s], REPS, BOOT_SEED)
-        rec = {"runs": runs, "mean": float(point[1]), "mean_ci": ci[:, 1].tolist(), "IQM": float(point[0]),
-               "IQM_ci": ci[:, 0].tolist()}
-        scores[recipe] = s
-        out["recipes"][recipe] = rec
+        out["recipes"][recipe] = over_runs(runs)
+        scores[recipe] = np.array([r["score"] for r in runs])
         out["order"].append(recipe)  # the results file sorts its keys; tables and figure keep the command's order
     for recipe, s in scores.items():
         if recipe != BASELINE and BASELINE in scores:
