@@ -1,7 +1,7 @@
 """The oracle as a teacher (issue 16): re-planning MPC against the open-loop plan, and imitation learners.
 
 Run: ``python benchmarks/bench_imitation.py [--sections mpc,learners] [--mpc-seeds 3] [--every 30,90] [--quick]
-[--out DIR]``.
+[--out DIR]``; the tasks section from a leaderboard entry: ``... --sections tasks --entry ENTRY.json``.
 
 ``mpc``: ``oracle-mpc`` (re-plan every K steps from the env's state, ``OraclePolicy.replan``) on the first dev
 seeds of ``random``; each run's reset is the ``oracle-fast`` plan, so the open-loop J (its planned J, equal to
@@ -25,7 +25,11 @@ dev J against greedy's on the same dev seeds, from each run's evaluations.json; 
 of the leaderboard entry (``ROOT/<task>/<recipe>/seed<S>``, trained beforehand: the queue in
 ``docs/imitation.md``): per task its test scores with intervals over runs, and the chain step by step (the
 clone's dev J, fine-tuning's start, best and end) against greedy on the same dev seeds. Figure:
-``docs/img/imitation_tasks.png``.
+``docs/img/imitation_tasks.png``. Scoring replays every run on every test seed (as long as the entry's own
+evaluation); ``--entry ENTRY.json`` reads the same numbers from a leaderboard entry instead, for a few
+CPU-seconds: each run's test J from its ``episodes``, its chain and training from the ``evaluations.json`` of
+its model directory (``artefacts``, hashes checked), its training seed and recipe from the model's args.json;
+``--root`` and ``--seeds`` are then unused, and the table says which entry (and code commit) it was read from.
 """
 
 from __future__ import annotations
@@ -238,6 +242,19 @@ def render_ablation(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _task_record(header: dict[str, Any], rec: dict[str, Any], runs: list[Path]) -> dict[str, Any]:
+    """One task of the tasks section: the test scores over runs (``rec``) with each run's chain, from ``runs``."""
+    greedy_dev = []
+    for r, run in zip(rec["runs"], runs):
+        r["chain"] = chain(run)
+        ev = json.loads((run / "evaluations.json").read_text())
+        greedy_dev.append(ev.get("references", {}).get("greedy", {}).get("J_mean"))
+        done = run / ".done"  # the training queue's record: wall seconds and the load average at the end
+        r["queue_record"] = done.read_text().strip() if done.is_file() else None
+    return {**rec, "test_seeds": header["test_seeds"], "references_test": header["references_test"],
+            "ranked": header["ranked"], "greedy_dev_J": greedy_dev[0]}
+
+
 def run_tasks(suite: str, root: Path, recipe: str, seeds: list[int], tasks: list[str]) -> dict[str, Any]:
     """Every task's finished runs of ``recipe``: test scores (``bench_recipes.compare``), chain, dev greedy J."""
     from bench_recipes import compare, run_dir
@@ -245,27 +262,85 @@ def run_tasks(suite: str, root: Path, recipe: str, seeds: list[int], tasks: list
     out: dict[str, Any] = {"recipe": recipe, "seeds": seeds, "suite": suite, "tasks": {}}
     for task in tasks:
         res = compare(root, task, [recipe], seeds, None, suite)
-        if recipe not in res["recipes"]:
-            continue
-        rec = res["recipes"][recipe]
-        greedy_dev = []
-        for r in rec["runs"]:
-            run = run_dir(root, task, recipe, r["seed"])
-            r["chain"] = chain(run)
-            ev = json.loads((run / "evaluations.json").read_text())
-            greedy_dev.append(ev.get("references", {}).get("greedy", {}).get("J_mean"))
-            done = run / ".done"  # the training queue's record: wall seconds and the load average at the end
-            r["queue_record"] = done.read_text().strip() if done.is_file() else None
-        out["tasks"][task] = {**rec, "test_seeds": res["test_seeds"], "references_test": res["references_test"],
-                              "ranked": res["ranked"], "greedy_dev_J": greedy_dev[0]}
+        if recipe in res["recipes"]:
+            rec = res["recipes"][recipe]
+            out["tasks"][task] = _task_record(res, rec, [run_dir(root, task, recipe, r["seed"]) for r in rec["runs"]])
     return out
+
+
+def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | None = None) -> dict[str, Any]:
+    """The tasks section read from a leaderboard entry instead of played: the same statistics, nothing replayed.
+
+    Each run's test J on a task is the entry's episodes; its chain, training and greedy's dev J come from the
+    run's model directory (the entry's artefacts, hashes checked by ``load_entry``), its training seed and
+    recipe from the model's args.json. ``recipe``: the recipe the runs must have been trained with (default:
+    theirs). ValueError (an ``EntryError`` for the entry itself) when the runs disagree or lack a model.
+    """
+    from bench_recipes import BASELINE, over_runs, run_record, task_references
+
+    from baselines.leaderboard.entries import load_entry
+
+    e = load_entry(entry)
+    if e["evaluation"]["suite"] != suite:
+        raise ValueError(f"{entry} was evaluated on {e['evaluation']['suite']}, not {suite}; accepted: its suite "
+                         "(--suite)")
+    s = load_suite(suite)
+    base = entry.resolve().parent
+    # An artefact without a task serves every task of its run (entries.run_models).
+    models = {(a["run"], a["task"]): base / a["path"] for a in e["artefacts"]}
+    covered = [t for t in tasks if t in e["evaluation"]["tasks"]]
+    if not covered:
+        raise ValueError(f"{entry} covers the tasks {e['evaluation']['tasks']}, none of {tasks}; accepted: tasks "
+                         "of the entry")
+    seeds: dict[int, int] = {}
+    recipes: set[str] = set()
+    out: dict[str, Any] = {"suite": suite, "tasks": {}, "entry": str(entry), "entry_name": e["method"]["name"],
+                           "code_commit": e["method"].get("code_commit") or None}
+    for task in covered:
+        header = task_references(s, task, None)
+        runs, dirs = [], []
+        for k in range(e["evaluation"]["runs"]):
+            model = models.get((k, task), models.get((k, None)))
+            if model is None or not (model / "evaluations.json").is_file():
+                raise ValueError(f"{entry}: run {k} has no model directory with an evaluations.json for {task}; "
+                                 "accepted: an entry whose artefacts are train.py runs")
+            if "imitation" not in json.loads((model / "evaluations.json").read_text()):
+                raise ValueError(f"{entry}: run {k}'s model for {task} was not trained from a teacher; accepted: an "
+                                 "entry of an imitation recipe")
+            args = json.loads((model / "args.json").read_text())
+            if seeds.setdefault(k, int(args["seed"])) != int(args["seed"]):
+                raise ValueError(f"{entry}: run {k} was trained with seed {seeds[k]} on one task and {args['seed']} "
+                                 f"on {task}; accepted: one training seed per run")
+            recipes.add(args.get("recipe") or BASELINE)
+            j = np.array([x["J_hard"] for x in e["episodes"] if x["task"] == task and x["run"] == k])
+            runs.append(run_record(seeds[k], model, j, header["references_test"]))
+            dirs.append(model)
+        out["tasks"][task] = _task_record(header, over_runs(runs), dirs)
+    if len(recipes) > 1 or (recipe is not None and recipes != {recipe}):
+        raise ValueError(f"{entry}: its runs were trained with the recipes {sorted(recipes)}; accepted: one recipe"
+                         + (f", {recipe!r} (--entry-recipe)" if recipe is not None else ""))
+    trained = (e.get("training") or {}).get("training_seeds")
+    if trained is not None and sorted(set(seeds.values())) != sorted(trained):
+        raise ValueError(f"{entry}: its models were trained with the seeds {sorted(set(seeds.values()))}, its "
+                         f"training block says {trained}; accepted: the same seeds")
+    out.update({"recipe": recipes.pop(), "seeds": [seeds[k] for k in sorted(seeds)]})
+    return out
+
+
+def _tasks_source(r: dict[str, Any]) -> str:
+    """Where the tasks section's numbers come from: measured here, or read from a leaderboard entry."""
+    if "entry" not in r:
+        return measured(r)
+    commit = f", made at commit `{r['code_commit']}`" if r.get("code_commit") else ""
+    return (f"Read {r['date']} from the leaderboard entry `{r['entry']}` (its test episodes, and its models' "
+            f"evaluations.json{commit}; nothing played), `{r['command']}`")
 
 
 def render_tasks(r: dict[str, Any]) -> list[str]:
     """The per-task table of one learner, and where its chain stands on each task."""
     lines = [f"`{r['recipe']}` on every task of {r['suite']} ({len(r['seeds'])} training seeds; s on each task's test "
              "seeds with the suite's greedy and oracle references; 95 % bootstrap intervals over runs; dev J on 20 "
-             f"dev seeds, greedy played on the same seeds). {measured(r)}:", "",
+             f"dev seeds, greedy played on the same seeds). {_tasks_source(r)}:", "",
              "| task | runs | agent-steps/run | demos (episodes fitted, teacher s) | test J̄ per run | "
              "mean s [95 % CI] | IQM s [95 % CI] | dev J: greedy / clone / fine-tuning start → best → end | "
              "train s/run |",
@@ -378,7 +453,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=500_000, help="PPO agent-steps of kickstart")
     parser.add_argument("--eval-freq", type=int, default=100_000)
     parser.add_argument("--root", default=str(ROOT / "runs" / "imitation"))
-    parser.add_argument("--entry-recipe", default="kickstart_oracle", help="the learner of the tasks section")
+    parser.add_argument("--entry-recipe", default=None, help="the learner of the tasks section (default: "
+                        "kickstart_oracle; with --entry, the recipe its runs were trained with)")
+    parser.add_argument("--entry", default=None, help="leaderboard entry file: the tasks section read from its "
+                        "episodes and models instead of replaying the runs of --root (--seeds unused)")
     parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks section")
     parser.add_argument("--test-seeds", type=int, default=None, help="score on the first this many test seeds "
                         "(default: all of the task's)")
@@ -426,6 +504,11 @@ def main(argv: list[str] | None = None) -> None:
         suite = load_suite(*([a.suite] if a.suite else []))
     except ValueError as err:
         parser.error(f"--suite={a.suite!r}: {err}")
+    tasks = [t for t in a.tasks.split(",") if t]
+    if not tasks or any(t not in suite.tasks for t in tasks):
+        parser.error(f"--tasks={a.tasks!r} is invalid; accepted: a comma-separated subset of {sorted(suite.tasks)}")
+    if a.entry is not None and "tasks" not in sections:
+        parser.error(f"--entry={a.entry!r} is read by the tasks section only; accepted: --sections with tasks")
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
     if a.out is None and not a.quick and saved.is_file():
@@ -444,9 +527,14 @@ def main(argv: list[str] | None = None) -> None:
     if "ablation" in sections and not a.quick:
         results["ablation"] = {**run_ablation(Path(a.root), a.task, learners, seeds),
                                **provenance("bench_imitation.py", argv_used)}
-    if "tasks" in sections and not a.quick:
-        results["tasks"] = {**run_tasks(suite.name, Path(a.root), a.entry_recipe, seeds,
-                                        [t for t in a.tasks.split(",") if t]),
+    if "tasks" in sections and not a.quick and a.entry is not None:
+        try:
+            tasks_section = run_tasks_entry(suite.name, Path(a.entry), tasks, a.entry_recipe)
+        except ValueError as err:  # EntryError included
+            parser.error(f"--entry={a.entry!r}: {err}")
+        results["tasks"] = {**tasks_section, **provenance("bench_imitation.py", argv_used)}
+    elif "tasks" in sections and not a.quick:
+        results["tasks"] = {**run_tasks(suite.name, Path(a.root), a.entry_recipe or "kickstart_oracle", seeds, tasks),
                             **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil

@@ -218,3 +218,34 @@ def test_render_into_several_blocks(tmp_path: Path) -> None:
     assert doc.read_text() == once
     write_blocks(doc, "a", "one string")
     assert "<!-- bench:a -->\none string\n<!-- /bench:a -->" in doc.read_text() and "two" in doc.read_text()
+
+
+def test_imitation_tasks_from_the_entry_are_the_boards() -> None:
+    """bench_imitation's tasks section read from the student entry: per task, its mean s over runs is the board's."""
+    sys.path.insert(0, str(BENCH))
+    from bench_imitation import run_tasks_entry
+
+    from baselines.leaderboard import stats
+    from baselines.leaderboard.build import _method, entry_scores
+    from baselines.leaderboard.references import load_references, ranking
+    from baselines.leaderboard.suite import load_suite
+
+    path = ROOT / "leaderboard" / "entries" / "student.json"
+    entry = json.loads(path.read_text())
+    suite = load_suite(entry["evaluation"]["suite"])
+    tasks = entry["evaluation"]["tasks"]
+    r = run_tasks_entry(suite.name, path, tasks)
+    assert list(r["tasks"]) == tasks and r["code_commit"] == entry["method"]["code_commit"]
+    assert r["seeds"] == [json.loads((path.parent / a["path"] / "args.json").read_text())["seed"]
+                          for a in entry["artefacts"] if a["task"] == tasks[0]]
+    board, _ = entry_scores(path, suite.name)
+    # The board's per-task score before it rounds to 6 decimals: its (runs, episodes) hard J, its references' means.
+    m = _method(path, suite.name)
+    means, _, _ = ranking(suite, load_references(suite))
+    for task in tasks:
+        rec = r["tasks"][task]
+        exact = stats.normalised(m.j[task], means[task][suite.anchors[0]], means[task][suite.anchors[1]]).mean()
+        assert abs(rec["mean"] - exact) < 1e-9, task
+        assert round(rec["mean"], 6) == board["per_task"][task]["score"], task
+        assert len(rec["runs"]) == entry["evaluation"]["runs"] and rec["IQM_ci"][0] <= rec["IQM"] <= rec["IQM_ci"][1]
+        assert all(x["chain"]["method"] == "kickstart" and x["chain"]["dev_curve"] for x in rec["runs"])
