@@ -284,8 +284,9 @@ def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | Non
     if e["evaluation"]["suite"] != suite:
         raise ValueError(f"{entry} was evaluated on {e['evaluation']['suite']}, not {suite}; accepted: its suite "
                          "(--suite)")
-    s = load_suite(suite)
+    suite_tasks = load_suite(suite)
     base = entry.resolve().parent
+    shown = entry.resolve().relative_to(ROOT) if entry.resolve().is_relative_to(ROOT) else entry
     # An artefact without a task serves every task of its run (entries.run_models).
     models = {(a["run"], a["task"]): base / a["path"] for a in e["artefacts"]}
     covered = [t for t in tasks if t in e["evaluation"]["tasks"]]
@@ -294,10 +295,10 @@ def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | Non
                          "of the entry")
     seeds: dict[int, int] = {}
     recipes: set[str] = set()
-    out: dict[str, Any] = {"suite": suite, "tasks": {}, "entry": str(entry), "entry_name": e["method"]["name"],
+    out: dict[str, Any] = {"suite": suite, "tasks": {}, "entry": str(shown), "entry_name": e["method"]["name"],
                            "code_commit": e["method"].get("code_commit") or None}
     for task in covered:
-        header = task_references(s, task, None)
+        header = task_references(suite_tasks, task, None)
         runs, dirs = [], []
         for k in range(e["evaluation"]["runs"]):
             model = models.get((k, task), models.get((k, None)))
@@ -509,6 +510,12 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--tasks={a.tasks!r} is invalid; accepted: a comma-separated subset of {sorted(suite.tasks)}")
     if a.entry is not None and "tasks" not in sections:
         parser.error(f"--entry={a.entry!r} is read by the tasks section only; accepted: --sections with tasks")
+    tasks_section = None
+    if a.entry is not None and not a.quick:  # read before the other sections run, so a bad entry fails at once
+        try:
+            tasks_section = run_tasks_entry(suite.name, Path(a.entry), tasks, a.entry_recipe)
+        except ValueError as err:  # EntryError included
+            parser.error(f"--entry={a.entry!r}: {err}")
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
     if a.out is None and not a.quick and saved.is_file():
@@ -527,15 +534,10 @@ def main(argv: list[str] | None = None) -> None:
     if "ablation" in sections and not a.quick:
         results["ablation"] = {**run_ablation(Path(a.root), a.task, learners, seeds),
                                **provenance("bench_imitation.py", argv_used)}
-    if "tasks" in sections and not a.quick and a.entry is not None:
-        try:
-            tasks_section = run_tasks_entry(suite.name, Path(a.entry), tasks, a.entry_recipe)
-        except ValueError as err:  # EntryError included
-            parser.error(f"--entry={a.entry!r}: {err}")
+    if "tasks" in sections and not a.quick:
+        if tasks_section is None:
+            tasks_section = run_tasks(suite.name, Path(a.root), a.entry_recipe or "kickstart_oracle", seeds, tasks)
         results["tasks"] = {**tasks_section, **provenance("bench_imitation.py", argv_used)}
-    elif "tasks" in sections and not a.quick:
-        results["tasks"] = {**run_tasks(suite.name, Path(a.root), a.entry_recipe or "kickstart_oracle", seeds, tasks),
-                            **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil
 
