@@ -65,7 +65,8 @@ class EvalArgs:
     provisional: bool = field(default=False, metadata={
         "help": "allow a learned entry with fewer than 5 training runs (marked provisional)"})
     verify: str | None = field(default=None, metadata={
-        "help": "re-run the entry from its artefacts; exit 0 when every per-episode J matches to 1e-9, else 1",
+        "help": "re-run the entry from its artefacts; exit 0 when every per-episode number matches to 1e-6 relative "
+                "(each record's own sums to 1e-9), else 1",
         "metavar": "ENTRY.json"})
     submit: str | None = field(default=None, metadata={
         "help": "verify the entry (re-run every episode), copy it, its artefacts and an outside policy's code into "
@@ -268,7 +269,7 @@ def _submit(args: EvalArgs) -> None:
         raise UsageError(f"--submit={args.submit!r}: {err}") from None
     name = json.loads(Path(args.submit).read_text())["method"]["name"]
     row = next(m for m in payload["methods"] if m["name"] == name)
-    print(f"submitted {name}: every episode re-ran equal to 1e-9; wrote {Path(args.entries) / row['file']}"
+    print(f"submitted {name}: every episode re-ran equal to 1e-6 relative; wrote {Path(args.entries) / row['file']}"
           + (f", its models under {Path(args.entries).parent / 'models'}" if row["artefacts"] else "")
           + (f", its code under {Path(args.entries).parent / 'policies'}" if row["method"].get("code") else "")
           + f"; rebuilt {out / 'LEADERBOARD.md'} and {board_folder(out) / 'site'}")
@@ -277,7 +278,7 @@ def _submit(args: EvalArgs) -> None:
 
 
 def _verify(args: EvalArgs) -> None:
-    from baselines.leaderboard.entries import EntryError, verify_entry
+    from baselines.leaderboard.entries import RERUN_TOL, EntryError, verify_entry
 
     try:
         mismatch = verify_entry(args.verify, tasks=_tasks(args), workers=args.workers, backend=args.backend,
@@ -287,7 +288,7 @@ def _verify(args: EvalArgs) -> None:
     if mismatch:
         print(f"{args.verify}: MISMATCH at {mismatch}", file=sys.stderr)
         raise SystemExit(1)
-    print(f"{args.verify}: every per-episode record matches (tolerance 1e-9)")
+    print(f"{args.verify}: every per-episode record matches (relative tolerance {RERUN_TOL:g})")
 
 
 def _build(args: EvalArgs) -> None:

@@ -36,7 +36,11 @@ __all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entr
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "entry.schema.json"
 MIN_RUNS = 5  # a learned method is at least this many independent training runs, unless provisional
-VERIFY_TOL = 1e-9
+VERIFY_TOL = 1e-9  # a record against its own sums (J_hard = its parts, the return = -J): exact arithmetic
+# A re-run episode against its record. float32 networks (SB3, BenchMARL) round differently on another CPU's SIMD
+# kernels: the shipped PPO entry, made on an earlier session's machine, re-runs on an AMD EPYC to 1.6e-8 relative in
+# its worst number (float64 heuristics: exactly). 1e-6 leaves that a 60x margin and catches any edit the board shows.
+RERUN_TOL = 1e-6
 VERIFY_SAMPLE = 8  # episodes --verify re-runs before the rest, spread over the entry's tasks and runs
 PROJECT_PACKAGES = ("baselines", "pe_env")  # code identified by the entry's code_commit, not hashed
 MAX_ENTRY_BYTES = 64 * 2**20
@@ -603,7 +607,8 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
             ValueError when one of them is not in the entry.
 
     Returns:
-        None when every per-episode number matches to ``VERIFY_TOL`` (relative to max(1, |value|)),
+        None when every re-run number matches its record to ``RERUN_TOL`` and every record its own sums to
+        ``VERIFY_TOL`` (both relative to max(1, |value|)),
         else a one-line description of the first mismatch and of the stage that found it.
     """
     path = Path(path)
@@ -631,7 +636,7 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
         for new in run_jobs(part, workers=workers, backend=backend, address=address, desc="verifying"):
             rec = recorded[job_key(new)]
             for k in RECORD_FIELDS:
-                if abs(new[k] - rec[k]) > VERIFY_TOL * max(1.0, abs(rec[k])):
+                if abs(new[k] - rec[k]) > RERUN_TOL * max(1.0, abs(rec[k])):
                     return (f"task {rec['task']} run {rec['run']} seed {rec['seed']}: {k} = {new[k]!r} re-run, "
                             f"{rec[k]!r} in the entry (found in {stage})")
     return None

@@ -553,7 +553,7 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
             + "<h2>Training</h2>\n" + _training(m.get("training"))
             + "<h2>Evaluation</h2>\n" + evaluation
             + "<h2>Reproduce and verify</h2>\n<p>From the repository's root; the verify command re-runs every "
-              "episode from the artefacts and exits 0 when each per-episode number matches to 1e-9.</p>\n"
+              "episode from the artefacts and exits 0 when each per-episode number matches to 1e-6 relative.</p>\n"
               f'<pre><code class="reproduce">{_e(cmd["reproduce"])}</code></pre>\n'
               f'<pre><code class="verify">{_e(cmd["verify"])}</code></pre>\n'
             + "<h2>Artefacts</h2>\n" + artefacts)
