@@ -1,7 +1,7 @@
 """Do the outside learners learn? BenchMARL's MAPPO and IPPO runs of ``train.py --backend benchmarl``, read back.
 
 Run: ``python benchmarks/bench_outside.py [--root runs/bm24] [--tasks small] [--algorithms mappo,ippo]
-[--seeds 0] [--quick] [--out DIR]``.
+[--seeds 0] [--quick] [--out DIR]`` (an algorithm's own seeds: ``--algorithms mappo,mappo_lr_decay@0+100+200``).
 
 Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained beforehand, e.g.
 ``train.py --backend benchmarl --algorithm mappo --scenario small --total-timesteps 2000000 --eval-freq 100000
@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--root", default=str(ROOT / "runs" / "bm24"), help="folder of <task>/<algorithm>/seed<S>")
     parser.add_argument("--tasks", default="small", help="comma-separated tasks")
     parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms, each "
-                        "bare (shipped settings) or <algorithm>_<recipe> (the run directory's name)")
+                        "bare (shipped settings) or <algorithm>_<recipe> (the run directory's name), optionally "
+                        "with its own seeds: mappo_lr_decay@0+100+200")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
     add_output_args(parser, "bench_outside", "read the shipped provisional BenchMARL runs of small (CI)")
     a = parser.parse_args(argv)
@@ -168,10 +169,17 @@ def main(argv: list[str] | None = None) -> None:
     saved = {} if a.quick or not SAVED.is_file() else json.loads(SAVED.read_text())
     kept = {(x["task"], x["algorithm"], x["seed"]): {**x, "read": x.get("read") or saved["date"]}
             for x in saved.get("runs", [])}
+    variants = []  # (algorithm or algorithm_recipe, its seeds: its own after "@", else --seeds)
+    for item in (x for x in a.algorithms.split(",") if x):
+        alg, _, own = item.partition("@")
+        try:
+            variants.append((alg, [int(s) for s in own.split("+")] if own else seeds))
+        except ValueError:
+            parser.error(f"argument --algorithms: invalid item {item!r}; accepted: NAME or NAME@S1+S2 (integer seeds)")
     runs = []
     for t in (t for t in a.tasks.split(",") if t):
-        for alg in (x for x in a.algorithms.split(",") if x):
-            for s in seeds:
+        for alg, alg_seeds in variants:
+            for s in alg_seeds:
                 run = where(t, alg, s)
                 if not (run / "evaluations.json").is_file() and (t, alg, s) in kept:
                     print(f"{run}: gone; taken from {SAVED.name} ({kept[t, alg, s]['read']})", file=sys.stderr)

@@ -234,7 +234,7 @@ def test_outside_summarises_variants_and_keeps_saved_runs(tmp_path: Path, monkey
                                              "seed": 7}]}
     (tmp_path / "saved.json").write_text(json.dumps(saved))
     monkeypatch.setattr(bench_outside, "SAVED", tmp_path / "saved.json")
-    bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "mappo_lr_decay", "--seeds", "0,1",
+    bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "mappo_lr_decay@0+1", "--seeds", "5",
                         "--out", str(tmp_path / "out")])
     r = json.loads((tmp_path / "out" / "bench_outside.json").read_text())
     assert [(x["algorithm"], x["seed"], x.get("read")) for x in r["runs"]] == [("mappo_lr_decay", 0, None),
@@ -246,6 +246,8 @@ def test_outside_summarises_variants_and_keeps_saved_runs(tmp_path: Path, monkey
                         "--out", str(tmp_path / "out")])
     (x,) = json.loads((tmp_path / "out" / "bench_outside.json").read_text())["runs"]
     assert (x["algorithm"], x["seed"], x["read"], x["J_best"]) == ("ippo", 7, "2026-01-02", best)
+    with pytest.raises(SystemExit):  # a seed that is not an integer: a one-line usage error
+        bench_outside.main(["--algorithms", "mappo@x", "--out", str(tmp_path / "out")])
     with pytest.raises(SystemExit, match="has no evaluations.json"):
         bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "mappo", "--seeds", "7",
                             "--out", str(tmp_path / "out")])
