@@ -25,6 +25,7 @@ try:
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.experiment.callback import Callback
     from benchmarl.models.mlp import MlpConfig
+    from torchrl.envs import ExcludeTransform
 except ImportError as err:  # train.py imports this module only for --backend benchmarl
     raise UsageError(f"--backend benchmarl needs benchmarl ({type(err).__name__}: {err}); accepted: a virtual env "
                      "with the benchmarl extra (python -m venv .venv-benchmarl && . .venv-benchmarl/bin/activate && "
@@ -40,6 +41,12 @@ __all__ = ["ALGORITHMS", "DEFAULT_HYPERPARAMS", "Diagnostics", "benchmarl_settin
 
 ALGORITHMS = {"mappo": MappoConfig, "ippo": IppoConfig}
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "benchmarl.yml"
+# What MAPPO's and IPPO's losses never read of a stored step. Their batch processing computes the advantage, value
+# target and value from the whole batch before it is stored; the "next" entries and the collector's trajectory ids
+# only fed that, and the done flags, the episode return and the action distribution's parameters (Diagnostics reads
+# these from the collected batch) are not read at all.
+_UNREAD = ("next", "collector", "done", "terminated", "truncated", *((GROUP, k) for k in (
+    "done", "terminated", "truncated", "episode_reward", "logits", "loc", "scale")))
 _BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "normalize_advantage", "experiment",
                "algorithm", "model")
 
@@ -185,6 +192,10 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     for loss in experiment.losses.values():
         loss.normalize_advantage = settings.get("normalize_advantage", False)
         loss.normalize_advantage_exclude_dims = (-2,)
+    # Stored without what the losses never read, each minibatch gathers a quarter of the entries (2.1 -> 0.5 ms a
+    # minibatch, 15 of them an iteration); the losses see the same tensors.
+    for buffer in experiment.replay_buffers.values():
+        buffer.append_transform(ExcludeTransform(*_UNREAD, inverse=True))
     return experiment
 
 
