@@ -139,7 +139,7 @@ def test_the_teacher_recipes_are_history_free_and_take_each_tasks_demo_counts():
     dagger = imitation_spec(load_hyperparams(None, "small", "dagger_oracle"))
     assert dagger.rounds >= 6 and dagger.round_episodes >= 16
     large = imitation_spec(load_hyperparams(None, "large", "kickstart_oracle"))
-    assert (large.episodes, large.held_out) == (8, 2)  # the scenario block's demos mapping
+    assert (large.episodes, large.held_out) == (72, 8)  # the scenario block's demos mapping
     assert imitation_spec({"demos": {"episodes": 9}, "imitation": {"method": "bc", "episodes": 7}}).episodes == 7
     with pytest.raises(ValueError, match="demos=.*unknown keys"):
         imitation_spec({"demos": {"episode": 9}, "imitation": {"method": "bc"}})

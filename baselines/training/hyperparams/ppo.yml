@@ -47,9 +47,9 @@ small:
 large:
   <<: *recipe
   n_envs: 8
-  # 10 demonstrations (about a minute of planning each on one loaded core): 8 fitted, 2 held out; each holds
-  # 16 agents' tracks.
-  demos: {episodes: 8, held_out: 2}
+  # 80 demonstrations (about 30 s of planning each): 72 fitted, 8 held out; each holds 16 agents' tracks. The dev
+  # seeds' best J: 844 with 8 fitted, 783 with 32 (docs/imitation.md).
+  demos: {episodes: 72, held_out: 8}
 
 # train.py --recipe NAME: one of these applied over the scenario's block (issue 10's methods).
 recipes:
