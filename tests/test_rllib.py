@@ -20,6 +20,7 @@ import pe_env  # noqa: E402
 from baselines.cli import UsageError  # noqa: E402
 from baselines.evaluation.registry import make_policy  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
+from baselines.leaderboard.entries import RERUN_TOL  # noqa: E402
 from baselines.training.rllib import SeededCopyEnv, rllib_settings, train_rllib  # noqa: E402
 from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
 
@@ -54,7 +55,9 @@ def test_checkpoint_round_trip_through_the_policy(run_dir, which, index):
     policy = make_policy("rllib", model=str(run_dir), which=which)
     cfg = pe_env.make_config("small")
     j = [run_episode(cfg, policy, EVAL_SEED + k)[0].metrics()["J_hard"] for k in range(EVAL_EPISODES)]
-    np.testing.assert_allclose(j, expected["J"], rtol=1e-9)
+    # Training evaluated in RLlib's batched forward, the adapter one observation batch at a time: float32 kernels
+    # for other batch shapes round differently on some CPUs (3.5e-9 relative seen on an AMD EPYC), as on the board.
+    np.testing.assert_allclose(j, expected["J"], rtol=RERUN_TOL)
 
 
 def test_copies_take_the_runs_seeds_across_env_runners():
