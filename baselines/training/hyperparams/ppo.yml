@@ -48,7 +48,7 @@ large:
   <<: *recipe
   n_envs: 8
   # 80 demonstrations (about 30 s of planning each): 72 fitted, 8 held out; each holds 16 agents' tracks. The dev
-  # seeds' best J: 844 with 8 fitted, 783 with 32 (docs/imitation.md).
+  # seeds' best J: 844 with 8 fitted, 783 with 32, 764 with 72 (docs/imitation.md).
   demos: {episodes: 72, held_out: 8}
 
 # train.py --recipe NAME: one of these applied over the scenario's block (issue 10's methods).
