@@ -120,11 +120,16 @@ def plot(r: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.6 * len(tasks)), dpi=120, squeeze=False)
     for (ax, bx), task in zip(axes, tasks):
         runs = [x for x in r["runs"] if x["task"] == task]
+        # One colour per variant, one line style per seed of it, so that a variant's seeds read as one group.
+        variants = list(dict.fromkeys(x["algorithm"] for x in runs))
+        styles = ("-", "--", ":", "-.")
         for x in runs:
             cur, sc = np.array(x["curve"]), np.array(x["scale"])
             label = f"{x['algorithm']} seed {x['seed']}"
-            ax.plot(cur[:, 0] / 1e6, cur[:, 1], "o-", ms=2, lw=1, label=label)
-            bx.plot(sc[:, 0] / 1e6, sc[:, 1], lw=1, label=label)
+            k = [y["seed"] for y in runs if y["algorithm"] == x["algorithm"]].index(x["seed"])
+            look = {"color": f"C{variants.index(x['algorithm']) % 10}", "ls": styles[k % len(styles)], "lw": 1}
+            ax.plot(cur[:, 0] / 1e6, cur[:, 1], marker="o", ms=2, label=label, **look)
+            bx.plot(sc[:, 0] / 1e6, sc[:, 1], label=label, **look)
         g = runs[0]["greedy_dev_J"]
         if g is not None:
             ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
