@@ -30,6 +30,7 @@ POLICIES: dict[str, str] = {
     "benchmarl": "baselines.policies.benchmarl:BenchmarlPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",
+    "greedy-obs": "baselines.policies.heuristics:GreedyObsPolicy",
 }
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from baselines.policies.pursuit import greedy_actions, target_accelerations
 from pe_env.config import PEConfig
 from pe_env.observation import observation_slots, slot_slice, state_slots
 
@@ -108,26 +109,6 @@ def sort_targets(cfg: PEConfig, obs: np.ndarray, order: str = "nearest") -> np.n
     return out
 
 
-def target_accelerations(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None) -> np.ndarray:
-    """Each target's velocity change since the previous observation over dt, in index order, km/h².
-
-    For the quadratic paths (33) this is d²ξ/dt² = 2a exactly: what one frame does not show. Zeros
-    when there is no previous observation (the first step).
-
-    Args:
-        cfg: the game.
-        obs, prev_obs: (..., N, D) observations now and one step before (or None).
-
-    Returns:
-        (..., N, M, 2) float32.
-    """
-    m, at = cfg.n_targets, slot_slice(observation_slots(cfg), "target_vel")
-    if prev_obs is None:
-        return np.zeros(obs.shape[:-1] + (m, 2), np.float32)
-    acc = (obs[..., at].astype(float) - np.asarray(prev_obs)[..., at]) / cfg.dt
-    return acc.reshape(obs.shape[:-1] + (m, 2)).astype(np.float32)
-
-
 def acceleration_bound(cfg: PEConfig) -> float:
     """Largest |d²ξ/dt²| component of any target, km/h² (the state's ``target_acc`` bound), with float32 slack."""
     bound = next(sl.high for sl in state_slots(cfg) if sl.name == "target_acc")
@@ -171,7 +152,12 @@ class SlotFeatures:
     (``target_claims``, same target order) if ``claims``, then the agent's previous action (zeros at
     the first step) if ``prev_action``, then the targets' accelerations from the previous observation
     (``target_accelerations``, same target order, zeros at the first step) if ``target_acc``, then the
-    one-hot agent index if ``agent_ids``.
+    observation-only greedy's action (``pursuit.greedy_actions``) if ``residual``, then the one-hot agent
+    index if ``agent_ids``.
+
+    With ``residual`` the policy's output is a correction δ to that greedy action: the env gets
+    ``compose(δ, base)`` = clip(base + δ, −1, 1) (``base`` computes it), so a policy that outputs 0 plays
+    ``greedy-obs`` (residual policy learning: Silver et al. 2018, Johannink et al. 2019).
 
     Args:
         cfg: the game.
@@ -183,26 +169,38 @@ class SlotFeatures:
             policy can hold a plan (a heading, a speed) from step to step.
         target_acc: append the targets' accelerations seen over the last step (a one-frame history
             of the observation): a planner's action depends on where the targets will be.
+        residual: act as a correction to the observation-only greedy action, which is appended to the input.
     """
 
     def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool | str = False,
-                 claims: bool = False, prev_action: bool = False, target_acc: bool = False) -> None:
+                 claims: bool = False, prev_action: bool = False, target_acc: bool = False,
+                 residual: bool = False) -> None:
         order = {False: "index", True: "nearest"}.get(sort_targets, sort_targets) \
             if isinstance(sort_targets, (bool, np.bool_)) else sort_targets
         if order not in TARGET_ORDERS:
             raise ValueError(f"sort_targets={sort_targets!r} is invalid; accepted: {TARGET_ORDERS} or a bool")
         self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), order, bool(claims)
-        self.prev_action, self.target_acc = bool(prev_action), bool(target_acc)
+        self.prev_action, self.target_acc, self.residual = bool(prev_action), bool(target_acc), bool(residual)
 
     @property
     def needs_history(self) -> bool:
         """Whether the input uses the previous step (its action or its observation)."""
-        return self.prev_action or self.target_acc
+        return self.prev_action or self.target_acc or self.residual
+
+    def base(self, obs: np.ndarray, prev_obs: np.ndarray | None) -> np.ndarray | None:
+        """The residual's base action (..., N, 2) in [-1, 1] (``pursuit.greedy_actions``); None without ``residual``."""
+        return greedy_actions(self.cfg, obs, prev_obs) if self.residual else None
+
+    @staticmethod
+    def compose(delta: np.ndarray, base: np.ndarray | None) -> np.ndarray:
+        """The env's action from the policy's output: ``delta`` itself, or clip(base + delta, −1, 1) with a base."""
+        return delta if base is None else np.clip(base + delta, -1.0, 1.0)
 
     def __call__(self, obs: np.ndarray, prev_action: np.ndarray | None = None,
-                 prev_obs: np.ndarray | None = None) -> np.ndarray:
+                 prev_obs: np.ndarray | None = None, base: np.ndarray | None = None) -> np.ndarray:
         """(..., N, D) observations, (..., N, 2) previous actions and (..., N, D) previous observations (None:
-        the first step) → (..., N, D') float32."""
+        the first step) → (..., N, D') float32. ``base``: the residual's base action when the caller has it
+        already (``base(obs, prev_obs)``), else it is computed."""
         raw = obs
         if self.sort_targets != "index":
             idx = target_order(self.cfg, obs, self.sort_targets)
@@ -217,6 +215,8 @@ class SlotFeatures:
             if self.sort_targets != "index":
                 acc = np.take_along_axis(acc, idx[..., None], axis=-2)
             obs = np.concatenate([obs, acc.reshape(acc.shape[:-2] + (-1,))], axis=-1)
+        if self.residual:
+            obs = np.concatenate([obs, self.base(raw, prev_obs) if base is None else base], axis=-1)
         return add_agent_ids(obs) if self.agent_ids else obs
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,6 +233,9 @@ class SlotFeatures:
             acc = np.full(2 * self.cfg.n_targets, acceleration_bound(self.cfg), np.float32)
             lows.append(-acc)
             highs.append(acc)
+        if self.residual:
+            lows.append(-np.ones(2, np.float32))
+            highs.append(np.ones(2, np.float32))
         if self.agent_ids:
             lows.append(np.zeros(self.cfg.n_agents, np.float32))
             highs.append(np.ones(self.cfg.n_agents, np.float32))

@@ -1,7 +1,9 @@
-"""Heuristic baselines: Hungarian pursuit (``greedy``) and pursuit that steers out of the beams (``greedy-avoid``).
+"""Heuristic baselines: Hungarian pursuit (``greedy``), pursuit that steers out of the beams (``greedy-avoid``)
+and Hungarian pursuit from the observations alone (``greedy-obs``).
 
-Both read the agents' own positions from the observation and the targets' and observers' laws from the
-env's privileged information (eqs. 33–35), and command a velocity held over one control step.
+The first two read the agents' own positions from the observation and the targets' and observers' laws from
+the env's privileged information (eqs. 33–35); ``greedy-obs`` rebuilds the targets' laws from two consecutive
+observations (``pursuit.observed_laws``). Each commands a velocity held over one control step.
 """
 
 from __future__ import annotations
@@ -10,101 +12,14 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from baselines.policies.base import Policy
-from pe_env.config import PEConfig
+from baselines.policies.pursuit import assign_targets, greedy_actions, pursuit_velocities
 from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
 from pe_env.observation import observation_slots, slot_slice
-from pe_env.privileged import PrivilegedInfo
+from pe_env.privileged import PrivilegedInfo, PublicInfo
 
-__all__ = ["GreedyAvoidPolicy", "GreedyPolicy", "assign_targets", "pursuit_velocities"]
-
-
-def assign_targets(
-    dist: np.ndarray, r: float, current: np.ndarray | None = None, hysteresis: float = 0.0
-) -> np.ndarray:
-    """Agent → target assignment by the Hungarian method, with hysteresis against the current one.
-
-    Each target gets at most one primary agent (minimum total distance; with N < M some targets get
-    none). Agents left over (N > M) help too: a second Hungarian round sends them to the nearest
-    targets, preferring targets whose primary agent does not yet have them within ``r``.
-
-    Args:
-        dist: (N, M) agent–target distances in km.
-        r: agent FOV radius in km (decides which targets count as covered).
-        current: (N,) previous assignment (target index per agent), or None.
-        hysteresis: km of total-distance gain a new primary assignment must bring to replace ``current``.
-
-    Returns:
-        (N,) target index per agent.
-    """
-    n, m = dist.shape
-    rows, cols = linear_sum_assignment(dist)
-    if current is not None and len(np.unique(current[rows])) == len(rows):
-        # Keep the current pairing of the primary agents unless switching saves more than the margin.
-        if dist[rows, current[rows]].sum() <= dist[rows, cols].sum() + hysteresis:
-            cols = current[rows]
-    out = np.empty(n, dtype=int)
-    out[rows] = cols
-    free = np.setdiff1d(np.arange(n), rows)
-    # Extra agents: cover gaps first (a target whose primary agent is outside r costs less to help).
-    primary_gap = np.full(m, np.inf)
-    primary_gap[cols] = dist[rows, cols]
-    uncovered_bonus = np.where(primary_gap > r, 0.0, 2.0 * float(dist.max(initial=0.0)) + r)
-    while free.size:
-        # Each round lets every target take one more helper; the loop runs ceil((N − M) / M) times.
-        cost = dist[free] + uncovered_bonus[None, :]
-        f_rows, f_cols = linear_sum_assignment(cost)
-        out[free[f_rows]] = f_cols
-        free = np.delete(free, f_rows)
-    return out
-
-
-def pursuit_velocities(
-    cfg: PEConfig, x: np.ndarray, t: float, a: np.ndarray, b: np.ndarray, c: np.ndarray, hold: float,
-    leash: bool = False, iterations: int = 6,
-) -> np.ndarray:
-    """Velocities that pursue one target per agent within the speed limit, without overshooting.
-
-    Far from its target an agent heads at full speed for the intercept point ξ(t + T), with T the
-    fixed point of T = ||ξ(t + T) − x|| / v_max (a few iterations). Once the target's end-of-step
-    position is within ``hold`` km the agent copies the target's displacement over the step (exact for
-    the quadratic law, eq. 33), which keeps their offset fixed; in between it stops ``hold`` km short.
-    With ``leash`` the agent stands still instead while the target is within ``hold`` and, beyond,
-    only closes back to ``hold``: it follows like a dog on a leash and lets the target cross its disc.
-
-    Args:
-        cfg: the game.
-        x: (N, 2) agents in km.
-        t: current time in h.
-        a, b, c: (N, 2) coefficients of each agent's target, eq. (33).
-        hold: distance in km at which pursuit turns into velocity matching; in (0, r].
-        leash: stand still inside ``hold`` instead of matching the target's velocity.
-        iterations: fixed-point iterations of the intercept time.
-
-    Returns:
-        (N, 2) velocities in km/h with norm <= max_speed.
-    """
-    vmax, dt = cfg.max_speed, cfg.dt
-    xi_now = target_positions(a, b, c, t)
-    xi_next = target_positions(a, b, c, t + dt)
-    gap = xi_next - x
-    gap_norm = np.linalg.norm(gap, axis=-1, keepdims=True)
-    t_hit = np.full(x.shape[0], dt)
-    for _ in range(iterations):
-        aim = target_positions(a[:, None], b[:, None], c[:, None], t + t_hit)[:, 0]
-        t_hit = np.clip(np.linalg.norm(aim - x, axis=-1) / vmax, dt, max(cfg.tf - t, dt))
-    aim = target_positions(a[:, None], b[:, None], c[:, None], t + t_hit)[:, 0]
-    heading = aim - x
-    heading = heading / np.maximum(np.linalg.norm(heading, axis=-1, keepdims=True), 1e-12)
-    # Stop `hold` short of the end-of-step target position when that is reachable within this step.
-    short = np.maximum(gap_norm - hold, 0.0) / dt
-    approach = np.where(short < vmax, gap / np.maximum(gap_norm, 1e-12) * short, vmax * heading)
-    match = (xi_next - xi_now) / dt
-    v = np.where(gap_norm <= hold, 0.0 if leash else match, approach)
-    speed = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v * np.minimum(1.0, vmax / np.maximum(speed, 1e-12))
+__all__ = ["GreedyAvoidPolicy", "GreedyObsPolicy", "GreedyPolicy", "assign_targets", "pursuit_velocities"]
 
 
 class GreedyPolicy(Policy):
@@ -171,6 +86,42 @@ class GreedyPolicy(Policy):
 
     def solve_info(self) -> dict[str, float]:
         return {"reassignments": float(self._switches)}
+
+
+class GreedyObsPolicy(Policy):
+    """``greedy``'s rule on what the agents see: the targets' laws rebuilt from the last two observations.
+
+    ``pursuit.greedy_actions``: the velocity change of each observed target over the last step gives its
+    acceleration, so the quadratic law (33) is known from the second step on (the first step assumes none).
+    The assignment keeps no hysteresis (the rule is stateless beyond the previous observation). It uses no
+    privileged information; on the dev seeds it plays as ``greedy`` does (docs/results.md).
+    """
+
+    name = "greedy-obs"
+    track = "heuristic"
+    uses_privileged_info = False
+
+    def __init__(self, lead: float = 1.0 / 120.0, hold: float = 0.8, leash: bool = True) -> None:
+        """Pursuit settings: as ``GreedyPolicy``'s (``lead`` in h, >= 0; ``hold`` a fraction of r in (0, 1])."""
+        if not lead >= 0:
+            raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
+        if not 0 < hold <= 1:
+            raise ValueError(f"hold={hold!r} is invalid; accepted: (0, 1] (fraction of r)")
+        self.lead, self.hold, self.leash = float(lead), float(hold), bool(leash)
+        self._cfg = None
+        self._prev: np.ndarray | None = None
+
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
+        self._cfg = info.config
+        self._prev = None
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        if self._cfg is None:
+            raise ValueError("reset(info) must be called before act()")
+        obs = np.asarray(obs, dtype=np.float32)
+        act = greedy_actions(self._cfg, obs, self._prev, self.lead, self.hold, self.leash)
+        self._prev = obs
+        return act
 
 
 class GreedyAvoidPolicy(GreedyPolicy):

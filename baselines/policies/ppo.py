@@ -51,8 +51,9 @@ class TeamActor:
             (``PEVecEnv(critic_state=True)``). Its actor never reads it, so it is fed zeros: the
             actions depend on the agents' own observations only.
 
-    With ``features.prev_action`` (``target_acc``) the actor remembers its last actions (observations);
-    ``reset()`` clears them at the start of an episode.
+    With ``features.prev_action`` (``target_acc``, ``residual``) the actor remembers its last actions
+    (observations); ``reset()`` clears them at the start of an episode. With ``features.residual`` the model's
+    output is a correction to the observation-only greedy action (``SlotFeatures.compose``).
     """
 
     def __init__(self, model, normalize: Callable[[np.ndarray], np.ndarray] | None, mode: str,
@@ -88,8 +89,9 @@ class TeamActor:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
+        base = self.features.base(obs, self._prev_obs) if self.mode == "shared" and self.features else None
         if self.mode == "shared":
-            x = (self.features(obs, self._prev, self._prev_obs) if self.features else obs).reshape(b * n, -1)
+            x = (self.features(obs, self._prev, self._prev_obs, base) if self.features else obs).reshape(b * n, -1)
             if self.critic_dim:
                 x = np.concatenate([x, np.zeros((b * n, self.critic_dim), np.float32)], axis=-1)
         else:
@@ -97,7 +99,7 @@ class TeamActor:
         if self.normalize is not None:
             x = self.normalize(x)
         act = self._predict(x)
-        act = np.clip(act.reshape(b, n, 2), -1.0, 1.0)
+        act = SlotFeatures.compose(np.clip(act.reshape(b, n, 2), -1.0, 1.0), base)
         self._prev, self._prev_obs = act.astype(np.float32), obs
         return act
 
@@ -150,7 +152,8 @@ def load_run(run_dir: str | Path, which: str = "best", device: str = "cpu") -> t
     if norm_file.is_file():
         normalize = _load_file(norm_file, lambda p: pickle.loads(p.read_bytes()).normalize_obs)
     features = SlotFeatures(cfg, args.get("agent_ids", False), args.get("sort_targets", False),
-                            args.get("claims", False), args.get("prev_action", False), args.get("target_acc", False))
+                            args.get("claims", False), args.get("prev_action", False), args.get("target_acc", False),
+                            args.get("residual", False))
     return TeamActor(model, normalize, args["mode"], features, critic_width(cfg, args.get("critic", "own"))), cfg, args
 
 

@@ -128,6 +128,9 @@ def imitation_spec(hp: dict[str, Any]) -> ImitationSpec:
 def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) -> Demonstrations:
     """The teacher's episodes as PPO slots: (T, E·N, D') inputs, (T, E·N, 2) actions and the slots' rewards.
 
+    With ``features.residual`` the actions are what the student outputs for them: the teacher's action minus
+    the observation-only greedy action (``SlotFeatures.base``).
+
     The episodes are replayed in the batched env from their seeds with the stored actions: the training
     reward (``slot_rewards``, per agent for "difference") comes from the env, and the replay checks the
     dataset (its observations and J must come back).
@@ -140,20 +143,21 @@ def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) ->
     env = BatchedPursuitEvasion(cfg, e, smooth_infos=False, agent_parts=reward == "difference")
     obs = env.reset(seed=[int(s) for s in data.seeds])
     prev_obs = prev_act = None
-    rec_x, rec_r, j = [], [], np.zeros(e)
+    rec_x, rec_y, rec_r, j = [], [], [], np.zeros(e)
     for t in range(cfg.n_steps):
         if not np.allclose(obs, data.obs[:, t], atol=1e-4):
             raise ValueError(f"demonstrations of {data.teacher}: the replay leaves the stored observations at step {t}")
-        rec_x.append(features(obs, prev_act, prev_obs).reshape(e * n, -1))
+        base = features.base(obs, prev_obs)
+        rec_x.append(features(obs, prev_act, prev_obs, base).reshape(e * n, -1))
         act = data.actions[:, t]
+        rec_y.append((act if base is None else act - base).reshape(e * n, 2))
         prev_obs, prev_act = obs, act
         obs, team, _, info = env.step(act)
         rec_r.append(slot_rewards(cfg, reward, team, info))
         j += info["cost_hard"]
     if not np.allclose(j, data.j_hard, rtol=1e-9, atol=1e-9):
         raise ValueError(f"demonstrations of {data.teacher}: the replayed J differs from the stored J")
-    return Demonstrations(np.stack(rec_x), data.actions.transpose(1, 0, 2, 3).reshape(cfg.n_steps, e * n, 2),
-                          np.stack(rec_r), j)
+    return Demonstrations(np.stack(rec_x), np.stack(rec_y).astype(np.float32), np.stack(rec_r), j)
 
 
 def imitation_error(model: Any, env: Any, demos: Demonstrations) -> float:
@@ -193,8 +197,9 @@ def _dagger_round(cfg: PEConfig, actor: Any, labeller: Any, seeds: list[int], fe
             t0 = time.perf_counter()
             label = labeller.act(obs, env.t)
             label_s += time.perf_counter() - t0
-            ex.append(features(obs[None], prev_act, prev_obs)[0])
-            ea.append(label)
+            base = features.base(obs[None], prev_obs)
+            ex.append(features(obs[None], prev_act, prev_obs, base)[0])
+            ea.append(label if base is None else label - base[0])
             act = actor(obs[None])[0]
             prev_obs, prev_act = obs[None], act[None].astype(np.float32)
             obs_d, *_ = env.step(dict(zip(env.possible_agents, act)))

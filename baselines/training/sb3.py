@@ -38,7 +38,7 @@ SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args
                  "evaluations.json", "training_curve.png")
 # Keys of a hyperparameter block that are not PPO's own arguments.
 _ENV_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "agent_ids", "sort_targets", "claims", "reward", "bc",
-             "prev_action", "critic", "curriculum", "target_acc", "imitation", "demos")
+             "prev_action", "critic", "curriculum", "target_acc", "imitation", "demos", "residual")
 CRITICS = ("own", "state")
 RESUME_FILE = Path("checkpoints") / "resume.pt"
 # The SB3 model's state between two rollouts besides its parameters and optimiser (saved with get_parameters).
@@ -82,7 +82,7 @@ def make_train_env(cfg: PEConfig, mode: str, n_envs: int, seed: int, features: S
 
         venv = PEVecEnv(cfg, n_envs, agent_ids=features.agent_ids, sort_targets=features.sort_targets,
                         claims=features.claims, reward=reward, prev_action=features.prev_action,
-                        critic_state=critic_state, target_acc=features.target_acc)
+                        critic_state=critic_state, target_acc=features.target_acc, residual=features.residual)
     else:
         if reward != "team" or critic_state or features.needs_history:
             raise ValueError(f"reward={reward!r}, critic_state={critic_state}, prev_action={features.prev_action} "
@@ -118,7 +118,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
         raise ValueError(f"critic={critic!r} is invalid; accepted: {CRITICS}")
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
                             bool(hp.get("claims", False)), bool(hp.get("prev_action", False)) and shared,
-                            bool(hp.get("target_acc", False)) and shared)
+                            bool(hp.get("target_acc", False)) and shared, bool(hp.get("residual", False)) and shared)
     if not shared and (critic != "own" or hp.get("curriculum")):
         warnings.warn("critic, curriculum and prev_action are shared-mode settings; the centralised policy ignores "
                       "them", stacklevel=2)
@@ -147,7 +147,7 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
     resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets,
                 "claims": features.claims, "reward": reward, "prev_action": features.prev_action, "critic": critic,
-                "target_acc": features.target_acc}
+                "target_acc": features.target_acc, "residual": features.residual}
     if shared and hp.get("curriculum"):
         from baselines.training.curriculum import CurriculumSpec
 
@@ -383,7 +383,8 @@ def train_sb3(args: TrainArgs) -> Path:
         run_dir = prepare_run(args)
     model, env, cfg, hp = build_model(args, run_dir)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
-    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"], hp["target_acc"])
+    features = SlotFeatures(cfg, hp["agent_ids"], hp["sort_targets"], hp["claims"], hp["prev_action"], hp["target_acc"],
+                            hp["residual"])
     imitation, extra = {}, []
     if resume is None:
         bc_stats = warm_start(model, env, cfg, features, hp, args) if hp.get("bc") else {}
@@ -394,7 +395,7 @@ def train_sb3(args: TrainArgs) -> Path:
                                                         "n_envs": hp["n_envs"], "agent_ids": hp["agent_ids"],
                                                         "sort_targets": hp["sort_targets"], "claims": hp["claims"],
                                                         "prev_action": hp["prev_action"], "critic": hp["critic"],
-                                                        "target_acc": hp["target_acc"]},
+                                                        "target_acc": hp["target_acc"], "residual": hp["residual"]},
                                                        indent=2))
         write_atomic(run_dir / "hyperparams.json", json.dumps(hp, indent=2, default=str))
     else:

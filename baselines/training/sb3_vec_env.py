@@ -91,12 +91,14 @@ class PEVecEnv(VecEnv):
         prev_action: append each agent's previous action to its input (``SlotFeatures``).
         target_acc: append the targets' accelerations seen over the last step (``SlotFeatures``).
         critic_state: append the copy's global state to every slot's input (see above).
+        residual: the slots' actions are corrections to the observation-only greedy action (``SlotFeatures``):
+            the batched env steps with ``SlotFeatures.compose(action, base)``.
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False, reward: str = "team", render_mode: str | None = None,
                  smooth_infos: bool = False, prev_action: bool = False, critic_state: bool = False,
-                 target_acc: bool = False) -> None:
+                 target_acc: bool = False, residual: bool = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
         if reward not in REWARDS:
@@ -109,7 +111,7 @@ class PEVecEnv(VecEnv):
         self._smooth_infos = bool(smooth_infos)
         self.num_copies = self.batched.num_envs
         self.n_agents = config.n_agents
-        self.features = SlotFeatures(config, agent_ids, sort_targets, claims, prev_action, target_acc)
+        self.features = SlotFeatures(config, agent_ids, sort_targets, claims, prev_action, target_acc, residual)
         self.render_mode = render_mode
         self.critic_state = bool(critic_state)
         low, high = self.features.bounds(self.batched.obs_low, self.batched.obs_high)
@@ -122,7 +124,8 @@ class PEVecEnv(VecEnv):
         self._seed: int | None = None
         self._alpha: float | None = None
         self._prev = np.zeros((self.num_copies, self.n_agents, 2), np.float32)
-        self._prev_obs: np.ndarray | None = None  # the copies' last observations (target_acc)
+        self._prev_obs: np.ndarray | None = None  # the copies' last observations (target_acc, residual)
+        self._base: np.ndarray | None = None  # the residual's base action of the current observations
         self._actions: np.ndarray | None = None
         self._renderer = None
         super().__init__(self.num_copies * self.n_agents, obs_space, act_space)
@@ -133,7 +136,8 @@ class PEVecEnv(VecEnv):
 
     def _slots(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, D) → (B·N, D') slot observations."""
-        x = self.features(obs, self._prev, self._prev_obs)
+        self._base = self.features.base(obs, self._prev_obs)
+        x = self.features(obs, self._prev, self._prev_obs, self._base)
         self._prev_obs = obs
         if self.critic_state:
             state = np.repeat(self.batched.state()[:, None, :], self.n_agents, axis=1)
@@ -181,7 +185,7 @@ class PEVecEnv(VecEnv):
         act = np.asarray(actions, dtype=float)
         if act.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {act.shape}")
-        self._actions = act.reshape(self.num_copies, self.n_agents, 2)
+        self._actions = self.features.compose(act.reshape(self.num_copies, self.n_agents, 2), self._base)
 
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:

@@ -45,6 +45,10 @@ recipes:
   # Ten times the entropy bonus.
   entropy:
     algorithm: {use_tanh_normal: true, entropy_coef: 0.01, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
+  # Both: the bonus keeps the scale up (issue 24: 0.44 against 0.07), the decay damps the late drift.
+  entropy_lr_decay:
+    lr_schedule: linear
+    algorithm: {use_tanh_normal: true, entropy_coef: 0.01, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
   # A floor of 0.1 under the Gaussian's scale (pre-tanh): softplus(x + bias) + 0.1, still 0.5 at the start.
   scale_floor:
     algorithm: {use_tanh_normal: true, entropy_coef: 0.001, lmbda: 0.95, scale_mapping: biased_softplus_0.5_0.1}

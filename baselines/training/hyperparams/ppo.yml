@@ -89,6 +89,14 @@ recipes:
   # The same, the imitation term held over the whole run (the dev-seed comparison of issue 22).
   kickstart_oracle_long:
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 1.0}
+  # Residual students (session 9): the policy outputs a correction to the observation-only greedy action
+  # (baselines.policies.pursuit.greedy_actions, the greedy-obs heuristic), appended to its input; an output of
+  # 0 plays greedy-obs. Plain PPO over that base, and kickstarting towards the teacher's corrections.
+  ppo_residual:
+    residual: true
+  kickstart_residual:
+    residual: true
+    imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
   kickstart_oracle_hist:
     prev_action: true
     target_acc: true

@@ -1,0 +1,119 @@
+"""Greedy from the observations alone (``greedy-obs``) and the residual student built on it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pe_env
+from baselines.evaluation.registry import make_policy
+from baselines.evaluation.rollout import run_episode
+from baselines.policies.features import SlotFeatures
+from baselines.policies.heuristics import GreedyPolicy
+from baselines.policies.ppo import TeamActor, batched_hard_j
+from baselines.policies.pursuit import greedy_actions, observed_laws
+from baselines.training.demos import load_demonstrations
+from baselines.training.imitation import teacher_slots
+from baselines.training.sb3_vec_env import PEVecEnv
+from pe_env.env import PursuitEvasionEnv
+
+SMALL = pe_env.make_config("small")
+SAMPLE = Path(__file__).resolve().parent / "data" / "demos_small"
+
+
+def _team(obs: dict, env: PursuitEvasionEnv) -> np.ndarray:
+    return np.stack([obs[a] for a in env.possible_agents])
+
+
+@pytest.mark.parametrize("scenario", ["small", "random"])
+def test_observed_laws_are_the_targets_laws_from_the_second_step(scenario):
+    cfg = pe_env.make_config(scenario)
+    env = PursuitEvasionEnv(cfg)
+    prev, _ = env.reset(seed=10003)
+    prev = _team(prev, env)
+    a0, _, _, _ = observed_laws(cfg, prev, None)
+    assert np.array_equal(a0, np.zeros_like(a0))  # nothing to tell the acceleration from at the first step
+    info = env.privileged
+    for _ in range(3):
+        obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.possible_agents})
+        obs = _team(obs, env)
+        a, b, c, t = observed_laws(cfg, obs, prev)
+        assert t == pytest.approx(env.t, abs=1e-5)
+        # float32 observations: the velocity difference over dt carries their rounding
+        assert np.allclose(a, info.target_a, atol=2e-3 * max(1.0, np.abs(info.target_a).max()))
+        assert np.allclose(pe_env.core.target_positions(a, b, c, env.t), info.target_positions(env.t), atol=1e-4)
+        prev = obs
+
+
+def test_greedy_actions_are_greedys_on_the_true_laws_and_batch_like_one_team():
+    """From the second step the observed laws give greedy's (hysteresis-free) actions; B teams = one at a time."""
+    env = PursuitEvasionEnv(SMALL)
+    greedy = GreedyPolicy(hysteresis=0.0)
+    teams, prevs, agree = [], [], 0
+    for seed in (10000, 10001, 10002):
+        obs, _ = env.reset(seed=seed)
+        greedy.reset(env.privileged)
+        prev = None
+        for _ in range(6):  # a few steps per episode
+            o = _team(obs, env)
+            mine = greedy_actions(SMALL, o, prev)
+            theirs = greedy.act(o, env.t)
+            if prev is not None:
+                agree += np.allclose(mine, theirs, atol=1e-3)
+                teams.append(o)
+                prevs.append(prev)
+            prev = o
+            obs, *_ = env.step(dict(zip(env.possible_agents, mine)))
+    assert agree == len(teams)
+    batched = greedy_actions(SMALL, np.stack(teams), np.stack(prevs))
+    assert batched.shape == (len(teams), SMALL.n_agents, 2) and batched.dtype == np.float32
+    assert np.array_equal(batched, np.stack([greedy_actions(SMALL, o, p) for o, p in zip(teams, prevs)]))
+
+
+def test_greedy_obs_uses_no_privileged_information_and_plays_as_greedy():
+    seeds = range(10000, 10006)
+    obs_j = [run_episode(SMALL, make_policy("greedy-obs"), s)[0].metrics()["J_hard"] for s in seeds]
+    j = [run_episode(SMALL, make_policy("greedy"), s)[0].metrics()["J_hard"] for s in seeds]
+    # it plays through the harness's PublicInfo guard; its J is greedy's within a few percent on average
+    assert abs(np.mean(obs_j) - np.mean(j)) < 0.05 * np.mean(j), (obs_j, j)
+
+
+class _Zero:
+    """A model whose every output is 0: the residual actor then plays its base."""
+
+    def predict(self, x, deterministic=True):
+        return np.zeros((x.shape[0], 2), np.float32), None
+
+
+def test_zero_residual_plays_greedy_obs_in_the_training_env_and_the_actor():
+    seeds = [10000, 10001]
+    feats = SlotFeatures(SMALL, sort_targets="assigned", residual=True)
+    harness = [run_episode(SMALL, make_policy("greedy-obs"), s)[0].metrics()["J_hard"] for s in seeds]
+    actor_j = batched_hard_j(TeamActor(_Zero(), None, "shared", feats), SMALL, seeds[0], len(seeds))
+    assert np.allclose(actor_j, harness, rtol=1e-9)
+    venv = PEVecEnv(SMALL, len(seeds), sort_targets="assigned", residual=True)
+    assert venv.observation_space.shape == (feats.bounds(venv.batched.obs_low, venv.batched.obs_high)[0].size,)
+    venv.seed(seeds[0])
+    x = venv.reset()
+    assert x.shape == venv.observation_space.shape[:0] + (venv.num_envs,) + venv.observation_space.shape
+    j = np.zeros(len(seeds))
+    for _ in range(SMALL.n_steps):  # one episode
+        venv.step_async(np.zeros((venv.num_envs, 2), np.float32))
+        _, _, dones, infos = venv.step_wait()
+        j += np.array([infos[k * SMALL.n_agents]["cost_hard"] for k in range(len(seeds))])
+    assert dones.all() and np.allclose(j, harness, rtol=1e-9)
+
+
+def test_residual_demonstrations_are_the_teachers_corrections_to_the_base():
+    data = load_demonstrations(SAMPLE).subset(slice(0, 2))
+    plain = teacher_slots(data, SlotFeatures(SMALL, sort_targets="assigned"), "team")
+    feats = SlotFeatures(SMALL, sort_targets="assigned", residual=True)
+    res = teacher_slots(data, feats, "team")
+    n = SMALL.n_agents
+    # the base action sits just before the one-hot index in every input
+    base = res.obs[..., -n - 2:-n]
+    assert np.allclose(res.actions + base, plain.actions, atol=1e-6)
+    assert np.abs(res.actions - plain.actions).max() > 0.1  # the base is not zero
+    assert np.allclose(res.j_hard, plain.j_hard)
