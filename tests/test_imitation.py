@@ -201,18 +201,24 @@ def test_history_inputs_agree_between_training_env_demonstrations_and_actor():
 
 
 @pytest.mark.parametrize("scenario", sorted(pe_env.SCENARIOS))
-def test_the_student_plays_its_shipped_model_on_every_scenario(scenario):
-    """``evaluate``'s ``student`` plays the shipped run of each scenario: its J on the first dev seed is the one its
-    training's model selection measured for the kept model (the batched evaluation and the ParallelEnv agree)."""
+@pytest.mark.parametrize("name", ["student", "ppo-residual"])
+def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, scenario):
+    """``evaluate``'s ``student`` and ``ppo-residual`` play the shipped run of each scenario: its J on the first dev
+    seed is the one its training's model selection measured for the kept model (the batched evaluation and the
+    ParallelEnv agree)."""
     from baselines.evaluation.registry import make_policy
     from baselines.evaluation.rollout import run_episode
     from baselines.policies.ppo import shipped_model_dir
 
-    run = shipped_model_dir(scenario, "student")
-    policy = make_policy("student")
+    run = shipped_model_dir(scenario, name)
+    policy = make_policy(name)
     assert policy.track == "learned" and not policy.uses_privileged_info
     hist = json.loads((run / "evaluations.json").read_text())
     best = [h for h in hist["history"] if h["J_mean"] <= min(x["J_mean"] for x in hist["history"])][-1]
     record, _ = run_episode(pe_env.make_config(scenario), policy, seed=hist["eval_seed"])
     assert record.metrics()["J_hard"] == pytest.approx(best["J"][0], rel=1e-6)
-    assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
+    args = json.loads((run / "args.json").read_text())
+    if name == "student":
+        assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
+    else:  # no teacher: plain PPO on the residual of greedy-obs
+        assert "imitation" not in hist and args["residual"] and args["recipe"] == "ppo_residual"

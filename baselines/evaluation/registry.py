@@ -26,6 +26,7 @@ POLICIES: dict[str, str] = {
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "student": "baselines.policies.ppo:StudentPolicy",
+    "ppo-residual": "baselines.policies.ppo:ResidualPPOPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",
     "benchmarl": "baselines.policies.benchmarl:BenchmarlPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",

@@ -17,8 +17,8 @@ from pe_env.config import PEConfig
 from pe_env.observation import state_slots
 from pe_env.privileged import PublicInfo
 
-__all__ = ["MODES", "PPOPolicy", "StudentPolicy", "TeamActor", "batched_hard_j", "critic_width", "load_run",
-           "shipped_model_dir"]
+__all__ = ["MODES", "PPOPolicy", "ResidualPPOPolicy", "StudentPolicy", "TeamActor", "batched_hard_j", "critic_width",
+           "load_run", "shipped_model_dir"]
 
 MODES = ("shared", "centralised")
 
@@ -220,3 +220,16 @@ class StudentPolicy(PPOPolicy):
 
     name = "student"
     family = "student"
+
+
+class ResidualPPOPolicy(PPOPolicy):
+    """PPO that corrects the observation-only greedy action (``train.py --recipe ppo_residual``), deterministic.
+
+    The model outputs δ and the agents act clip(``greedy-obs``'s action + δ, −1, 1) (``SlotFeatures.compose``);
+    it sees the agents' observations only and was trained without a teacher (learned track). Without
+    ``model=`` it plays the model shipped for the episode's scenario, ``baselines/models/ppo-residual/<scenario>``
+    (one run of the leaderboard entry ``ppo-residual``).
+    """
+
+    name = "ppo-residual"
+    family = "ppo-residual"

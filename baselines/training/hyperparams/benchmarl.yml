@@ -15,6 +15,10 @@ random: &shipped
   reward_scale: 0.05
   unit_box: true
   normalize_advantage: true
+  # Since 2026-12-18 (issue 24, 3 dev seeds each on `small` at 2 M agent-steps): the learning rate decays linearly
+  # and the entropy bonus is 0.01. Best dev J 95.8 +- 2.6 and last 96.9 +- 3.7 with the scale held at 0.46, where the
+  # settings before (recipe `before`, seeds 100 and 200) reached 104.8 +- 4.3 and drifted back to 108.1, the scale at 0.07.
+  lr_schedule: linear
   experiment:
     lr: 3.0e-4
     gamma: 0.995
@@ -25,7 +29,7 @@ random: &shipped
     # A TanhNormal: samples stay in [-1, 1], so no clip hides the scale from the gradient, and its entropy
     # (with tanh's Jacobian) falls as samples pile up at the edges, so the entropy bonus pulls them back.
     use_tanh_normal: true
-    entropy_coef: 0.001
+    entropy_coef: 0.01
     lmbda: 0.95
     scale_mapping: biased_softplus_0.5
   model:
@@ -37,28 +41,39 @@ small:
 
 # train.py --recipe NAME: one of these over the scenario's block.
 recipes:
-  # Issue 24's candidates against the collapse of the shipped settings' exploration on `small` (scale 0.50 -> 0.04
-  # by 2 M agent-steps while the clip fraction climbs to 0.2): one change each, for the dev seeds to choose.
+  # Issue 24's candidates against the collapse of the earlier settings' exploration on `small` (scale 0.50 -> 0.04
+  # by 2 M agent-steps while the clip fraction climbs to 0.2): one change each over them, for the dev seeds to
+  # choose; `entropy_lr_decay` won and is the shipped block since 2026-12-18. Each recipe states both changed
+  # keys, so it means what it meant when it was measured.
+  # The settings before: a constant learning rate and an entropy bonus of 0.001.
+  before:
+    lr_schedule: constant
+    algorithm: {use_tanh_normal: true, entropy_coef: 0.001, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
   # The learning rate decayed linearly to 0 over the run, as SB3's lin_ schedules.
   lr_decay:
     lr_schedule: linear
+    algorithm: {use_tanh_normal: true, entropy_coef: 0.001, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
   # Ten times the entropy bonus.
   entropy:
+    lr_schedule: constant
     algorithm: {use_tanh_normal: true, entropy_coef: 0.01, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
-  # Both: the bonus keeps the scale up (issue 24: 0.44 against 0.07), the decay damps the late drift.
+  # Both: the bonus keeps the scale up (0.44 against 0.07), the decay damps the late drift (the shipped block).
   entropy_lr_decay:
     lr_schedule: linear
     algorithm: {use_tanh_normal: true, entropy_coef: 0.01, lmbda: 0.95, scale_mapping: biased_softplus_0.5}
   # A floor of 0.1 under the Gaussian's scale (pre-tanh): softplus(x + bias) + 0.1, still 0.5 at the start.
   scale_floor:
+    lr_schedule: constant
     algorithm: {use_tanh_normal: true, entropy_coef: 0.001, lmbda: 0.95, scale_mapping: biased_softplus_0.5_0.1}
   # The same, with issue 19's action distribution: an unbounded Normal (starting scale 0.3, as SB3's log_std_init
   # -1.2) whose samples the task clips into [-1, 1]. Its scale drifted to 4.65 in issue 24's MAPPO run on `small`
   # (without unit_box and normalize_advantage).
   clipped_normal:
+    lr_schedule: constant
     algorithm: {use_tanh_normal: false, entropy_coef: 0.003, lmbda: 0.95, scale_mapping: biased_softplus_0.3}
   # Issue 19's shipped settings, for comparison: clipped Normal, raw observations, raw advantages.
   issue19:
+    lr_schedule: constant
     unit_box: false
     normalize_advantage: false
     algorithm: {use_tanh_normal: false, entropy_coef: 0.003, lmbda: 0.95, scale_mapping: biased_softplus_0.3}
@@ -67,6 +82,7 @@ recipes:
   defaults:
     n_envs: 10
     n_steps: 600
+    lr_schedule: constant
     reward_scale: 1.0
     unit_box: false
     normalize_advantage: false
