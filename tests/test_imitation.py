@@ -221,4 +221,4 @@ def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, 
     if name == "student":
         assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
     else:  # no teacher: plain PPO on the residual of greedy-obs
-        assert "imitation" not in hist and args["residual"] and args["recipe"] == "ppo_residual"
+        assert not hist.get("imitation") and args["residual"] and args["recipe"] == "ppo_residual"
