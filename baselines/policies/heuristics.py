@@ -14,7 +14,14 @@ import math
 import numpy as np
 
 from baselines.policies.base import Policy
-from baselines.policies.pursuit import assign_targets, greedy_actions, pursuit_velocities
+from baselines.policies.pursuit import (
+    HOLD,
+    LEAD,
+    assign_targets,
+    check_pursuit_settings,
+    greedy_actions,
+    pursuit_velocities,
+)
 from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
 from pe_env.observation import observation_slots, slot_slice
 from pe_env.privileged import PrivilegedInfo, PublicInfo
@@ -34,7 +41,7 @@ class GreedyPolicy(Policy):
     track = "heuristic"
     uses_privileged_info = True  # leads and intercepts each target from its law (33)
 
-    def __init__(self, lead: float = 1.0 / 120.0, hysteresis: float = 0.2, hold: float = 0.8,
+    def __init__(self, lead: float = LEAD, hysteresis: float = 0.2, hold: float = HOLD,
                  leash: bool = True) -> None:
         """Pursuit settings.
 
@@ -46,12 +53,9 @@ class GreedyPolicy(Policy):
                 ``pursuit_velocities``). Measured better on the random and paper scenarios: riding
                 on a target costs κ||ξ̇||² all the time, the leash only when the target pulls.
         """
-        if not lead >= 0:
-            raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
+        check_pursuit_settings(lead, hold)
         if not hysteresis >= 0:
             raise ValueError(f"hysteresis={hysteresis!r} is invalid; accepted: a number >= 0 km")
-        if not 0 < hold <= 1:
-            raise ValueError(f"hold={hold!r} is invalid; accepted: (0, 1] (fraction of r)")
         self.lead, self.hysteresis, self.hold, self.leash = lead, hysteresis, hold, bool(leash)
         self._info: PrivilegedInfo | None = None
         self._assignment: np.ndarray | None = None
@@ -101,12 +105,9 @@ class GreedyObsPolicy(Policy):
     track = "heuristic"
     uses_privileged_info = False
 
-    def __init__(self, lead: float = 1.0 / 120.0, hold: float = 0.8, leash: bool = True) -> None:
+    def __init__(self, lead: float = LEAD, hold: float = HOLD, leash: bool = True) -> None:
         """Pursuit settings: as ``GreedyPolicy``'s (``lead`` in h, >= 0; ``hold`` a fraction of r in (0, 1])."""
-        if not lead >= 0:
-            raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
-        if not 0 < hold <= 1:
-            raise ValueError(f"hold={hold!r} is invalid; accepted: (0, 1] (fraction of r)")
+        check_pursuit_settings(lead, hold)
         self.lead, self.hold, self.leash = float(lead), float(hold), bool(leash)
         self._cfg = None
         self._prev: np.ndarray | None = None

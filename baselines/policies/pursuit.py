@@ -14,7 +14,21 @@ from pe_env.config import PEConfig
 from pe_env.core import target_positions
 from pe_env.observation import observation_slots, slot_slice
 
-__all__ = ["assign_targets", "greedy_actions", "observed_laws", "pursuit_velocities", "target_accelerations"]
+__all__ = ["HOLD", "LEAD", "assign_targets", "check_pursuit_settings", "greedy_actions", "observed_laws",
+           "pursuit_velocities", "target_accelerations"]
+
+# Greedy's default settings (``GreedyPolicy``, ``GreedyObsPolicy``, ``greedy_actions``): the assignment's look-ahead
+# in h and the fraction of r inside which an agent stops closing in.
+LEAD = 1.0 / 120.0
+HOLD = 0.8
+
+
+def check_pursuit_settings(lead: float, hold: float) -> None:
+    """ValueError naming the setting unless ``lead`` >= 0 h and ``hold`` is a fraction of r in (0, 1]."""
+    if not lead >= 0:
+        raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
+    if not 0 < hold <= 1:
+        raise ValueError(f"hold={hold!r} is invalid; accepted: (0, 1] (fraction of r)")
 
 
 def assign_targets(
@@ -152,8 +166,8 @@ def observed_laws(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None) -
     return a, b, c, t
 
 
-def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float = 1.0 / 120.0,
-                   hold: float = 0.8, leash: bool = True) -> np.ndarray:
+def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float = LEAD,
+                   hold: float = HOLD, leash: bool = True) -> np.ndarray:
     """The greedy heuristic's actions from observations only (``greedy-obs``; the residual student's base).
 
     ``GreedyPolicy``'s rule on the laws of ``observed_laws`` instead of the privileged ones: each step, the
