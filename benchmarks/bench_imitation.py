@@ -30,6 +30,12 @@ evaluation); ``--entry ENTRY.json`` reads the same numbers from a leaderboard en
 CPU-seconds: each run's test J from its ``episodes``, its chain and training from the ``evaluations.json`` of
 its model directory (``artefacts``, hashes checked), its training seed and recipe from the model's args.json;
 ``--root`` and ``--seeds`` are then unused, and the table says which entry (and code commit) it was read from.
+
+``residual``: the residual learner without a teacher (``ppo-residual``), read from its leaderboard entry
+(``--residual-entry``, default ``leaderboard/entries/ppo-residual.json``) as ``tasks --entry`` reads the student's:
+per task its test scores with intervals over runs, its base's settings, and each run's dev J from the untrained
+policy (which plays its base, ``greedy-obs``) to the best (the kept model, at which agent-step) and the end, against
+greedy on the same dev seeds. Figure: ``docs/img/residual_tasks.png``. Nothing is replayed.
 """
 
 from __future__ import annotations
@@ -51,9 +57,11 @@ from report import add_output_args, measured, parse_sections, provenance, publis
 
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
-SECTIONS = ("mpc", "learners", "ablation", "tasks")
+SECTIONS = ("mpc", "learners", "ablation", "tasks", "residual")
 FIGURE = ROOT / "docs" / "img" / "imitation.png"
 TASKS_FIGURE = ROOT / "docs" / "img" / "imitation_tasks.png"
+RESIDUAL_FIGURE = ROOT / "docs" / "img" / "residual_tasks.png"
+RESIDUAL_ENTRY = ROOT / "leaderboard" / "entries" / "ppo-residual.json"
 LEARNERS = ("bc_oracle", "bc_oracle_acc", "bc_oracle_hist", "dagger_oracle", "kickstart_oracle",
             "kickstart_oracle_long", "kickstart_oracle_hist")
 
@@ -81,14 +89,18 @@ def teacher_test_j(suite: str, task: str, seeds: list[int], teacher: str = "orac
 
 
 def chain(run: Path) -> dict[str, Any]:
-    """One run's imitation statistics and dev-seed curve, from its evaluations.json."""
+    """One run's imitation statistics and dev-seed curve, from its evaluations.json (the curve alone, and the
+    residual base's settings, for a run trained without a teacher)."""
     ev = json.loads((run / "evaluations.json").read_text())
-    im = ev.get("imitation", {})
+    im = ev.get("imitation")
+    curve = [[h["timesteps"], h["J_mean"]] for h in ev["history"]]
+    if not im:
+        args = json.loads((run / "args.json").read_text())
+        return {"method": None, "dev_curve": curve, "residual": args.get("residual")}
     out = {"method": im.get("method"), "train_mse": im["bc"]["train_mse"], "held_out_mse": im["bc"]["held_out_mse"],
            "bc_dev_J": im["bc"]["dev_J"], "teacher_J_held_out": im.get("teacher_J_held_out"),
            "demo_teacher_s": im["demo_teacher_s"], "demo_episodes": im["demo_episodes"], "label_s": im["label_s"],
-           "fit_s": im["fit_s"],
-           "dev_curve": [[h["timesteps"], h["J_mean"]] for h in ev["history"]]}
+           "fit_s": im["fit_s"], "dev_curve": curve}
     if "dagger" in im:
         out["dagger"] = [{k: r[k] for k in ("round", "student_J", "dev_J", "label_mse_before", "held_out_mse")}
                          for r in im["dagger"]["rounds"]]
@@ -268,13 +280,15 @@ def run_tasks(suite: str, root: Path, recipe: str, seeds: list[int], tasks: list
     return out
 
 
-def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | None = None) -> dict[str, Any]:
+def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | None = None,
+                    teacher: bool = True) -> dict[str, Any]:
     """The tasks section read from a leaderboard entry instead of played: the same statistics, nothing replayed.
 
     Each run's test J on a task is the entry's episodes; its chain, training and greedy's dev J come from the
     run's model directory (the entry's artefacts, hashes checked by ``load_entry``), its training seed and
     recipe from the model's args.json. ``recipe``: the recipe the runs must have been trained with (default:
-    theirs). ValueError (an ``EntryError`` for the entry itself) when the runs disagree or lack a model.
+    theirs); ``teacher``: whether they must have been trained from a teacher (an imitation recipe) or without one.
+    ValueError (an ``EntryError`` for the entry itself) when the runs disagree or lack a model.
     """
     from bench_recipes import BASELINE, over_runs, run_record, task_references
 
@@ -305,9 +319,10 @@ def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | Non
             if model is None or not (model / "evaluations.json").is_file():
                 raise ValueError(f"{entry}: run {k} has no model directory with an evaluations.json for {task}; "
                                  "accepted: an entry whose artefacts are train.py runs")
-            if "imitation" not in json.loads((model / "evaluations.json").read_text()):
-                raise ValueError(f"{entry}: run {k}'s model for {task} was not trained from a teacher; accepted: an "
-                                 "entry of an imitation recipe")
+            if bool(json.loads((model / "evaluations.json").read_text()).get("imitation")) != teacher:
+                raise ValueError(f"{entry}: run {k}'s model for {task} was {'not ' if teacher else ''}trained from a "
+                                 f"teacher; accepted: an entry of {'an imitation' if teacher else 'a teacher-free'} "
+                                 "recipe")
             args = json.loads((model / "args.json").read_text())
             if seeds.setdefault(k, int(args["seed"])) != int(args["seed"]):
                 raise ValueError(f"{entry}: run {k} was trained with seed {seeds[k]} on one task and {args['seed']} "
@@ -388,6 +403,61 @@ def plot_tasks(r: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def render_residual(r: dict[str, Any]) -> list[str]:
+    """The residual learner's per-task table: test scores over runs, and its dev-seed curve from its base."""
+    lines = [f"`{r['recipe']}` ({r['entry_name']}, no teacher) on every task of {r['suite']} ({len(r['seeds'])} "
+             "training seeds; s on each task's test seeds with the suite's greedy and oracle references; 95 % "
+             "bootstrap intervals over runs; dev J on 20 dev seeds, greedy played on the same seeds; at 0 agent-steps "
+             f"the untrained policy, which plays its base). {_tasks_source(r)}:", "",
+             "| task | runs | agent-steps/run | base (lead h, hold r, hysteresis km) | test J̄ per run | "
+             "mean s [95 % CI] | IQM s [95 % CI] | dev J: greedy / base → best → end | runs kept at 0 | "
+             "train s/run |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for task, rec in r["tasks"].items():
+        ch = [x["chain"] for x in rec["runs"]]
+        curves = [np.array(c["dev_curve"]) for c in ch]
+        base = ch[0]["residual"]
+        base = (f"{base['lead']:.4f}, {base['hold']:.2f}, {base['hysteresis']:.2f}" if isinstance(base, dict)
+                else "defaults, no hysteresis")
+        kept0 = sum(int(c[:, 1].argmin() == 0) for c in curves)
+        js = ", ".join(f"{x['test_J_mean']:.1f}" for x in rec["runs"])
+        lines.append(
+            f"| {task} | {len(rec['runs'])} | {rec['runs'][0]['timesteps']:,} | {base} | {js} | "
+            f"{rec['mean']:.3f} [{rec['mean_ci'][0]:.3f}, {rec['mean_ci'][1]:.3f}] | "
+            f"{rec['IQM']:.3f} [{rec['IQM_ci'][0]:.3f}, {rec['IQM_ci'][1]:.3f}] | "
+            f"{rec['greedy_dev_J']:.1f} / {np.mean([c[0, 1] for c in curves]):.1f} → "
+            f"{np.mean([c[:, 1].min() for c in curves]):.1f} → {np.mean([c[-1, 1] for c in curves]):.1f} | "
+            f"{kept0} of {len(curves)} | {np.mean([x['train_seconds'] for x in rec['runs']]):.0f} |")
+    lines += ["", f"Figure: `docs/img/{RESIDUAL_FIGURE.name}`."]
+    return lines
+
+
+def plot_residual(r: dict[str, Any], path: Path) -> None:
+    """Per task: each run's dev J along training (its base at 0) against greedy's dev J."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(r["tasks"])
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.4), dpi=120, squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        rec = r["tasks"][task]
+        for x in rec["runs"]:
+            cur = np.array(x["chain"]["dev_curve"])
+            ax.plot(cur[:, 0] / 1e6, cur[:, 1], "o-", ms=2, lw=1, alpha=0.8, label=f"seed {x['seed']}")
+        ax.axhline(rec["greedy_dev_J"], color="k", ls="--", lw=1, label=f"greedy ({rec['greedy_dev_J']:.1f})")
+        ax.set_title(f"{task}: s IQM {rec['IQM']:.2f} [{rec['IQM_ci'][0]:.2f}, {rec['IQM_ci'][1]:.2f}]", fontsize=9)
+        ax.set_xlabel("PPO agent-steps (M); 0: the base")
+        ax.set_ylabel("hard J, dev seeds (lower is better)")
+        ax.legend(fontsize=6)
+    fig.suptitle(f"{r['recipe']}: PPO correcting greedy-obs, no teacher", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_mpc(task: str, seeds: list[int], every: list[int], suite: str | None = None) -> dict[str, Any]:
     """Open-loop ``oracle-fast`` and ``oracle-mpc`` (every K steps) on ``seeds`` of ``task``: J and seconds."""
     from baselines.evaluation.registry import make_policy
@@ -438,6 +508,8 @@ def render(results: dict[str, Any]) -> str:
         lines += render_ablation(results["ablation"]) + [""]
     if "tasks" in results:
         lines += render_tasks(results["tasks"]) + [""]
+    if "residual" in results:
+        lines += render_residual(results["residual"]) + [""]
     return "\n".join(lines)
 
 
@@ -458,7 +530,9 @@ def main(argv: list[str] | None = None) -> None:
                         "kickstart_oracle; with --entry, the recipe its runs were trained with)")
     parser.add_argument("--entry", default=None, help="leaderboard entry file: the tasks section read from its "
                         "episodes and models instead of replaying the runs of --root (--seeds unused)")
-    parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks section")
+    parser.add_argument("--residual-entry", default=str(RESIDUAL_ENTRY), help="leaderboard entry the residual "
+                        "section reads (a teacher-free recipe's runs)")
+    parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks and residual sections")
     parser.add_argument("--test-seeds", type=int, default=None, help="score on the first this many test seeds "
                         "(default: all of the task's)")
     parser.add_argument("--teacher-metrics", default=None, help="oracle_seeds.py metrics.json of the teacher on "
@@ -516,6 +590,12 @@ def main(argv: list[str] | None = None) -> None:
             tasks_section = run_tasks_entry(suite.name, Path(a.entry), tasks, a.entry_recipe)
         except ValueError as err:  # EntryError included
             parser.error(f"--entry={a.entry!r}: {err}")
+    residual_section = None
+    if "residual" in sections and not a.quick:
+        try:
+            residual_section = run_tasks_entry(suite.name, Path(a.residual_entry), tasks, teacher=False)
+        except ValueError as err:  # EntryError included
+            parser.error(f"--residual-entry={a.residual_entry!r}: {err}")
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
     if a.out is None and not a.quick and saved.is_file():
@@ -538,6 +618,8 @@ def main(argv: list[str] | None = None) -> None:
         if tasks_section is None:
             tasks_section = run_tasks(suite.name, Path(a.root), a.entry_recipe or "kickstart_oracle", seeds, tasks)
         results["tasks"] = {**tasks_section, **provenance("bench_imitation.py", argv_used)}
+    if residual_section is not None:
+        results["residual"] = {**residual_section, **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil
 
@@ -548,6 +630,8 @@ def main(argv: list[str] | None = None) -> None:
             plot_learners(results["learners"], FIGURE)
         if "tasks" in sections:
             plot_tasks(results["tasks"], TASKS_FIGURE)
+        if "residual" in sections and "residual" in results:
+            plot_residual(results["residual"], RESIDUAL_FIGURE)
 
 
 if __name__ == "__main__":

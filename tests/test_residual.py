@@ -58,7 +58,7 @@ def test_greedy_actions_are_greedys_on_the_true_laws_and_batch_like_one_team():
         prev = None
         for _ in range(6):  # a few steps per episode
             o = _team(obs, env)
-            mine = greedy_actions(SMALL, o, prev)
+            mine, _ = greedy_actions(SMALL, o, prev)
             theirs = greedy.act(o, env.t)
             if prev is not None:
                 agree += np.allclose(mine, theirs, atol=1e-3)
@@ -67,9 +67,43 @@ def test_greedy_actions_are_greedys_on_the_true_laws_and_batch_like_one_team():
             prev = o
             obs, *_ = env.step(dict(zip(env.possible_agents, mine)))
     assert agree == len(teams)
-    batched = greedy_actions(SMALL, np.stack(teams), np.stack(prevs))
+    batched, assignment = greedy_actions(SMALL, np.stack(teams), np.stack(prevs))
     assert batched.shape == (len(teams), SMALL.n_agents, 2) and batched.dtype == np.float32
-    assert np.array_equal(batched, np.stack([greedy_actions(SMALL, o, p) for o, p in zip(teams, prevs)]))
+    assert assignment.shape == (len(teams), SMALL.n_agents)
+    assert np.array_equal(batched, np.stack([greedy_actions(SMALL, o, p)[0] for o, p in zip(teams, prevs)]))
+
+
+def test_the_base_with_hysteresis_keeps_greedys_assignment_and_batches_like_one_team():
+    """With hysteresis the observation-only base carries the assignment as ``GreedyPolicy`` does: from the same
+    assignment on the same step it keeps or switches as greedy does (the laws it sees are greedy's from the
+    second step), and B teams stepped together carry B assignments, each as if alone."""
+    cfg = SMALL
+    env = PursuitEvasionEnv(cfg)
+    teams, prevs, currents, mine_all, switched = [], [], [], [], 0
+    for seed in (10000, 10001):
+        obs, _ = env.reset(seed=seed)
+        greedy = GreedyPolicy(hysteresis=0.4)
+        greedy.reset(env.privileged)
+        prev = current = None
+        for _ in range(cfg.n_steps):  # one episode (30 steps); greedy switches at steps 18 and 11
+            o = _team(obs, env)
+            before = None if greedy._assignment is None else greedy._assignment.copy()
+            theirs = greedy.act(o, env.t)
+            if prev is not None:
+                mine, current = greedy_actions(cfg, o, prev, current=before, hysteresis=0.4)
+                assert np.array_equal(current, greedy._assignment)
+                assert np.allclose(mine, theirs, atol=1e-3)
+                switched += int(before is not None and not np.array_equal(current, before))
+                teams.append(o)
+                prevs.append(prev)
+                currents.append(before)
+                mine_all.append(current)
+            prev = o
+            obs, *_ = env.step(dict(zip(env.possible_agents, theirs)))
+    assert switched > 0  # the assignment does change now and then, and the base follows greedy there too
+    _, batched = greedy_actions(cfg, np.stack(teams[1:]), np.stack(prevs[1:]), current=np.stack(currents[1:]),
+                                hysteresis=0.4)
+    assert np.array_equal(batched, np.stack(mine_all[1:]))
 
 
 def test_greedy_obs_uses_no_privileged_information_and_plays_as_greedy():
@@ -87,13 +121,16 @@ class _Zero:
         return np.zeros((x.shape[0], 2), np.float32), None
 
 
-def test_zero_residual_plays_greedy_obs_in_the_training_env_and_the_actor():
+@pytest.mark.parametrize("residual", [True, {"lead": 1 / 60, "hold": 0.6, "hysteresis": 0.4}],
+                         ids=["defaults", "hysteresis"])
+def test_zero_residual_plays_greedy_obs_in_the_training_env_and_the_actor(residual):
     seeds = [10000, 10001]
-    feats = SlotFeatures(SMALL, sort_targets="assigned", residual=True)
-    harness = [run_episode(SMALL, make_policy("greedy-obs"), s)[0].metrics()["J_hard"] for s in seeds]
+    feats = SlotFeatures(SMALL, sort_targets="assigned", residual=residual)
+    kwargs = {} if residual is True else residual
+    harness = [run_episode(SMALL, make_policy("greedy-obs", **kwargs), s)[0].metrics()["J_hard"] for s in seeds]
     actor_j = batched_hard_j(TeamActor(_Zero(), None, "shared", feats), SMALL, seeds[0], len(seeds))
     assert np.allclose(actor_j, harness, rtol=1e-9)
-    venv = PEVecEnv(SMALL, len(seeds), sort_targets="assigned", residual=True)
+    venv = PEVecEnv(SMALL, len(seeds), sort_targets="assigned", residual=residual)
     assert venv.observation_space.shape == (feats.bounds(venv.batched.obs_low, venv.batched.obs_high)[0].size,)
     venv.seed(seeds[0])
     x = venv.reset()
@@ -117,3 +154,22 @@ def test_residual_demonstrations_are_the_teachers_corrections_to_the_base():
     assert np.allclose(res.actions + base, plain.actions, atol=1e-6)
     assert np.abs(res.actions - plain.actions).max() > 0.1  # the base is not zero
     assert np.allclose(res.j_hard, plain.j_hard)
+    tuned = teacher_slots(data, SlotFeatures(SMALL, sort_targets="assigned", residual={"hysteresis": 0.4}), "team")
+    assert np.allclose(tuned.actions + tuned.obs[..., -n - 2:-n], plain.actions, atol=1e-6)
+
+
+def test_residual_settings_are_checked_and_resolved_once():
+    from baselines.policies.features import residual_settings
+    from baselines.policies.pursuit import HOLD, LEAD
+
+    assert residual_settings(False) is None and residual_settings(None) is None
+    assert residual_settings(True) == {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True}
+    assert residual_settings({"hysteresis": 0.2})["hysteresis"] == 0.2
+    with pytest.raises(ValueError, match="unknown keys"):
+        residual_settings({"lag": 1.0})
+    with pytest.raises(ValueError, match="hysteresis"):
+        residual_settings({"hysteresis": -1.0})
+    with pytest.raises(ValueError, match="hold"):
+        SlotFeatures(SMALL, residual={"hold": 1.5})
+    with pytest.raises(ValueError, match="base=None"):
+        SlotFeatures(SMALL, residual=True)(np.zeros((1, SMALL.n_agents, 10), np.float32))

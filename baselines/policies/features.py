@@ -12,14 +12,37 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from baselines.policies.pursuit import greedy_actions, target_accelerations
+from baselines.policies.pursuit import HOLD, LEAD, check_pursuit_settings, greedy_actions, target_accelerations
 from pe_env.config import PEConfig
 from pe_env.observation import observation_slots, slot_slice, state_slots
 
 TARGET_ORDERS = ("index", "nearest", "assigned")
 
-__all__ = ["TARGET_ORDERS", "SlotFeatures", "add_agent_ids", "assigned_target", "claims_bound", "sort_targets",
-           "target_accelerations", "target_claims", "target_order"]
+__all__ = ["RESIDUAL_KEYS", "TARGET_ORDERS", "SlotFeatures", "add_agent_ids", "assigned_target", "claims_bound",
+           "residual_settings", "sort_targets", "target_accelerations", "target_claims", "target_order"]
+
+# The residual base's settings (``greedy_actions``'s): look-ahead h, hold fraction of r, hysteresis km, leash.
+RESIDUAL_KEYS = ("lead", "hold", "hysteresis", "leash")
+
+
+def residual_settings(residual: bool | dict | None) -> dict | None:
+    """The residual base's settings from a recipe's ``residual`` value: None for no residual (False, None), greedy's
+    defaults without hysteresis for True (``greedy-obs``), or those defaults updated by a mapping of
+    ``RESIDUAL_KEYS``; ValueError naming an unknown key or a value out of range."""
+    if residual is None or residual is False:
+        return None
+    out = {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True}
+    if residual is not True:
+        if not isinstance(residual, dict):
+            raise ValueError(f"residual={residual!r} is invalid; accepted: a bool or a mapping of {RESIDUAL_KEYS}")
+        unknown = sorted(set(residual) - set(RESIDUAL_KEYS))
+        if unknown:
+            raise ValueError(f"residual has unknown keys {unknown}; accepted: {RESIDUAL_KEYS}")
+        out.update(residual)
+    out = {"lead": float(out["lead"]), "hold": float(out["hold"]), "hysteresis": float(out["hysteresis"]),
+           "leash": bool(out["leash"])}
+    check_pursuit_settings(out["lead"], out["hold"], out["hysteresis"])
+    return out
 
 
 def add_agent_ids(obs: np.ndarray) -> np.ndarray:
@@ -157,7 +180,9 @@ class SlotFeatures:
 
     With ``residual`` the policy's output is a correction δ to that greedy action: the env gets
     ``compose(δ, base)`` = clip(base + δ, −1, 1) (``base`` computes it), so a policy that outputs 0 plays
-    ``greedy-obs`` (residual policy learning: Silver et al. 2018, Johannink et al. 2019).
+    ``greedy-obs`` with the base's settings (residual policy learning: Silver et al. 2018, Johannink et al.
+    2019). With hysteresis the base keeps the team's assignment from step to step: ``base`` takes and returns it,
+    as callers carry the previous observation.
 
     Args:
         cfg: the game.
@@ -169,27 +194,36 @@ class SlotFeatures:
             policy can hold a plan (a heading, a speed) from step to step.
         target_acc: append the targets' accelerations seen over the last step (a one-frame history
             of the observation): a planner's action depends on where the targets will be.
-        residual: act as a correction to the observation-only greedy action, which is appended to the input.
+        residual: act as a correction to the observation-only greedy action, which is appended to the input:
+            False, True (greedy's defaults, no hysteresis) or a mapping of the base's settings
+            (``residual_settings``); ``self.residual`` holds the resolved mapping, or None.
     """
 
     def __init__(self, cfg: PEConfig, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False, prev_action: bool = False, target_acc: bool = False,
-                 residual: bool = False) -> None:
+                 residual: bool | dict = False) -> None:
         order = {False: "index", True: "nearest"}.get(sort_targets, sort_targets) \
             if isinstance(sort_targets, (bool, np.bool_)) else sort_targets
         if order not in TARGET_ORDERS:
             raise ValueError(f"sort_targets={sort_targets!r} is invalid; accepted: {TARGET_ORDERS} or a bool")
         self.cfg, self.agent_ids, self.sort_targets, self.claims = cfg, bool(agent_ids), order, bool(claims)
-        self.prev_action, self.target_acc, self.residual = bool(prev_action), bool(target_acc), bool(residual)
+        self.prev_action, self.target_acc = bool(prev_action), bool(target_acc)
+        self.residual = residual_settings(residual)
 
     @property
     def needs_history(self) -> bool:
         """Whether the input uses the previous step (its action or its observation)."""
-        return self.prev_action or self.target_acc or self.residual
+        return self.prev_action or self.target_acc or self.residual is not None
 
-    def base(self, obs: np.ndarray, prev_obs: np.ndarray | None) -> np.ndarray | None:
-        """The residual's base action (..., N, 2) in [-1, 1] (``pursuit.greedy_actions``); None without ``residual``."""
-        return greedy_actions(self.cfg, obs, prev_obs) if self.residual else None
+    def base(self, obs: np.ndarray, prev_obs: np.ndarray | None,
+             assignment: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The residual's base action (..., N, 2) in [-1, 1] and the team's assignment (..., N) it used
+        (``pursuit.greedy_actions``, ``assignment`` the one returned a step before, None at the first step);
+        (None, None) without ``residual``."""
+        if self.residual is None:
+            return None, None
+        r = self.residual
+        return greedy_actions(self.cfg, obs, prev_obs, r["lead"], r["hold"], r["leash"], assignment, r["hysteresis"])
 
     @staticmethod
     def compose(delta: np.ndarray, base: np.ndarray | None) -> np.ndarray:
@@ -199,8 +233,8 @@ class SlotFeatures:
     def __call__(self, obs: np.ndarray, prev_action: np.ndarray | None = None,
                  prev_obs: np.ndarray | None = None, base: np.ndarray | None = None) -> np.ndarray:
         """(..., N, D) observations, (..., N, 2) previous actions and (..., N, D) previous observations (None:
-        the first step) → (..., N, D') float32. ``base``: the residual's base action when the caller has it
-        already (``base(obs, prev_obs)``), else it is computed."""
+        the first step) → (..., N, D') float32. ``base``: the residual's base action (``base(obs, prev_obs,
+        assignment)``), required with ``residual``: only the caller knows the assignment of the step before."""
         raw = obs
         if self.sort_targets != "index":
             idx = target_order(self.cfg, obs, self.sort_targets)
@@ -215,8 +249,10 @@ class SlotFeatures:
             if self.sort_targets != "index":
                 acc = np.take_along_axis(acc, idx[..., None], axis=-2)
             obs = np.concatenate([obs, acc.reshape(acc.shape[:-2] + (-1,))], axis=-1)
-        if self.residual:
-            obs = np.concatenate([obs, self.base(raw, prev_obs) if base is None else base], axis=-1)
+        if self.residual is not None:
+            if base is None:
+                raise ValueError("base=None is invalid with residual; accepted: the (..., N, 2) actions of base()")
+            obs = np.concatenate([obs, base], axis=-1)
         return add_agent_ids(obs) if self.agent_ids else obs
 
     def bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -233,7 +269,7 @@ class SlotFeatures:
             acc = np.full(2 * self.cfg.n_targets, acceleration_bound(self.cfg), np.float32)
             lows.append(-acc)
             highs.append(acc)
-        if self.residual:
+        if self.residual is not None:
             lows.append(-np.ones(2, np.float32))
             highs.append(np.ones(2, np.float32))
         if self.agent_ids:

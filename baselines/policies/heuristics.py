@@ -53,9 +53,7 @@ class GreedyPolicy(Policy):
                 ``pursuit_velocities``). Measured better on the random and paper scenarios: riding
                 on a target costs κ||ξ̇||² all the time, the leash only when the target pulls.
         """
-        check_pursuit_settings(lead, hold)
-        if not hysteresis >= 0:
-            raise ValueError(f"hysteresis={hysteresis!r} is invalid; accepted: a number >= 0 km")
+        check_pursuit_settings(lead, hold, hysteresis)
         self.lead, self.hysteresis, self.hold, self.leash = lead, hysteresis, hold, bool(leash)
         self._info: PrivilegedInfo | None = None
         self._assignment: np.ndarray | None = None
@@ -97,7 +95,8 @@ class GreedyObsPolicy(Policy):
 
     ``pursuit.greedy_actions``: the velocity change of each observed target over the last step gives its
     acceleration, so the quadratic law (33) is known from the second step on (the first step assumes none).
-    The assignment keeps no hysteresis (the rule is stateless beyond the previous observation). It uses no
+    By default the assignment keeps no hysteresis (the rule is then stateless beyond the previous observation;
+    the shipped entry plays it so); ``hysteresis`` > 0 keeps the assignment as ``greedy`` does. It uses no
     privileged information; on the dev seeds it plays as ``greedy`` does (docs/results.md).
     """
 
@@ -105,22 +104,25 @@ class GreedyObsPolicy(Policy):
     track = "heuristic"
     uses_privileged_info = False
 
-    def __init__(self, lead: float = LEAD, hold: float = HOLD, leash: bool = True) -> None:
-        """Pursuit settings: as ``GreedyPolicy``'s (``lead`` in h, >= 0; ``hold`` a fraction of r in (0, 1])."""
-        check_pursuit_settings(lead, hold)
-        self.lead, self.hold, self.leash = float(lead), float(hold), bool(leash)
+    def __init__(self, lead: float = LEAD, hold: float = HOLD, leash: bool = True, hysteresis: float = 0.0) -> None:
+        """Pursuit settings: as ``GreedyPolicy``'s (``lead`` in h, >= 0; ``hold`` a fraction of r in (0, 1];
+        ``hysteresis`` in km, >= 0)."""
+        check_pursuit_settings(lead, hold, hysteresis)
+        self.lead, self.hold, self.leash, self.hysteresis = float(lead), float(hold), bool(leash), float(hysteresis)
         self._cfg = None
         self._prev: np.ndarray | None = None
+        self._assignment: np.ndarray | None = None
 
     def reset(self, info: PublicInfo, seed: int | None = None) -> None:
         self._cfg = info.config
-        self._prev = None
+        self._prev = self._assignment = None
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         if self._cfg is None:
             raise ValueError("reset(info) must be called before act()")
         obs = np.asarray(obs, dtype=np.float32)
-        act = greedy_actions(self._cfg, obs, self._prev, self.lead, self.hold, self.leash)
+        act, self._assignment = greedy_actions(self._cfg, obs, self._prev, self.lead, self.hold, self.leash,
+                                               self._assignment, self.hysteresis)
         self._prev = obs
         return act
 

@@ -64,10 +64,11 @@ class TeamActor:
         self.critic_dim = int(critic_dim)
         self._prev: np.ndarray | None = None
         self._prev_obs: np.ndarray | None = None
+        self._assignment: np.ndarray | None = None  # the residual base's assignment (its hysteresis)
 
     def reset(self) -> None:
-        """Forget the previous actions and observations (a new episode starts)."""
-        self._prev = self._prev_obs = None
+        """Forget the previous actions, observations and base assignment (a new episode starts)."""
+        self._prev = self._prev_obs = self._assignment = None
 
     def _predict(self, x: np.ndarray) -> np.ndarray:
         """The deterministic actions (S, 2) of slot inputs ``x`` (S, D').
@@ -89,7 +90,9 @@ class TeamActor:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
-        base = self.features.base(obs, self._prev_obs) if self.mode == "shared" and self.features else None
+        base = None
+        if self.mode == "shared" and self.features:
+            base, self._assignment = self.features.base(obs, self._prev_obs, self._assignment)
         if self.mode == "shared":
             x = (self.features(obs, self._prev, self._prev_obs, base) if self.features else obs).reshape(b * n, -1)
             if self.critic_dim:

@@ -23,8 +23,11 @@ LEAD = 1.0 / 120.0
 HOLD = 0.8
 
 
-def check_pursuit_settings(lead: float, hold: float) -> None:
-    """ValueError naming the setting unless ``lead`` >= 0 h and ``hold`` is a fraction of r in (0, 1]."""
+def check_pursuit_settings(lead: float, hold: float, hysteresis: float = 0.0) -> None:
+    """ValueError naming the setting unless ``lead`` >= 0 h, ``hold`` is a fraction of r in (0, 1] and
+    ``hysteresis`` >= 0 km."""
+    if not hysteresis >= 0:
+        raise ValueError(f"hysteresis={hysteresis!r} is invalid; accepted: a number >= 0 km")
     if not lead >= 0:
         raise ValueError(f"lead={lead!r} is invalid; accepted: a number >= 0 h")
     if not 0 < hold <= 1:
@@ -167,28 +170,34 @@ def observed_laws(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None) -
 
 
 def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float = LEAD,
-                   hold: float = HOLD, leash: bool = True) -> np.ndarray:
+                   hold: float = HOLD, leash: bool = True, current: np.ndarray | None = None,
+                   hysteresis: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The greedy heuristic's actions from observations only (``greedy-obs``; the residual student's base).
 
     ``GreedyPolicy``'s rule on the laws of ``observed_laws`` instead of the privileged ones: each step, the
-    Hungarian assignment of agents to the targets' positions ``lead`` h ahead (no hysteresis: the rule keeps
-    no state), then ``pursuit_velocities`` towards the assigned targets.
+    Hungarian assignment of agents to the targets' positions ``lead`` h ahead, kept against ``current`` unless a
+    new one saves more than ``hysteresis`` km (``assign_targets``), then ``pursuit_velocities`` towards the
+    assigned targets. With ``current`` None and ``hysteresis`` 0 the rule keeps no state.
 
     Args:
         cfg: the game.
         obs, prev_obs: (..., N, D) observations now and one step before (or None: the first step).
         lead, hold, leash: as ``GreedyPolicy``'s (hold a fraction of r).
+        current: (..., N) the assignment this function returned one step before, or None (the first step).
+        hysteresis: as ``GreedyPolicy``'s, km >= 0.
 
     Returns:
-        (..., N, 2) float32 actions in [-1, 1] (velocity / max_speed).
+        ((..., N, 2) float32 actions in [-1, 1] (velocity / max_speed), (..., N) the assignment: target indices).
     """
     a, b, c, t = observed_laws(cfg, obs, prev_obs)
     x = obs[..., slot_slice(observation_slots(cfg), "own_position")].astype(float)
     ahead = target_positions(a, b, c, np.minimum(t + lead, cfg.tf))
     dist = np.linalg.norm(x[..., :, None, :] - ahead[..., None, :, :], axis=-1)  # (..., N, M)
     flat = dist.reshape((-1,) + dist.shape[-2:])
+    now = [None] * len(flat) if current is None else np.asarray(current).reshape(len(flat), -1)
     # scipy has no batched assignment solver: one small problem per team
-    j = np.stack([assign_targets(d, cfg.agent_range) for d in flat]).reshape(dist.shape[:-1])
+    j = np.stack([assign_targets(d, cfg.agent_range, k, hysteresis) for d, k in zip(flat, now)]).reshape(
+        dist.shape[:-1])
     pick = [np.take_along_axis(k, j[..., None], axis=-2) for k in (a, b, c)]
     v = pursuit_velocities(cfg, x, t, *pick, hold * cfg.agent_range, leash)
-    return np.clip(v / cfg.max_speed, -1.0, 1.0).astype(np.float32)
+    return np.clip(v / cfg.max_speed, -1.0, 1.0).astype(np.float32), j

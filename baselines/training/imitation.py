@@ -142,12 +142,12 @@ def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) ->
     e, n = len(data.seeds), cfg.n_agents
     env = BatchedPursuitEvasion(cfg, e, smooth_infos=False, agent_parts=reward == "difference")
     obs = env.reset(seed=[int(s) for s in data.seeds])
-    prev_obs = prev_act = None
+    prev_obs = prev_act = assignment = None
     rec_x, rec_y, rec_r, j = [], [], [], np.zeros(e)
     for t in range(cfg.n_steps):
         if not np.allclose(obs, data.obs[:, t], atol=1e-4):
             raise ValueError(f"demonstrations of {data.teacher}: the replay leaves the stored observations at step {t}")
-        base = features.base(obs, prev_obs)
+        base, assignment = features.base(obs, prev_obs, assignment)
         rec_x.append(features(obs, prev_act, prev_obs, base).reshape(e * n, -1))
         act = data.actions[:, t]
         rec_y.append((act if base is None else act - base).reshape(e * n, 2))
@@ -190,14 +190,14 @@ def _dagger_round(cfg: PEConfig, actor: Any, labeller: Any, seeds: list[int], fe
         labeller.reset(env.privileged, seed=seed)
         label_s += time.perf_counter() - t0
         actor.reset()
-        prev_obs = prev_act = None
+        prev_obs = prev_act = assignment = None
         ex, ea, er, j = [], [], [], 0.0
         while env.agents:
             obs = np.stack([obs_d[a] for a in env.possible_agents])
             t0 = time.perf_counter()
             label = labeller.act(obs, env.t)
             label_s += time.perf_counter() - t0
-            base = features.base(obs[None], prev_obs)
+            base, assignment = features.base(obs[None], prev_obs, assignment)
             ex.append(features(obs[None], prev_act, prev_obs, base)[0])
             ea.append(label if base is None else label - base[0])
             act = actor(obs[None])[0]

@@ -218,21 +218,28 @@ def finish_run(run_dir: str | Path, references: list[str]) -> None:
 
 
 def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str, dict[str, Any]]:
-    """Mean hard J of registered reference policies on the evaluation seeds; a note for missing ones."""
+    """Mean hard J of registered reference policies on the evaluation seeds; a note for missing ones.
+
+    On a game that is a task of the default suite a reference plays with the suite's settings for it (the board's
+    tuned greedy, the pinned oracle), recorded under "kwargs"; elsewhere with its defaults.
+    """
     from baselines.evaluation.registry import POLICIES, make_policy
     from baselines.evaluation.rollout import run_episode
+    from baselines.leaderboard.suite import load_suite
 
+    task = next((t for t in load_suite().tasks.values() if t.config == cfg), None)
     out: dict[str, dict[str, Any]] = {}
     for name in names:
         if name not in POLICIES:
             raise ValueError(f"reference policy {name!r} is not registered; accepted: {sorted(POLICIES)}")
+        kwargs = dict(task.reference_kwargs.get(name, {})) if task is not None else {}
         try:
-            policy = make_policy(name)
+            policy = make_policy(name, **kwargs)
         except ImportError as err:
             out[name] = {"note": f"policy {name!r} could not be loaded ({err}); line skipped"}
             continue
         j = [run_episode(cfg, policy, EVAL_SEED + k)[0].metrics()["J_hard"] for k in range(episodes)]
-        out[name] = {"J_mean": float(np.mean(j)), "J": j}
+        out[name] = {"J_mean": float(np.mean(j)), "J": j, "kwargs": kwargs}
     return out
 
 

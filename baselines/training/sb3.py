@@ -116,9 +116,14 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     critic = str(hp.get("critic", "own"))
     if critic not in CRITICS:
         raise ValueError(f"critic={critic!r} is invalid; accepted: {CRITICS}")
+    residual = hp.get("residual", False)
+    if residual == "suite":
+        # The suite's greedy settings for this task (public: the board's zero plays them), resolved here and
+        # stored with the run, so the run's policy does not read the suite.
+        residual = load_suite().task(args.scenario).reference_kwargs.get("greedy", {})
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
                             bool(hp.get("claims", False)), bool(hp.get("prev_action", False)) and shared,
-                            bool(hp.get("target_acc", False)) and shared, bool(hp.get("residual", False)) and shared)
+                            bool(hp.get("target_acc", False)) and shared, residual if shared else False)
     if not shared and (critic != "own" or hp.get("curriculum")):
         warnings.warn("critic, curriculum and prev_action are shared-mode settings; the centralised policy ignores "
                       "them", stacklevel=2)

@@ -91,14 +91,14 @@ class PEVecEnv(VecEnv):
         prev_action: append each agent's previous action to its input (``SlotFeatures``).
         target_acc: append the targets' accelerations seen over the last step (``SlotFeatures``).
         critic_state: append the copy's global state to every slot's input (see above).
-        residual: the slots' actions are corrections to the observation-only greedy action (``SlotFeatures``):
-            the batched env steps with ``SlotFeatures.compose(action, base)``.
+        residual: the slots' actions are corrections to the observation-only greedy action (``SlotFeatures``:
+            a bool or the base's settings): the batched env steps with ``SlotFeatures.compose(action, base)``.
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool | str = False,
                  claims: bool = False, reward: str = "team", render_mode: str | None = None,
                  smooth_infos: bool = False, prev_action: bool = False, critic_state: bool = False,
-                 target_acc: bool = False, residual: bool = False) -> None:
+                 target_acc: bool = False, residual: bool | dict = False) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is invalid; accepted: None or 'rgb_array'")
         if reward not in REWARDS:
@@ -126,6 +126,7 @@ class PEVecEnv(VecEnv):
         self._prev = np.zeros((self.num_copies, self.n_agents, 2), np.float32)
         self._prev_obs: np.ndarray | None = None  # the copies' last observations (target_acc, residual)
         self._base: np.ndarray | None = None  # the residual's base action of the current observations
+        self._assignment: np.ndarray | None = None  # the base's agent-to-target assignment (its hysteresis)
         self._actions: np.ndarray | None = None
         self._renderer = None
         super().__init__(self.num_copies * self.n_agents, obs_space, act_space)
@@ -136,7 +137,7 @@ class PEVecEnv(VecEnv):
 
     def _slots(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, D) → (B·N, D') slot observations."""
-        self._base = self.features.base(obs, self._prev_obs)
+        self._base, self._assignment = self.features.base(obs, self._prev_obs, self._assignment)
         x = self.features(obs, self._prev, self._prev_obs, self._base)
         self._prev_obs = obs
         if self.critic_state:
@@ -167,7 +168,7 @@ class PEVecEnv(VecEnv):
         seeds = [None] * self.num_copies if self._seed is None else [self._seed + i for i in range(self.num_copies)]
         self._seed = None
         self._prev[:] = 0.0
-        self._prev_obs = None
+        self._prev_obs = self._assignment = None
         self._reset_stats()
         self.reset_infos = [{"t": self.config.t0, "copy_seed": seeds[k // self.n_agents]}
                             for k in range(self.num_envs)]

@@ -94,6 +94,11 @@ recipes:
   # 0 plays greedy-obs. Plain PPO over that base, and kickstarting towards the teacher's corrections.
   ppo_residual:
     residual: true
+  # The residual on the board's greedy (session 10): the base plays the suite's tuned greedy settings for the task
+  # (its lead, hold and hysteresis: the assignment is kept per team from step to step), resolved when the run
+  # starts and stored in its args.json; an output of 0 plays greedy-obs with those settings.
+  ppo_residual_suite:
+    residual: suite
   kickstart_residual:
     residual: true
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
