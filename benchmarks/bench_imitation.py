@@ -418,7 +418,7 @@ def render_residual(r: dict[str, Any]) -> list[str]:
         curves = [np.array(c["dev_curve"]) for c in ch]
         base = ch[0]["residual"]
         base = (f"{base['lead']:.4f}, {base['hold']:.2f}, {base['hysteresis']:.2f}" if isinstance(base, dict)
-                else "defaults, no hysteresis")
+                else "defaults, no hysteresis" if base else "no residual")
         kept0 = sum(int(c[:, 1].argmin() == 0) for c in curves)
         js = ", ".join(f"{x['test_J_mean']:.1f}" for x in rec["runs"])
         lines.append(

@@ -173,3 +173,19 @@ def test_residual_settings_are_checked_and_resolved_once():
         SlotFeatures(SMALL, residual={"hold": 1.5})
     with pytest.raises(ValueError, match="base=None"):
         SlotFeatures(SMALL, residual=True)(np.zeros((1, SMALL.n_agents, 10), np.float32))
+
+
+def test_the_suite_residual_recipe_takes_the_boards_greedy_settings_for_its_task():
+    """``--recipe ppo_residual_suite``: the base plays the suite's tuned greedy for the task (stored with the run);
+    a game that is no task of the suite is refused."""
+    from baselines.leaderboard.suite import load_suite
+    from baselines.training.rundir import TrainArgs
+    from baselines.training.sb3 import build_model
+
+    model, env, _, hp = build_model(TrainArgs(scenario="random", recipe="ppo_residual_suite", seed=0, n_envs=1))
+    tuned = load_suite().task("random").reference_kwargs["greedy"]
+    assert hp["residual"] == {k: tuned[k] for k in ("lead", "hold", "hysteresis", "leash")}
+    assert env.venv.features.residual == hp["residual"] and hp["residual"]["hysteresis"] > 0
+    with pytest.raises(ValueError, match="residual='suite' needs a game that is a task"):
+        build_model(TrainArgs(scenario="random", recipe="ppo_residual_suite", seed=0, n_envs=1,
+                              config='{"n_agents": 3}'))

@@ -194,6 +194,8 @@ def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, 
     ahead = target_positions(a, b, c, np.minimum(t + lead, cfg.tf))
     dist = np.linalg.norm(x[..., :, None, :] - ahead[..., None, :, :], axis=-1)  # (..., N, M)
     flat = dist.reshape((-1,) + dist.shape[-2:])
+    if current is not None and np.shape(current) != dist.shape[:-1]:
+        raise ValueError(f"current has shape {np.shape(current)}; accepted: {dist.shape[:-1]} (one target per agent)")
     now = [None] * len(flat) if current is None else np.asarray(current).reshape(len(flat), -1)
     # scipy has no batched assignment solver: one small problem per team
     j = np.stack([assign_targets(d, cfg.agent_range, k, hysteresis) for d, k in zip(flat, now)]).reshape(

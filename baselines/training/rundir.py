@@ -225,7 +225,6 @@ def reference_scores(cfg: PEConfig, names: list[str], episodes: int) -> dict[str
     """
     from baselines.evaluation.registry import POLICIES, make_policy
     from baselines.evaluation.rollout import run_episode
-    from baselines.leaderboard.suite import load_suite
 
     task = next((t for t in load_suite().tasks.values() if t.config == cfg), None)
     out: dict[str, dict[str, Any]] = {}

@@ -116,14 +116,19 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
     critic = str(hp.get("critic", "own"))
     if critic not in CRITICS:
         raise ValueError(f"critic={critic!r} is invalid; accepted: {CRITICS}")
-    residual = hp.get("residual", False)
+    residual = hp.get("residual", False) if shared else False
     if residual == "suite":
-        # The suite's greedy settings for this task (public: the board's zero plays them), resolved here and
+        # The suite's greedy settings for this game (public: the board's zero plays them), resolved here and
         # stored with the run, so the run's policy does not read the suite.
-        residual = load_suite().task(args.scenario).reference_kwargs.get("greedy", {})
+        suite = load_suite()
+        task = next((t for t in suite.tasks.values() if t.config == cfg), None)
+        if task is None:
+            raise ValueError(f"residual='suite' needs a game that is a task of {suite.name}; accepted: "
+                             f"--scenario one of {sorted(suite.tasks)} without --config overrides")
+        residual = task.reference_kwargs.get("greedy", {})
     features = SlotFeatures(cfg, bool(hp.get("agent_ids", True)), hp.get("sort_targets", False),
                             bool(hp.get("claims", False)), bool(hp.get("prev_action", False)) and shared,
-                            bool(hp.get("target_acc", False)) and shared, residual if shared else False)
+                            bool(hp.get("target_acc", False)) and shared, residual)
     if not shared and (critic != "own" or hp.get("curriculum")):
         warnings.warn("critic, curriculum and prev_action are shared-mode settings; the centralised policy ignores "
                       "them", stacklevel=2)
@@ -152,7 +157,9 @@ def build_model(args: TrainArgs, run_dir: Path | None = None):
                 tensorboard_log=str(run_dir / "tb") if run_dir else None, **ppo_kw)
     resolved = {**hp, "n_envs": n_envs, "agent_ids": features.agent_ids, "sort_targets": features.sort_targets,
                 "claims": features.claims, "reward": reward, "prev_action": features.prev_action, "critic": critic,
-                "target_acc": features.target_acc, "residual": features.residual}
+                "target_acc": features.target_acc,
+                # False, not None, without a residual: the runs before the base's settings stored a bool
+                "residual": features.residual or False}
     if shared and hp.get("curriculum"):
         from baselines.training.curriculum import CurriculumSpec
 
