@@ -99,6 +99,12 @@ recipes:
   # starts and stored in its args.json; an output of 0 plays greedy-obs with those settings.
   ppo_residual_suite:
     residual: suite
+  # The same with a third of the exploration noise (sigma 0.1 instead of 0.3 at the start) and half the learning
+  # rate: on the tuned base PPO's corrections mostly made the dev J worse (session 10, dev-seed ablation).
+  ppo_residual_suite_quiet:
+    residual: suite
+    learning_rate: lin_2.5e-4
+    policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -2.3}
   kickstart_residual:
     residual: true
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
