@@ -221,4 +221,5 @@ def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, 
     if name == "student":
         assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
     else:  # no teacher: plain PPO on the residual of greedy-obs
-        assert not hist.get("imitation") and args["residual"] and args["recipe"] == "ppo_residual"
+        assert not hist.get("imitation") and args["residual"] and args["recipe"] == "ppo_residual_suite"
+        assert args["residual"]["hysteresis"] > 0  # the suite's greedy settings, hysteresis included
