@@ -377,8 +377,9 @@ def render_tasks(r: dict[str, Any]) -> list[str]:
     return lines
 
 
-def plot_tasks(r: dict[str, Any], path: Path) -> None:
-    """Per task: each run's dev J along training (the clone at 0) against greedy's dev J."""
+def plot_tasks(r: dict[str, Any], path: Path, start: str = "the clone",
+               title: str = "the oracle's student on every task") -> None:
+    """Per task: each run's dev J along training (``start`` at 0) against greedy's dev J."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -393,10 +394,10 @@ def plot_tasks(r: dict[str, Any], path: Path) -> None:
             ax.plot(cur[:, 0] / 1e6, cur[:, 1], "o-", ms=2, lw=1, alpha=0.8, label=f"seed {x['seed']}")
         ax.axhline(rec["greedy_dev_J"], color="k", ls="--", lw=1, label=f"greedy ({rec['greedy_dev_J']:.1f})")
         ax.set_title(f"{task}: s IQM {rec['IQM']:.2f} [{rec['IQM_ci'][0]:.2f}, {rec['IQM_ci'][1]:.2f}]", fontsize=9)
-        ax.set_xlabel("PPO agent-steps (M); 0: the clone")
+        ax.set_xlabel(f"PPO agent-steps (M); 0: {start}")
         ax.set_ylabel("hard J, dev seeds (lower is better)")
         ax.legend(fontsize=6)
-    fig.suptitle(f"{r['recipe']}: the oracle's student on every task", fontsize=10)
+    fig.suptitle(f"{r['recipe']}: {title}", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -430,32 +431,6 @@ def render_residual(r: dict[str, Any]) -> list[str]:
             f"{kept0} of {len(curves)} | {np.mean([x['train_seconds'] for x in rec['runs']]):.0f} |")
     lines += ["", f"Figure: `docs/img/{RESIDUAL_FIGURE.name}`."]
     return lines
-
-
-def plot_residual(r: dict[str, Any], path: Path) -> None:
-    """Per task: each run's dev J along training (its base at 0) against greedy's dev J."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tasks = list(r["tasks"])
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.4), dpi=120, squeeze=False)
-    for ax, task in zip(axes[0], tasks):
-        rec = r["tasks"][task]
-        for x in rec["runs"]:
-            cur = np.array(x["chain"]["dev_curve"])
-            ax.plot(cur[:, 0] / 1e6, cur[:, 1], "o-", ms=2, lw=1, alpha=0.8, label=f"seed {x['seed']}")
-        ax.axhline(rec["greedy_dev_J"], color="k", ls="--", lw=1, label=f"greedy ({rec['greedy_dev_J']:.1f})")
-        ax.set_title(f"{task}: s IQM {rec['IQM']:.2f} [{rec['IQM_ci'][0]:.2f}, {rec['IQM_ci'][1]:.2f}]", fontsize=9)
-        ax.set_xlabel("PPO agent-steps (M); 0: the base")
-        ax.set_ylabel("hard J, dev seeds (lower is better)")
-        ax.legend(fontsize=6)
-    fig.suptitle(f"{r['recipe']}: PPO correcting greedy-obs, no teacher", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
 
 
 def run_mpc(task: str, seeds: list[int], every: list[int], suite: str | None = None) -> dict[str, Any]:
@@ -631,7 +606,7 @@ def main(argv: list[str] | None = None) -> None:
         if "tasks" in sections:
             plot_tasks(results["tasks"], TASKS_FIGURE)
         if "residual" in sections and "residual" in results:
-            plot_residual(results["residual"], RESIDUAL_FIGURE)
+            plot_tasks(results["residual"], RESIDUAL_FIGURE, "the base", "PPO correcting greedy-obs, no teacher")
 
 
 if __name__ == "__main__":
