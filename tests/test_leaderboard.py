@@ -351,29 +351,34 @@ def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
     entries = tmp_path / "leaderboard" / "entries"
     entries.mkdir(parents=True)
     shutil.copy(ENTRIES / "greedy.json", entries)
-    for name, teacher in (("ppo", None), ("student", "oracle-fast")):
+    demo = {"teacher": "oracle-fast", "method": "kickstart", "episodes": 400, "teacher_s": 159.0,
+            "dataset": "oracle-fast"}
+    for name, taught in (("ppo", ()), ("student", SUITE.tasks), ("student-small", ("small",))):
         entry = json.loads((ENTRIES / "ppo.json").read_text())
         for art in entry["artefacts"]:  # the shipped models, from the new folder
             art["path"] = Path(os.path.relpath(ENTRIES / art["path"], entries)).as_posix()
         entry["method"]["name"] = name
-        if teacher:
-            entry["training"]["teacher"] = teacher
+        if taught:
+            entry["training"]["teacher"] = "oracle-fast"
+            entry["training"]["demonstrations"] = {t: demo for t in taught}
         (entries / f"{name}.json").write_text(json.dumps(entry))
     payload = build(entries, tmp_path, suite_name=SUITE.name)
-    assert {m["name"]: m["teacher"] for m in payload["methods"]} == {"greedy": None, "ppo": "none",
-                                                                     "student": "oracle-fast"}
+    # A teacher of some tasks only is named with them.
+    assert {m["name"]: m["teacher"] for m in payload["methods"]} == {
+        "greedy": None, "ppo": "none", "student": "oracle-fast", "student-small": "oracle-fast (small)"}
     md = (tmp_path / "LEADERBOARD.md").read_text()
     head = next(line for line in md.splitlines() if line.startswith("| rank |")).split(" | ")
     column = head.index("teacher")
     rows = {cells[1]: cells[column] for line in md.splitlines()
             if line.startswith("| ") and len(cells := line.split(" | ")) == len(head) and cells[0] != "| rank"}
-    assert rows == {"student": "oracle-fast", "ppo": "none", "greedy": "–"}, rows
+    assert rows == {"student": "oracle-fast", "student-small": "oracle-fast (small)", "ppo": "none",
+                    "greedy": "–"}, rows
     index = (tmp_path / "site" / "index.html").read_text()
     assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wide">' in index
     # The learned entries by library: one row each (the heuristic greedy has none), its per-task budget and wall time.
     library = md.split("## Learned entries by library")[1].split("\n## ")[0]
     rows = [line.split(" | ") for line in library.splitlines() if line.startswith("| stable-baselines3")]
-    assert sorted(r[1] for r in rows) == ["ppo", "student"]
+    assert sorted(r[1] for r in rows) == ["ppo", "student", "student-small"]
     training = json.loads((ENTRIES / "ppo.json").read_text())["training"]
     walls = [w["seconds"] / 60 for w in training["wall_time_s_per_run"] if w["task"] == "small"]
     cell = rows[0][6 + list(SUITE.tasks).index("small")]

@@ -27,6 +27,7 @@ POLICIES: dict[str, str] = {
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "student": "baselines.policies.ppo:StudentPolicy",
     "ppo-residual": "baselines.policies.ppo:ResidualPPOPolicy",
+    "student-residual": "baselines.policies.ppo:ResidualStudentPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",
     "benchmarl": "baselines.policies.benchmarl:BenchmarlPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",

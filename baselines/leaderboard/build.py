@@ -61,9 +61,18 @@ class Method:
 
     @property
     def teacher(self) -> str | None:
-        """What the entry was trained with: its teacher's name (``training.teacher``), "none"; None if untrained."""
+        """What the entry was trained with: its teacher's name (``training.teacher``), "none"; None if untrained.
+
+        A teacher of some tasks only is named with them: "oracle-fast (small)".
+        """
         training = self.entry["training"]
-        return None if training is None else training.get("teacher") or "none"
+        if training is None:
+            return None
+        teacher, taught = training.get("teacher"), sorted(training.get("demonstrations") or {})
+        if not teacher:
+            return "none"
+        trained = training.get("agent_steps_per_run") or {}
+        return teacher if not taught or set(taught) >= set(trained) else f"{teacher} ({', '.join(taught)})"
 
     @property
     def status(self) -> str:

@@ -196,9 +196,11 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
     if len(backends) != 1:
         raise EntryError(f"--model runs come from several train.py backends {sorted(backends)}; accepted: one")
     teachers = {d["teacher"] for d in demos.values()}
-    if len(teachers) > 1 or (demos and len(demos) != len(steps)):
+    if len(teachers) > 1:
+        # One teacher or none; it may teach some tasks only (the demonstrations block names which, and the
+        # board's teacher column says so), e.g. where its demonstrations won on the dev seeds.
         raise EntryError(f"--model runs were trained with teachers {sorted(teachers)} on the tasks {sorted(demos)} of "
-                         f"{sorted(steps)}; accepted: one teacher on every task, or none")
+                         f"{sorted(steps)}; accepted: one teacher, or none")
     framework, packages = FRAMEWORKS[backends.pop()]
     versions = {"python": platform.python_version()}
     for name in packages:

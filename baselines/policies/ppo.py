@@ -17,8 +17,8 @@ from pe_env.config import PEConfig
 from pe_env.observation import state_slots
 from pe_env.privileged import PublicInfo
 
-__all__ = ["MODES", "PPOPolicy", "ResidualPPOPolicy", "StudentPolicy", "TeamActor", "batched_hard_j", "critic_width",
-           "load_run", "shipped_model_dir"]
+__all__ = ["MODES", "PPOPolicy", "ResidualPPOPolicy", "ResidualStudentPolicy", "StudentPolicy", "TeamActor",
+           "batched_hard_j", "critic_width", "load_run", "shipped_model_dir"]
 
 MODES = ("shared", "centralised")
 
@@ -236,3 +236,19 @@ class ResidualPPOPolicy(PPOPolicy):
 
     name = "ppo-residual"
     family = "ppo-residual"
+
+
+class ResidualStudentPolicy(PPOPolicy):
+    """The residual of ``ppo-residual`` where the oracle's student won on the dev seeds, deterministic.
+
+    The model outputs δ on the same observation-only base (``greedy-obs`` with the suite's greedy settings). On
+    ``small`` it was kickstarted from ``oracle-fast``'s demonstrations (``train.py --recipe
+    kickstart_residual_suite``), on the other tasks trained by PPO alone (``ppo_residual_suite``: there the
+    teacher's students did worse on the dev seeds). It acts on the agents' observations only (learned track); the
+    teacher's privileged information reached its training through the teacher's actions. Without ``model=`` it plays
+    the model shipped for the episode's scenario, ``baselines/models/student-residual/<scenario>`` (one run of the
+    leaderboard entry ``student-residual``).
+    """
+
+    name = "student-residual"
+    family = "student-residual"

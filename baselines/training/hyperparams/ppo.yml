@@ -108,6 +108,11 @@ recipes:
   kickstart_residual:
     residual: true
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
+  # Kickstarting on the tuned base (session 11): the residual of ppo_residual_suite, its clone and imitation term
+  # fitted to the teacher's action minus that base.
+  kickstart_residual_suite:
+    residual: suite
+    imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
   kickstart_oracle_hist:
     prev_action: true
     target_acc: true
