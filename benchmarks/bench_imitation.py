@@ -36,6 +36,14 @@ its model directory (``artefacts``, hashes checked), its training seed and recip
 per task its test scores with intervals over runs, its base's settings, and each run's dev J from the untrained
 policy (which plays its base, ``greedy-obs``) to the best (the kept model, at which agent-step) and the end, against
 greedy on the same dev seeds. Figure: ``docs/img/residual_tasks.png``. Nothing is replayed.
+
+``choice``: the per-task recipe choice of a composed entry (``--choice-entry``, default
+``leaderboard/entries/student-residual.json``) among candidate recipes (``--candidates``: ``label=pattern`` pairs,
+the pattern a run directory with ``{seed}`` and ``{task}``, e.g. ``leaderboard/models/student/seed{seed}/{task}``),
+over ``--seeds``: per task each candidate's runs' dev J (untrained or clone, best, end) from their evaluations.json,
+the candidate with the lowest mean best dev J (the dev seeds choose), and the composed entry's test scores, whose
+models must be the chosen candidate's runs (the same evaluations.json). Figure: ``docs/img/choice_tasks.png``.
+Nothing is replayed.
 """
 
 from __future__ import annotations
@@ -57,11 +65,13 @@ from report import add_output_args, measured, parse_sections, provenance, publis
 
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
-SECTIONS = ("mpc", "learners", "ablation", "tasks", "residual")
+SECTIONS = ("mpc", "learners", "ablation", "tasks", "residual", "choice")
 FIGURE = ROOT / "docs" / "img" / "imitation.png"
 TASKS_FIGURE = ROOT / "docs" / "img" / "imitation_tasks.png"
 RESIDUAL_FIGURE = ROOT / "docs" / "img" / "residual_tasks.png"
 RESIDUAL_ENTRY = ROOT / "leaderboard" / "entries" / "ppo-residual.json"
+CHOICE_FIGURE = ROOT / "docs" / "img" / "choice_tasks.png"
+CHOICE_ENTRY = ROOT / "leaderboard" / "entries" / "student-residual.json"
 LEARNERS = ("bc_oracle", "bc_oracle_acc", "bc_oracle_hist", "dagger_oracle", "kickstart_oracle",
             "kickstart_oracle_long", "kickstart_oracle_hist")
 
@@ -433,6 +443,128 @@ def render_residual(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _dev_record(run: Path) -> dict[str, Any]:
+    """One run's dev-seed record for the choice: recipe, budget, teacher or not, and its dev J curve."""
+    ev = json.loads((run / "evaluations.json").read_text())
+    args = json.loads((run / "args.json").read_text())
+    curve = [h["J_mean"] for h in ev["history"]]
+    return {"seed": int(args["seed"]), "recipe": args.get("recipe"), "timesteps": int(ev["total_timesteps"]),
+            "teacher": (ev.get("imitation") or {}).get("teacher"), "start": curve[0], "best": min(curve),
+            "end": curve[-1], "greedy_dev_J": ev.get("references", {}).get("greedy", {}).get("J_mean"),
+            "history": ev["history"]}
+
+
+def run_choice(suite: str, entry: Path, candidates: dict[str, str], seeds: list[int],
+               tasks: list[str]) -> dict[str, Any]:
+    """Per task: every candidate's runs on the dev seeds, the one with the lowest mean best dev J, and the composed
+    ``entry``'s test scores, checked to come from the chosen candidate's runs. ValueError on a mismatch."""
+    from bench_recipes import over_runs, run_record, task_references
+
+    from baselines.leaderboard.build import entry_scores
+    from baselines.leaderboard.entries import load_entry
+
+    e = load_entry(entry)
+    base = entry.resolve().parent
+    models = {(a["run"], a["task"]): base / a["path"] for a in e["artefacts"]}
+    suite_tasks = load_suite(suite)
+    out: dict[str, Any] = {"suite": suite, "entry": str(entry.resolve().relative_to(ROOT)
+                                                        if entry.resolve().is_relative_to(ROOT) else entry),
+                           "entry_name": e["method"]["name"], "candidates": candidates, "seeds": seeds, "tasks": {}}
+    for task in tasks:
+        cands: dict[str, Any] = {}
+        for label, pattern in candidates.items():
+            runs = [ROOT / pattern.format(seed=sd, task=task) for sd in seeds]
+            if all((r / "evaluations.json").is_file() for r in runs):
+                recs = [_dev_record(r) for r in runs]
+                cands[label] = {"runs": [{k: v for k, v in x.items() if k != "history"} for x in recs],
+                                "best_mean": float(np.mean([x["best"] for x in recs])),
+                                "best_sd": float(np.std([x["best"] for x in recs], ddof=1)),
+                                "histories": [x["history"] for x in recs]}
+        if not cands:
+            raise ValueError(f"no candidate has all of the seeds {seeds} on {task}; accepted: --candidates whose "
+                             "patterns name finished runs")
+        chosen = min(cands, key=lambda c: cands[c]["best_mean"])
+        header = task_references(suite_tasks, task, None)
+        runs = []
+        for k in range(e["evaluation"]["runs"]):
+            model = models.get((k, task), models.get((k, None)))
+            ev = json.loads((model / "evaluations.json").read_text())
+            if ev["history"] not in cands[chosen]["histories"]:
+                raise ValueError(f"{entry}: run {k}'s model for {task} is not one of the chosen candidate "
+                                 f"{chosen!r}'s runs (their dev evaluations differ); accepted: the dev seeds' choice")
+            j = np.array([x["J_hard"] for x in e["episodes"] if x["task"] == task and x["run"] == k])
+            runs.append(run_record(int(json.loads((model / "args.json").read_text())["seed"]), model, j,
+                                   header["references_test"]))
+        for c in cands.values():
+            del c["histories"]
+        greedy = next((x["greedy_dev_J"] for c in cands.values() for x in c["runs"] if x["greedy_dev_J"]), None)
+        out["tasks"][task] = {"candidates": cands, "chosen": chosen, "greedy_dev_J": greedy, "test": over_runs(runs)}
+    scores, _ = entry_scores(entry, suite)
+    out["aggregates"] = {k: scores[k] for k in ("IQM", "mean") if k in scores}
+    return out
+
+
+def render_choice(r: dict[str, Any]) -> list[str]:
+    """The choice's table: per task each candidate's best dev J over runs, the chosen one, its test s."""
+    labels = list(r["candidates"])
+    lines = [f"The per-task recipe of `{r['entry_name']}`, chosen on the dev seeds ({len(r['seeds'])} training seeds "
+             "per candidate; dev J on 20 dev seeds: the mean over runs of each run's best evaluation, ± one standard "
+             "deviation; the lowest wins; then s on the task's test seeds, 95 % bootstrap intervals over runs). "
+             f"{_tasks_source(r)}:", "",
+             "| task | greedy (dev J) | " + " | ".join(f"{lb}: best dev J" for lb in labels)
+             + " | chosen | test J̄ | test s [95 % CI] |",
+             "|---|---|" + "---|" * len(labels) + "---|---|---|"]
+    for task, rec in r["tasks"].items():
+        cells = [f"{rec['candidates'][lb]['best_mean']:.1f} ± {rec['candidates'][lb]['best_sd']:.1f}"
+                 if lb in rec["candidates"] else "–" for lb in labels]
+        cells = [f"**{c}**" if lb == rec["chosen"] else c for c, lb in zip(cells, labels)]
+        t = rec["test"]
+        greedy = f"{rec['greedy_dev_J']:.1f}" if rec["greedy_dev_J"] is not None else "–"
+        lines.append(f"| {task} | {greedy} | " + " | ".join(cells) + f" | {rec['chosen']} | "
+                     f"{np.mean([x['test_J_mean'] for x in t['runs']]):.2f} | "
+                     f"{t['mean']:.3f} [{t['mean_ci'][0]:.3f}, {t['mean_ci'][1]:.3f}] |")
+    agg = r["aggregates"]
+    if agg:
+        lines += ["", "The entry over its tasks, as the board scores it: " + "; ".join(
+            f"{k} {v['point']:.3f} [{v['ci'][0]:.3f}, {v['ci'][1]:.3f}]" for k, v in agg.items()) + "."]
+    lines += ["", f"Figure: `docs/img/{CHOICE_FIGURE.name}`."]
+    return lines
+
+
+def plot_choice(r: dict[str, Any], path: Path) -> None:
+    """Per task: each candidate's runs' best dev J (points) and mean (bar), greedy's dev J, the chosen one marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks, labels = list(r["tasks"]), list(r["candidates"])
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 3.6), dpi=120, squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        rec = r["tasks"][task]
+        for i, lb in enumerate(labels):
+            if lb not in rec["candidates"]:
+                continue
+            best = [x["best"] for x in rec["candidates"][lb]["runs"]]
+            ax.bar(i, np.mean(best), color="C0" if lb == rec["chosen"] else "0.8", width=0.6)
+            ax.plot(np.full(len(best), i), best, "k.", ms=4)
+        if rec["greedy_dev_J"] is not None:
+            ax.axhline(rec["greedy_dev_J"], color="k", ls="--", lw=1, label=f"greedy ({rec['greedy_dev_J']:.1f})")
+            ax.legend(fontsize=6)
+        vals = [x["best"] for c in rec["candidates"].values() for x in c["runs"]]
+        pad = 0.1 * (max(vals) - min(vals) + 1e-9)
+        ax.set_ylim(min(vals + [rec["greedy_dev_J"] or vals[0]]) - pad, max(vals) + pad)
+        ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=7)
+        t = rec["test"]
+        ax.set_title(f"{task}: test s {t['mean']:.3f} [{t['mean_ci'][0]:.3f}, {t['mean_ci'][1]:.3f}]", fontsize=9)
+        ax.set_ylabel("best dev J per run (lower is better)")
+    fig.suptitle(f"{r['entry_name']}: the recipe per task, chosen on the dev seeds (blue)", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_mpc(task: str, seeds: list[int], every: list[int], suite: str | None = None) -> dict[str, Any]:
     """Open-loop ``oracle-fast`` and ``oracle-mpc`` (every K steps) on ``seeds`` of ``task``: J and seconds."""
     from baselines.evaluation.registry import make_policy
@@ -485,6 +617,8 @@ def render(results: dict[str, Any]) -> str:
         lines += render_tasks(results["tasks"]) + [""]
     if "residual" in results:
         lines += render_residual(results["residual"]) + [""]
+    if "choice" in results:
+        lines += render_choice(results["choice"]) + [""]
     return "\n".join(lines)
 
 
@@ -507,6 +641,10 @@ def main(argv: list[str] | None = None) -> None:
                         "episodes and models instead of replaying the runs of --root (--seeds unused)")
     parser.add_argument("--residual-entry", default=str(RESIDUAL_ENTRY), help="leaderboard entry the residual "
                         "section reads (a teacher-free recipe's runs)")
+    parser.add_argument("--choice-entry", default=str(CHOICE_ENTRY), help="leaderboard entry the choice section "
+                        "reads (composed per task from --candidates)")
+    parser.add_argument("--candidates", default=None, help="the choice section's candidates: comma-separated "
+                        "label=pattern, the pattern a run directory with {seed} and {task}")
     parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks and residual sections")
     parser.add_argument("--test-seeds", type=int, default=None, help="score on the first this many test seeds "
                         "(default: all of the task's)")
@@ -571,6 +709,16 @@ def main(argv: list[str] | None = None) -> None:
             residual_section = run_tasks_entry(suite.name, Path(a.residual_entry), tasks, teacher=False)
         except ValueError as err:  # EntryError included
             parser.error(f"--residual-entry={a.residual_entry!r}: {err}")
+    choice_section = None
+    if "choice" in sections and not a.quick:
+        pairs = [x.split("=", 1) for x in (a.candidates or "").split(",") if x]
+        if not pairs or any(len(x) != 2 or "{seed}" not in x[1] or "{task}" not in x[1] for x in pairs):
+            parser.error(f"--candidates={a.candidates!r} is invalid; accepted: comma-separated label=pattern, each "
+                         "pattern with {seed} and {task}")
+        try:
+            choice_section = run_choice(suite.name, Path(a.choice_entry), dict(pairs), seeds, tasks)
+        except ValueError as err:  # EntryError included
+            parser.error(f"--choice-entry={a.choice_entry!r}: {err}")
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
     if a.out is None and not a.quick and saved.is_file():
@@ -595,6 +743,8 @@ def main(argv: list[str] | None = None) -> None:
         results["tasks"] = {**tasks_section, **provenance("bench_imitation.py", argv_used)}
     if residual_section is not None:
         results["residual"] = {**residual_section, **provenance("bench_imitation.py", argv_used)}
+    if choice_section is not None:
+        results["choice"] = {**choice_section, **provenance("bench_imitation.py", argv_used)}
     if tmp is not None:
         import shutil
 
@@ -607,6 +757,8 @@ def main(argv: list[str] | None = None) -> None:
             plot_tasks(results["tasks"], TASKS_FIGURE)
         if "residual" in sections and "residual" in results:
             plot_tasks(results["residual"], RESIDUAL_FIGURE, "the base", "PPO correcting greedy-obs, no teacher")
+        if "choice" in sections and "choice" in results:
+            plot_choice(results["choice"], CHOICE_FIGURE)
 
 
 if __name__ == "__main__":

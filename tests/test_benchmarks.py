@@ -282,3 +282,32 @@ def test_imitation_tasks_from_the_entry_are_the_boards() -> None:
         assert round(rec["mean"], 6) == board["per_task"][task]["score"], task
         assert len(rec["runs"]) == entry["evaluation"]["runs"] and rec["IQM_ci"][0] <= rec["IQM"] <= rec["IQM_ci"][1]
         assert all(x["chain"]["method"] == "kickstart" and x["chain"]["dev_curve"] for x in rec["runs"])
+
+
+def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_entry_follows_it() -> None:
+    """bench_imitation's choice section: per task the candidate with the lowest mean best dev J wins, the composed
+    entry's per-task test s is the board's, and an entry whose models are not the chosen runs is refused."""
+    sys.path.insert(0, str(BENCH))
+    from bench_imitation import run_choice
+
+    from baselines.leaderboard.build import entry_scores
+
+    seeds = [0, 100, 200, 300, 400]
+    residual = ROOT / "leaderboard" / "entries" / "ppo-residual.json"
+    cands = {"kickstart_oracle": "leaderboard/models/student/seed{seed}/{task}",
+             "ppo_residual_suite": "leaderboard/models/ppo-residual/seed{seed}/{task}"}
+    tasks = ["random", "paper", "large"]  # where the teacher's students lost on the dev seeds
+    r = run_choice("pe-bench-v2", residual, cands, seeds, tasks)
+    board, _ = entry_scores(residual, "pe-bench-v2")
+    for task in tasks:
+        rec = r["tasks"][task]
+        best = {c: v["best_mean"] for c, v in rec["candidates"].items()}
+        assert rec["chosen"] == min(best, key=best.get) == "ppo_residual_suite", (task, best)
+        for c, v in rec["candidates"].items():
+            assert [x["seed"] for x in v["runs"]] == seeds and all(x["best"] <= min(x["start"], x["end"])
+                                                                   for x in v["runs"]), c
+        assert round(rec["test"]["mean"], 6) == board["per_task"][task]["score"], task
+    assert r["aggregates"]["IQM"] == board["IQM"]
+    # On small the student's runs win on the dev seeds, and ppo-residual's small models are not theirs.
+    with pytest.raises(ValueError, match="not one of the chosen candidate 'kickstart_oracle'"):
+        run_choice("pe-bench-v2", residual, cands, seeds, ["small"])
