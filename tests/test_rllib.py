@@ -7,6 +7,7 @@ ray[rllib] pins an older gymnasium, so these run in their own virtual env (``.ci
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -32,9 +33,16 @@ ROOT = Path(__file__).resolve().parents[1]
 def run_dir(tmp_path_factory):
     # One iteration: 2 copies × 60 steps = 120 env-steps = 240 agent-steps, sampled by one remote env runner.
     # The Gaussian's samples leave [-1, 1] often and the env refuses those: the iteration passing shows the clip.
+    # A relative --out, as the docs' commands give it: Ray saves through pyarrow, which refuses relative paths.
     args = TrainArgs(scenario="small", backend="rllib", n_envs=2, total_timesteps=240, num_env_runners=1,
-                     eval_episodes=EVAL_EPISODES, references="", out=str(tmp_path_factory.mktemp("rllib") / "run"))
-    return train_rllib(args)
+                     eval_episodes=EVAL_EPISODES, references="", out="run")
+    tmp, cwd = tmp_path_factory.mktemp("rllib"), os.getcwd()
+    os.chdir(tmp)
+    try:
+        train_rllib(args)
+    finally:
+        os.chdir(cwd)
+    return tmp / "run"
 
 
 def test_one_iteration_writes_a_run_directory(run_dir):

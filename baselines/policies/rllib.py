@@ -26,7 +26,8 @@ def module_dir(run_dir: str | Path, which: str = "best") -> Path:
     """Where a run keeps its RLModule: "best" (best on the evaluation seeds) or "final" (the algorithm checkpoint's)."""
     if which not in _MODULE_DIRS:
         raise ValueError(f"which={which!r} is invalid; accepted: {sorted(_MODULE_DIRS)}")
-    return Path(run_dir) / _MODULE_DIRS[which]
+    # Absolute: Ray saves and loads through pyarrow's filesystems, which refuse a relative path (pyarrow >= 26).
+    return Path(run_dir).resolve() / _MODULE_DIRS[which]
 
 
 class ModuleActor:
@@ -79,7 +80,7 @@ class RLlibPolicy(Policy):
         path = module_dir(run, which)
         if not path.is_dir():
             raise ValueError(f"model={str(run)!r} is not a train.py --backend rllib run directory: "
-                             f"{path.relative_to(run)} is missing")
+                             f"{path.name}/ is missing")
         self._run = str(run)
         self._cfg = PEConfig(**json.loads((run / "config.json").read_text()))
         self._actor = ModuleActor(RLModule.from_checkpoint(path))

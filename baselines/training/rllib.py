@@ -204,12 +204,12 @@ def train_rllib(args: TrainArgs) -> Path:
             print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
                   f"{returns[-1]['team_return_mean']:.2f}")
         if steps >= next_ckpt:
-            algo.save_to_path(run_dir / "checkpoints" / f"iter_{it + 1:05d}")
+            algo.save_to_path((run_dir / "checkpoints" / f"iter_{it + 1:05d}").resolve())
             next_ckpt += args.checkpoint_freq
     train_s = time.perf_counter() - t0
     if not history or history[-1]["timesteps"] != steps:
         evaluate(steps)
-    algo.save_to_path(run_dir / "checkpoint")
+    algo.save_to_path((run_dir / "checkpoint").resolve())  # absolute, as module_dir
     write_atomic(run_dir / "evaluations.json", json.dumps({
         "eval_seed": EVAL_SEED, "train_seconds": train_s, "total_timesteps": steps, "history": history,
         "train_returns": returns, "warm_start": {}, "references": {}}, indent=2))
