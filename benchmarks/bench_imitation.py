@@ -290,6 +290,46 @@ def run_tasks(suite: str, root: Path, recipe: str, seeds: list[int], tasks: list
     return out
 
 
+def _load_entry(suite: str, entry: Path) -> dict[str, Any]:
+    """The entry file, checked (``load_entry``) and made on ``suite``; ValueError otherwise."""
+    from baselines.leaderboard.entries import load_entry
+
+    e = load_entry(entry)
+    if e["evaluation"]["suite"] != suite:
+        raise ValueError(f"{entry} was evaluated on {e['evaluation']['suite']}, not {suite}; accepted: its suite "
+                         "(--suite)")
+    return e
+
+
+def entry_task_runs(e: dict[str, Any], entry: Path, task: str, references: dict[str, float],
+                    seeds: dict[int, int]) -> tuple[list[dict[str, Any]], list[Path]]:
+    """One task of an entry, run by run: each run's record (``run_record``: its test J from the entry's episodes) and
+    model directory. ``seeds`` (run -> training seed) is filled in and checked across tasks; ValueError when a run
+    has no train.py model for the task, no episodes on it, or another training seed than on another task."""
+    from bench_recipes import run_record
+
+    if task not in e["evaluation"]["tasks"]:
+        raise ValueError(f"{entry} covers the tasks {e['evaluation']['tasks']}, not {task}; accepted: its tasks")
+    # An artefact without a task serves every task of its run (entries.run_models).
+    models = {(a["run"], a["task"]): entry.resolve().parent / a["path"] for a in e["artefacts"]}
+    runs, dirs = [], []
+    for k in range(e["evaluation"]["runs"]):
+        model = models.get((k, task), models.get((k, None)))
+        if model is None or not (model / "evaluations.json").is_file():
+            raise ValueError(f"{entry}: run {k} has no model directory with an evaluations.json for {task}; "
+                             "accepted: an entry whose artefacts are train.py runs")
+        seed = int(json.loads((model / "args.json").read_text())["seed"])
+        if seeds.setdefault(k, seed) != seed:
+            raise ValueError(f"{entry}: run {k} was trained with seed {seeds[k]} on one task and {seed} on {task}; "
+                             "accepted: one training seed per run")
+        j = np.array([x["J_hard"] for x in e["episodes"] if x["task"] == task and x["run"] == k])
+        if not j.size:
+            raise ValueError(f"{entry}: run {k} has no episodes on {task}; accepted: a complete entry")
+        runs.append(run_record(seed, model, j, references))
+        dirs.append(model)
+    return runs, dirs
+
+
 def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | None = None,
                     teacher: bool = True) -> dict[str, Any]:
     """The tasks section read from a leaderboard entry instead of played: the same statistics, nothing replayed.
@@ -300,19 +340,11 @@ def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | Non
     theirs); ``teacher``: whether they must have been trained from a teacher (an imitation recipe) or without one.
     ValueError (an ``EntryError`` for the entry itself) when the runs disagree or lack a model.
     """
-    from bench_recipes import BASELINE, over_runs, run_record, task_references
+    from bench_recipes import BASELINE, over_runs, task_references
 
-    from baselines.leaderboard.entries import load_entry
-
-    e = load_entry(entry)
-    if e["evaluation"]["suite"] != suite:
-        raise ValueError(f"{entry} was evaluated on {e['evaluation']['suite']}, not {suite}; accepted: its suite "
-                         "(--suite)")
+    e = _load_entry(suite, entry)
     suite_tasks = load_suite(suite)
-    base = entry.resolve().parent
     shown = entry.resolve().relative_to(ROOT) if entry.resolve().is_relative_to(ROOT) else entry
-    # An artefact without a task serves every task of its run (entries.run_models).
-    models = {(a["run"], a["task"]): base / a["path"] for a in e["artefacts"]}
     covered = [t for t in tasks if t in e["evaluation"]["tasks"]]
     if not covered:
         raise ValueError(f"{entry} covers the tasks {e['evaluation']['tasks']}, none of {tasks}; accepted: tasks "
@@ -323,24 +355,13 @@ def run_tasks_entry(suite: str, entry: Path, tasks: list[str], recipe: str | Non
                            "code_commit": e["method"].get("code_commit") or None}
     for task in covered:
         header = task_references(suite_tasks, task, None)
-        runs, dirs = [], []
-        for k in range(e["evaluation"]["runs"]):
-            model = models.get((k, task), models.get((k, None)))
-            if model is None or not (model / "evaluations.json").is_file():
-                raise ValueError(f"{entry}: run {k} has no model directory with an evaluations.json for {task}; "
-                                 "accepted: an entry whose artefacts are train.py runs")
+        runs, dirs = entry_task_runs(e, entry, task, header["references_test"], seeds)
+        for k, model in enumerate(dirs):
             if bool(json.loads((model / "evaluations.json").read_text()).get("imitation")) != teacher:
                 raise ValueError(f"{entry}: run {k}'s model for {task} was {'not ' if teacher else ''}trained from a "
                                  f"teacher; accepted: an entry of {'an imitation' if teacher else 'a teacher-free'} "
                                  "recipe")
-            args = json.loads((model / "args.json").read_text())
-            if seeds.setdefault(k, int(args["seed"])) != int(args["seed"]):
-                raise ValueError(f"{entry}: run {k} was trained with seed {seeds[k]} on one task and {args['seed']} "
-                                 f"on {task}; accepted: one training seed per run")
-            recipes.add(args.get("recipe") or BASELINE)
-            j = np.array([x["J_hard"] for x in e["episodes"] if x["task"] == task and x["run"] == k])
-            runs.append(run_record(seeds[k], model, j, header["references_test"]))
-            dirs.append(model)
+            recipes.add(json.loads((model / "args.json").read_text()).get("recipe") or BASELINE)
         out["tasks"][task] = _task_record(header, over_runs(runs), dirs)
     if len(recipes) > 1 or (recipe is not None and recipes != {recipe}):
         raise ValueError(f"{entry}: its runs were trained with the recipes {sorted(recipes)}; accepted: one recipe"
@@ -454,51 +475,75 @@ def _dev_record(run: Path) -> dict[str, Any]:
             "history": ev["history"]}
 
 
+def _same_files(a: Path, b: Path, names: tuple[str, ...] = ("evaluations.json", "args.json",
+                                                                 "best_model.zip")) -> bool:
+    """Whether two run directories hold the same bytes in ``names`` (those present in ``a``)."""
+    present = [n for n in names if (a / n).is_file()]
+    return bool(present) and all((b / n).is_file() and (a / n).read_bytes() == (b / n).read_bytes() for n in present)
+
+
 def run_choice(suite: str, entry: Path, candidates: dict[str, str], seeds: list[int],
                tasks: list[str]) -> dict[str, Any]:
     """Per task: every candidate's runs on the dev seeds, the one with the lowest mean best dev J, and the composed
-    ``entry``'s test scores, checked to come from the chosen candidate's runs. ValueError on a mismatch."""
-    from bench_recipes import over_runs, run_record, task_references
+    ``entry``'s test scores.
+
+    A candidate runs on a task with every seed of ``seeds`` or with none (it then does not compete there); a tie goes
+    to the candidate named first. The entry's runs on a task must be the chosen candidate's, seed for seed (their
+    evaluations.json, args.json and best_model.zip byte for byte). ValueError otherwise, and for a candidate with no
+    run on any task.
+    """
+    from bench_recipes import over_runs, task_references
 
     from baselines.leaderboard.build import entry_scores
-    from baselines.leaderboard.entries import load_entry
 
-    e = load_entry(entry)
-    base = entry.resolve().parent
-    models = {(a["run"], a["task"]): base / a["path"] for a in e["artefacts"]}
+    if len(seeds) < 2:
+        raise ValueError(f"--seeds={seeds} is invalid for the choice; accepted: at least 2 training seeds")
+    e = _load_entry(suite, entry)
     suite_tasks = load_suite(suite)
     out: dict[str, Any] = {"suite": suite, "entry": str(entry.resolve().relative_to(ROOT)
                                                         if entry.resolve().is_relative_to(ROOT) else entry),
-                           "entry_name": e["method"]["name"], "candidates": candidates, "seeds": seeds, "tasks": {}}
+                           "entry_name": e["method"]["name"], "code_commit": e["method"].get("code_commit") or None,
+                           "candidates": candidates, "seeds": seeds, "tasks": {}}
+    used: set[str] = set()
+    run_seeds: dict[int, int] = {}
     for task in tasks:
         cands: dict[str, Any] = {}
+        dirs: dict[str, list[Path]] = {}
         for label, pattern in candidates.items():
             runs = [ROOT / pattern.format(seed=sd, task=task) for sd in seeds]
-            if all((r / "evaluations.json").is_file() for r in runs):
+            found = [(r / "evaluations.json").is_file() for r in runs]
+            if any(found) and not all(found):
+                missing = [str(r) for r, f in zip(runs, found) if not f]
+                raise ValueError(f"--candidates {label!r} has no finished run at {missing[0]} ({len(missing)} of "
+                                 f"{len(runs)} missing on {task}); accepted: every seed of --seeds, or none on a task")
+            if all(found):
                 recs = [_dev_record(r) for r in runs]
+                if [x["seed"] for x in recs] != seeds:
+                    raise ValueError(f"--candidates {label!r}: its runs on {task} were trained with the seeds "
+                                     f"{[x['seed'] for x in recs]}; accepted: those of --seeds, {seeds}")
                 cands[label] = {"runs": [{k: v for k, v in x.items() if k != "history"} for x in recs],
                                 "best_mean": float(np.mean([x["best"] for x in recs])),
-                                "best_sd": float(np.std([x["best"] for x in recs], ddof=1)),
-                                "histories": [x["history"] for x in recs]}
+                                "best_sd": float(np.std([x["best"] for x in recs], ddof=1))}
+                dirs[label] = runs
+                used.add(label)
         if not cands:
-            raise ValueError(f"no candidate has all of the seeds {seeds} on {task}; accepted: --candidates whose "
-                             "patterns name finished runs")
-        chosen = min(cands, key=lambda c: cands[c]["best_mean"])
+            raise ValueError(f"no candidate has a run on {task}; accepted: --candidates whose patterns name the runs")
+        chosen = min(cands, key=lambda c: cands[c]["best_mean"])  # first named wins a tie
         header = task_references(suite_tasks, task, None)
-        runs = []
-        for k in range(e["evaluation"]["runs"]):
-            model = models.get((k, task), models.get((k, None)))
-            ev = json.loads((model / "evaluations.json").read_text())
-            if ev["history"] not in cands[chosen]["histories"]:
-                raise ValueError(f"{entry}: run {k}'s model for {task} is not one of the chosen candidate "
-                                 f"{chosen!r}'s runs (their dev evaluations differ); accepted: the dev seeds' choice")
-            j = np.array([x["J_hard"] for x in e["episodes"] if x["task"] == task and x["run"] == k])
-            runs.append(run_record(int(json.loads((model / "args.json").read_text())["seed"]), model, j,
-                                   header["references_test"]))
-        for c in cands.values():
-            del c["histories"]
-        greedy = next((x["greedy_dev_J"] for c in cands.values() for x in c["runs"] if x["greedy_dev_J"]), None)
-        out["tasks"][task] = {"candidates": cands, "chosen": chosen, "greedy_dev_J": greedy, "test": over_runs(runs)}
+        runs, models = entry_task_runs(e, entry, task, header["references_test"], run_seeds)
+        if [x["seed"] for x in runs] != seeds:
+            raise ValueError(f"{entry}: its runs on {task} were trained with the seeds {[x['seed'] for x in runs]}; "
+                             f"accepted: those of --seeds, {seeds}")
+        for k, (model, cand) in enumerate(zip(models, dirs[chosen])):
+            if not _same_files(model, cand):
+                raise ValueError(f"{entry}: run {k}'s model for {task} is not the chosen candidate {chosen!r}'s run "
+                                 f"{cand}; accepted: the dev seeds' choice")
+        out["tasks"][task] = {"candidates": cands, "chosen": chosen,
+                              "greedy_dev_J": cands[chosen]["runs"][0]["greedy_dev_J"],  # as its training played it
+                              "test": over_runs(runs)}
+    if unused := [c for c in candidates if c not in used]:
+        raise ValueError(f"--candidates {unused[0]!r} names no run on any of the tasks {tasks}; accepted: patterns of "
+                         "finished runs")
     scores, _ = entry_scores(entry, suite)
     out["aggregates"] = {k: scores[k] for k in ("IQM", "mean") if k in scores}
     return out
@@ -509,7 +554,8 @@ def render_choice(r: dict[str, Any]) -> list[str]:
     labels = list(r["candidates"])
     lines = [f"The per-task recipe of `{r['entry_name']}`, chosen on the dev seeds ({len(r['seeds'])} training seeds "
              "per candidate; dev J on 20 dev seeds: the mean over runs of each run's best evaluation, ± one standard "
-             "deviation; the lowest wins; then s on the task's test seeds, 95 % bootstrap intervals over runs). "
+             "deviation; the lowest wins; greedy as the chosen runs' training played it on the same seeds; then s on "
+             "the task's test seeds, 95 % bootstrap intervals over runs). "
              f"{_tasks_source(r)}:", "",
              "| task | greedy (dev J) | " + " | ".join(f"{lb}: best dev J" for lb in labels)
              + " | chosen | test J̄ | test s [95 % CI] |",
@@ -552,8 +598,9 @@ def plot_choice(r: dict[str, Any], path: Path) -> None:
             ax.axhline(rec["greedy_dev_J"], color="k", ls="--", lw=1, label=f"greedy ({rec['greedy_dev_J']:.1f})")
             ax.legend(fontsize=6)
         vals = [x["best"] for c in rec["candidates"].values() for x in c["runs"]]
+        vals += [rec["greedy_dev_J"]] if rec["greedy_dev_J"] is not None else []
         pad = 0.1 * (max(vals) - min(vals) + 1e-9)
-        ax.set_ylim(min(vals + [rec["greedy_dev_J"] or vals[0]]) - pad, max(vals) + pad)
+        ax.set_ylim(min(vals) - pad, max(vals) + pad)
         ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=7)
         t = rec["test"]
         ax.set_title(f"{task}: test s {t['mean']:.3f} [{t['mean_ci'][0]:.3f}, {t['mean_ci'][1]:.3f}]", fontsize=9)
@@ -625,7 +672,9 @@ def render(results: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the sections, save the results and the docs block."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sections", default=",".join(SECTIONS))
+    parser.add_argument("--sections", default=",".join(s for s in SECTIONS if s != "choice"),
+                        help=f"comma-separated subset of {','.join(SECTIONS)} (default: all but choice, which needs "
+                        "--candidates)")
     parser.add_argument("--mpc-task", default="random")
     parser.add_argument("--mpc-seeds", type=int, default=3, help="first dev seeds of --mpc-task")
     parser.add_argument("--every", default="30,90", help="oracle-mpc re-plan intervals, steps")
@@ -645,7 +694,8 @@ def main(argv: list[str] | None = None) -> None:
                         "reads (composed per task from --candidates)")
     parser.add_argument("--candidates", default=None, help="the choice section's candidates: comma-separated "
                         "label=pattern, the pattern a run directory with {seed} and {task}")
-    parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks and residual sections")
+    parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks, residual and choice "
+                        "sections")
     parser.add_argument("--test-seeds", type=int, default=None, help="score on the first this many test seeds "
                         "(default: all of the task's)")
     parser.add_argument("--teacher-metrics", default=None, help="oracle_seeds.py metrics.json of the teacher on "
@@ -710,11 +760,15 @@ def main(argv: list[str] | None = None) -> None:
         except ValueError as err:  # EntryError included
             parser.error(f"--residual-entry={a.residual_entry!r}: {err}")
     choice_section = None
+    if a.candidates is not None and "choice" not in sections:
+        parser.error(f"--candidates={a.candidates!r} is read by the choice section only; accepted: --sections with "
+                     "choice")
     if "choice" in sections and not a.quick:
         pairs = [x.split("=", 1) for x in (a.candidates or "").split(",") if x]
-        if not pairs or any(len(x) != 2 or "{seed}" not in x[1] or "{task}" not in x[1] for x in pairs):
-            parser.error(f"--candidates={a.candidates!r} is invalid; accepted: comma-separated label=pattern, each "
-                         "pattern with {seed} and {task}")
+        if (not pairs or any(len(x) != 2 or not x[0] or "{seed}" not in x[1] or "{task}" not in x[1] for x in pairs)
+                or len({x[0] for x in pairs}) != len(pairs)):
+            parser.error(f"--candidates={a.candidates!r} is invalid; accepted: comma-separated label=pattern with "
+                         "distinct non-empty labels, each pattern with {seed} and {task}")
         try:
             choice_section = run_choice(suite.name, Path(a.choice_entry), dict(pairs), seeds, tasks)
         except ValueError as err:  # EntryError included

@@ -309,5 +309,10 @@ def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_ent
         assert round(rec["test"]["mean"], 6) == board["per_task"][task]["score"], task
     assert r["aggregates"]["IQM"] == board["IQM"]
     # On small the student's runs win on the dev seeds, and ppo-residual's small models are not theirs.
-    with pytest.raises(ValueError, match="not one of the chosen candidate 'kickstart_oracle'"):
+    with pytest.raises(ValueError, match="is not the chosen candidate 'kickstart_oracle''s run"):
         run_choice("pe-bench-v2", residual, cands, seeds, ["small"])
+    with pytest.raises(ValueError, match="'kickstart_oracle' has no finished run at .*seed7"):  # a seed it lacks
+        run_choice("pe-bench-v2", residual, cands, [0, 7], ["random"])
+    with pytest.raises(ValueError, match="'typo' names no run"):
+        run_choice("pe-bench-v2", residual, {**cands, "typo": "leaderboard/models/nothing/seed{seed}/{task}"}, seeds,
+                   ["random"])

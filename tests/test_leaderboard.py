@@ -386,6 +386,36 @@ def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
                    f"[{min(walls):.1f}–{max(walls):.1f}]", cell
 
 
+def _fake_run(path: Path, task: str, seed: int, teacher: str | None) -> dict:
+    """A train.py run directory's files that the training block reads (args, evaluations), with or without a teacher."""
+    path.mkdir(parents=True)
+    (path / "args.json").write_text(json.dumps({"scenario": task, "seed": seed, "mode": "shared", "backend": "sb3"}))
+    ev = {"total_timesteps": 1000, "train_seconds": 1.0, "history": []}
+    if teacher:
+        ev["imitation"] = {"teacher": teacher, "method": "kickstart", "demo_episodes": 5, "demo_teacher_s": 2.0,
+                           "demos": "runs/demos/small/oracle-fast"}
+    (path / "evaluations.json").write_text(json.dumps(ev))
+    return {"path": path, "task": task, "run": seed}
+
+
+def test_a_teacher_may_teach_some_tasks_and_every_run_of_a_task_is_taught_alike(tmp_path):
+    from baselines.leaderboard.entries import _training_block, teacher_label
+
+    arts = [_fake_run(tmp_path / f"s{k}" / "small", "small", k, "oracle-fast") for k in range(2)]
+    arts += [_fake_run(tmp_path / f"s{k}" / "random", "random", k, None) for k in range(2)]
+    block = _training_block(arts)
+    assert block["teacher"] == "oracle-fast" and sorted(block["demonstrations"]) == ["small"]
+    assert teacher_label(block) == "oracle-fast (small)" and teacher_label(None) is None
+    assert teacher_label({**block, "demonstrations": {"small": {}, "random": {}}}) == "oracle-fast"
+    assert teacher_label({**block, "teacher": None, "demonstrations": {}}) == "none"
+    mixed = arts[:1] + [_fake_run(tmp_path / "s9" / "small", "small", 9, None)]
+    with pytest.raises(EntryError, match="on small were trained with a teacher and without one"):
+        _training_block(mixed)
+    two = arts[:1] + [_fake_run(tmp_path / "s8" / "small", "small", 8, "oracle-mpc")]
+    with pytest.raises(EntryError, match="accepted: one teacher, or none"):
+        _training_block(two)
+
+
 def test_reference_anchors_score_zero_and_one():
     payload = json.loads((ROOT / "leaderboard.json").read_text())
     by = {m["name"]: m for m in payload["methods"]}

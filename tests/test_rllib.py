@@ -39,10 +39,10 @@ def run_dir(tmp_path_factory):
     tmp, cwd = tmp_path_factory.mktemp("rllib"), os.getcwd()
     os.chdir(tmp)
     try:
-        train_rllib(args)
+        run = train_rllib(args)
     finally:
         os.chdir(cwd)
-    return tmp / "run"
+    return tmp / run
 
 
 def test_one_iteration_writes_a_run_directory(run_dir):

@@ -18,7 +18,7 @@ import numpy as np
 
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import axis, stats
-from baselines.leaderboard.entries import EntryError, load_entry, reference_entry
+from baselines.leaderboard.entries import EntryError, load_entry, reference_entry, teacher_label
 from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
@@ -61,18 +61,8 @@ class Method:
 
     @property
     def teacher(self) -> str | None:
-        """What the entry was trained with: its teacher's name (``training.teacher``), "none"; None if untrained.
-
-        A teacher of some tasks only is named with them: "oracle-fast (small)".
-        """
-        training = self.entry["training"]
-        if training is None:
-            return None
-        teacher, taught = training.get("teacher"), sorted(training.get("demonstrations") or {})
-        if not teacher:
-            return "none"
-        trained = training.get("agent_steps_per_run") or {}
-        return teacher if not taught or set(taught) >= set(trained) else f"{teacher} ({', '.join(taught)})"
+        """What the entry was trained with (``entries.teacher_label``): "oracle-fast", "oracle-fast (small)", "none"."""
+        return teacher_label(self.entry["training"])
 
     @property
     def status(self) -> str:

@@ -170,12 +170,26 @@ def _algorithm(args: dict[str, Any]) -> str:
     return f"PPO ({args['mode']} mode)" if backend == "sb3" else "PPO (one module shared by every agent)"
 
 
+def teacher_label(training: dict[str, Any] | None) -> str | None:
+    """What an entry was trained with, as the board shows it: its teacher's name (``training.teacher``), with the
+    tasks it taught when it taught some only ("oracle-fast (small)"); "none" without one; None if untrained."""
+    if training is None:
+        return None
+    teacher, taught = training.get("teacher"), sorted(training.get("demonstrations") or {})
+    if not teacher:
+        return "none"
+    trained = training.get("agent_steps_per_run") or {}
+    return teacher if not taught or set(taught) >= set(trained) else f"{teacher} ({', '.join(taught)})"
+
+
 def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
     """The training block read from ``train.py`` run directories (args, hyperparameters, evaluations)."""
     runs = [a for a in artefacts if (a["path"] / "args.json").is_file() and (a["path"] / "evaluations.json").is_file()]
     if not runs or len(runs) != len(artefacts):
         return None
     steps, walls, seeds, hyper, algorithms, backends, demos = {}, [], set(), {}, set(), set(), {}
+    taught: dict[str, set[bool]] = {}  # per task: whether its runs were trained from a teacher
+    teachers: set[str] = set()  # every run's teacher (demos keeps one record per task)
     for a in runs:
         args = json.loads((a["path"] / "args.json").read_text())
         ev = json.loads((a["path"] / "evaluations.json").read_text())
@@ -185,9 +199,11 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
         seeds.add(int(args["seed"]))
         algorithms.add(_algorithm(args))
         backends.add(args.get("backend", "sb3"))
+        taught.setdefault(key, set()).add(bool(ev.get("imitation")))
         if ev.get("imitation"):
             # A teacher's privileged information reached training (its actions): the board says which, and from what.
             im = ev["imitation"]
+            teachers.add(im["teacher"])
             demos[key] = {"teacher": im["teacher"], "method": im["method"], "episodes": int(im["demo_episodes"]),
                           "teacher_s": round(float(im["demo_teacher_s"]), 1), "dataset": Path(im["demos"]).name}
         hp_file = a["path"] / "hyperparams.json"
@@ -195,7 +211,9 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
             hyper[key] = json.loads(hp_file.read_text())
     if len(backends) != 1:
         raise EntryError(f"--model runs come from several train.py backends {sorted(backends)}; accepted: one")
-    teachers = {d["teacher"] for d in demos.values()}
+    if mixed := sorted(t for t, v in taught.items() if len(v) > 1):
+        raise EntryError(f"--model runs on {mixed[0]} were trained with a teacher and without one; accepted: every run "
+                         "of a task trained the same way")
     if len(teachers) > 1:
         # One teacher or none; it may teach some tasks only (the demonstrations block names which, and the
         # board's teacher column says so), e.g. where its demonstrations won on the dev seeds.

@@ -23,6 +23,7 @@ from typing import Any
 
 from baselines.files import write_atomic
 from baselines.leaderboard import axis
+from baselines.leaderboard.entries import teacher_label
 from baselines.leaderboard.palette import colour
 
 __all__ = ["entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name", "task_svg",
@@ -478,7 +479,7 @@ def _training(tr: dict[str, Any] | None) -> str:
     wall_rows = "".join(f"<tr><td>{r}</td>" + "".join(
         f'<td class="num">{walls[(r, t)]:.1f}</td>' if (r, t) in walls else "<td>–</td>" for t in wall_tasks)
         + "</tr>" for r in sorted({r for r, _ in walls}))
-    teacher = tr.get("teacher")
+    teacher = teacher_label(tr) if not isinstance(tr.get("teacher"), dict) else tr["teacher"]  # the board's label
     items = [("algorithm", _e(tr.get("algorithm", "–"))), ("framework", _e(tr.get("framework", "–"))),
              ("framework versions", _e(", ".join(f"{k} {v}" for k, v in sorted(tr.get("framework_versions",
                                                                                        {}).items())) or "–")),

@@ -239,15 +239,15 @@ class ResidualPPOPolicy(PPOPolicy):
 
 
 class ResidualStudentPolicy(PPOPolicy):
-    """The residual of ``ppo-residual`` where the oracle's student won on the dev seeds, deterministic.
+    """The leaderboard entry ``student-residual``: on each task, the run of the recipe that won on the dev
+    seeds, between the oracle's students (kickstarted from ``oracle-fast``'s demonstrations) and PPO correcting
+    the observation-only greedy action (``ppo_residual_suite``); deterministic. Each model's args.json says
+    which it is, and the actor follows it (``load_run``).
 
-    The model outputs δ on the same observation-only base (``greedy-obs`` with the suite's greedy settings). On
-    ``small`` it was kickstarted from ``oracle-fast``'s demonstrations (``train.py --recipe
-    kickstart_residual_suite``), on the other tasks trained by PPO alone (``ppo_residual_suite``: there the
-    teacher's students did worse on the dev seeds). It acts on the agents' observations only (learned track); the
-    teacher's privileged information reached its training through the teacher's actions. Without ``model=`` it plays
-    the model shipped for the episode's scenario, ``baselines/models/student-residual/<scenario>`` (one run of the
-    leaderboard entry ``student-residual``).
+    It acts on the agents' observations only (learned track); where a teacher trained it, its privileged
+    information reached training through the teacher's actions only. Without ``model=`` it plays the model
+    shipped for the episode's scenario, ``baselines/models/student-residual/<scenario>`` (one run of the entry;
+    the choice: docs/results.md).
     """
 
     name = "student-residual"

@@ -80,7 +80,7 @@ class RLlibPolicy(Policy):
         path = module_dir(run, which)
         if not path.is_dir():
             raise ValueError(f"model={str(run)!r} is not a train.py --backend rllib run directory: "
-                             f"{path.name}/ is missing")
+                             f"{_MODULE_DIRS[which]}/ is missing")
         self._run = str(run)
         self._cfg = PEConfig(**json.loads((run / "config.json").read_text()))
         self._actor = ModuleActor(RLModule.from_checkpoint(path))
