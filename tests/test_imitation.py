@@ -201,11 +201,11 @@ def test_history_inputs_agree_between_training_env_demonstrations_and_actor():
 
 
 @pytest.mark.parametrize("scenario", sorted(pe_env.SCENARIOS))
-@pytest.mark.parametrize("name", ["student", "ppo-residual"])
+@pytest.mark.parametrize("name", ["student", "ppo-residual", "student-residual"])
 def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, scenario):
-    """``evaluate``'s ``student`` and ``ppo-residual`` play the shipped run of each scenario: its J on the first dev
-    seed is the one its training's model selection measured for the kept model (the batched evaluation and the
-    ParallelEnv agree)."""
+    """``evaluate``'s ``student``, ``ppo-residual`` and ``student-residual`` play the shipped run of each scenario:
+    its J on the first dev seed is the one its training's model selection measured for the kept model (the batched
+    evaluation and the ParallelEnv agree)."""
     from baselines.evaluation.registry import make_policy
     from baselines.evaluation.rollout import run_episode
     from baselines.policies.ppo import shipped_model_dir
@@ -218,7 +218,7 @@ def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, 
     record, _ = run_episode(pe_env.make_config(scenario), policy, seed=hist["eval_seed"])
     assert record.metrics()["J_hard"] == pytest.approx(best["J"][0], rel=1e-6)
     args = json.loads((run / "args.json").read_text())
-    if name == "student":
+    if name == "student" or (name == "student-residual" and scenario == "small"):  # the dev seeds' choice there
         assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
     else:  # no teacher: plain PPO on the residual of greedy-obs
         assert not hist.get("imitation") and args["residual"] and args["recipe"] == "ppo_residual_suite"
