@@ -913,11 +913,11 @@ def _alpha_label(alpha: np.ndarray) -> str:
 
 def _greedy_plan(info: PrivilegedInfo, fixed_start: np.ndarray | None) -> np.ndarray | None:
     """The greedy heuristic's executed positions (T+1, N, 2) on this episode, or None if it is not installed."""
-    try:
-        from baselines.evaluation.registry import make_policy
+    try:  # a sibling policy, not the registry above this layer (pe_env <- policies <- evaluation)
+        from baselines.policies.heuristics import GreedyPolicy
 
-        greedy = make_policy("greedy")
-    except (ImportError, ValueError):
+        greedy = GreedyPolicy()
+    except ImportError:
         return None
     from pe_env.env import PursuitEvasionEnv
 
