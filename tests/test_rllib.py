@@ -90,6 +90,25 @@ def test_settings_follow_the_sb3_block_and_refuse_uneven_runners():
         train_rllib(TrainArgs(scenario="small", backend="rllib", mode="centralised"))
 
 
+def test_a_recipe_applies_or_is_refused(tmp_path):
+    """--recipe reaches the RLlib settings; a recipe key RLlib has no knob for is refused before any work."""
+    import yaml
+
+    table = yaml.safe_load((ROOT / "baselines" / "training" / "hyperparams" / "ppo.yml").read_text())
+    table["recipes"] = {"slow": {"learning_rate": 1e-4, "n_epochs": 2}, **table["recipes"]}
+    hp = tmp_path / "hp.yml"
+    hp.write_text(yaml.safe_dump(table))
+    args = TrainArgs(scenario="small", backend="rllib", n_envs=2, total_timesteps=240, num_env_runners=0,
+                     eval_episodes=1, eval_freq=0, references="", hyperparams=str(hp), recipe="slow",
+                     out=str(tmp_path / "run"))
+    settings = json.loads((train_rllib(args) / "hyperparams.json").read_text())
+    assert settings["lr"] == 1e-4 and settings["num_epochs"] == 2
+    for recipe, key in (("mappo", "critic"), ("ppo_residual_suite_quiet", "policy_kwargs.log_std_init")):
+        with pytest.raises(UsageError, match=f"--recipe='{recipe}' sets .*'{key}'.* does not apply"):
+            train_rllib(TrainArgs(scenario="small", backend="rllib", recipe=recipe, out=str(tmp_path / recipe)))
+        assert not (tmp_path / recipe).exists()
+
+
 def test_the_shipped_RLlib_entries_still_reproduce_on_a_sample():
     """The board's RLlib entries (their library is in this venv only): 3 test seeds each, re-run."""
     from baselines.leaderboard.entries import entry_jobs, load_entry, verify_entry

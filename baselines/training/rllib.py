@@ -145,6 +145,20 @@ def _check(args: TrainArgs) -> None:
                          "SB3's)")
     if args.device != "cpu":
         raise UsageError(f"--device={args.device!r} is invalid with --backend rllib; accepted: cpu")
+    if args.recipe is not None:
+        # A recipe's keys are the user's choice: one the RLlib path has no knob for is refused, not listed as
+        # not applied (as the shipped block's SB3-only keys are).
+        block = load_hyperparams(args.hyperparams, args.scenario)
+        keys = {k: v for k, v in load_hyperparams(args.hyperparams, args.scenario, args.recipe).items()
+                if k not in block or block[k] != v}
+        bad = [k for k in keys if k not in _APPLIED and k != "policy_kwargs"]
+        old_kwargs = block.get("policy_kwargs") or {}
+        bad += [f"policy_kwargs.{k}" for k, v in (keys.get("policy_kwargs") or {}).items()
+                if k not in _APPLIED_POLICY_KWARGS and old_kwargs.get(k, object()) != v]
+        if bad:
+            raise UsageError(f"--recipe={args.recipe!r} sets {sorted(bad)}, which --backend rllib does not apply; "
+                             f"accepted: a recipe of {sorted(_APPLIED)} and policy_kwargs "
+                             f"{sorted(_APPLIED_POLICY_KWARGS)}")
 
 
 def train_rllib(args: TrainArgs) -> Path:
@@ -163,7 +177,7 @@ def train_rllib(args: TrainArgs) -> Path:
 
     _check(args)
     run_dir = prepare_run(replace(args, out=args.out or f"runs/rllib_{args.scenario}_seed{args.seed}"))
-    hp = load_hyperparams(args.hyperparams, args.scenario)
+    hp = load_hyperparams(args.hyperparams, args.scenario, args.recipe)
     if args.n_envs is not None:
         hp["n_envs"] = args.n_envs
     cfg = parse_config(args.scenario, args.config)
