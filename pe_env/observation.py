@@ -11,7 +11,7 @@ from pe_env.config import PEConfig
 
 __all__ = [
     "Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "slot_slice", "state_slots",
-    "to_unit_box",
+    "to_unit_box", "unit_box_bounds",
 ]
 
 # float32 rounding of a difference can overshoot an exact bound by an ulp.
@@ -92,6 +92,11 @@ def to_unit_box(values: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nda
     """
     mid, half = 0.5 * (high.astype(np.float64) + low), 0.5 * (high.astype(np.float64) - low)
     return ((values - mid) / half).astype(np.float32)
+
+
+def unit_box_bounds(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The box [low, high]'s own image under ``to_unit_box``, with float32 rounding's slack: (K,), (K,) float32."""
+    return to_unit_box(low, low, high) - np.float32(1e-6), to_unit_box(high, low, high) + np.float32(1e-6)
 
 
 @functools.cache

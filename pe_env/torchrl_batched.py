@@ -18,7 +18,7 @@ from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig, make_config
 from pe_env.core import StepParts
 from pe_env.env import step_info
-from pe_env.observation import slot_bounds, state_slots, to_unit_box
+from pe_env.observation import slot_bounds, state_slots, to_unit_box, unit_box_bounds
 
 __all__ = ["DONE_KEYS", "PursuitEvasionTorchRLEnv"]
 
@@ -75,7 +75,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         self.state_box = slot_bounds(state_slots(cfg))
         boxes = [self.obs_box, self.state_box]
         if self.unit_box:  # the boxes' own images, with float32 rounding's slack
-            boxes = [tuple(to_unit_box(v, *box) + (1e-6 if k else -1e-6) for k, v in enumerate(box)) for box in boxes]
+            boxes = [unit_box_bounds(*box) for box in boxes]
         (obs_low, obs_high), (st_low, st_high) = ((torch.as_tensor(v) for v in box) for box in boxes)
         dev = self.device
         info = Composite({k: Unbounded(shape=(b,), dtype=torch.float64, device=dev) for k in self._info},

@@ -22,7 +22,8 @@ from baselines.cli import UsageError  # noqa: E402
 from baselines.evaluation.registry import make_policy  # noqa: E402
 from baselines.evaluation.rollout import run_episode  # noqa: E402
 from baselines.leaderboard.entries import RERUN_TOL  # noqa: E402
-from baselines.training.rllib import SeededCopyEnv, rllib_settings, train_rllib  # noqa: E402
+from baselines.policies.rllib import MODULE_ID, policy_input  # noqa: E402
+from baselines.training.rllib import NORM_REWARD_SCALE, SeededCopyEnv, build_algo, rllib_settings, train_rllib  # noqa: E402
 from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
 
 EVAL_EPISODES = 2
@@ -77,13 +78,55 @@ def test_copies_take_the_runs_seeds_across_env_runners():
         np.testing.assert_array_equal(obs[agent], value)
 
 
+def test_the_learner_sees_the_unit_box_and_the_scaled_reward():
+    """SeededCopyEnv with unit_box and reward_scale: the same episode as the env's, mapped as the policy maps it."""
+    cfg = pe_env.make_config("small")
+    ctx = EnvContext({"config": cfg.to_dict(), "seed": 3, "copies_per_runner": 1, "unit_box": True,
+                      "reward_scale": 0.05}, worker_index=0, vector_index=0)
+    env, ref = SeededCopyEnv(ctx), pe_env.parallel_env("small")
+    (obs, _), (raw, _) = env.reset(), ref.reset(seed=3)
+    to_input = policy_input(cfg, unit_box=True)
+    agents = list(raw)
+    for step in range(cfg.n_steps):  # one whole episode
+        np.testing.assert_array_equal(np.stack([obs[a] for a in agents]), to_input(np.stack([raw[a] for a in agents])))
+        assert all(env.observation_space[a].contains(obs[a]) for a in agents)
+        act = {a: np.full(2, 0.9 if step % 7 else -1.0, dtype=np.float32) for a in agents}
+        obs, rew, term, trunc, _ = env.step(act)
+        raw, raw_rew, *_ = ref.step(act)
+        np.testing.assert_allclose([rew[a] for a in agents], [0.05 * raw_rew[a] for a in agents], rtol=1e-12)
+    assert trunc["__all__"] or term["__all__"]
+    assert policy_input(cfg, unit_box=False) is None
+
+
+def test_the_module_has_two_networks_and_sb3s_start_scale():
+    """As SB3's block: no encoder shared by policy and value, a state-independent log σ from log_std_init."""
+    import ray
+
+    cfg = pe_env.make_config("small")
+    s = rllib_settings({"n_envs": 2, "n_steps": 30, "policy_kwargs": {"log_std_init": -1.2}}, cfg.n_agents, 120, 0)
+    ray.init(include_dashboard=False, log_to_driver=False)
+    try:
+        algo = build_algo(cfg, s, seed=0, num_env_runners=0)
+        module = algo.get_module(MODULE_ID)
+        names = [n for n, _ in module.named_parameters()]
+        assert any("critic_encoder" in n for n in names) and any("actor_encoder" in n for n in names)
+        np.testing.assert_allclose(module.pi.log_std.detach().numpy(), -1.2)  # the env runner's copy too
+        algo.stop()
+    finally:
+        ray.shutdown()
+
+
 def test_settings_follow_the_sb3_block_and_refuse_uneven_runners():
     hp = {"n_envs": 4, "n_steps": 60, "batch_size": 1000, "learning_rate": "lin_5e-4", "clip_range": 0.2,
-          "reward": "difference", "policy_kwargs": {"net_arch": {"pi": [32], "vf": [32]}, "log_std_init": -1.0}}
+          "reward": "difference", "normalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0},
+          "policy_kwargs": {"net_arch": {"pi": [32], "vf": [32]}, "log_std_init": -1.0}}
     s = rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=2)
     assert s["train_batch_size_per_learner"] == 240 and s["iterations"] == 10 and s["copies_per_runner"] == 2
     assert s["lr"] == [[0, 5e-4], [2400, 0.0]] and s["minibatch_size"] == 240 and s["fcnet_hiddens"] == [32]
-    assert s["not_applied"] == ["policy_kwargs.log_std_init", "reward"]
+    assert s["not_applied"] == ["reward"]
+    assert s["log_std_init"] == -1.0 and s["unit_box"] and s["reward_scale"] == NORM_REWARD_SCALE
+    plain = rllib_settings({"n_envs": 4}, n_agents=2, total_timesteps=4800, num_env_runners=2)
+    assert plain["log_std_init"] == 0.0 and not plain["unit_box"] and plain["reward_scale"] == 1.0
     with pytest.raises(UsageError, match="--num-env-runners=3"):
         rllib_settings(hp, n_agents=2, total_timesteps=4800, num_env_runners=3)
     with pytest.raises(UsageError, match="--mode='centralised'"):
@@ -103,7 +146,7 @@ def test_a_recipe_applies_or_is_refused(tmp_path):
                      out=str(tmp_path / "run"))
     settings = json.loads((train_rllib(args) / "hyperparams.json").read_text())
     assert settings["lr"] == 1e-4 and settings["num_epochs"] == 2
-    for recipe, key in (("mappo", "critic"), ("ppo_residual_suite_quiet", "policy_kwargs.log_std_init")):
+    for recipe, key in (("mappo", "critic"), ("ppo_residual_suite_quiet", "residual")):
         with pytest.raises(UsageError, match=f"--recipe='{recipe}' sets .*'{key}'.* does not apply"):
             train_rllib(TrainArgs(scenario="small", backend="rllib", recipe=recipe, out=str(tmp_path / recipe)))
         assert not (tmp_path / recipe).exists()

@@ -5,16 +5,19 @@ Needs ``ray[rllib]`` (the ``rllib`` extra, in its own virtual env: it pins an ol
 
 from __future__ import annotations
 
+import functools
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from baselines.policies.base import Policy, check_trained_game
 from pe_env.config import PEConfig
+from pe_env.observation import observation_slots, slot_bounds, to_unit_box
 from pe_env.privileged import PublicInfo
 
-__all__ = ["MODULE_ID", "ModuleActor", "RLlibPolicy", "module_dir"]
+__all__ = ["MODULE_ID", "ModuleActor", "RLlibPolicy", "module_dir", "policy_input"]
 
 # The one policy every agent maps to (parameter sharing).
 MODULE_ID = "shared"
@@ -30,21 +33,33 @@ def module_dir(run_dir: str | Path, which: str = "best") -> Path:
     return Path(run_dir).resolve() / _MODULE_DIRS[which]
 
 
+def policy_input(cfg: PEConfig, unit_box: bool) -> Callable[[np.ndarray], np.ndarray] | None:
+    """What the module sees of (..., N, D) float32 observations: mapped onto [-1, 1] from their box
+    (``to_unit_box``) when the run's settings say ``unit_box``; None when it sees them unchanged."""
+    if not unit_box:
+        return None
+    low, high = slot_bounds(observation_slots(cfg))
+    return functools.partial(to_unit_box, low=low, high=high)
+
+
 class ModuleActor:
     """Maps a batch of teams' observations to an RLlib module's deterministic actions.
 
     Args:
         module: a torch RLModule (the run's shared one); every agent's observation goes through it.
+        obs_map: the run's ``policy_input`` (None: the module sees the observations unchanged).
     """
 
-    def __init__(self, module) -> None:
-        self.module = module
+    def __init__(self, module, obs_map: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+        self.module, self.obs_map = module, obs_map
         self._dist = module.get_inference_action_dist_cls()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         import torch
 
+        if self.obs_map is not None:
+            obs = self.obs_map(obs)
         b, n, d = obs.shape
         with torch.no_grad():
             out = self.module.forward_inference({"obs": torch.as_tensor(obs.reshape(b * n, d), dtype=torch.float32)})
@@ -83,7 +98,9 @@ class RLlibPolicy(Policy):
                              f"{_MODULE_DIRS[which]}/ is missing")
         self._run = str(run)
         self._cfg = PEConfig(**json.loads((run / "config.json").read_text()))
-        self._actor = ModuleActor(RLModule.from_checkpoint(path))
+        # Runs before 2026-12-22 have no unit_box setting: their module saw the observations unchanged.
+        unit_box = json.loads((run / "hyperparams.json").read_text()).get("unit_box", False)
+        self._actor = ModuleActor(RLModule.from_checkpoint(path), policy_input(self._cfg, unit_box))
 
     def check_config(self, config: PEConfig) -> None:
         check_trained_game(self._cfg, config, self._run, shape_only=True)

@@ -1,12 +1,12 @@
 """``train.py --backend rllib``: PPO on Ray RLlib's new API stack, one policy shared by every agent.
 
-The env reaches RLlib unmodified through ``ParallelPettingZooEnv``. Seeds as the SB3 path's: game copy
-i of the run (over every env runner) starts from seed S + i and continues its own generator; the
+The env reaches RLlib through ``ParallelPettingZooEnv`` (``SeededCopyEnv``). Seeds as the SB3 path's: game
+copy i of the run (over every env runner) starts from seed S + i and continues its own generator; the
 evaluation plays the dev seeds with the deterministic policy (``batched_hard_j``). Hyperparameters come
-from the same YAML block as SB3's where RLlib has the same knob (``rllib_settings``); the SB3-only
-features (VecNormalize, observation features, per-agent credit, warm start) are not applied and
-``hyperparams.json`` lists them. Needs the ``rllib`` extra, in its own virtual env (ray[rllib] pins
-an older gymnasium).
+from the same YAML block as SB3's where RLlib has the same knob (``rllib_settings``); VecNormalize becomes
+fixed maps (the observation box onto [-1, 1], a constant reward factor), and the SB3-only features
+(observation features, per-agent credit, warm start) are not applied and ``hyperparams.json`` lists them.
+Needs the ``rllib`` extra, in its own virtual env (ray[rllib] pins an older gymnasium).
 """
 
 from __future__ import annotations
@@ -18,6 +18,9 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
+
 from baselines.cli import UsageError, parse_config
 from baselines.files import write_atomic
 
@@ -28,36 +31,63 @@ except ImportError as err:  # train.py imports this module only for --backend rl
                      "the rllib extra (python -m venv .venv-rllib && . .venv-rllib/bin/activate && pip install "
                      "torch==2.13.0 && pip install -e \".[rllib]\")") from None
 from baselines.policies.ppo import batched_hard_j
-from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir
+from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir, policy_input
 from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
+from pe_env.observation import observation_slots, slot_bounds, unit_box_bounds
 
 __all__ = ["SeededCopyEnv", "build_algo", "rllib_settings", "train_rllib"]
 
 # Keys of an SB3 hyperparameter block that rllib_settings maps; any other is listed as not applied.
 _APPLIED = ("n_envs", "n_timesteps", "policy", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
-            "learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm")
-_APPLIED_POLICY_KWARGS = ("net_arch", "activation_fn")
+            "learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "normalize")
+_APPLIED_POLICY_KWARGS = ("net_arch", "activation_fn", "log_std_init")
+# The learner's reward factor where SB3's block normalises the reward (VecNormalize's running scale has no RLlib
+# knob): BenchMARL's shipped reward_scale (benchmarl.yml), which took its value loss to the policy's order.
+NORM_REWARD_SCALE = 0.05
 
 
 class SeededCopyEnv(ParallelPettingZooEnv):
     """pe_env as RLlib steps it: one game copy, whose first reset uses the run's seed for that copy.
 
-    ``env_config``: ``config`` (a PEConfig dict), ``seed`` (S) and ``copies_per_runner`` (B/K). RLlib
-    would seed env runner w's copy i with S + w + i, which overlap across runners; copy
-    (w − 1)·B/K + i of the run takes S + (w − 1)·B/K + i instead, as SB3's copies do.
+    ``env_config``: ``config`` (a PEConfig dict), ``seed`` (S), ``copies_per_runner`` (B/K) and, optionally,
+    ``unit_box`` (the learner sees the observations mapped onto [-1, 1] from their box, ``policy_input``) and
+    ``reward_scale`` (the factor on the rewards it sees; J is scored on the env's own cost). RLlib would
+    seed env runner w's copy i with S + w + i, which overlap across runners; copy (w − 1)·B/K + i of the
+    run takes S + (w − 1)·B/K + i instead, as SB3's copies do.
     """
 
     def __init__(self, env_config: Any) -> None:
-        super().__init__(PursuitEvasionEnv(PEConfig(**env_config["config"])))
+        cfg = PEConfig(**env_config["config"])
+        super().__init__(PursuitEvasionEnv(cfg))
         # Worker 0 is the local runner: it samples only when there are no remote ones.
         copy = (max(env_config.worker_index, 1) - 1) * env_config["copies_per_runner"] + env_config.vector_index
         self._first_seed: int | None = env_config["seed"] + copy
+        self._input = policy_input(cfg, bool(env_config.get("unit_box", False)))
+        self._scale = float(env_config.get("reward_scale", 1.0))
+        if self._input is not None:
+            box = gym.spaces.Box(*unit_box_bounds(*slot_bounds(observation_slots(cfg))), dtype=np.float32)
+            self.observation_space = gym.spaces.Dict({aid: box for aid in self._agent_ids})
+            self.observation_spaces = {aid: box for aid in self._agent_ids}
+
+    def _seen(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self._input is None or not obs:
+            return obs
+        agents = list(obs)
+        mapped = self._input(np.stack([obs[a] for a in agents]))  # one call for the team
+        return dict(zip(agents, mapped, strict=True))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         first, self._first_seed = self._first_seed, None
-        return super().reset(seed=first if first is not None else seed, options=options)
+        obs, info = super().reset(seed=first if first is not None else seed, options=options)
+        return self._seen(obs), info
+
+    def step(self, action_dict):
+        obs, rew, terminated, truncated, info = super().step(action_dict)
+        if self._scale != 1.0:
+            rew = {a: r * self._scale for a, r in rew.items()}
+        return self._seen(obs), rew, terminated, truncated, info
 
 
 def _start(value: Any) -> float:
@@ -85,6 +115,7 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
     lr = hp.get("learning_rate", 3e-4)
     policy_kwargs = hp.get("policy_kwargs") or {}
     net = policy_kwargs.get("net_arch", [64, 64])
+    norm = hp.get("normalize") or {}
     return {
         "iterations": max(1, math.ceil(env_steps / batch)), "copies_per_runner": n_envs // runners,
         "rollout_fragment_length": n_steps, "train_batch_size_per_learner": batch,
@@ -96,9 +127,14 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
         "grad_clip": float(hp.get("max_grad_norm", 0.5)),
         # "lin_X": piecewise linear from X at the first env-step to 0 at the last, as SB3's schedule.
         "lr": [[0, _start(lr)], [env_steps, 0.0]] if isinstance(lr, str) and lr.startswith("lin_") else float(lr),
-        # RLlib's value network (not shared) repeats the policy's sizes.
+        # RLlib's value network (not shared, as SB3's pi and vf) repeats the policy's sizes.
         "fcnet_hiddens": list(net["pi"] if isinstance(net, dict) else net),
         "fcnet_activation": policy_kwargs.get("activation_fn", "tanh"),
+        # SB3's state-independent log σ and its start value (RLlib's free_log_std starts at 0: σ = 1).
+        "log_std_init": float(policy_kwargs.get("log_std_init", 0.0)),
+        # VecNormalize's running statistics become fixed maps: the observation box onto [-1, 1], a reward factor.
+        "unit_box": bool(norm.get("norm_obs", False)),
+        "reward_scale": NORM_REWARD_SCALE if norm.get("norm_reward", False) else 1.0,
         "not_applied": sorted([k for k in hp if k not in _APPLIED and k != "policy_kwargs"]
                               + [f"policy_kwargs.{k}" for k in policy_kwargs if k not in _APPLIED_POLICY_KWARGS]),
     }
@@ -106,18 +142,22 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
 
 def build_algo(cfg: PEConfig, settings: dict[str, Any], seed: int, num_env_runners: int):
     """The RLlib PPO algorithm for ``settings`` (``rllib_settings``); Ray must be initialised."""
+    import torch
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
     s = settings
-    model = DefaultModelConfig(fcnet_hiddens=s["fcnet_hiddens"], fcnet_activation=s["fcnet_activation"])
+    # DefaultModelConfig shares the encoder between policy and value by default: SB3's block has two networks.
+    model = DefaultModelConfig(fcnet_hiddens=s["fcnet_hiddens"], fcnet_activation=s["fcnet_activation"],
+                               vf_share_layers=False, free_log_std=True)
     config = (
         PPOConfig()
         # normalize_actions (RLlib's default) maps the Gaussian's sample into the Box and clips it there.
         .environment(SeededCopyEnv, env_config={"config": cfg.to_dict(), "seed": seed,
-                                                "copies_per_runner": s["copies_per_runner"]},
+                                                "copies_per_runner": s["copies_per_runner"],
+                                                "unit_box": s["unit_box"], "reward_scale": s["reward_scale"]},
                      normalize_actions=True)
         .framework("torch")
         .env_runners(num_env_runners=num_env_runners, num_envs_per_env_runner=s["copies_per_runner"],
@@ -129,10 +169,21 @@ def build_algo(cfg: PEConfig, settings: dict[str, Any], seed: int, num_env_runne
                   entropy_coeff=s["entropy_coeff"], vf_loss_coeff=s["vf_loss_coeff"], grad_clip=s["grad_clip"],
                   lr=s["lr"],
                   # SB3 does not clip the value loss; RLlib's default (10) would, on returns of order 100.
-                  vf_clip_param=float("inf"))
+                  vf_clip_param=float("inf"),
+                  # Nor does it add a KL penalty (RLlib's default adds one, coefficient 0.2).
+                  use_kl_loss=False)
         .debugging(seed=seed)
     )
-    return config.build_algo()
+    algo = config.build_algo()
+
+    def start_log_std(learner) -> None:
+        with torch.no_grad():
+            learner.module[MODULE_ID].pi.log_std.fill_(s["log_std_init"])
+
+    # The learner's module holds the weights; the env runners get them as after every update.
+    algo.learner_group.foreach_learner(start_log_std)
+    algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
+    return algo
 
 
 def _check(args: TrainArgs) -> None:
@@ -197,7 +248,8 @@ def train_rllib(args: TrainArgs) -> Path:
     t0 = time.perf_counter()
 
     def evaluate(steps: int) -> None:
-        j = batched_hard_j(ModuleActor(algo.get_module(MODULE_ID)), cfg, EVAL_SEED, args.eval_episodes)
+        actor = ModuleActor(algo.get_module(MODULE_ID), policy_input(cfg, settings["unit_box"]))
+        j = batched_hard_j(actor, cfg, EVAL_SEED, args.eval_episodes)
         history.append({"timesteps": steps, "wall_s": time.perf_counter() - t0, "J_mean": float(j.mean()),
                         "J_std": float(j.std()), "J": j.tolist()})
         if history[-1]["J_mean"] <= min(h["J_mean"] for h in history):
@@ -212,7 +264,9 @@ def train_rllib(args: TrainArgs) -> Path:
         # Agent-steps, SB3's shared-mode timesteps: every agent acts at every env-step.
         steps = int(runners["num_env_steps_sampled_lifetime"]) * cfg.n_agents
         returns.append({"iteration": it + 1, "timesteps": steps, "wall_s": time.perf_counter() - t0,
-                        "team_return_mean": float(runners.get("episode_return_mean", math.nan)) / cfg.n_agents,
+                        # Per team, in the env's units (the learner's rewards carry the reward factor).
+                        "team_return_mean": float(runners.get("episode_return_mean", math.nan))
+                        / (cfg.n_agents * settings["reward_scale"]),
                         "episodes": int(runners.get("num_episodes", 0))})
         if args.verbose:
             print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
