@@ -54,6 +54,9 @@ def test_one_iteration_writes_a_run_directory(run_dir):
     (it,) = ev["train_returns"]
     # Four whole 30-step episodes (two per copy); per team, each step costs something, so the return is negative.
     assert it["episodes"] == 4 and it["timesteps"] == 240 and it["team_return_mean"] < 0
+    # The learner's statistics, and σ near the block's start exp(-1.2) = 0.30 after one small update.
+    assert all(np.isfinite(it[k]) for k in ("policy_loss", "vf_loss", "entropy", "vf_explained_var"))
+    assert 0.25 < it["scale_mean"] < 0.36
     assert json.loads((run_dir / "hyperparams.json").read_text())["train_batch_size_per_learner"] == 120
 
 

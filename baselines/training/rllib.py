@@ -43,6 +43,9 @@ __all__ = ["SeededCopyEnv", "build_algo", "rllib_settings", "train_rllib"]
 _APPLIED = ("n_envs", "n_timesteps", "policy", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
             "learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "normalize")
 _APPLIED_POLICY_KWARGS = ("net_arch", "activation_fn", "log_std_init")
+# The learner's per-iteration statistics kept in evaluations.json's train_returns (RLlib's names).
+_LEARNER_STATS = ("policy_loss", "vf_loss", "entropy", "vf_explained_var", "gradients_default_optimizer_global_norm",
+                  "default_optimizer_learning_rate")
 # The learner's reward factor where SB3's block normalises the reward (VecNormalize's running scale has no RLlib
 # knob): BenchMARL's shipped reward_scale (benchmarl.yml), which took its value loss to the policy's order.
 NORM_REWARD_SCALE = 0.05
@@ -216,9 +219,10 @@ def train_rllib(args: TrainArgs) -> Path:
     """Train with RLlib, evaluate on the dev seeds and write the run directory; returns its path.
 
     The run directory holds config.json, args.json, hyperparams.json (RLlib's settings), evaluations.json
-    (as SB3's, plus each iteration's mean training return per team: RLlib's episode return sums the
-    agents'), best_module/ (the RLModule best on the evaluation seeds), checkpoint/ (the final algorithm),
-    checkpoints/ (every ``checkpoint_freq`` agent-steps) and training_curve.png.
+    (as SB3's, plus per iteration ``train_returns``: the mean training return per team, as RLlib's episode
+    return sums the agents', the policy's mean scale σ and the learner's losses, entropy, explained variance,
+    gradient norm and learning rate), best_module/ (the RLModule best on the evaluation seeds), checkpoint/
+    (the final algorithm), checkpoints/ (every ``checkpoint_freq`` agent-steps) and training_curve.png.
 
     Raises:
         UsageError: an argument is refused (before any work starts), naming its flag.
@@ -260,14 +264,18 @@ def train_rllib(args: TrainArgs) -> Path:
         if args.eval_freq > 0 and steps >= next_eval:
             evaluate(steps)
             next_eval += args.eval_freq
-        runners = algo.train()["env_runners"]
+        result = algo.train()
+        runners, learner = result["env_runners"], result.get("learners", {}).get(MODULE_ID, {})
         # Agent-steps, SB3's shared-mode timesteps: every agent acts at every env-step.
         steps = int(runners["num_env_steps_sampled_lifetime"]) * cfg.n_agents
         returns.append({"iteration": it + 1, "timesteps": steps, "wall_s": time.perf_counter() - t0,
                         # Per team, in the env's units (the learner's rewards carry the reward factor).
                         "team_return_mean": float(runners.get("episode_return_mean", math.nan))
                         / (cfg.n_agents * settings["reward_scale"]),
-                        "episodes": int(runners.get("num_episodes", 0))})
+                        "episodes": int(runners.get("num_episodes", 0)),
+                        # The Gaussian's mean scale σ (the free log σ, the module the env runners act with).
+                        "scale_mean": float(torch.exp(algo.get_module(MODULE_ID).pi.log_std).mean()),
+                        **{k: float(learner[k]) for k in _LEARNER_STATS if k in learner}})
         if args.verbose:
             print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
                   f"{returns[-1]['team_return_mean']:.2f}")
