@@ -1,11 +1,12 @@
-"""Do the outside learners learn? BenchMARL's MAPPO and IPPO runs of ``train.py --backend benchmarl``, read back.
+"""Do the outside learners learn? BenchMARL's MAPPO and IPPO and RLlib's PPO runs of ``train.py``, read back.
 
 Run: ``python benchmarks/bench_outside.py [--root runs/bm24] [--tasks small] [--algorithms mappo,ippo]
 [--seeds 0] [--quick] [--out DIR]`` (an algorithm's own seeds: ``--algorithms mappo,mappo_lr_decay@0+100+200``).
 
 Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained beforehand, e.g.
 ``train.py --backend benchmarl --algorithm mappo --scenario small --total-timesteps 2000000 --eval-freq 100000
---references greedy --out runs/bm24/small/mappo/seed0``; nothing is trained or played here) and reports, per
+--references greedy --out runs/bm24/small/mappo/seed0``; ``train.py --backend rllib``'s runs under the algorithm
+``rllib``; nothing is trained or played here) and reports, per
 run, the dev J along training against greedy's on the same dev seeds, and the health of the action
 distribution from the per-iteration diagnostics (``evaluations.json``'s ``train_returns``): its scale, the
 share of saturated actions, the PPO clip fraction and KL, and whether any logged value was non-finite. An
@@ -54,18 +55,26 @@ def read_run(run: Path) -> dict[str, Any]:
             "greedy_dev_J": ev.get("references", {}).get("greedy", {}).get("J_mean"),
             "timesteps": ev["total_timesteps"], "train_seconds": ev["train_seconds"],
             "queue_record": done.read_text().strip() if done.is_file() else None,
-            "scale": [[it["timesteps"], it["scale_mean"]] for it in tr],
+            # RLlib's runs before 2026-12-22 logged no scale
+            "scale": [[it["timesteps"], it["scale_mean"]] for it in tr if "scale_mean" in it],
             # runs of issue 19's settings logged no saturation
             "saturated_max": max((it["action_saturated_fraction"] for it in tr if "action_saturated_fraction" in it),
                                  default=None),
-            "clip_fraction_last": float(np.mean([it["clip_fraction"] for it in tr[-50:]])),
-            "kl_last": float(np.mean([it["kl_approx"] for it in tr[-50:]])), "finite": finite}
+            # RLlib logs neither (its PPO reports no clip fraction, and its loss here has no KL term).
+            "clip_fraction_last": _last(tr, "clip_fraction"), "kl_last": _last(tr, "kl_approx"), "finite": finite}
+
+
+def _last(tr: list[dict[str, Any]], key: str) -> float | None:
+    """The mean of ``key`` over the last 50 iterations; None when the learner did not log it."""
+    values = [it[key] for it in tr[-50:] if key in it]
+    return float(np.mean(values)) if values else None
 
 
 def render(r: dict[str, Any]) -> str:
     """The docs table of the runs."""
-    lines = [f"BenchMARL runs with the shipped settings (`benchmarl.yml`; `<algorithm>_<recipe>`: its `--recipe`), "
-             f"read from their run directories (a date: read then, from the saved results); dev J on "
+    lines = [f"BenchMARL runs with the shipped settings (`benchmarl.yml`; `<algorithm>_<recipe>`: its `--recipe`) "
+             f"and RLlib's PPO runs (`rllib`: `ppo.yml`'s block as RLlib maps it; its scale is the free Gaussian σ "
+             f"before the clip), read from their run directories (a date: read then, from the saved results); dev J on "
              f"20 dev seeds, greedy played on the same seeds; the action scale is the policy's mean Gaussian scale "
              f"(pre-tanh) per iteration; clip fraction and KL: means over the last 50 iterations. {measured(r)}:", "",
              "| task | algorithm | seed | agent-steps | train s (load) | dev J: start → best (at) → end | greedy dev J "
@@ -76,26 +85,35 @@ def render(r: dict[str, Any]) -> str:
         g = f"{x['greedy_dev_J']:.1f}" if x["greedy_dev_J"] is not None else "–"
         sat = f"{x['saturated_max']:.3f}" if x["saturated_max"] is not None else "–"
         seed = f"{x['seed']} ({x['read']})" if x.get("read") else f"{x['seed']}"
+        scale = f"{x['scale'][0][1]:.3f} → {x['scale'][-1][1]:.3f}" if x["scale"] else "–"
         lines.append(f"| {x['task']} | {x['algorithm']} | {seed} | {x['timesteps']:,} | "
                      f"{x['train_seconds']:.0f} ({load}) | {x['J_start']:.1f} → {x['J_best']:.1f} "
-                     f"({x['best_at'] / 1e6:.1f} M) → {x['J_end']:.1f} | {g} | {x['scale'][0][1]:.3f} → "
-                     f"{x['scale'][-1][1]:.3f} | {sat} | {x['clip_fraction_last']:.3f}, "
-                     f"{x['kl_last']:.4f} | {'yes' if x['finite'] else 'NO'} |")
+                     f"({x['best_at'] / 1e6:.1f} M) → {x['J_end']:.1f} | {g} | {scale} | {sat} | "
+                     f"{_fmt(x['clip_fraction_last'], 3)}, {_fmt(x['kl_last'], 4)} | "
+                     f"{'yes' if x['finite'] else 'NO'} |")
     variants = _variants(r["runs"])
     if any(len(v) > 1 for v in variants.values()):
         lines += ["", "Per variant, means ± sd over its seeds (dev J: the best evaluation and the last):", "",
                   "| task | variant | seeds | dev J best | dev J end | scale end | clip fraction (end) |",
                   "|---|---|---|---|---|---|---|"]
         for (task, alg), xs in variants.items():
+            scale = _spread([x["scale"][-1][1] if x["scale"] else None for x in xs], 3)
             lines.append(f"| {task} | {alg} | {len(xs)} | {_spread([x['J_best'] for x in xs])} | "
-                         f"{_spread([x['J_end'] for x in xs])} | {_spread([x['scale'][-1][1] for x in xs], 3)} | "
+                         f"{_spread([x['J_end'] for x in xs])} | {scale} | "
                          f"{_spread([x['clip_fraction_last'] for x in xs], 3)} |")
     lines += ["", f"Figure: `docs/img/{FIGURE.name}`."]
     return "\n".join(lines)
 
 
-def _spread(values: list[float], nd: int = 1) -> str:
-    """Mean ± sample sd (the value alone for one)."""
+def _fmt(value: float | None, nd: int) -> str:
+    """A logged number, or a dash where the learner did not log it."""
+    return "–" if value is None else f"{value:.{nd}f}"
+
+
+def _spread(values: list[float | None], nd: int = 1) -> str:
+    """Mean ± sample sd (the value alone for one; a dash where the learner did not log it)."""
+    if any(v is None for v in values):
+        return "–"
     if len(values) == 1:
         return f"{values[0]:.{nd}f}"
     return f"{np.mean(values):.{nd}f} ± {np.std(values, ddof=1):.{nd}f}"
@@ -129,7 +147,8 @@ def plot(r: dict[str, Any], path: Path) -> None:
             k = [y["seed"] for y in runs if y["algorithm"] == x["algorithm"]].index(x["seed"])
             look = {"color": f"C{variants.index(x['algorithm']) % 10}", "ls": styles[k % len(styles)], "lw": 1}
             ax.plot(cur[:, 0] / 1e6, cur[:, 1], marker="o", ms=2, label=label, **look)
-            bx.plot(sc[:, 0] / 1e6, sc[:, 1], label=label, **look)
+            if len(sc):
+                bx.plot(sc[:, 0] / 1e6, sc[:, 1], label=label, **look)
         g = runs[0]["greedy_dev_J"]
         if g is not None:
             ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
@@ -140,7 +159,7 @@ def plot(r: dict[str, Any], path: Path) -> None:
         bx.set_yscale("log")
         bx.set_title(f"{task}: the policy's mean action scale", fontsize=9)
         bx.set_xlabel("agent-steps (M)")
-        bx.set_ylabel("scale (pre-tanh)")
+        bx.set_ylabel("scale (BenchMARL: pre-tanh; RLlib: σ)")
         bx.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -153,9 +172,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", default=str(ROOT / "runs" / "bm24"), help="folder of <task>/<algorithm>/seed<S>")
     parser.add_argument("--tasks", default="small", help="comma-separated tasks")
-    parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms, each "
-                        "bare (shipped settings) or <algorithm>_<recipe> (the run directory's name), optionally "
-                        "with its own seeds: mappo_lr_decay@0+100+200")
+    parser.add_argument("--algorithms", default="mappo,ippo", help="comma-separated BenchMARL algorithms (or "
+                        "rllib: RLlib's PPO), each bare (shipped settings) or <algorithm>_<recipe> (the run "
+                        "directory's name), optionally with its own seeds: mappo_lr_decay@0+100+200")
     parser.add_argument("--seeds", default="0", help="comma-separated training seeds")
     add_output_args(parser, "bench_outside", "read the shipped provisional BenchMARL runs of small (CI)")
     a = parser.parse_args(argv)
