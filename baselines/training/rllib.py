@@ -274,7 +274,7 @@ def train_rllib(args: TrainArgs) -> Path:
                         / (cfg.n_agents * settings["reward_scale"]),
                         "episodes": int(runners.get("num_episodes", 0)),
                         # The Gaussian's mean scale σ (the free log σ, the module the env runners act with).
-                        "scale_mean": float(torch.exp(algo.get_module(MODULE_ID).pi.log_std).mean()),
+                        "scale_mean": float(torch.exp(algo.get_module(MODULE_ID).pi.log_std.detach()).mean()),
                         **{k: float(learner[k]) for k in _LEARNER_STATS if k in learner}})
         if args.verbose:
             print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
