@@ -135,7 +135,7 @@ def plot(r: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     tasks = sorted({x["task"] for x in r["runs"]})
-    fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.6 * len(tasks)), dpi=120, squeeze=False)
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(12, 4.0 * len(tasks)), dpi=120, squeeze=False)
     for (ax, bx), task in zip(axes, tasks):
         runs = [x for x in r["runs"] if x["task"] == task]
         # One colour per variant, one line style per seed of it, so that a variant's seeds read as one group.
@@ -143,24 +143,25 @@ def plot(r: dict[str, Any], path: Path) -> None:
         styles = ("-", "--", ":", "-.")
         for x in runs:
             cur, sc = np.array(x["curve"]), np.array(x["scale"])
-            label = f"{x['algorithm']} seed {x['seed']}"
-            k = [y["seed"] for y in runs if y["algorithm"] == x["algorithm"]].index(x["seed"])
+            seeds = [y["seed"] for y in runs if y["algorithm"] == x["algorithm"]]
+            k = seeds.index(x["seed"])
+            # One legend entry per variant (its seeds differ by line style).
+            label = f"{x['algorithm']} ({len(seeds)} seed{'s' * (len(seeds) > 1)})" if k == 0 else None
             look = {"color": f"C{variants.index(x['algorithm']) % 10}", "ls": styles[k % len(styles)], "lw": 1}
             ax.plot(cur[:, 0] / 1e6, cur[:, 1], marker="o", ms=2, label=label, **look)
             if len(sc):
                 bx.plot(sc[:, 0] / 1e6, sc[:, 1], label=label, **look)
-        g = runs[0]["greedy_dev_J"]
-        if g is not None:
-            ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
+        # Greedy as each run's training played it (the BenchMARL and RLlib runs used different greedy settings).
+        for i, g in enumerate(sorted({x["greedy_dev_J"] for x in runs if x["greedy_dev_J"] is not None})):
+            ax.axhline(g, color="k", ls=("--", ":")[i % 2], lw=1, label=f"greedy ({g:.1f})")
         ax.set_title(f"{task}: dev J (20 dev seeds)", fontsize=9)
         ax.set_xlabel("agent-steps (M)")
         ax.set_ylabel("hard J (lower is better)")
-        ax.legend(fontsize=7)
         bx.set_yscale("log")
         bx.set_title(f"{task}: the policy's mean action scale", fontsize=9)
         bx.set_xlabel("agent-steps (M)")
         bx.set_ylabel("scale (BenchMARL: pre-tanh; RLlib: σ)")
-        bx.legend(fontsize=7)
+        bx.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -246,14 +246,16 @@ def test_outside_summarises_variants_and_keeps_saved_runs(tmp_path: Path, monkey
                         "--out", str(tmp_path / "out")])
     (x,) = json.loads((tmp_path / "out" / "bench_outside.json").read_text())["runs"]
     assert (x["algorithm"], x["seed"], x["read"], x["J_best"]) == ("ippo", 7, "2026-01-02", best)
-    # An RLlib run logs no clip fraction, KL or saturation (and one made before 2026-12-22 no scale): dashes.
+    # An RLlib run logs no clip fraction, KL or saturation: dashes; its scale is the free σ from log_std_init -1.2.
     shutil.copytree(ROOT / "leaderboard" / "models" / "rllib-ppo" / "seed0" / "small",
                     tmp_path / "runs" / "small" / "rllib" / "seed0")
     bench_outside.main(["--root", str(tmp_path / "runs"), "--algorithms", "rllib", "--seeds", "0",
                         "--out", str(tmp_path / "out")])
     (x,) = json.loads((tmp_path / "out" / "bench_outside.json").read_text())["runs"]
-    assert x["clip_fraction_last"] is None and x["kl_last"] is None and x["scale"] == [] and x["finite"]
-    assert "| small | rllib | 0 | 23,040 |" in bench_outside.render({**r, "runs": [x]})
+    assert x["clip_fraction_last"] is None and x["kl_last"] is None and x["saturated_max"] is None and x["finite"]
+    assert abs(x["scale"][0][1] - 0.30) < 0.01 and x["timesteps"] == 2_000_640
+    assert "| small | rllib | 0 | 2,000,640 |" in bench_outside.render({**r, "runs": [x]})
+    assert "| 0.300 → 0.209 | – | –, – | yes |" in bench_outside.render({**r, "runs": [x]})
     with pytest.raises(SystemExit):  # a seed that is not an integer: a one-line usage error
         bench_outside.main(["--algorithms", "mappo@x", "--out", str(tmp_path / "out")])
     with pytest.raises(SystemExit, match="has no evaluations.json"):
