@@ -147,7 +147,8 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
             (_sortkey(m.get("P(>greedy)")), _interval(m.get("P(>greedy)"), 2), "num wide"),
             (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num wide"),
             (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num wide"),
-            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wide"),  # absent from boards built before it
+            # absent from boards built before it; wraps: a teacher of some tasks names them ("oracle-fast (small)")
+            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wide wrap"),
             (status, _e(status), "wide wrap"),
         ]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
