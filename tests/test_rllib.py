@@ -141,14 +141,21 @@ def test_a_recipe_applies_or_is_refused(tmp_path):
     import yaml
 
     table = yaml.safe_load((ROOT / "baselines" / "training" / "hyperparams" / "ppo.yml").read_text())
-    table["recipes"] = {"slow": {"learning_rate": 1e-4, "n_epochs": 2}, **table["recipes"]}
+    # Half an episode an iteration (small's episodes are 30 steps): every other iteration ends none.
+    table["recipes"] = {"slow": {"learning_rate": 1e-4, "n_epochs": 2, "n_steps": 15}, **table["recipes"]}
     hp = tmp_path / "hp.yml"
     hp.write_text(yaml.safe_dump(table))
     args = TrainArgs(scenario="small", backend="rllib", n_envs=2, total_timesteps=240, num_env_runners=0,
                      eval_episodes=1, eval_freq=0, references="", hyperparams=str(hp), recipe="slow",
                      out=str(tmp_path / "run"))
-    settings = json.loads((train_rllib(args) / "hyperparams.json").read_text())
-    assert settings["lr"] == 1e-4 and settings["num_epochs"] == 2
+    run = train_rllib(args)
+    settings = json.loads((run / "hyperparams.json").read_text())
+    assert settings["lr"] == 1e-4 and settings["num_epochs"] == 2 and settings["rollout_fragment_length"] == 15
+    # RLlib reports NaN where no episode ended; the run records none (and no NaN reaches evaluations.json).
+    text = (run / "evaluations.json").read_text()
+    returns = json.loads(text)["train_returns"]
+    assert [(it["episodes"], it["team_return_mean"] is None) for it in returns] == [(0, True), (2, False)] * 2
+    assert "NaN" not in text
     for recipe, key in (("mappo", "critic"), ("ppo_residual_suite_quiet", "residual")):
         with pytest.raises(UsageError, match=f"--recipe='{recipe}' sets .*'{key}'.* does not apply"):
             train_rllib(TrainArgs(scenario="small", backend="rllib", recipe=recipe, out=str(tmp_path / recipe)))

@@ -268,17 +268,20 @@ def train_rllib(args: TrainArgs) -> Path:
         runners, learner = result["env_runners"], result.get("learners", {}).get(MODULE_ID, {})
         # Agent-steps, SB3's shared-mode timesteps: every agent acts at every env-step.
         steps = int(runners["num_env_steps_sampled_lifetime"]) * cfg.n_agents
+        # RLlib reports NaN for both when no episode ended in the iteration's samples: None and 0 here, no NaN.
+        ret, episodes = float(runners.get("episode_return_mean", math.nan)), float(runners.get("num_episodes", 0))
         returns.append({"iteration": it + 1, "timesteps": steps, "wall_s": time.perf_counter() - t0,
                         # Per team, in the env's units (the learner's rewards carry the reward factor).
-                        "team_return_mean": float(runners.get("episode_return_mean", math.nan))
-                        / (cfg.n_agents * settings["reward_scale"]),
-                        "episodes": int(runners.get("num_episodes", 0)),
+                        "team_return_mean": ret / (cfg.n_agents * settings["reward_scale"])
+                        if math.isfinite(ret) else None,
+                        "episodes": int(episodes) if math.isfinite(episodes) else 0,
                         # The Gaussian's mean scale σ (the free log σ, the module the env runners act with).
                         "scale_mean": float(torch.exp(algo.get_module(MODULE_ID).pi.log_std.detach()).mean()),
                         **{k: float(learner[k]) for k in _LEARNER_STATS if k in learner}})
         if args.verbose:
+            ret = returns[-1]["team_return_mean"]
             print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
-                  f"{returns[-1]['team_return_mean']:.2f}")
+                  + ("– (no episode ended)" if ret is None else f"{ret:.2f}"))
         if steps >= next_ckpt:
             algo.save_to_path((run_dir / "checkpoints" / f"iter_{it + 1:05d}").resolve())
             next_ckpt += args.checkpoint_freq
