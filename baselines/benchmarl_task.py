@@ -18,7 +18,7 @@ from torchrl.data import Composite
 from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
 
 import pe_env
-from pe_env.observation import observation_slots, slot_bounds, to_unit_box
+from pe_env.observation import observation_unit_map
 from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
 
 __all__ = ["GROUP", "PursuitEvasionTask"]
@@ -72,7 +72,7 @@ class PursuitEvasionTask(TaskClass):
         """The policy's input for (..., N, D) float32 observations of the game: as the env hands them to it."""
         if not self.unit_box:
             return obs
-        return to_unit_box(obs, *slot_bounds(observation_slots(self.game)))
+        return observation_unit_map(self.game)(obs)
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         key = (GROUP, "action")

@@ -11,7 +11,7 @@ from pe_env.config import PEConfig
 
 __all__ = [
     "Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "slot_slice", "state_slots",
-    "to_unit_box", "unit_box_bounds",
+    "to_unit_box", "unit_box_bounds", "observation_unit_map",
 ]
 
 # float32 rounding of a difference can overshoot an exact bound by an ulp.
@@ -92,6 +92,12 @@ def to_unit_box(values: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nda
     """
     mid, half = 0.5 * (high.astype(np.float64) + low), 0.5 * (high.astype(np.float64) - low)
     return ((values - mid) / half).astype(np.float32)
+
+
+def observation_unit_map(cfg: PEConfig) -> functools.partial:
+    """``to_unit_box`` on (..., D) float32 observations of ``cfg``'s game, from their box (``observation_slots``)."""
+    low, high = slot_bounds(observation_slots(cfg))
+    return functools.partial(to_unit_box, low=low, high=high)
 
 
 def unit_box_bounds(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

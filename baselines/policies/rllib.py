@@ -5,7 +5,6 @@ Needs ``ray[rllib]`` (the ``rllib`` extra, in its own virtual env: it pins an ol
 
 from __future__ import annotations
 
-import functools
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +13,7 @@ import numpy as np
 
 from baselines.policies.base import Policy, check_trained_game
 from pe_env.config import PEConfig
-from pe_env.observation import observation_slots, slot_bounds, to_unit_box
+from pe_env.observation import observation_unit_map
 from pe_env.privileged import PublicInfo
 
 __all__ = ["MODULE_ID", "ModuleActor", "RLlibPolicy", "module_dir", "policy_input"]
@@ -36,10 +35,7 @@ def module_dir(run_dir: str | Path, which: str = "best") -> Path:
 def policy_input(cfg: PEConfig, unit_box: bool) -> Callable[[np.ndarray], np.ndarray] | None:
     """What the module sees of (..., N, D) float32 observations: mapped onto [-1, 1] from their box
     (``to_unit_box``) when the run's settings say ``unit_box``; None when it sees them unchanged."""
-    if not unit_box:
-        return None
-    low, high = slot_bounds(observation_slots(cfg))
-    return functools.partial(to_unit_box, low=low, high=high)
+    return observation_unit_map(cfg) if unit_box else None
 
 
 class ModuleActor:
