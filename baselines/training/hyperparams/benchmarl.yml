@@ -11,7 +11,8 @@
 random: &shipped
   n_envs: 16
   n_steps: 180
-  n_timesteps: 2.0e+6
+  # SB3's budget on the task (ppo.yml; the ppo entry's agent-steps): 8 M on random and paper, 2 M on small, 1 M on large.
+  n_timesteps: 8.0e+6
   reward_scale: 0.05
   unit_box: true
   normalize_advantage: true
@@ -19,7 +20,7 @@ random: &shipped
   # and the entropy bonus is 0.01. Best dev J 95.8 +- 2.6 and last 96.9 +- 3.7 with the scale held at 0.46, where the
   # settings before (recipe `before`, seeds 100 and 200) reached 104.8 +- 4.3 and drifted back to 108.1, the scale at 0.07.
   lr_schedule: linear
-  experiment:
+  experiment: &experiment
     lr: 3.0e-4
     gamma: 0.995
     on_policy_n_minibatch_iters: 5
@@ -38,6 +39,16 @@ paper: *shipped
 small:
   <<: *shipped
   n_steps: 60
+  n_timesteps: 2.0e+6
+# As ppo.yml's large block: 8 copies of 16 agents, 180 steps each an iteration, 1 M agent-steps (44 iterations), and
+# minibatches of SB3's 3,840 agent-steps (240 frames of 16 agents, 6 an epoch; random's 960 frames are 3,840 of 4).
+large:
+  <<: *shipped
+  n_envs: 8
+  n_timesteps: 1.0e+6
+  experiment:
+    <<: *experiment
+    on_policy_minibatch_size: 240
 
 # train.py --recipe NAME: one of these over the scenario's block.
 recipes:
