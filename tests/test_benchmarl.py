@@ -146,6 +146,20 @@ def test_settings_refuse_unknown_keys_and_count_agent_steps():
         train_benchmarl(TrainArgs(scenario="small", backend="benchmarl", algorithm="masac"))
 
 
+def test_every_task_has_a_block_at_sb3s_budget_in_whole_minibatches():
+    """benchmarl.yml covers the suite's tasks, each at the shipped SB3 PPO's agent-steps (issue 24's budget rule)."""
+    from baselines.leaderboard.suite import load_suite
+
+    sb3 = json.loads((ROOT / "leaderboard" / "entries" / "ppo.json").read_text())["training"]["agent_steps_per_run"]
+    for task, spec in load_suite().tasks.items():
+        hp = load_hyperparams(DEFAULT_HYPERPARAMS, task)  # the suite's tasks are named after their scenarios
+        n_agents = spec.config.n_agents
+        s = benchmarl_settings(hp, n_agents, int(float(hp["n_timesteps"])))
+        assert int(float(hp["n_timesteps"])) == sb3[task]
+        assert s["frames_per_iteration"] % s["experiment"]["on_policy_minibatch_size"] == 0, task
+        assert s["iterations"] * s["frames_per_iteration"] * n_agents >= sb3[task]
+
+
 def test_the_driver_sets_what_benchmarl_has_no_setting_for(tmp_path):
     """Standardised advantages on every group's loss, and the collector env's specs locked (step_mdp cached)."""
     from baselines.training.benchmarl import build_experiment
