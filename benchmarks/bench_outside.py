@@ -1,7 +1,8 @@
 """Do the outside learners learn? BenchMARL's MAPPO and IPPO and RLlib's PPO runs of ``train.py``, read back.
 
 Run: ``python benchmarks/bench_outside.py [--root runs/bm24] [--tasks small] [--algorithms mappo,ippo]
-[--seeds 0] [--quick] [--out DIR]`` (an algorithm's own seeds: ``--algorithms mappo,mappo_lr_decay@0+100+200``).
+[--seeds 0] [--quick] [--out DIR]`` (an algorithm's own seeds: ``--algorithms mappo,mappo_lr_decay@0+100+200``;
+one task's only: ``small/mappo_lr_decay@0+100+200``).
 
 Reads the finished run directories ``ROOT/<task>/<algorithm>/seed<S>`` (trained beforehand, e.g.
 ``train.py --backend benchmarl --algorithm mappo --scenario small --total-timesteps 2000000 --eval-freq 100000
@@ -13,7 +14,9 @@ share of saturated actions, the PPO clip fraction and KL, and whether any logged
 ``--algorithms`` item is an algorithm (its shipped settings) or ``<algorithm>_<recipe>`` (``train.py --recipe``,
 e.g. ``mappo_lr_decay``); with several seeds of one, a second table gives each variant's means and spread over
 seeds. A run whose directory is gone but which the saved results (``benchmarks/results/bench_outside.json``)
-hold is taken from them, marked with the date it was read. Table: ``docs/results.md``; figure:
+hold is taken from them, marked with the date it was read; failing that, a bare algorithm's run is read from the
+model its board entry ships (``leaderboard/models/benchmarl-<algorithm>/seed<S>/<task>``, ``rllib-ppo`` for
+``rllib``), whose evaluations.json is the run's own. Table: ``docs/results.md``; figure:
 ``docs/img/benchmarl_curves.png``. ``--quick`` (CI) reads the shipped provisional BenchMARL runs instead
 (``leaderboard/models/benchmarl-<algorithm>/seed0/small``).
 """
@@ -186,30 +189,40 @@ def main(argv: list[str] | None = None) -> None:
     if a.quick:
         a.tasks, seeds = "small", [0]
 
+    def shipped(task: str, alg: str, seed: int) -> Path:
+        entry = "rllib-ppo" if alg == "rllib" else f"benchmarl-{alg}"
+        return ROOT / "leaderboard" / "models" / entry / f"seed{seed}" / task
+
     def where(task: str, alg: str, seed: int) -> Path:
-        if a.quick:
-            return ROOT / "leaderboard" / "models" / f"benchmarl-{alg}" / f"seed{seed}" / task
-        return Path(a.root) / task / alg / f"seed{seed}"
+        return shipped(task, alg, seed) if a.quick else Path(a.root) / task / alg / f"seed{seed}"
 
     saved = {} if a.quick or not SAVED.is_file() else json.loads(SAVED.read_text())
     kept = {(x["task"], x["algorithm"], x["seed"]): {**x, "read": x.get("read") or saved["date"]}
             for x in saved.get("runs", [])}
-    variants = []  # (algorithm or algorithm_recipe, its seeds: its own after "@", else --seeds)
+    tasks = [t for t in a.tasks.split(",") if t]
+    # (task or None: every --tasks, algorithm or algorithm_recipe, its seeds: its own after "@", else --seeds)
+    variants = []
     for item in (x for x in a.algorithms.split(",") if x):
-        alg, _, own = item.partition("@")
+        task, _, rest = item.rpartition("/")
+        alg, _, own = rest.partition("@")
+        if task and task not in tasks:
+            parser.error(f"argument --algorithms: item {item!r} names task {task!r}; accepted: one of --tasks {tasks}")
         try:
-            variants.append((alg, [int(s) for s in own.split("+")] if own else seeds))
+            variants.append((task or None, alg, [int(s) for s in own.split("+")] if own else seeds))
         except ValueError:
-            parser.error(f"argument --algorithms: invalid item {item!r}; accepted: NAME or NAME@S1+S2 (integer seeds)")
+            parser.error(f"argument --algorithms: invalid item {item!r}; accepted: [TASK/]NAME or [TASK/]NAME@S1+S2 "
+                         "(integer seeds)")
     runs = []
-    for t in (t for t in a.tasks.split(",") if t):
-        for alg, alg_seeds in variants:
-            for s in alg_seeds:
+    for t in tasks:
+        for only, alg, alg_seeds in variants:
+            for s in alg_seeds if only in (None, t) else []:
                 run = where(t, alg, s)
                 if not (run / "evaluations.json").is_file() and (t, alg, s) in kept:
                     print(f"{run}: gone; taken from {SAVED.name} ({kept[t, alg, s]['read']})", file=sys.stderr)
                     runs.append(kept[t, alg, s])
                     continue
+                if not (run / "evaluations.json").is_file() and (shipped(t, alg, s) / "evaluations.json").is_file():
+                    run = shipped(t, alg, s)
                 runs.append({"task": t, "algorithm": alg, "seed": s, **read_run(run)})
     if not runs:
         parser.error("--tasks, --algorithms and --seeds name no run")

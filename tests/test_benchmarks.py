@@ -326,3 +326,24 @@ def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_ent
     with pytest.raises(ValueError, match="'typo' names no run"):
         run_choice("pe-bench-v2", residual, {**cands, "typo": "leaderboard/models/nothing/seed{seed}/{task}"}, seeds,
                    ["random"])
+
+
+def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(tmp_path: Path, monkeypatch) -> None:
+    """bench_outside: ``TASK/NAME`` runs on that task only; a gone bare run is read from its entry's model."""
+    sys.path.insert(0, str(BENCH))
+    import bench_outside
+
+    monkeypatch.setattr(bench_outside, "SAVED", tmp_path / "none.json")
+    root = tmp_path / "runs"  # empty: every run comes from leaderboard/models
+    bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "small/mappo@0,rllib@0",
+                        "--out", str(tmp_path / "out")])
+    r = json.loads((tmp_path / "out" / "bench_outside.json").read_text())
+    shipped = ROOT / "leaderboard" / "models" / "benchmarl-mappo" / "seed0" / "small"
+    assert [(x["task"], x["algorithm"], x["seed"]) for x in r["runs"]] == [("small", "mappo", 0), ("small", "rllib", 0)]
+    assert r["runs"][0]["J_best"] == bench_outside.read_run(shipped)["J_best"]
+    with pytest.raises(SystemExit):  # a task prefix outside --tasks is refused, naming it
+        bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "large/mappo@0",
+                            "--out", str(tmp_path / "out")])
+    with pytest.raises(SystemExit, match="has no evaluations.json"):  # no run, no saved row, no shipped model
+        bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "small/mappo_before@3",
+                            "--out", str(tmp_path / "out")])
