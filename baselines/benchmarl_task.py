@@ -18,14 +18,17 @@ from torchrl.data import Composite
 from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
 
 import pe_env
-from pe_env.observation import observation_unit_map
+from baselines.policies.features import SlotFeatures
+from pe_env.observation import observation_slots, slot_bounds, to_unit_box
 from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
 
-__all__ = ["GROUP", "PursuitEvasionTask"]
+__all__ = ["FEATURE_KEYS", "GROUP", "PursuitEvasionTask"]
 
 # The agents' group (all alike). The name TorchRL's PettingZooWrapper gave it, which the task used before it
 # was batched: the shipped BenchMARL models' weights are stored under it.
 GROUP = "agent"
+# SlotFeatures' inputs that a step's observation alone gives (baselines.policies.features).
+FEATURE_KEYS = ("agent_ids", "sort_targets", "claims")
 
 
 class PursuitEvasionTask(TaskClass):
@@ -41,6 +44,10 @@ class PursuitEvasionTask(TaskClass):
         reward_scale: the factor on the team reward the learner sees (> 0; 1 keeps the env's reward).
         unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes
             (``PursuitEvasionTorchRLEnv(unit_box=True)``); ``policy_input`` applies the same map for evaluation.
+        features: what the policy sees besides the observation, from the observation alone: a mapping of
+            ``SlotFeatures``' history-free keys (``FEATURE_KEYS``: ``agent_ids``, ``sort_targets``, ``claims``),
+            each off unless given; None or {} is the observation as the env gives it. Applied before ``unit_box``,
+            in training and in ``policy_input`` alike.
 
     Seeds: game copy k of an env built with ``seed`` S plays ``parallel_env(...).reset(seed=S + k)``'s
     episodes, then continues its own generator (BenchMARL would give every copy the same seed). Actions:
@@ -49,30 +56,42 @@ class PursuitEvasionTask(TaskClass):
     of the unclipped sample, as in SB3 and RLlib.
 
     Raises:
-        TypeError, ValueError: ``config`` is not a valid scenario and overrides, or ``reward_scale`` is not
-            positive (checked at once).
+        TypeError, ValueError: ``config`` is not a valid scenario and overrides, ``reward_scale`` is not
+            positive, or ``features`` holds a key outside ``FEATURE_KEYS`` (checked at once).
     """
 
-    def __init__(self, name: str, config: dict[str, Any], reward_scale: float = 1.0, unit_box: bool = False) -> None:
+    def __init__(self, name: str, config: dict[str, Any], reward_scale: float = 1.0, unit_box: bool = False,
+                 features: dict[str, Any] | None = None) -> None:
         super().__init__(name=name, config=config)
         if not (reward_scale > 0 and reward_scale < float("inf")):
             raise ValueError(f"reward_scale={reward_scale!r} is invalid; accepted: a finite number > 0")
         self.game = pe_env.make_config(**self.config)
         self.reward_scale, self.unit_box = float(reward_scale), bool(unit_box)
+        self.features = dict(features or {})
+        unknown = sorted(set(self.features) - set(FEATURE_KEYS))
+        if unknown:  # the others (previous action, accelerations, residual) need a step's history
+            raise ValueError(f"features has unknown keys {unknown}; accepted: {list(FEATURE_KEYS)}")
+        self._slots = None
+        if self.features:
+            self._slots = SlotFeatures(self.game, **{"agent_ids": False, **self.features})
+        low, high = slot_bounds(observation_slots(self.game))
+        self._obs_box = (low, high) if self._slots is None else self._slots.bounds(low, high)
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
-        game, unit_box = self.game, self.unit_box
+        game, unit_box, slots = self.game, self.unit_box, self._slots
+        box = None if slots is None else self._obs_box
         # BenchMARL trains on no infos (it drops the root "info" from its batches; only its csv logs showed their
         # means): none are reported, and the smooth-indicator parts, which double the cost of a step, not computed.
         return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
-                                                smooth_infos=False, unit_box=unit_box, infos=False)
+                                                smooth_infos=False, unit_box=unit_box, infos=False,
+                                                features=slots, features_bounds=box)
 
     def policy_input(self, obs: np.ndarray) -> np.ndarray:
         """The policy's input for (..., N, D) float32 observations of the game: as the env hands them to it."""
-        if not self.unit_box:
-            return obs
-        return observation_unit_map(self.game)(obs)
+        if self._slots is not None:
+            obs = self._slots(obs)
+        return to_unit_box(obs, *self._obs_box) if self.unit_box else obs
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:
         key = (GROUP, "action")
@@ -119,8 +138,10 @@ class PursuitEvasionTask(TaskClass):
 
     def __getstate__(self) -> dict[str, Any]:
         # The config is re-derived on unpickling, so a pickle never carries a stale copy of it.
-        return {"name": self.name, "config": self.config, "reward_scale": self.reward_scale, "unit_box": self.unit_box}
+        return {"name": self.name, "config": self.config, "reward_scale": self.reward_scale, "unit_box": self.unit_box,
+                "features": self.features}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # Pickles from before a key existed reload with its old behaviour.
-        self.__init__(state["name"], state["config"], state.get("reward_scale", 1.0), state.get("unit_box", False))
+        self.__init__(state["name"], state["config"], state.get("reward_scale", 1.0), state.get("unit_box", False),
+                      state.get("features"))

@@ -6,6 +6,7 @@ Needs torchrl (the ``torchrl`` extra, or BenchMARL's pin); ``import pe_env`` doe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -57,12 +58,21 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             (``observation.to_unit_box``; the physical units' magnitudes, up to tens, saturate a tanh network).
         infos: report the infos under "info"; False leaves them out of the specs and of every step (a learner
             that never reads them, such as BenchMARL, then does not carry them through its collector).
+        features: maps each step's (B, N, D) observations to (B, N, D') policy inputs (no state of its own: the same
+            observations give the same inputs), applied before ``unit_box``; the key keeps its name, "observation".
+        features_bounds: the (D',) low and high bounds of those inputs, for the spec and ``unit_box``; required
+            with ``features``.
     """
 
     def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
                  seed: int | None = None, group: str = "agents", smooth_infos: bool = True,
-                 unit_box: bool = False, infos: bool = True) -> None:
+                 unit_box: bool = False, infos: bool = True,
+                 features: Callable[[np.ndarray], np.ndarray] | None = None,
+                 features_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         cfg = config if config is not None else make_config("paper")
+        if (features is None) != (features_bounds is None):
+            raise ValueError("features and features_bounds go together; accepted: both (a map of the (B, N, D) "
+                             "observations and its (D',) low and high bounds) or neither")
         self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos)
         if not isinstance(group, str) or not group or group in DONE_KEYS + ("state", "info", "_reset"):
             raise ValueError(f"group={group!r} is invalid; accepted: a non-empty name other than the root keys "
@@ -71,7 +81,9 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         self.config, self.group, self.unit_box, self.infos = cfg, group, bool(unit_box), bool(infos)
         b, n = self.batched.num_envs, cfg.n_agents
         self._info = self._zero_info()  # updated in place: EnvBase's (nn.Module's) __setattr__ is slow per step
-        self.obs_box = (self.batched.obs_low, self.batched.obs_high)
+        self.features = features
+        self.obs_box = (self.batched.obs_low, self.batched.obs_high) if features_bounds is None else \
+            tuple(np.asarray(v, dtype=np.float32) for v in features_bounds)
         self.state_box = slot_bounds(state_slots(cfg))
         boxes = [self.obs_box, self.state_box]
         if self.unit_box:  # the boxes' own images, with float32 rounding's slack
@@ -120,6 +132,8 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         """The TensorDict of every copy's current observation, state, flags, infos and (after a step) reward."""
         b, n = self.batched.num_envs, self.config.n_agents
         state = self.batched.state()
+        if self.features is not None:
+            obs = np.asarray(self.features(obs), dtype=np.float32)
         if self.unit_box:
             obs, state = to_unit_box(obs, *self.obs_box), to_unit_box(state, *self.state_box)
         ended = self.batched.truncated[:, None]  # (B, 1)

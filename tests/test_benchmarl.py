@@ -102,6 +102,35 @@ def test_the_task_is_one_batched_env_whose_copies_get_consecutive_seeds():
     assert task.action_spec(env)[GROUP, "action"].shape == (n, 2)
 
 
+def test_features_are_the_slot_features_of_the_observation_in_training_and_evaluation():
+    """``features``: the env's input is SlotFeatures of the observation (then the unit box), as ``policy_input``'s."""
+    import pickle
+
+    from baselines.policies.features import SlotFeatures
+
+    feats = {"agent_ids": True, "sort_targets": "assigned"}
+    task = PursuitEvasionTask("random", {"scenario": "random"}, 0.05, True, feats)
+    env = task.get_env_fun(3, True, 7, "cpu")()
+    check_env_specs(env)
+    env.set_seed(7)
+    obs = env.reset()[GROUP, "observation"].numpy()
+    game = pe_env.make_config("random")
+    raw = np.stack([np.stack(list(pe_env.parallel_env("random").reset(seed=7 + k)[0].values())) for k in range(3)])
+    slots = SlotFeatures(game, agent_ids=True, sort_targets="assigned")
+    assert obs.shape == (3, game.n_agents, raw.shape[-1] + game.n_agents) == slots(raw).shape
+    np.testing.assert_allclose(task.policy_input(raw), obs, rtol=0, atol=1e-6)
+    assert np.abs(obs).max() <= 1.0 + 1e-6 and np.array_equal(obs[..., -game.n_agents:] > 0, np.broadcast_to(
+        np.eye(game.n_agents, dtype=bool), obs.shape[:-1] + (game.n_agents,)))  # one-hot ids, mapped to ±1
+    again = pickle.loads(pickle.dumps(task))  # config.pkl carries them: a reloaded policy sees the same inputs
+    assert again.features == feats and np.array_equal(again.policy_input(raw), task.policy_input(raw))
+    plain = PursuitEvasionTask("random", {"scenario": "random"}, 0.05, True)
+    assert plain.policy_input(raw).shape == raw.shape
+    with pytest.raises(ValueError, match=r"features has unknown keys \['prev_action'\]"):
+        PursuitEvasionTask("random", {"scenario": "random"}, features={"prev_action": True})
+    with pytest.raises(UsageError, match="features=.* has unknown keys"):
+        benchmarl_settings({**load_hyperparams(DEFAULT_HYPERPARAMS, "random"), "features": {"ids": True}}, 4, 4800)
+
+
 def test_the_clip_keeps_the_sample_and_a_nan_action_never_passes():
     task = PursuitEvasionTask("small", {"scenario": "small"})
     env = TransformedEnv(task.get_env_fun(1, True, 0, "cpu")(), task.get_env_transforms(None)[0])

@@ -53,6 +53,11 @@ def test_unit_box_maps_observation_and_state_onto_minus_one_one():
     torch.testing.assert_close(u["next", "info", "cost_hard"], r["next", "info", "cost_hard"], rtol=0, atol=0)
 
 
+def test_features_need_their_bounds():
+    with pytest.raises(ValueError, match="features and features_bounds go together"):
+        PursuitEvasionTorchRLEnv(SMALL, num_envs=2, features=lambda obs: obs)
+
+
 def test_without_infos_the_rollout_is_the_same_less_the_infos():
     """infos=False (the BenchMARL task's env) plays the same episodes and leaves out only the "info" entries."""
     full = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=4)

@@ -30,7 +30,7 @@ except ImportError as err:  # train.py imports this module only for --backend be
     raise UsageError(f"--backend benchmarl needs benchmarl ({type(err).__name__}: {err}); accepted: a virtual env "
                      "with the benchmarl extra (python -m venv .venv-benchmarl && . .venv-benchmarl/bin/activate && "
                      "pip install torch==2.13.0 && pip install -e \".[benchmarl]\" torch==2.13.0)") from None
-from baselines.benchmarl_task import GROUP, PursuitEvasionTask
+from baselines.benchmarl_task import FEATURE_KEYS, GROUP, PursuitEvasionTask
 from baselines.leaderboard.suite import load_suite
 from baselines.policies.benchmarl import BEST_CHECKPOINT, BenchmarlActor
 from baselines.policies.ppo import batched_hard_j
@@ -47,8 +47,8 @@ DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "benchma
 # these from the collected batch) are not read at all.
 _UNREAD = ("next", "collector", "done", "terminated", "truncated", *((GROUP, k) for k in (
     "done", "terminated", "truncated", "episode_reward", "logits", "loc", "scale")))
-_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "normalize_advantage", "lr_schedule",
-               "experiment", "algorithm", "model")
+_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "features", "normalize_advantage",
+               "lr_schedule", "experiment", "algorithm", "model")
 LR_SCHEDULES = ("constant", "linear")
 
 
@@ -61,6 +61,11 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
     unknown = sorted(set(hp) - set(_BLOCK_KEYS))
     if unknown:
         raise UsageError(f"--hyperparams: unknown keys {unknown}; accepted: {list(_BLOCK_KEYS)}")
+    features = hp.get("features") or {}
+    bad = sorted(set(features) - set(FEATURE_KEYS)) if isinstance(features, dict) else features
+    if bad:
+        raise UsageError(f"--hyperparams: features={features!r} has unknown keys {bad}; accepted: a mapping of "
+                         f"{list(FEATURE_KEYS)}")
     schedule = hp.get("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise UsageError(f"--hyperparams: lr_schedule={schedule!r} is invalid; accepted: {list(LR_SCHEDULES)}")
@@ -76,6 +81,7 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
                   "max_n_iters": max(1, math.ceil(total_timesteps / (frames * n_agents))), "max_n_frames": None}
     return {"frames_per_iteration": frames, "iterations": experiment["max_n_iters"],
             "reward_scale": float(hp.get("reward_scale", 1.0)), "unit_box": bool(hp.get("unit_box", False)),
+            "features": dict(features),
             "normalize_advantage": bool(hp.get("normalize_advantage", False)), "lr_schedule": schedule,
             "experiment": experiment,
             "algorithm": dict(hp.get("algorithm", {})), "model": dict(hp.get("model", {}))}
@@ -190,7 +196,8 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     """
     overrides = {k: v for k, v in cfg.to_dict().items() if k != "name"}
     task = PursuitEvasionTask(name=cfg.name, config={"scenario": cfg.name, **overrides},
-                              reward_scale=settings["reward_scale"], unit_box=settings.get("unit_box", False))
+                              reward_scale=settings["reward_scale"], unit_box=settings.get("unit_box", False),
+                              features=settings.get("features"))
     config = ExperimentConfig.get_from_yaml()
     for key, value in {**settings["experiment"], "loggers": ["csv"], "create_json": False, "evaluation": False,
                        "render": False, "train_device": "cpu", "sampling_device": "cpu", "buffer_device": "cpu",
