@@ -33,7 +33,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
 
     | key | shape | meaning |
     |---|---|---|
-    | (group, "observation") | (B, N, D) | each agent's observation (the ParallelEnv's Box) |
+    | (group, "observation") | (B, N, D) | each agent's observation (the ParallelEnv's Box; D' with ``features``) |
     | (group, "action") | (B, N, 2) | actions in [-1, 1]; outside it, NaN or inf: ValueError |
     | (group, "reward") | (B, N, 1) | the team reward −∫L dt of the step, for every agent |
     | (group, "done" / "terminated" / "truncated") | (B, N, 1) bool | per agent |
