@@ -20,7 +20,7 @@ from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
 import pe_env
 from baselines.policies.features import SlotFeatures
 from pe_env.observation import observation_slots, slot_bounds, to_unit_box
-from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
+from pe_env.torchrl_batched import REWARDS, PursuitEvasionTorchRLEnv
 
 __all__ = ["FEATURE_KEYS", "GROUP", "PursuitEvasionTask"]
 
@@ -48,6 +48,8 @@ class PursuitEvasionTask(TaskClass):
             ``SlotFeatures``' history-free keys (``FEATURE_KEYS``: ``agent_ids``, ``sort_targets``, ``claims``),
             each off unless given; None or {} is the observation as the env gives it. Applied before ``unit_box``,
             in training and in ``policy_input`` alike.
+        reward: what each agent is paid: "team" (the team reward) or "difference" (its difference reward, as SB3's
+            ``reward: difference``; ``PursuitEvasionTorchRLEnv``). J is scored on the team's cost either way.
 
     Seeds: game copy k of an env built with ``seed`` S plays ``parallel_env(...).reset(seed=S + k)``'s
     episodes, then continues its own generator (BenchMARL would give every copy the same seed). Actions:
@@ -61,13 +63,16 @@ class PursuitEvasionTask(TaskClass):
     """
 
     def __init__(self, name: str, config: dict[str, Any], reward_scale: float = 1.0, unit_box: bool = False,
-                 features: dict[str, Any] | None = None) -> None:
+                 features: dict[str, Any] | None = None, reward: str = "team") -> None:
         super().__init__(name=name, config=config)
         if not (reward_scale > 0 and reward_scale < float("inf")):
             raise ValueError(f"reward_scale={reward_scale!r} is invalid; accepted: a finite number > 0")
         self.game = pe_env.make_config(**self.config)
         self.reward_scale, self.unit_box = float(reward_scale), bool(unit_box)
         self.features = dict(features or {})
+        if reward not in REWARDS:
+            raise ValueError(f"reward={reward!r} is invalid; accepted: {list(REWARDS)}")
+        self.reward = reward
         unknown = sorted(set(self.features) - set(FEATURE_KEYS))
         if unknown:  # the others (previous action, accelerations, residual) need a step's history
             raise ValueError(f"features has unknown keys {unknown}; accepted: {list(FEATURE_KEYS)}")
@@ -79,13 +84,13 @@ class PursuitEvasionTask(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
-        game, unit_box, slots = self.game, self.unit_box, self._slots
+        game, unit_box, slots, reward = self.game, self.unit_box, self._slots, self.reward
         box = None if slots is None else self._obs_box
         # BenchMARL trains on no infos (it drops the root "info" from its batches; only its csv logs showed their
         # means): none are reported, and the smooth-indicator parts, which double the cost of a step, not computed.
         return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
                                                 smooth_infos=False, unit_box=unit_box, infos=False,
-                                                features=slots, features_bounds=box)
+                                                features=slots, features_bounds=box, reward=reward)
 
     def policy_input(self, obs: np.ndarray) -> np.ndarray:
         """The policy's input for (..., N, D) float32 observations of the game: as the env hands them to it."""
@@ -139,9 +144,9 @@ class PursuitEvasionTask(TaskClass):
     def __getstate__(self) -> dict[str, Any]:
         # The config is re-derived on unpickling, so a pickle never carries a stale copy of it.
         return {"name": self.name, "config": self.config, "reward_scale": self.reward_scale, "unit_box": self.unit_box,
-                "features": self.features}
+                "features": self.features, "reward": self.reward}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # Pickles from before a key existed reload with its old behaviour.
         self.__init__(state["name"], state["config"], state.get("reward_scale", 1.0), state.get("unit_box", False),
-                      state.get("features"))
+                      state.get("features"), state.get("reward", "team"))

@@ -11,12 +11,12 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from pe_env.config import PEConfig, make_config
-from pe_env.core import StepParts, advance, exogenous, quadrature_times, step_costs, target_velocities
+from pe_env.core import StepParts, advance, exogenous, quadrature_times, running_cost, step_costs, target_velocities
 from pe_env.observation import encode_observations, encode_state, observation_slots, slot_bounds, state_slots
 from pe_env.privileged import PrivilegedInfo
 from pe_env.sampling import sample_initial_positions, sample_targets
 
-__all__ = ["ENV_VERSION", "PursuitEvasionEnv", "check_actions", "reset_options", "step_info"]
+__all__ = ["ENV_VERSION", "PursuitEvasionEnv", "check_actions", "difference_costs", "reset_options", "step_info"]
 
 # Bumped by any change that can move J (dynamics, costs, dt, observation content); a benchmark suite
 # is frozen for one version (``baselines.leaderboard.suite``).
@@ -76,6 +76,24 @@ def step_info(cfg: PEConfig, parts: StepParts) -> dict[str, np.ndarray]:
     if agents is not None:  # per-agent shares as agent_energy, agent_sole_coverage, agent_detect
         info.update({f"agent_{k}": v for k, v in agents._asdict().items()})
     return {k: v for k, v in info.items() if v is not None}
+
+
+def difference_costs(cfg: PEConfig, info: dict[str, np.ndarray]) -> np.ndarray:
+    """Each agent's difference cost of a step, the negative of its difference reward D_i = G − G_{−i}.
+
+    G_{−i} is the team reward had agent i not been there (Wolpert & Tumer's wonderful-life utility), so
+    −D_i = w_E E_i + (w_n ∫ n_i dt − w_m ∫ (m_{−i} − m) dt) / (tf − t0), eqs. (10)–(12): ``running_cost`` with the
+    coverage term negated, agent i credited with the targets only it sees.
+
+    Args:
+        cfg: the game (hard indicator: the per-agent parts are hard counts).
+        info: a step's infos with the per-agent parts (``agent_energy``, ``agent_sole_coverage``,
+            ``agent_detect``, (..., N) each; ``BatchedPursuitEvasion(agent_parts=True)``).
+
+    Returns:
+        (..., N) costs.
+    """
+    return running_cost(cfg, info["agent_energy"], -info["agent_sole_coverage"], info["agent_detect"])
 
 
 class PursuitEvasionEnv(ParallelEnv):

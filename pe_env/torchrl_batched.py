@@ -18,12 +18,13 @@ from torchrl.envs import EnvBase
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig, make_config
 from pe_env.core import StepParts
-from pe_env.env import step_info
+from pe_env.env import difference_costs, step_info
 from pe_env.observation import slot_bounds, state_slots, to_unit_box, unit_box_bounds
 
-__all__ = ["DONE_KEYS", "PursuitEvasionTorchRLEnv"]
+__all__ = ["DONE_KEYS", "REWARDS", "PursuitEvasionTorchRLEnv"]
 
 DONE_KEYS = ("done", "terminated", "truncated")
+REWARDS = ("team", "difference")
 
 
 class PursuitEvasionTorchRLEnv(EnvBase):
@@ -35,7 +36,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     |---|---|---|
     | (group, "observation") | (B, N, D) | each agent's observation (the ParallelEnv's Box; D' with ``features``) |
     | (group, "action") | (B, N, 2) | actions in [-1, 1]; outside it, NaN or inf: ValueError |
-    | (group, "reward") | (B, N, 1) | the team reward −∫L dt of the step, for every agent |
+    | (group, "reward") | (B, N, 1) | the team reward −∫L dt of the step, for every agent (``reward="team"``) |
     | (group, "done" / "terminated" / "truncated") | (B, N, 1) bool | per agent |
     | "done" / "terminated" / "truncated" | (B, 1) bool | per copy (truncated at tf; never terminated) |
     | "state" | (B, S) | the global state for centralised critics (``PursuitEvasionEnv.state()``) |
@@ -62,18 +63,27 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             observations give the same inputs), applied before ``unit_box``; the key keeps its name, "observation".
         features_bounds: the (D',) low and high bounds of those inputs, for the spec and ``unit_box``; required
             with ``features``.
+        reward: "team" (every agent gets the team reward) or "difference" (agent i gets its difference reward
+            D_i = G − G_{−i}, ``env.difference_costs``; needs the hard indicator). J is the team's either way.
     """
 
     def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
                  seed: int | None = None, group: str = "agents", smooth_infos: bool = True,
                  unit_box: bool = False, infos: bool = True,
                  features: Callable[[np.ndarray], np.ndarray] | None = None,
-                 features_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 features_bounds: tuple[np.ndarray, np.ndarray] | None = None, reward: str = "team") -> None:
         cfg = config if config is not None else make_config("paper")
+        if reward not in REWARDS:
+            raise ValueError(f"reward={reward!r} is invalid; accepted: {list(REWARDS)}")
+        if reward == "difference" and cfg.indicator != "hard":
+            raise ValueError(f"reward='difference' needs indicator='hard', got {cfg.indicator!r} (the per-agent parts "
+                             "are hard counts)")
         if (features is None) != (features_bounds is None):
             raise ValueError("features and features_bounds go together; accepted: both (a map of the (B, N, D) "
                              "observations and its (D',) low and high bounds) or neither")
-        self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos)
+        self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos,
+                                             agent_parts=reward == "difference")
+        self.reward_mode = reward
         if not isinstance(group, str) or not group or group in DONE_KEYS + ("state", "info", "_reset"):
             raise ValueError(f"group={group!r} is invalid; accepted: a non-empty name other than the root keys "
                              f"{list(DONE_KEYS + ('state', 'info'))}")
@@ -140,8 +150,9 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         never = np.zeros_like(ended)
         flags = dict(zip(DONE_KEYS, (ended, never, ended.copy())))  # no two keys share memory
         agents = {"observation": obs, **{k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}}
-        if reward is not None:
-            agents["reward"] = np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1)
+        if reward is not None:  # (B,) team rewards for every agent, or (B, N) rewards of their own
+            agents["reward"] = (np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1) if reward.ndim == 1
+                                else reward.astype(np.float32)[..., None])
         # Every entry is a fresh CPU array of its spec's shape and dtype, so the tree is built without TensorDict's
         # per-entry validation (_new_unsafe takes the batch sizes as torch.Size, as given). It carries the env's
         # device: without it, EnvBase.step would copy the whole tree to set it as "next".
@@ -170,5 +181,8 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((self.group, "action")).detach().cpu().numpy()
         obs, reward, _, info = self.batched.step(action)
+        if self.reward_mode == "difference":
+            reward = -difference_costs(self.config, info)
+            info = {k: v for k, v in info.items() if not k.startswith("agent_")}  # (B, N): not the infos' (B,)
         self._info.update(info, t=self.batched.t)
         return self._output(obs, reward)

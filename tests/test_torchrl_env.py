@@ -58,6 +58,39 @@ def test_features_need_their_bounds():
         PursuitEvasionTorchRLEnv(SMALL, num_envs=2, features=lambda obs: obs)
 
 
+def test_difference_reward_pays_each_agent_its_own_and_leaves_the_team_cost():
+    """reward="difference": agent i gets −difference_costs of the step (as SB3's slot rewards); the infos are the team's."""
+    from pe_env.batched import BatchedPursuitEvasion
+    from pe_env.env import difference_costs
+
+    cfg, b = pe_env.make_config("random"), 3
+    team = PursuitEvasionTorchRLEnv(cfg, num_envs=b, seed=5)
+    diff = PursuitEvasionTorchRLEnv(cfg, num_envs=b, seed=5, reward="difference")
+    check_env_specs(diff, seed=5)
+    diff.set_seed(5)
+
+    def policy(td):  # a deterministic function of the observation: both envs get the same actions
+        return td.set(("agents", "action"), torch.tanh(td["agents", "observation"][..., :2]))
+
+    steps = 20
+    rt, rd = team.rollout(steps, policy=policy), diff.rollout(steps, policy=policy)
+    torch.testing.assert_close(rd["next", "info", "cost_hard"], rt["next", "info", "cost_hard"], rtol=0, atol=0)
+    ref = BatchedPursuitEvasion(cfg, b, smooth_infos=True, agent_parts=True)
+    ref.seed(5)
+    ref.reset()
+    for t in range(steps):
+        _, _, _, info = ref.step(rt["agents", "action"][:, t].numpy())
+        expected = -difference_costs(cfg, info)  # (B, N)
+        np.testing.assert_allclose(rd["next", "agents", "reward"][:, t, :, 0].numpy(), expected, rtol=1e-6, atol=1e-6)
+    # Agents are paid differently (their own shares), where the team reward pays all the same.
+    assert float(rd["next", "agents", "reward"].std(dim=2).max()) > 0
+    assert float(rt["next", "agents", "reward"].std(dim=2).max()) == 0
+    with pytest.raises(ValueError, match="reward='bogus' is invalid"):
+        PursuitEvasionTorchRLEnv(cfg, num_envs=1, reward="bogus")
+    with pytest.raises(ValueError, match="needs indicator='hard'"):
+        PursuitEvasionTorchRLEnv(pe_env.make_config("random", indicator="smooth"), num_envs=1, reward="difference")
+
+
 def test_without_infos_the_rollout_is_the_same_less_the_infos():
     """infos=False (the BenchMARL task's env) plays the same episodes and leaves out only the "info" entries."""
     full = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=4)

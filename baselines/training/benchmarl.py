@@ -35,6 +35,7 @@ from baselines.leaderboard.suite import load_suite
 from baselines.policies.benchmarl import BEST_CHECKPOINT, BenchmarlActor
 from baselines.policies.ppo import batched_hard_j
 from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run
+from pe_env.torchrl_batched import REWARDS
 
 __all__ = ["ALGORITHMS", "DEFAULT_HYPERPARAMS", "LR_SCHEDULES", "Diagnostics", "LinearLR", "benchmarl_settings",
            "build_experiment", "train_benchmarl"]
@@ -47,8 +48,8 @@ DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "benchma
 # these from the collected batch) are not read at all.
 _UNREAD = ("next", "collector", "done", "terminated", "truncated", *((GROUP, k) for k in (
     "done", "terminated", "truncated", "episode_reward", "logits", "loc", "scale")))
-_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward_scale", "unit_box", "features", "normalize_advantage",
-               "lr_schedule", "experiment", "algorithm", "model")
+_BLOCK_KEYS = ("n_envs", "n_steps", "n_timesteps", "reward", "reward_scale", "unit_box", "features",
+               "normalize_advantage", "lr_schedule", "experiment", "algorithm", "model")
 LR_SCHEDULES = ("constant", "linear")
 
 
@@ -66,6 +67,9 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
     if bad:
         raise UsageError(f"--hyperparams: features={features!r} has unknown keys {bad}; accepted: a mapping of "
                          f"{list(FEATURE_KEYS)}")
+    reward = hp.get("reward", "team")
+    if reward not in REWARDS:
+        raise UsageError(f"--hyperparams: reward={reward!r} is invalid; accepted: {list(REWARDS)}")
     schedule = hp.get("lr_schedule", "constant")
     if schedule not in LR_SCHEDULES:
         raise UsageError(f"--hyperparams: lr_schedule={schedule!r} is invalid; accepted: {list(LR_SCHEDULES)}")
@@ -81,7 +85,7 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
                   "max_n_iters": max(1, math.ceil(total_timesteps / (frames * n_agents))), "max_n_frames": None}
     return {"frames_per_iteration": frames, "iterations": experiment["max_n_iters"],
             "reward_scale": float(hp.get("reward_scale", 1.0)), "unit_box": bool(hp.get("unit_box", False)),
-            "features": dict(features),
+            "features": dict(features), "reward": reward,
             "normalize_advantage": bool(hp.get("normalize_advantage", False)), "lr_schedule": schedule,
             "experiment": experiment,
             "algorithm": dict(hp.get("algorithm", {})), "model": dict(hp.get("model", {}))}
@@ -145,7 +149,8 @@ class Diagnostics(Callback):
     def on_train_end(self, training_td, group: str) -> None:
         means = {k: float(v.float().mean()) for k, v in training_td.items() if v.numel()}
         steps = self.agent_steps()
-        # BenchMARL's mean return is of the scaled reward, over the episodes that ended in this iteration's batch.
+        # BenchMARL's mean return is of the scaled reward, over the episodes that ended in this iteration's batch (with
+        # reward difference, of the agents' own difference rewards, not the team's).
         ret = float(self.experiment.mean_return) / self.experiment.task.reward_scale
         rec = {"iteration": self.experiment.n_iters_performed + 1, "timesteps": steps,
                "wall_s": time.perf_counter() - self._t0, "team_return_mean": ret if math.isfinite(ret) else None,
@@ -197,7 +202,7 @@ def build_experiment(cfg, algorithm: str, settings: dict[str, Any], seed: int, s
     overrides = {k: v for k, v in cfg.to_dict().items() if k != "name"}
     task = PursuitEvasionTask(name=cfg.name, config={"scenario": cfg.name, **overrides},
                               reward_scale=settings["reward_scale"], unit_box=settings.get("unit_box", False),
-                              features=settings.get("features"))
+                              features=settings.get("features"), reward=settings.get("reward", "team"))
     config = ExperimentConfig.get_from_yaml()
     for key, value in {**settings["experiment"], "loggers": ["csv"], "create_json": False, "evaluation": False,
                        "render": False, "train_device": "cpu", "sampling_device": "cpu", "buffer_device": "cpu",

@@ -25,7 +25,7 @@ from baselines.policies.features import (
 )
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
-from pe_env.core import running_cost
+from pe_env.env import difference_costs
 from pe_env.observation import slot_bounds, state_slots
 
 REWARDS = ("team", "difference")
@@ -47,9 +47,7 @@ def slot_rewards(cfg: PEConfig, reward: str, team: np.ndarray, info: dict[str, n
         (B·N,) rewards, slot i·N + j = agent j of copy i.
     """
     if reward == "difference":
-        # running_cost with the coverage term negated: agent i is credited with the targets only it sees.
-        cost_i = running_cost(cfg, info["agent_energy"], -info["agent_sole_coverage"], info["agent_detect"])
-        return -cost_i.reshape(-1)
+        return -difference_costs(cfg, info).reshape(-1)
     return np.repeat(team, cfg.n_agents)
 
 

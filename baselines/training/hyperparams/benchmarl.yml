@@ -4,6 +4,7 @@
 # reward_scale: the factor on the team reward the learner sees (J is scored on the env's own cost);
 # unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes (the role of
 # SB3's VecNormalize of the observations; the physical units reach 64 km/h on `small`);
+# reward: what each agent is paid, team (the shipped blocks) or difference (its difference reward);
 # features: what the policy sees besides the observation (PursuitEvasionTask's, from the observation alone:
 # agent_ids, sort_targets, claims as SlotFeatures'); none in the shipped blocks;
 # normalize_advantage: standardise each minibatch's advantages, as SB3 does (BenchMARL's MAPPO and IPPO do not);
@@ -59,6 +60,11 @@ recipes:
   # Without them a shared policy sees the team's targets in index order and no way to tell the agents apart.
   assigned_ids:
     features: {agent_ids: true, sort_targets: assigned}
+  # The same, and each agent paid its difference reward D_i = G - G_-i (ppo.yml's reward: difference) instead of
+  # the team's: SB3's whole set of what its shared policy sees and is paid.
+  assigned_ids_difference:
+    features: {agent_ids: true, sort_targets: assigned}
+    reward: difference
   # Issue 24's candidates against the collapse of the earlier settings' exploration on `small` (scale 0.50 -> 0.04
   # by 2 M agent-steps while the clip fraction climbs to 0.2): one change each over them, for the dev seeds to
   # choose; `entropy_lr_decay` won and is the shipped block since 2026-12-18. Each recipe states both changed
