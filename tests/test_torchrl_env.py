@@ -59,7 +59,7 @@ def test_features_need_their_bounds():
 
 
 def test_difference_reward_pays_each_agent_its_own_and_leaves_the_team_cost():
-    """reward="difference": agent i gets −difference_costs of the step, as SB3's slot rewards; the infos stay the team's."""
+    """reward="difference": agent i gets −difference_costs of its step, as SB3's slot rewards; the infos: the team's."""
     from pe_env.batched import BatchedPursuitEvasion
     from pe_env.env import difference_costs
 
