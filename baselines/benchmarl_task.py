@@ -18,17 +18,34 @@ from torchrl.data import Composite
 from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
 
 import pe_env
-from baselines.policies.features import SlotFeatures
+from baselines.policies.features import TARGET_ORDERS, SlotFeatures
 from pe_env.observation import observation_slots, slot_bounds, to_unit_box
 from pe_env.torchrl_batched import REWARDS, PursuitEvasionTorchRLEnv
 
-__all__ = ["FEATURE_KEYS", "GROUP", "PursuitEvasionTask"]
+__all__ = ["FEATURE_KEYS", "GROUP", "PursuitEvasionTask", "check_features"]
 
 # The agents' group (all alike). The name TorchRL's PettingZooWrapper gave it, which the task used before it
 # was batched: the shipped BenchMARL models' weights are stored under it.
 GROUP = "agent"
 # SlotFeatures' inputs that a step's observation alone gives (baselines.policies.features).
 FEATURE_KEYS = ("agent_ids", "sort_targets", "claims")
+
+
+def check_features(features: Any) -> dict[str, Any]:
+    """``features`` as a dict of ``FEATURE_KEYS``; ValueError naming what is wrong (the accepted values) otherwise."""
+    accepted = (f"a mapping of {list(FEATURE_KEYS)}: agent_ids and claims booleans, sort_targets one of "
+                f"{list(TARGET_ORDERS)}")
+    if features is None:
+        return {}
+    if not isinstance(features, dict):
+        raise ValueError(f"features={features!r} is invalid; accepted: {accepted}")
+    # The others (previous action, accelerations, residual) need a step's history.
+    unknown = sorted(set(features) - set(FEATURE_KEYS))
+    bad = [k for k in ("agent_ids", "claims") if k in features and not isinstance(features[k], bool)]
+    if unknown or bad or features.get("sort_targets", "index") not in TARGET_ORDERS:
+        raise ValueError(f"features has unknown keys {unknown}" if unknown else f"features={features!r} is invalid"
+                         f"; accepted: {accepted}")
+    return dict(features)
 
 
 class PursuitEvasionTask(TaskClass):
@@ -69,13 +86,12 @@ class PursuitEvasionTask(TaskClass):
             raise ValueError(f"reward_scale={reward_scale!r} is invalid; accepted: a finite number > 0")
         self.game = pe_env.make_config(**self.config)
         self.reward_scale, self.unit_box = float(reward_scale), bool(unit_box)
-        self.features = dict(features or {})
         if reward not in REWARDS:
             raise ValueError(f"reward={reward!r} is invalid; accepted: {list(REWARDS)}")
+        if reward == "difference" and self.game.indicator != "hard":
+            raise ValueError(f"reward='difference' needs indicator='hard', got {self.game.indicator!r}")
         self.reward = reward
-        unknown = sorted(set(self.features) - set(FEATURE_KEYS))
-        if unknown:  # the others (previous action, accelerations, residual) need a step's history
-            raise ValueError(f"features has unknown keys {unknown}; accepted: {list(FEATURE_KEYS)}")
+        self.features = check_features(features)
         self._slots = None
         if self.features:
             self._slots = SlotFeatures(self.game, **{"agent_ids": False, **self.features})

@@ -222,6 +222,7 @@ def main(argv: list[str] | None = None) -> None:
                     runs.append(kept[t, alg, s])
                     continue
                 if not (run / "evaluations.json").is_file() and (shipped(t, alg, s) / "evaluations.json").is_file():
+                    print(f"{run}: gone; read from {shipped(t, alg, s)}", file=sys.stderr)
                     run = shipped(t, alg, s)
                 runs.append({"task": t, "algorithm": alg, "seed": s, **read_run(run)})
     if not runs:

@@ -25,6 +25,8 @@ __all__ = ["DONE_KEYS", "REWARDS", "PursuitEvasionTorchRLEnv"]
 
 DONE_KEYS = ("done", "terminated", "truncated")
 REWARDS = ("team", "difference")
+# The per-agent (B, N) step parts of BatchedPursuitEvasion(agent_parts=True), which the difference reward reads.
+AGENT_PARTS = ("agent_energy", "agent_sole_coverage", "agent_detect")
 
 
 class PursuitEvasionTorchRLEnv(EnvBase):
@@ -81,6 +83,12 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         if (features is None) != (features_bounds is None):
             raise ValueError("features and features_bounds go together; accepted: both (a map of the (B, N, D) "
                              "observations and its (D',) low and high bounds) or neither")
+        if features_bounds is not None:
+            low, high = (np.asarray(v, dtype=np.float32) for v in features_bounds)
+            if low.ndim != 1 or low.shape != high.shape or not (np.isfinite(low).all() and np.isfinite(high).all()
+                                                                 and (low <= high).all()):
+                raise ValueError(f"features_bounds of shapes {low.shape} and {high.shape} are invalid; accepted: two "
+                                 "finite (D',) arrays with low <= high")
         self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos,
                                              agent_parts=reward == "difference")
         self.reward_mode = reward
@@ -92,8 +100,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         b, n = self.batched.num_envs, cfg.n_agents
         self._info = self._zero_info()  # updated in place: EnvBase's (nn.Module's) __setattr__ is slow per step
         self.features = features
-        self.obs_box = (self.batched.obs_low, self.batched.obs_high) if features_bounds is None else \
-            tuple(np.asarray(v, dtype=np.float32) for v in features_bounds)
+        self.obs_box = (self.batched.obs_low, self.batched.obs_high) if features_bounds is None else (low, high)
         self.state_box = slot_bounds(state_slots(cfg))
         boxes = [self.obs_box, self.state_box]
         if self.unit_box:  # the boxes' own images, with float32 rounding's slack
@@ -144,6 +151,9 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         state = self.batched.state()
         if self.features is not None:
             obs = np.asarray(self.features(obs), dtype=np.float32)
+            if obs.shape != (b, n, self.obs_box[0].size):
+                raise ValueError(f"features returned shape {obs.shape}; accepted: ({b}, {n}, {self.obs_box[0].size}), "
+                                 "the width of features_bounds")
         if self.unit_box:
             obs, state = to_unit_box(obs, *self.obs_box), to_unit_box(state, *self.state_box)
         ended = self.batched.truncated[:, None]  # (B, 1)
@@ -183,6 +193,6 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         obs, reward, _, info = self.batched.step(action)
         if self.reward_mode == "difference":
             reward = -difference_costs(self.config, info)
-            info = {k: v for k, v in info.items() if not k.startswith("agent_")}  # (B, N): not the infos' (B,)
+            info = {k: v for k, v in info.items() if k not in AGENT_PARTS}  # (B, N): not the infos' (B,)
         self._info.update(info, t=self.batched.t)
         return self._output(obs, reward)

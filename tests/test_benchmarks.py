@@ -328,7 +328,8 @@ def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_ent
                    ["random"])
 
 
-def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(tmp_path: Path, monkeypatch) -> None:
+def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(tmp_path: Path, monkeypatch,
+                                                                              capsys) -> None:
     """bench_outside: ``TASK/NAME`` runs on that task only; a gone bare run is read from its entry's model."""
     sys.path.insert(0, str(BENCH))
     import bench_outside
@@ -341,9 +342,11 @@ def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(t
     shipped = ROOT / "leaderboard" / "models" / "benchmarl-mappo" / "seed0" / "small"
     assert [(x["task"], x["algorithm"], x["seed"]) for x in r["runs"]] == [("small", "mappo", 0), ("small", "rllib", 0)]
     assert r["runs"][0]["J_best"] == bench_outside.read_run(shipped)["J_best"]
+    assert f"read from {shipped}" in capsys.readouterr().err  # said, not silent
     with pytest.raises(SystemExit):  # a task prefix outside --tasks is refused, naming it
         bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "large/mappo@0",
                             "--out", str(tmp_path / "out")])
+    assert "names task 'large'" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="has no evaluations.json"):  # no run, no saved row, no shipped model
         bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "small/mappo_before@3",
                             "--out", str(tmp_path / "out")])

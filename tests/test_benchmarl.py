@@ -119,6 +119,12 @@ def test_features_are_the_slot_features_of_the_observation_in_training_and_evalu
     slots = SlotFeatures(game, agent_ids=True, sort_targets="assigned")
     assert obs.shape == (3, game.n_agents, raw.shape[-1] + game.n_agents) == slots(raw).shape
     np.testing.assert_allclose(task.policy_input(raw), obs, rtol=0, atol=1e-6)
+    # Independently: the slot features of the raw observation, mapped from their own box onto [-1, 1].
+    from pe_env.observation import observation_slots, slot_bounds, to_unit_box
+    expected = to_unit_box(slots(raw), *slots.bounds(*slot_bounds(observation_slots(game))))
+    np.testing.assert_allclose(obs, expected, rtol=0, atol=1e-6)
+    assert not np.allclose(expected, to_unit_box(SlotFeatures(game, agent_ids=True)(raw), *SlotFeatures(
+        game, agent_ids=True).bounds(*slot_bounds(observation_slots(game)))))  # the assigned order moved blocks
     assert np.abs(obs).max() <= 1.0 + 1e-6 and np.array_equal(obs[..., -game.n_agents:] > 0, np.broadcast_to(
         np.eye(game.n_agents, dtype=bool), obs.shape[:-1] + (game.n_agents,)))  # one-hot ids, mapped to ±1
     again = pickle.loads(pickle.dumps(task))  # config.pkl carries them: a reloaded policy sees the same inputs
@@ -127,7 +133,12 @@ def test_features_are_the_slot_features_of_the_observation_in_training_and_evalu
     assert plain.policy_input(raw).shape == raw.shape
     with pytest.raises(ValueError, match=r"features has unknown keys \['prev_action'\]"):
         PursuitEvasionTask("random", {"scenario": "random"}, features={"prev_action": True})
-    with pytest.raises(UsageError, match="features=.* has unknown keys"):
+    for bad in (["agent_ids"], {"claims": "no"}, {"sort_targets": "farthest"}):
+        with pytest.raises(ValueError, match="features=.* is invalid; accepted: a mapping"):
+            PursuitEvasionTask("random", {"scenario": "random"}, features=bad)
+    with pytest.raises(ValueError, match="reward='difference' needs indicator='hard'"):
+        PursuitEvasionTask("random", {"scenario": "random", "indicator": "smooth"}, reward="difference")
+    with pytest.raises(UsageError, match="--hyperparams: features has unknown keys"):
         benchmarl_settings({**load_hyperparams(DEFAULT_HYPERPARAMS, "random"), "features": {"ids": True}}, 4, 4800)
 
 

@@ -53,9 +53,15 @@ def test_unit_box_maps_observation_and_state_onto_minus_one_one():
     torch.testing.assert_close(u["next", "info", "cost_hard"], r["next", "info", "cost_hard"], rtol=0, atol=0)
 
 
-def test_features_need_their_bounds():
+def test_features_need_their_bounds_of_their_width():
     with pytest.raises(ValueError, match="features and features_bounds go together"):
         PursuitEvasionTorchRLEnv(SMALL, num_envs=2, features=lambda obs: obs)
+    with pytest.raises(ValueError, match="features_bounds of shapes"):
+        PursuitEvasionTorchRLEnv(SMALL, num_envs=2, features=lambda obs: obs, features_bounds=(np.ones(3), np.zeros(3)))
+    env = PursuitEvasionTorchRLEnv(SMALL, num_envs=2, features=lambda obs: obs, features_bounds=(-np.ones(3),
+                                                                                                np.ones(3)))
+    with pytest.raises(ValueError, match=r"features returned shape \(2, 2, \d+\); accepted: \(2, 2, 3\)"):
+        env.reset()
 
 
 def test_difference_reward_pays_each_agent_its_own_and_leaves_the_team_cost():

@@ -30,7 +30,7 @@ except ImportError as err:  # train.py imports this module only for --backend be
     raise UsageError(f"--backend benchmarl needs benchmarl ({type(err).__name__}: {err}); accepted: a virtual env "
                      "with the benchmarl extra (python -m venv .venv-benchmarl && . .venv-benchmarl/bin/activate && "
                      "pip install torch==2.13.0 && pip install -e \".[benchmarl]\" torch==2.13.0)") from None
-from baselines.benchmarl_task import FEATURE_KEYS, GROUP, PursuitEvasionTask
+from baselines.benchmarl_task import GROUP, PursuitEvasionTask, check_features
 from baselines.leaderboard.suite import load_suite
 from baselines.policies.benchmarl import BEST_CHECKPOINT, BenchmarlActor
 from baselines.policies.ppo import batched_hard_j
@@ -62,11 +62,10 @@ def benchmarl_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int) 
     unknown = sorted(set(hp) - set(_BLOCK_KEYS))
     if unknown:
         raise UsageError(f"--hyperparams: unknown keys {unknown}; accepted: {list(_BLOCK_KEYS)}")
-    features = hp.get("features") or {}
-    bad = sorted(set(features) - set(FEATURE_KEYS)) if isinstance(features, dict) else features
-    if bad:
-        raise UsageError(f"--hyperparams: features={features!r} has unknown keys {bad}; accepted: a mapping of "
-                         f"{list(FEATURE_KEYS)}")
+    try:
+        features = check_features(hp.get("features"))
+    except ValueError as err:
+        raise UsageError(f"--hyperparams: {err}") from None
     reward = hp.get("reward", "team")
     if reward not in REWARDS:
         raise UsageError(f"--hyperparams: reward={reward!r} is invalid; accepted: {list(REWARDS)}")
@@ -149,11 +148,12 @@ class Diagnostics(Callback):
     def on_train_end(self, training_td, group: str) -> None:
         means = {k: float(v.float().mean()) for k, v in training_td.items() if v.numel()}
         steps = self.agent_steps()
-        # BenchMARL's mean return is of the scaled reward, over the episodes that ended in this iteration's batch (with
-        # reward difference, of the agents' own difference rewards, not the team's).
+        # BenchMARL's mean return is of the scaled reward, over the episodes that ended in this iteration's batch: the
+        # team's, or with reward difference the mean of the agents' own difference returns (logged under its name).
         ret = float(self.experiment.mean_return) / self.experiment.task.reward_scale
+        key = "team_return_mean" if self.experiment.task.reward == "team" else "difference_return_mean"
         rec = {"iteration": self.experiment.n_iters_performed + 1, "timesteps": steps,
-               "wall_s": time.perf_counter() - self._t0, "team_return_mean": ret if math.isfinite(ret) else None,
+               "wall_s": time.perf_counter() - self._t0, key: ret if math.isfinite(ret) else None,
                **self._collected, **means}
         self.iterations.append(rec)
         bad = [k for k, v in means.items() if not math.isfinite(v)]
