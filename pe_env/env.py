@@ -16,7 +16,8 @@ from pe_env.observation import encode_observations, encode_state, observation_sl
 from pe_env.privileged import PrivilegedInfo
 from pe_env.sampling import sample_initial_positions, sample_targets
 
-__all__ = ["ENV_VERSION", "PursuitEvasionEnv", "check_actions", "difference_costs", "reset_options", "step_info"]
+__all__ = ["ENV_VERSION", "REWARDS", "PursuitEvasionEnv", "check_actions", "difference_costs", "reset_options",
+           "step_info"]
 
 # Bumped by any change that can move J (dynamics, costs, dt, observation content); a benchmark suite
 # is frozen for one version (``baselines.leaderboard.suite``).
@@ -76,6 +77,10 @@ def step_info(cfg: PEConfig, parts: StepParts) -> dict[str, np.ndarray]:
     if agents is not None:  # per-agent shares as agent_energy, agent_sole_coverage, agent_detect
         info.update({f"agent_{k}": v for k, v in agents._asdict().items()})
     return {k: v for k, v in info.items() if v is not None}
+
+
+# What a learner can pay each agent: the team reward, or its difference reward (difference_costs).
+REWARDS = ("team", "difference")
 
 
 def difference_costs(cfg: PEConfig, info: dict[str, np.ndarray]) -> np.ndarray:

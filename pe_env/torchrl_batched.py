@@ -18,13 +18,12 @@ from torchrl.envs import EnvBase
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig, make_config
 from pe_env.core import StepParts
-from pe_env.env import difference_costs, step_info
+from pe_env.env import REWARDS, difference_costs, step_info
 from pe_env.observation import slot_bounds, state_slots, to_unit_box, unit_box_bounds
 
 __all__ = ["DONE_KEYS", "REWARDS", "PursuitEvasionTorchRLEnv"]
 
 DONE_KEYS = ("done", "terminated", "truncated")
-REWARDS = ("team", "difference")
 # The per-agent (B, N) step parts of BatchedPursuitEvasion(agent_parts=True), which the difference reward reads.
 AGENT_PARTS = ("agent_energy", "agent_sole_coverage", "agent_detect")
 

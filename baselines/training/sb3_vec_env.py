@@ -25,10 +25,8 @@ from baselines.policies.features import (
 )
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
-from pe_env.env import difference_costs
+from pe_env.env import REWARDS, difference_costs
 from pe_env.observation import slot_bounds, state_slots
-
-REWARDS = ("team", "difference")
 
 __all__ = ["REWARDS", "TARGET_ORDERS", "PEVecEnv", "SlotFeatures", "add_agent_ids", "assigned_target",
            "slot_rewards", "sort_targets", "target_claims"]
