@@ -44,6 +44,13 @@ over ``--seeds``: per task each candidate's runs' dev J (untrained or clone, bes
 the candidate with the lowest mean best dev J (the dev seeds choose), and the composed entry's test scores, whose
 models must be the chosen candidate's runs (the same evaluations.json). Figure: ``docs/img/choice_tasks.png``.
 Nothing is replayed.
+
+``chain``: the teacher chain of one task step by step, over variants trained beforehand (``--task``,
+``--variants``: ``label=pattern`` pairs as ``--candidates``, ``--seeds``): per variant its demonstrations (episodes
+fitted, the teacher's planning), the clone's imitation error on held-out teacher states and its dev J, on how many
+dev seeds the clone beats greedy and its worst dev episode against greedy's (the tail that sinks the mean), DAgger's
+dev J by round, and fine-tuning's dev J from its start to its best and end, from each run's evaluations.json. Each
+task keeps its own table (``results["chain"][task]``). Figure: ``docs/img/chain_<task>.png``. Nothing is replayed.
 """
 
 from __future__ import annotations
@@ -65,7 +72,7 @@ from report import add_output_args, measured, parse_sections, provenance, publis
 
 from baselines.leaderboard.suite import load_suite  # noqa: E402
 
-SECTIONS = ("mpc", "learners", "ablation", "tasks", "residual", "choice")
+SECTIONS = ("mpc", "learners", "ablation", "tasks", "residual", "choice", "chain")
 FIGURE = ROOT / "docs" / "img" / "imitation.png"
 TASKS_FIGURE = ROOT / "docs" / "img" / "imitation_tasks.png"
 RESIDUAL_FIGURE = ROOT / "docs" / "img" / "residual_tasks.png"
@@ -612,6 +619,103 @@ def plot_choice(r: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def run_chain(task: str, variants: dict[str, str], seeds: list[int]) -> dict[str, Any]:
+    """Per variant on ``task``: each run's chain (``chain``) and the clone's dev episodes against greedy's.
+
+    ValueError for a variant without a finished run at every seed, a run trained without a teacher or with other
+    seeds, or runs whose greedy reference was played on other dev seeds than the clone's.
+    """
+    out: dict[str, Any] = {"task": task, "seeds": seeds, "variants": {}}
+    for label, pattern in variants.items():
+        runs = []
+        for sd in seeds:
+            run = ROOT / pattern.format(seed=sd, task=task)
+            if not (run / "evaluations.json").is_file():
+                raise ValueError(f"--variants {label!r} has no finished run at {run}; accepted: patterns of finished "
+                                 "runs at every seed of --seeds")
+            ev = json.loads((run / "evaluations.json").read_text())
+            args = json.loads((run / "args.json").read_text())
+            if not ev.get("imitation"):
+                raise ValueError(f"--variants {label!r}: {run} was trained without a teacher; accepted: runs of an "
+                                 "imitation recipe")
+            if int(args["seed"]) != sd:
+                raise ValueError(f"--variants {label!r}: {run} was trained with seed {args['seed']}; accepted: {sd}")
+            greedy = np.asarray(ev.get("references", {}).get("greedy", {}).get("J", []), dtype=float)
+            clone = np.asarray(ev["history"][0]["J"], dtype=float)  # the clone (or DAgger's kept round) plays first
+            if greedy.shape != clone.shape:
+                raise ValueError(f"--variants {label!r}: {run} has no greedy reference on its dev seeds; accepted: "
+                                 "runs trained with --references greedy")
+            runs.append({"seed": sd, **chain(run), "recipe": args.get("recipe"),
+                         "timesteps": int(ev["total_timesteps"]), "train_seconds": ev["train_seconds"],
+                         "greedy_dev_J": float(greedy.mean()), "start_wins": int((clone < greedy).sum()),
+                         "start_worst": float(clone.max()), "greedy_worst": float(greedy.max()),
+                         "dev_episodes": int(clone.size)})
+        out["variants"][label] = runs
+    return out
+
+
+def render_chain(r: dict[str, Any]) -> list[str]:
+    """One task's chain table: a row per variant, means over runs (± one standard deviation where it matters)."""
+    first = next(iter(r["variants"].values()))
+    lines = [f"The teacher chain on `{r['task']}`, step by step on the dev seeds ({len(r['seeds'])} training seeds "
+             f"each, seeds {', '.join(map(str, r['seeds']))}; dev J on {first[0]['dev_episodes']} dev seeds, greedy "
+             f"{first[0]['greedy_dev_J']:.1f} on the same seeds; MSE of the actor's mean action against the teacher's, "
+             "actions in [-1, 1]²; the start is the clone, or DAgger's kept round; means over runs). "
+             f"{measured(r)}:", "",
+             "| variant | demos fitted (teacher s) | held-out MSE | start dev J ± sd | start beats greedy on | "
+             "start's worst dev episode (greedy's) | DAgger dev J by round (label s) | "
+             "fine-tuning dev J: start → best → end | best ± sd | agent-steps | train s/run |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, runs in r["variants"].items():
+        curves = [np.array(x["dev_curve"])[:, 1] for x in runs]
+        starts = np.array([c[0] for c in curves])
+        bests = np.array([c.min() for c in curves])
+        sd = (lambda v: float(np.std(v, ddof=1)) if len(v) > 1 else 0.0)
+        dag = "—"
+        if runs[0].get("dagger"):
+            k = min(len(x["dagger"]) for x in runs)
+            dag = (" → ".join(f"{np.mean([x['dagger'][i]['dev_J'] for x in runs]):.1f}" for i in range(k))
+                   + f" (kept {', '.join(str(x['kept_round']) for x in runs)}; "
+                     f"{np.mean([x['label_s'] for x in runs]):.0f} s)")
+        lines.append(
+            f"| {label} | {runs[0]['demo_episodes']} ({runs[0]['demo_teacher_s']:.0f} s) | "
+            f"{np.mean([x['held_out_mse'] for x in runs]):.4f} | {starts.mean():.1f} ± {sd(starts):.1f} | "
+            f"{np.mean([x['start_wins'] for x in runs]):.1f} of {runs[0]['dev_episodes']} | "
+            f"{np.mean([x['start_worst'] for x in runs]):.1f} ({runs[0]['greedy_worst']:.1f}) | {dag} | "
+            f"{starts.mean():.1f} → {bests.mean():.1f} → {np.mean([c[-1] for c in curves]):.1f} | "
+            f"{bests.mean():.1f} ± {sd(bests):.1f} | {runs[0]['timesteps']:,} | "
+            f"{np.mean([x['train_seconds'] for x in runs]):.0f} |")
+    lines += ["", f"Figure: `docs/img/chain_{r['task']}.png`."]
+    return lines
+
+
+def plot_chain(r: dict[str, Any], path: Path) -> None:
+    """Each variant's dev J along fine-tuning (mean over runs, each run thin) against greedy's dev J."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for i, (label, runs) in enumerate(r["variants"].items()):
+        curves = [np.array(x["dev_curve"]) for x in runs]
+        n = min(len(c) for c in curves)
+        steps = curves[0][:n, 0] / 1e6
+        for c in curves:
+            ax.plot(c[:, 0] / 1e6, c[:, 1], color=f"C{i}", lw=0.6, alpha=0.4)
+        ax.plot(steps, np.mean([c[:n, 1] for c in curves], axis=0), "o-", color=f"C{i}", ms=3, lw=1.6, label=label)
+    g = next(iter(r["variants"].values()))[0]["greedy_dev_J"]
+    ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
+    ax.set_xlabel("PPO agent-steps (M); 0: the clone, or DAgger's kept round")
+    ax.set_ylabel("hard J, dev seeds (lower is better)")
+    ax.set_title(f"the teacher chain on {r['task']} ({len(r['seeds'])} seeds per variant; thin: each run)", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_mpc(task: str, seeds: list[int], every: list[int], suite: str | None = None) -> dict[str, Any]:
     """Open-loop ``oracle-fast`` and ``oracle-mpc`` (every K steps) on ``seeds`` of ``task``: J and seconds."""
     from baselines.evaluation.registry import make_policy
@@ -666,15 +770,17 @@ def render(results: dict[str, Any]) -> str:
         lines += render_residual(results["residual"]) + [""]
     if "choice" in results:
         lines += render_choice(results["choice"]) + [""]
+    for task in results.get("chain", {}):
+        lines += render_chain(results["chain"][task]) + [""]
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the sections, save the results and the docs block."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sections", default=",".join(s for s in SECTIONS if s != "choice"),
-                        help=f"comma-separated subset of {','.join(SECTIONS)} (default: all but choice, which needs "
-                        "--candidates)")
+    parser.add_argument("--sections", default=",".join(s for s in SECTIONS if s not in ("choice", "chain")),
+                        help=f"comma-separated subset of {','.join(SECTIONS)} (default: all but choice and chain, "
+                        "which need --candidates and --variants)")
     parser.add_argument("--mpc-task", default="random")
     parser.add_argument("--mpc-seeds", type=int, default=3, help="first dev seeds of --mpc-task")
     parser.add_argument("--every", default="30,90", help="oracle-mpc re-plan intervals, steps")
@@ -693,6 +799,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--choice-entry", default=str(CHOICE_ENTRY), help="leaderboard entry the choice section "
                         "reads (composed per task from --candidates)")
     parser.add_argument("--candidates", default=None, help="the choice section's candidates: comma-separated "
+                        "label=pattern, the pattern a run directory with {seed} and {task}")
+    parser.add_argument("--variants", default=None, help="the chain section's variants of --task: comma-separated "
                         "label=pattern, the pattern a run directory with {seed} and {task}")
     parser.add_argument("--tasks", default="small,random,paper,large", help="tasks of the tasks, residual and choice "
                         "sections")
@@ -773,8 +881,24 @@ def main(argv: list[str] | None = None) -> None:
             choice_section = run_choice(suite.name, Path(a.choice_entry), dict(pairs), seeds, tasks)
         except ValueError as err:  # EntryError included
             parser.error(f"--choice-entry={a.choice_entry!r}: {err}")
+    if a.variants is not None and "chain" not in sections:
+        parser.error(f"--variants={a.variants!r} is read by the chain section only; accepted: --sections with chain")
+    chain_section = None
+    if "chain" in sections and not a.quick:
+        pairs = [x.split("=", 1) for x in (a.variants or "").split(",") if x]
+        if (not pairs or any(len(x) != 2 or not x[0] or "{seed}" not in x[1] for x in pairs)
+                or len({x[0] for x in pairs}) != len(pairs)):
+            parser.error(f"--variants={a.variants!r} is invalid; accepted: comma-separated label=pattern with distinct "
+                         "non-empty labels, each pattern with {seed}")
+        if a.task not in suite.tasks:
+            parser.error(f"--task={a.task!r} is invalid; accepted: one of {sorted(suite.tasks)}")
+        try:
+            chain_section = run_chain(a.task, dict(pairs), seeds)
+        except ValueError as err:
+            parser.error(str(err))
     results: dict[str, Any] = {**provenance("bench_imitation.py", argv_used), "quick": a.quick, "suite": suite.name}
     saved = HERE / "results" / "bench_imitation.json"
+    old: dict[str, Any] = {}
     if a.out is None and not a.quick and saved.is_file():
         # The sections not run now stay as they were measured (each keeps its own command and date).
         old = json.loads(saved.read_text())
@@ -799,6 +923,9 @@ def main(argv: list[str] | None = None) -> None:
         results["residual"] = {**residual_section, **provenance("bench_imitation.py", argv_used)}
     if choice_section is not None:
         results["choice"] = {**choice_section, **provenance("bench_imitation.py", argv_used)}
+    if chain_section is not None:  # one table per task: the other tasks' stay as they were measured
+        results["chain"] = {**old.get("chain", {}),
+                            a.task: {**chain_section, **provenance("bench_imitation.py", argv_used)}}
     if tmp is not None:
         import shutil
 
@@ -813,6 +940,8 @@ def main(argv: list[str] | None = None) -> None:
             plot_tasks(results["residual"], RESIDUAL_FIGURE, "the base", "PPO correcting greedy-obs, no teacher")
         if "choice" in sections and "choice" in results:
             plot_choice(results["choice"], CHOICE_FIGURE)
+        if chain_section is not None:
+            plot_chain(results["chain"][a.task], ROOT / "docs" / "img" / f"chain_{a.task}.png")
 
 
 if __name__ == "__main__":

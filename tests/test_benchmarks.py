@@ -328,6 +328,30 @@ def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_ent
                    ["random"])
 
 
+def test_imitation_chain_reads_each_step_of_finished_runs_and_refuses_runs_without_a_teacher() -> None:
+    """bench_imitation's chain section: per variant the clone's dev J and its wins over greedy seed by seed, as the
+    runs' evaluations.json hold them; a teacher-free run or a missing seed is refused, naming the variant."""
+    sys.path.insert(0, str(BENCH))
+    from bench_imitation import render_chain, run_chain
+
+    seeds = [0, 100]
+    r = run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}"}, seeds)
+    runs = r["variants"]["student"]
+    assert [x["seed"] for x in runs] == seeds
+    for x in runs:
+        ev = json.loads((ROOT / f"leaderboard/models/student/seed{x['seed']}/small/evaluations.json").read_text())
+        clone, greedy = ev["history"][0]["J"], ev["references"]["greedy"]["J"]
+        assert x["start_wins"] == sum(c < g for c, g in zip(clone, greedy)) and x["start_worst"] == max(clone)
+        assert x["bc_dev_J"] == ev["imitation"]["bc"]["dev_J"] and x["dev_curve"][0][1] == ev["history"][0]["J_mean"]
+    table = "\n".join(render_chain({**r, "date": "d", "machine": "m", "load_average": [0.0, 0.0, 0.0],
+                                     "command": "c"}))
+    assert "| student | 400 (" in table and f"of {runs[0]['dev_episodes']} |" in table
+    with pytest.raises(ValueError, match="'residual'.* trained without a teacher"):
+        run_chain("small", {"residual": "leaderboard/models/ppo-residual/seed{seed}/{task}"}, seeds)
+    with pytest.raises(ValueError, match="'student' has no finished run at .*seed7"):
+        run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}"}, [0, 7])
+
+
 def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(tmp_path: Path, monkeypatch,
                                                                               capsys) -> None:
     """bench_outside: ``TASK/NAME`` runs on that task only; a gone bare run is read from its entry's model."""
