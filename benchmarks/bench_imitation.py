@@ -662,8 +662,8 @@ def render_chain(r: dict[str, Any]) -> list[str]:
              f"{first[0]['greedy_dev_J']:.1f} on the same seeds; MSE of the actor's mean action against the teacher's, "
              "actions in [-1, 1]²; the start is the clone, or DAgger's kept round; means over runs). "
              f"{measured(r)}:", "",
-             "| variant | demos fitted (teacher s) | held-out MSE | start dev J ± sd | start beats greedy on | "
-             "start's worst dev episode (greedy's) | DAgger dev J by round (label s) | "
+             "| variant | demos fitted (the set's planning s) | held-out MSE | start dev J ± sd | "
+             "start beats greedy on | start's worst dev episode (greedy's) | DAgger dev J by round (label s) | "
              "fine-tuning dev J: start → best → end | best ± sd | agent-steps | train s/run |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, runs in r["variants"].items():

@@ -345,7 +345,7 @@ def test_imitation_chain_reads_each_step_of_finished_runs_and_refuses_runs_witho
         assert x["bc_dev_J"] == ev["imitation"]["bc"]["dev_J"] and x["dev_curve"][0][1] == ev["history"][0]["J_mean"]
     table = "\n".join(render_chain({**r, "date": "d", "machine": "m", "load_average": [0.0, 0.0, 0.0],
                                      "command": "c"}))
-    assert "| student | 400 (" in table and f"of {runs[0]['dev_episodes']} |" in table
+    assert "| student | 400 (" in table and "planning s" in table and f"of {runs[0]['dev_episodes']} |" in table
     with pytest.raises(ValueError, match="'residual'.* trained without a teacher"):
         run_chain("small", {"residual": "leaderboard/models/ppo-residual/seed{seed}/{task}"}, seeds)
     with pytest.raises(ValueError, match="'student' has no finished run at .*seed7"):

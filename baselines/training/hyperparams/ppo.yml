@@ -113,6 +113,12 @@ recipes:
   kickstart_residual_suite:
     residual: suite
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
+  # DAgger on the tuned residual (session 14): the student drives, oracle-mpc re-planning every 40 steps from its
+  # states labels them (4 rounds of 16 episodes), then kickstarting from the kept round.
+  kickstart_residual_dagger:
+    residual: suite
+    imitation: {method: kickstart, start: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 40, stages: 2},
+                rounds: 4, round_episodes: 16, round_epochs: 10, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
   kickstart_oracle_hist:
     prev_action: true
     target_acc: true
