@@ -46,7 +46,8 @@ models must be the chosen candidate's runs (the same evaluations.json). Figure: 
 Nothing is replayed.
 
 ``chain``: the teacher chain of one task step by step, over variants trained beforehand (``--task``,
-``--variants``: ``label=pattern`` pairs as ``--candidates``, ``--seeds``): per variant its demonstrations (episodes
+``--variants``: ``label=pattern`` pairs as ``--candidates``, each over ``--seeds`` or its own ``@S+S`` after the
+pattern): per variant its demonstrations (episodes
 fitted, the teacher's planning), the clone's imitation error on held-out teacher states and its dev J, on how many
 dev seeds the clone beats greedy and its worst dev episode against greedy's (the tail that sinks the mean), DAgger's
 dev J by round, and fine-tuning's dev J from its start to its best and end, from each run's evaluations.json. Each
@@ -627,8 +628,13 @@ def run_chain(task: str, variants: dict[str, str], seeds: list[int]) -> dict[str
     """
     out: dict[str, Any] = {"task": task, "seeds": seeds, "variants": {}}
     for label, pattern in variants.items():
+        pattern, _, own = pattern.partition("@")
+        try:
+            run_seeds = [int(x) for x in own.split("+")] if own else seeds
+        except ValueError:
+            raise ValueError(f"--variants {label!r}: seeds {own!r} are invalid; accepted: @S+S+... integers") from None
         runs = []
-        for sd in seeds:
+        for sd in run_seeds:
             run = ROOT / pattern.format(seed=sd, task=task)
             if not (run / "evaluations.json").is_file():
                 raise ValueError(f"--variants {label!r} has no finished run at {run}; accepted: patterns of finished "
@@ -657,15 +663,15 @@ def run_chain(task: str, variants: dict[str, str], seeds: list[int]) -> dict[str
 def render_chain(r: dict[str, Any]) -> list[str]:
     """One task's chain table: a row per variant, means over runs (± one standard deviation where it matters)."""
     first = next(iter(r["variants"].values()))
-    lines = [f"The teacher chain on `{r['task']}`, step by step on the dev seeds ({len(r['seeds'])} training seeds "
-             f"each, seeds {', '.join(map(str, r['seeds']))}; dev J on {first[0]['dev_episodes']} dev seeds, greedy "
+    lines = [f"The teacher chain on `{r['task']}`, step by step on the dev seeds (training seeds per variant in "
+             f"its runs column; dev J on {first[0]['dev_episodes']} dev seeds, greedy "
              f"{first[0]['greedy_dev_J']:.1f} on the same seeds; MSE of the actor's mean action against the teacher's, "
              "actions in [-1, 1]²; the start is the clone, or DAgger's kept round; means over runs). "
              f"{measured(r)}:", "",
-             "| variant | demos fitted (the set's planning s) | held-out MSE | start dev J ± sd | "
+             "| variant | runs (seeds) | demos fitted (the set's planning s) | held-out MSE | start dev J ± sd | "
              "start beats greedy on | start's worst dev episode (greedy's) | DAgger dev J by round (label s) | "
              "fine-tuning dev J: start → best → end | best ± sd | agent-steps | train s/run |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, runs in r["variants"].items():
         curves = [np.array(x["dev_curve"])[:, 1] for x in runs]
         starts = np.array([c[0] for c in curves])
@@ -678,7 +684,8 @@ def render_chain(r: dict[str, Any]) -> list[str]:
                    + f" (kept {', '.join(str(x['kept_round']) for x in runs)}; "
                      f"{np.mean([x['label_s'] for x in runs]):.0f} s)")
         lines.append(
-            f"| {label} | {runs[0]['demo_episodes']} ({runs[0]['demo_teacher_s']:.0f} s) | "
+            f"| {label} | {len(runs)} ({', '.join(str(x['seed']) for x in runs)}) | "
+            f"{runs[0]['demo_episodes']} ({runs[0]['demo_teacher_s']:.0f} s) | "
             f"{np.mean([x['held_out_mse'] for x in runs]):.4f} | {starts.mean():.1f} ± {sd(starts):.1f} | "
             f"{np.mean([x['start_wins'] for x in runs]):.1f} of {runs[0]['dev_episodes']} | "
             f"{np.mean([x['start_worst'] for x in runs]):.1f} ({runs[0]['greedy_worst']:.1f}) | {dag} | "
@@ -708,7 +715,8 @@ def plot_chain(r: dict[str, Any], path: Path) -> None:
     ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
     ax.set_xlabel("PPO agent-steps (M); 0: the clone, or DAgger's kept round")
     ax.set_ylabel("hard J, dev seeds (lower is better)")
-    ax.set_title(f"the teacher chain on {r['task']} ({len(r['seeds'])} seeds per variant; thin: each run)", fontsize=10)
+    ax.set_title(f"the teacher chain on {r['task']} (thin: each run; thick: the mean over a variant's runs)",
+                 fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

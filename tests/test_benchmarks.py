@@ -345,11 +345,16 @@ def test_imitation_chain_reads_each_step_of_finished_runs_and_refuses_runs_witho
         assert x["bc_dev_J"] == ev["imitation"]["bc"]["dev_J"] and x["dev_curve"][0][1] == ev["history"][0]["J_mean"]
     table = "\n".join(render_chain({**r, "date": "d", "machine": "m", "load_average": [0.0, 0.0, 0.0],
                                      "command": "c"}))
-    assert "| student | 400 (" in table and "planning s" in table and f"of {runs[0]['dev_episodes']} |" in table
+    assert "| student | 2 (0, 100) | 400 (" in table and "planning s" in table
+    assert f"of {runs[0]['dev_episodes']} |" in table
+    own = run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}@200"}, seeds)
+    assert [x["seed"] for x in own["variants"]["student"]] == [200]  # a variant's own seeds over --seeds
     with pytest.raises(ValueError, match="'residual'.* trained without a teacher"):
         run_chain("small", {"residual": "leaderboard/models/ppo-residual/seed{seed}/{task}"}, seeds)
     with pytest.raises(ValueError, match="'student' has no finished run at .*seed7"):
         run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}"}, [0, 7])
+    with pytest.raises(ValueError, match="seeds 'x' are invalid"):
+        run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}@x"}, seeds)
 
 
 def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(tmp_path: Path, monkeypatch,
