@@ -212,10 +212,14 @@ def main(argv: list[str] | None = None) -> None:
         except ValueError:
             parser.error(f"argument --algorithms: invalid item {item!r}; accepted: [TASK/]NAME or [TASK/]NAME@S1+S2 "
                          "(integer seeds)")
-    runs = []
+    runs, seen = [], set()
     for t in tasks:
         for only, alg, alg_seeds in variants:
             for s in alg_seeds if only in (None, t) else []:
+                if (t, alg, s) in seen:  # twice would count the run twice in its variant's means
+                    parser.error(f"argument --algorithms: run {alg} seed {s} on {t} is named twice; accepted: each "
+                                 "run once")
+                seen.add((t, alg, s))
                 run = where(t, alg, s)
                 if not (run / "evaluations.json").is_file() and (t, alg, s) in kept:
                     print(f"{run}: gone; taken from {SAVED.name} ({kept[t, alg, s]['read']})", file=sys.stderr)

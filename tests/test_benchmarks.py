@@ -376,6 +376,10 @@ def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(t
         bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "large/mappo@0",
                             "--out", str(tmp_path / "out")])
     assert "names task 'large'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the same run named twice would count twice: refused, naming it
+        bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "small/mappo@0,mappo@0",
+                            "--out", str(tmp_path / "out")])
+    assert "mappo seed 0 on small is named twice" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="has no evaluations.json"):  # no run, no saved row, no shipped model
         bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "small/mappo_before@3",
                             "--out", str(tmp_path / "out")])
