@@ -783,6 +783,18 @@ def render(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def label_patterns(parser: argparse.ArgumentParser, flag: str, value: str | None,
+                   fields: tuple[str, ...]) -> list[list[str]]:
+    """``flag``'s comma-separated ``label=pattern`` pairs (distinct non-empty labels, each pattern holding every
+    field of ``fields``); anything else ends in ``parser.error`` naming the flag."""
+    pairs = [x.split("=", 1) for x in (value or "").split(",") if x]
+    if (not pairs or any(len(x) != 2 or not x[0] or any(f not in x[1] for f in fields) for x in pairs)
+            or len({x[0] for x in pairs}) != len(pairs)):
+        parser.error(f"{flag}={value!r} is invalid; accepted: comma-separated label=pattern with distinct non-empty "
+                     f"labels, each pattern with {' and '.join(fields)}")
+    return pairs
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the sections, save the results and the docs block."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -880,11 +892,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--candidates={a.candidates!r} is read by the choice section only; accepted: --sections with "
                      "choice")
     if "choice" in sections and not a.quick:
-        pairs = [x.split("=", 1) for x in (a.candidates or "").split(",") if x]
-        if (not pairs or any(len(x) != 2 or not x[0] or "{seed}" not in x[1] or "{task}" not in x[1] for x in pairs)
-                or len({x[0] for x in pairs}) != len(pairs)):
-            parser.error(f"--candidates={a.candidates!r} is invalid; accepted: comma-separated label=pattern with "
-                         "distinct non-empty labels, each pattern with {seed} and {task}")
+        pairs = label_patterns(parser, "--candidates", a.candidates, ("{seed}", "{task}"))
         try:
             choice_section = run_choice(suite.name, Path(a.choice_entry), dict(pairs), seeds, tasks)
         except ValueError as err:  # EntryError included
@@ -893,11 +901,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--variants={a.variants!r} is read by the chain section only; accepted: --sections with chain")
     chain_section = None
     if "chain" in sections and not a.quick:
-        pairs = [x.split("=", 1) for x in (a.variants or "").split(",") if x]
-        if (not pairs or any(len(x) != 2 or not x[0] or "{seed}" not in x[1] for x in pairs)
-                or len({x[0] for x in pairs}) != len(pairs)):
-            parser.error(f"--variants={a.variants!r} is invalid; accepted: comma-separated label=pattern with distinct "
-                         "non-empty labels, each pattern with {seed}")
+        pairs = label_patterns(parser, "--variants", a.variants, ("{seed}",))
         if a.task not in suite.tasks:
             parser.error(f"--task={a.task!r} is invalid; accepted: one of {sorted(suite.tasks)}")
         try:
