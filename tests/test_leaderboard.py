@@ -21,7 +21,7 @@ import pytest
 from baselines.leaderboard import stats
 from baselines.leaderboard.build import FIGURES, board_folder, build
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, validate_entry, verify_entry
-from baselines.leaderboard.jobs import job_of, run_jobs
+from baselines.leaderboard.jobs import job_of, read_records, run_jobs
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import SUITE_HASHES, canonical_hash, load_suite
 from pe_env import make_config
@@ -252,6 +252,99 @@ def test_verify_finds_tampering_early(stationary_entry, tmp_path):
     assert f"seed {seeds[0]}" in said and "the sample of 8 episodes" in said, said
     said = verify_entry(_consistent_edit(entry, 1, tmp_path / "second.json"), workers=2)  # the second is not
     assert f"seed {seeds[1]}" in said and f"the other {len(seeds) - 8} episodes" in said, said
+
+
+TEN = {("small", 0, 20_000 + k) for k in range(10)}  # a verify of 10: a sample of 8, then seeds 20002 and 20007
+RUN_JOBS = "baselines.leaderboard.entries.run_jobs"
+
+
+class _CutOff(Exception):
+    """A verify cut off, as a kill would, once some of its re-run records are in its cache."""
+
+
+def _cut_off_after(count: int):
+    """A ``run_jobs`` that plays its first ``count`` jobs (their records reach ``on_record``), then is cut off."""
+    def run(jobs, **kw):
+        run_jobs(list(jobs)[:count], **kw)
+        raise _CutOff
+    return run
+
+
+def _counting(played: list):
+    """A ``run_jobs`` that adds the jobs it is handed to ``played``."""
+    def run(jobs, **kw):
+        played.extend(jobs)
+        return run_jobs(jobs, **kw)
+    return run
+
+
+@pytest.mark.parametrize("edited", [None, 7])  # None: the entry passes; 7: seed 20007 edited, found by the 2nd stage
+def test_a_verify_cut_off_resumes_from_its_cache_with_the_same_answer(stationary_entry, tmp_path, monkeypatch, capsys,
+                                                                      edited):
+    entry = json.loads(stationary_entry.read_text())
+    path = stationary_entry if edited is None else _consistent_edit(entry, edited, tmp_path / "edited.json")
+    want = verify_entry(path, workers=1, episodes=TEN)  # no cache
+    assert (want is None) if edited is None else ("seed 20007" in want and "the other 2 episodes" in want), want
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(RUN_JOBS, _cut_off_after(5))
+    with pytest.raises(_CutOff):
+        verify_entry(path, workers=1, episodes=TEN, cache=cache)
+    [file] = cache.glob("*.jsonl")
+    cached = {r["seed"] for r in read_records(file)}
+    assert len(cached) == 5
+    played: list = []
+    monkeypatch.setattr(RUN_JOBS, _counting(played))
+    capsys.readouterr()
+    assert verify_entry(path, workers=1, episodes=TEN, cache=cache) == want
+    assert f"resuming from {file}: 5 of 10 episodes cached" in capsys.readouterr().err
+    assert len(played) == 5 and not cached & {j.seed for j in played}  # only the missing episodes re-played
+    assert not file.exists()  # an answer, a match or a mismatch, removes it
+
+
+def test_a_cached_record_that_disagrees_is_the_mismatch_a_fresh_one_would_be(stationary_entry, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(RUN_JOBS, _cut_off_after(5))
+    with pytest.raises(_CutOff):
+        verify_entry(stationary_entry, workers=1, episodes=TEN, cache=cache)
+    [file] = cache.glob("*.jsonl")
+    records = read_records(file)
+    seed = records[3]["seed"]
+    moved = lambda recs: [{**r, "m_bar": r["m_bar"] + 1e-3} if r["seed"] == seed else r for r in recs]
+    file.write_text("".join(json.dumps(r) + "\n" for r in moved(records)))
+    monkeypatch.setattr(RUN_JOBS, lambda jobs, **kw: moved(run_jobs(jobs, **kw)))  # the same record, freshly re-run
+    fresh = verify_entry(stationary_entry, workers=1, episodes=TEN)
+    assert f"seed {seed}: m_bar" in fresh and "the sample of 8 episodes" in fresh, fresh
+    played: list = []
+    monkeypatch.setattr(RUN_JOBS, _counting(played))
+    assert verify_entry(stationary_entry, workers=1, episodes=TEN, cache=cache) == fresh
+    # The cached record was compared, not re-played; the sample's 3 others were, and the rest never: the sample ends it.
+    assert len(played) == 3 and seed not in {j.seed for j in played}
+
+
+def test_the_verify_cache_is_keyed_by_the_entry_bytes_the_episodes_and_the_code(stationary_entry, tmp_path,
+                                                                                 monkeypatch, capsys):
+    cache = tmp_path / "cache"
+    text = stationary_entry.read_text()
+    assert text.count('"description": ""') == 1
+    described = tmp_path / "described.json"
+    described.write_text(text.replace('"description": ""', '"description": "x"'))  # as valid, one byte more
+    monkeypatch.setattr(RUN_JOBS, _cut_off_after(1))
+
+    def new_files(path: Path, episodes: set) -> set[Path]:
+        before = set(cache.glob("*.jsonl"))
+        with pytest.raises(_CutOff):
+            verify_entry(path, workers=1, episodes=episodes, cache=cache)
+        return set(cache.glob("*.jsonl")) - before
+
+    assert len(new_files(stationary_entry, TEN)) == 1
+    assert not new_files(stationary_entry, TEN) and "1 of 10 episodes cached" in capsys.readouterr().err
+    assert len(new_files(described, TEN)) == 1
+    assert len(new_files(stationary_entry, set(sorted(TEN)[:9]))) == 1
+    monkeypatch.setattr("baselines.leaderboard.entries.git_commit", lambda: "0" * 40)
+    assert len(new_files(stationary_entry, TEN)) == 1
+    monkeypatch.setattr("baselines.leaderboard.entries.package_versions", lambda: {"python": "0"})
+    assert len(new_files(stationary_entry, TEN)) == 1
+    assert "resuming" not in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("edit, message", [

@@ -82,8 +82,8 @@ class EvalArgs:
                 "file and the reference entries in --entries (the oracle takes about a minute per episode)"})
     cache: str = field(default="runs/references", metadata={"help": "--build-references' resumable cache folder"})
     jobs_cache: str = field(default="runs/leaderboard-jobs", metadata={
-        "help": "--leaderboard's resumable per-job cache folder: a killed evaluation, run again, resumes and "
-                "writes the same entry"})
+        "help": "resumable per-episode cache folder of --leaderboard and --verify: a killed evaluation, run again, "
+                "resumes and writes the same entry; a killed verify resumes and gives the same answer"})
     workers: int | None = field(default=None, metadata={
         "help": "worker processes (default: all cores)", "min": 1})
     backend: str = field(default="process", metadata={"help": "where jobs run", "choices": list(BACKENDS)})
@@ -282,7 +282,7 @@ def _verify(args: EvalArgs) -> None:
 
     try:
         mismatch = verify_entry(args.verify, tasks=_tasks(args), workers=args.workers, backend=args.backend,
-                                address=args.address)
+                                address=args.address, cache=args.jobs_cache)
     except EntryError as err:
         raise UsageError(str(err)) from None
     if mismatch:

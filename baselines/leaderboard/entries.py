@@ -20,6 +20,7 @@ import math
 import os
 import platform
 import sys
+from collections.abc import Iterator
 from functools import cache
 from importlib import metadata
 from pathlib import Path
@@ -294,9 +295,10 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
     code = policy_code(policy)
     if code is not None:
         method["code"] = code
-    context = {"artefacts": artefacts, "method": method, "versions": package_versions()}
-    records = _run_cached(jobs, cache, context, workers=workers, backend=backend, address=address,
-                          desc=f"{policy} episodes")
+    shown = ("name", "description", "url")  # the method's fields that no record depends on
+    context = {"artefacts": artefacts, "method": {k: v for k, v in method.items() if k not in shown}}
+    path = None if cache is None else _cache_path(cache, jobs, context)
+    [records] = _run_cached([jobs], path, workers=workers, backend=backend, address=address, desc=f"{policy} episodes")
     episodes = [{k: r[k] for k in ("task", "run", "seed", *RECORD_FIELDS)} for r in records]
     entry = {
         "schema_version": 1,
@@ -308,8 +310,8 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
     }
     validate_entry(entry, base)
     write_atomic(out, json.dumps(entry, indent=1, sort_keys=True) + "\n")
-    if cache is not None:
-        _cache_path(cache, jobs, context).unlink(missing_ok=True)
+    if path is not None:
+        path.unlink(missing_ok=True)
     return entry
 
 
@@ -318,25 +320,44 @@ def _is_provisional(track: str, runs: int) -> bool:
     return track == "learned" and runs < MIN_RUNS
 
 
+def _project_code() -> str:
+    """SHA-256 over every ``.py`` file of the project's packages: the code a ``-dirty`` commit does not pin."""
+    files: dict[str, str] = {}
+    for name in PROJECT_PACKAGES:
+        root = Path(importlib.import_module(name).__file__).resolve().parent
+        files.update({p.relative_to(root.parent).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                      for p in sorted(root.rglob("*.py"))})
+    return canonical_hash(files)
+
+
 def _cache_path(cache: str | Path, jobs: list[Job], context: dict[str, Any]) -> Path:
-    method = {k: v for k, v in context["method"].items() if k not in ("name", "description", "url")}
-    key = canonical_hash({"jobs": [[j.task, j.policy, j.kwargs, j.run, j.seed, j.suite] for j in jobs],
-                          "method": method, "artefacts": context["artefacts"], "versions": context["versions"]})
+    """The cache file in the folder ``cache`` of ``jobs`` under ``context`` (JSON: whatever else decides a record).
+
+    Its name hashes both with the code (the commit, the project's ``.py`` files) and the package versions, so that
+    a record is never read back under other jobs, inputs, code or versions.
+    """
+    key = canonical_hash({"jobs": [[j.task, j.policy, j.kwargs, j.run, j.seed, j.suite, j.path] for j in jobs],
+                          "context": context, "commit": git_commit(), "code": _project_code(),
+                          "versions": package_versions()})
     return Path(cache) / f"{key[:24]}.jsonl"
 
 
-def _run_cached(jobs: list[Job], cache: str | Path | None, context: dict[str, Any], **run: Any) -> list[dict]:
-    """``run_jobs`` over the jobs missing from the cache file of (``jobs``, ``context``); records sorted."""
-    if cache is None:
-        return run_jobs(jobs, **run)
-    path = _cache_path(cache, jobs, context)
-    wanted = {job_key(j.__dict__) for j in jobs}
-    done = {job_key(r): r for r in read_records(path) if job_key(r) in wanted}
-    todo = [j for j in jobs if job_key(j.__dict__) not in done]
+def _run_cached(stages: list[list[Job]], path: Path | None, **run: Any) -> Iterator[list[dict[str, Any]]]:
+    """Each stage's records, sorted, as ``run_jobs`` gives them; a stage is played only when its records are asked for.
+
+    With a cache file ``path`` (None: none), the jobs whose records it holds are not played again, and each new
+    record is appended to it as it arrives; one line on stderr says how many were cached.
+    """
+    wanted = {job_key(j.__dict__) for part in stages for j in part}
+    done = {job_key(r): r for r in read_records(path) if job_key(r) in wanted} if path is not None else {}
     if done:
-        print(f"resuming from {path}: {len(done)} of {len(jobs)} episodes cached", file=sys.stderr)
-    new = run_jobs(todo, on_record=lambda rec: append_record(path, rec), **run)
-    return sorted([*done.values(), *new], key=lambda r: (r["policy"], *job_key(r)))
+        print(f"resuming from {path}: {len(done)} of {len(wanted)} episodes cached", file=sys.stderr)
+    keep = None if path is None else lambda rec: append_record(path, rec)
+    for part in stages:
+        keys = [job_key(j.__dict__) for j in part]
+        todo = [j for j, k in zip(part, keys) if k not in done]
+        new = run_jobs(todo, on_record=keep, **run) if todo else []
+        yield sorted([*(done[k] for k in keys if k in done), *new], key=lambda r: (r["policy"], *job_key(r)))
 
 
 def _backend(path: Path) -> str | None:
@@ -615,7 +636,7 @@ def _check_reference(entry: dict[str, Any], suite: Suite) -> None:
 
 def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int | None = None,
                  backend: str = "process", address: str | None = None,
-                 episodes: set[tuple[str, int, int]] | None = None) -> str | None:
+                 episodes: set[tuple[str, int, int]] | None = None, cache: str | Path | None = None) -> str | None:
     """Re-run every episode of the entry at ``path`` (optionally only ``tasks``) from its artefacts.
 
     Cheap checks first, so that a tampered entry is refused early: each record's internal consistency
@@ -625,6 +646,11 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
     Args:
         episodes: only these (task, run, seed) episodes (a sample, e.g. CI's check that no entry rots);
             ValueError when one of them is not in the entry.
+        cache: folder of the re-run cache: each re-run record is appended to ``<cache>/<key>.jsonl`` as it
+            arrives (key: a hash of the entry file's bytes, the jobs re-run, the code and the package versions),
+            so that a verify cut off and run again resumes and gives the same answer, a cached record compared
+            exactly as a fresh one. The file is removed once there is an answer, a match or a mismatch (final
+            for that key: a fixed entry has other bytes); only a cut-off verify leaves it. None: no cache.
 
     Returns:
         None when every re-run number matches its record to ``RERUN_TOL`` and every record its own sums to
@@ -649,11 +675,22 @@ def verify_entry(path: str | Path, tasks: list[str] | None = None, workers: int 
     picked = [jobs[round(i * (len(jobs) - 1) / max(1, n - 1))] for i in range(n)]  # distinct: the step is >= 1
     chosen = set(picked)
     rest = [j for j in jobs if j not in chosen]
-    for stage, part in ((f"the sample of {len(picked)} episodes re-run first", picked),
-                        (f"the other {len(rest)} episodes", rest)):
-        if not part:
-            continue
-        for new in run_jobs(part, workers=workers, backend=backend, address=address, desc="verifying"):
+    stages = [(f"the sample of {len(picked)} episodes re-run first", picked), (f"the other {len(rest)} episodes", rest)]
+    file = None
+    if cache is not None:  # the entry's bytes pin its artefacts' and its outside code's hashes, load_entry checked
+        file = _cache_path(cache, jobs, {"entry_sha256": hashlib.sha256(path.read_bytes()).hexdigest()})
+    mismatch = _first_mismatch(stages, recorded, file, workers=workers, backend=backend, address=address,
+                               desc="verifying")
+    if file is not None:
+        file.unlink(missing_ok=True)
+    return mismatch
+
+
+def _first_mismatch(stages: list[tuple[str, list[Job]]], recorded: dict[tuple[str, int, int], dict[str, Any]],
+                    file: Path | None, **run: Any) -> str | None:
+    """The first re-run number that disagrees with its record, stage by stage (each named in the message)."""
+    for (stage, _), records in zip(stages, _run_cached([part for _, part in stages], file, **run)):
+        for new in records:
             rec = recorded[job_key(new)]
             for k in RECORD_FIELDS:
                 if abs(new[k] - rec[k]) > RERUN_TOL * max(1.0, abs(rec[k])):
