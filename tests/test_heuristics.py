@@ -7,9 +7,16 @@ import pytest
 
 from baselines.evaluation.registry import make_policy
 from baselines.evaluation.rollout import run_episode
-from baselines.policies.heuristics import GreedyAvoidPolicy, GreedyPolicy, assign_targets, pursuit_velocities
+from baselines.policies.heuristics import (
+    GreedyAvoidObsPolicy,
+    GreedyAvoidPolicy,
+    GreedyPolicy,
+    assign_targets,
+    pursuit_velocities,
+)
 from pe_env import make_config
 from pe_env.env import PursuitEvasionEnv
+from pe_env.privileged import PublicInfo
 
 SMALL_SEEDS = range(8)
 
@@ -103,6 +110,33 @@ def test_greedy_avoid_steps_out_of_range_of_a_fixed_beam():
     assert avoid.parts["detect_hard"].sum() < 0.2 * greedy.parts["detect_hard"].sum()
     assert avoid.parts["missed_hard"].sum() == 0  # the target stays covered
     assert avoid.metrics()["J_hard"] < 0.5 * greedy.metrics()["J_hard"]
+
+
+def test_greedy_avoid_obs_plays_greedy_avoid_from_the_observations_alone():
+    """Through the harness's PublicInfo guard (a read of the targets' laws would end the episode), and on the same
+    states as greedy-avoid from the second step on: the observed laws are the episode's up to float32."""
+    cfg = make_config("random")
+    env = PursuitEvasionEnv(cfg)
+    theirs, mine = GreedyAvoidPolicy(), GreedyAvoidObsPolicy()
+    assert not mine.uses_privileged_info and mine.track == "heuristic"
+    obs, _ = env.reset(seed=10001)
+    theirs.reset(env.privileged)
+    mine.reset(PublicInfo(cfg, "greedy-avoid-obs"))  # what the harness hands it
+    agree, steps = 0, 40
+    for k in range(steps):  # the first 40 of 360 steps
+        o = np.stack([obs[a] for a in env.possible_agents])
+        a_theirs, a_mine = theirs.act(o, env.t), mine.act(o, env.t)
+        # 2 % of the speed limit: the velocities towards the targets' predicted positions carry the float32
+        # rounding of the observed laws (up to 0.016 measured on this seed, where other steps agree to 1e-6)
+        agree += k > 0 and np.allclose(a_mine, a_theirs, atol=2e-2)
+        obs, *_ = env.step(dict(zip(env.possible_agents, a_theirs)))
+    assert agree == steps - 1
+    # Whole episodes drift apart where a near-tie of two candidates goes the other way (small, 3 dev seeds: 46.7
+    # against greedy-avoid's 50.5): as good as greedy-avoid within 5 % on average.
+    seeds = range(10000, 10003)
+    j = {n: np.mean([run_episode(make_config("small"), make_policy(n), s)[0].metrics()["J_hard"] for s in seeds])
+         for n in ("greedy-avoid-obs", "greedy-avoid")}
+    assert j["greedy-avoid-obs"] < 1.05 * j["greedy-avoid"], j
 
 
 @pytest.mark.parametrize(("kwargs", "param"), [

@@ -33,6 +33,7 @@ POLICIES: dict[str, str] = {
     "greedy": "baselines.policies.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",
     "greedy-obs": "baselines.policies.heuristics:GreedyObsPolicy",
+    "greedy-avoid-obs": "baselines.policies.heuristics:GreedyAvoidObsPolicy",
 }
 
 

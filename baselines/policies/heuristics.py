@@ -1,9 +1,10 @@
 """Heuristic baselines: Hungarian pursuit (``greedy``), pursuit that steers out of the beams (``greedy-avoid``)
-and Hungarian pursuit from the observations alone (``greedy-obs``).
+and both from the observations alone (``greedy-obs``, ``greedy-avoid-obs``).
 
-The first two read the agents' own positions from the observation and the targets' and observers' laws from
-the env's privileged information (eqs. 33–35); ``greedy-obs`` rebuilds the targets' laws from two consecutive
-observations (``pursuit.observed_laws``). Each commands a velocity held over one control step.
+The first two read the agents' own positions from the observation and the targets' laws from the env's
+privileged information (eq. 33), the observers' (eqs. 34–35) from the public configuration; the ``-obs`` forms
+rebuild the targets' laws from two consecutive observations (``pursuit.observed_laws``). Each commands a
+velocity held over one control step.
 """
 
 from __future__ import annotations
@@ -20,13 +21,15 @@ from baselines.policies.pursuit import (
     assign_targets,
     check_pursuit_settings,
     greedy_actions,
+    observed_laws,
     pursuit_velocities,
 )
 from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
 from pe_env.observation import observation_slots, slot_slice
 from pe_env.privileged import PrivilegedInfo, PublicInfo
 
-__all__ = ["GreedyAvoidPolicy", "GreedyObsPolicy", "GreedyPolicy", "assign_targets", "pursuit_velocities"]
+__all__ = ["GreedyAvoidObsPolicy", "GreedyAvoidPolicy", "GreedyObsPolicy", "GreedyPolicy", "assign_targets",
+           "pursuit_velocities"]
 
 
 class GreedyPolicy(Policy):
@@ -65,25 +68,29 @@ class GreedyPolicy(Policy):
         self._assignment = None
         self._switches = 0
 
-    def _greedy(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """(agents' positions (N, 2) km, greedy velocities (N, 2) km/h); updates the assignment."""
+    def _laws(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The targets' laws (33) the rule plays on: a, b, c, each (M, 2) in km/h², km/h, km; here the episode's."""
+        return self._info.target_a, self._info.target_b, self._info.target_c
+
+    def _greedy(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """(agents' positions (N, 2) km, greedy velocities (N, 2) km/h, the laws ``_laws`` gave); updates the
+        assignment."""
         if self._info is None:
             raise ValueError("reset(info) must be called before act()")
-        info, cfg = self._info, self._info.config
+        cfg = self._info.config
         x = obs[:, self._pos].astype(float)
-        xi = info.target_positions(min(t + self.lead, cfg.tf))
+        a, b, c = self._laws(obs, t)
+        xi = target_positions(a, b, c, min(t + self.lead, cfg.tf))
         dist = np.linalg.norm(x[:, None, :] - xi[None, :, :], axis=-1)
         new = assign_targets(dist, cfg.agent_range, self._assignment, self.hysteresis)
         if self._assignment is not None:
             self._switches += int(np.count_nonzero(new != self._assignment))
         self._assignment = new
-        j = new
-        v = pursuit_velocities(cfg, x, t, info.target_a[j], info.target_b[j], info.target_c[j],
-                               self.hold * cfg.agent_range, self.leash)
-        return x, v
+        v = pursuit_velocities(cfg, x, t, a[new], b[new], c[new], self.hold * cfg.agent_range, self.leash)
+        return x, v, (a, b, c)
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
-        _, v = self._greedy(obs, t)
+        _, v, _ = self._greedy(obs, t)
         return np.clip(v / self._info.config.max_speed, -1.0, 1.0).astype(np.float32)
 
     def solve_info(self) -> dict[str, float]:
@@ -221,11 +228,10 @@ class GreedyAvoidPolicy(GreedyPolicy):
         return np.clip(np.concatenate([held, riding], axis=1), -half, half)
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
-        x, v_g = self._greedy(obs, t)
-        info = self._info
-        cfg = info.config
+        x, v_g, laws = self._greedy(obs, t)
+        cfg = self._info.config
         j = self._assignment
-        a, b, c = info.target_a[j][:, None], info.target_b[j][:, None], info.target_c[j][:, None]  # (N, 1, 2)
+        a, b, c = (k[j][:, None] for k in laws)  # (N, 1, 2)
         h = max(1, min(self._steps, round((cfg.tf - t) / cfg.dt)))
         xi = target_positions(a[:, None], b[:, None], c[:, None], t + cfg.dt * np.arange(h + 1))[:, :, 0]  # (N, H+1, 2)
         xs = self.candidate_paths(x, v_g, xi)  # (N, C, H+1, 2)
@@ -252,6 +258,33 @@ class GreedyAvoidPolicy(GreedyPolicy):
     def solve_info(self) -> dict[str, float]:
         share = self._picked_greedy / self._decisions if self._decisions else 0.0
         return {**super().solve_info(), "greedy_share": share}
+
+
+class GreedyAvoidObsPolicy(GreedyAvoidPolicy):
+    """``greedy-avoid``'s rule on what the agents see: no privileged information.
+
+    The targets' laws (33) are rebuilt from the last two observations (``pursuit.observed_laws``, as
+    ``greedy-obs`` does; the first step assumes no acceleration), and the observers' laws (34–35) come from the
+    public configuration, as they do for ``greedy-avoid``. The candidate paths, their look-ahead score and the
+    settings are ``greedy-avoid``'s.
+    """
+
+    name = "greedy-avoid-obs"
+    uses_privileged_info = False
+
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
+        super().reset(info, seed)
+        self._prev: np.ndarray | None = None
+
+    def _laws(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a, b, c, _ = observed_laws(self._info.config, obs, self._prev)
+        return a, b, c
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        act = super().act(obs, t)
+        self._prev = obs
+        return act
 
 
 def _polar_grid(radii: tuple[float, ...], headings: int) -> np.ndarray:
