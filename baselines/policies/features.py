@@ -12,7 +12,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from baselines.policies.pursuit import HOLD, LEAD, check_pursuit_settings, greedy_actions, target_accelerations
+from baselines.policies.pursuit import (
+    HOLD,
+    LEAD,
+    avoid_actions,
+    check_pursuit_settings,
+    greedy_actions,
+    target_accelerations,
+)
 from pe_env.config import PEConfig
 from pe_env.observation import observation_slots, slot_slice, state_slots
 
@@ -21,17 +28,18 @@ TARGET_ORDERS = ("index", "nearest", "assigned")
 __all__ = ["RESIDUAL_KEYS", "TARGET_ORDERS", "SlotFeatures", "add_agent_ids", "assigned_target", "claims_bound",
            "residual_settings", "sort_targets", "target_accelerations", "target_claims", "target_order"]
 
-# The residual base's settings (``greedy_actions``'s): look-ahead h, hold fraction of r, hysteresis km, leash.
-RESIDUAL_KEYS = ("lead", "hold", "hysteresis", "leash")
+# The residual base's settings (``greedy_actions``'s): look-ahead h, hold fraction of r, hysteresis km, leash; and
+# avoid: play greedy-avoid's rule on them (``avoid_actions``) instead of greedy's.
+RESIDUAL_KEYS = ("lead", "hold", "hysteresis", "leash", "avoid")
 
 
 def residual_settings(residual: bool | dict | None) -> dict | None:
     """The residual base's settings from a recipe's ``residual`` value: None for no residual (False, None), greedy's
-    defaults without hysteresis for True (``greedy-obs``), or those defaults updated by a mapping of
-    ``RESIDUAL_KEYS``; ValueError naming an unknown key or a value out of range."""
+    defaults without hysteresis and without avoidance for True (``greedy-obs``), or those defaults updated by a
+    mapping of ``RESIDUAL_KEYS``; ValueError naming an unknown key or a value out of range."""
     if residual is None or residual is False:
         return None
-    out = {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True}
+    out = {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True, "avoid": False}
     if residual is not True:
         if not isinstance(residual, dict):
             raise ValueError(f"residual={residual!r} is invalid; accepted: a bool or a mapping of {RESIDUAL_KEYS}")
@@ -39,8 +47,10 @@ def residual_settings(residual: bool | dict | None) -> dict | None:
         if unknown:
             raise ValueError(f"residual has unknown keys {unknown}; accepted: {RESIDUAL_KEYS}")
         out.update(residual)
+    if not isinstance(out["avoid"], (bool, np.bool_)):
+        raise ValueError(f"residual avoid={out['avoid']!r} is invalid; accepted: true or false")
     out = {"lead": float(out["lead"]), "hold": float(out["hold"]), "hysteresis": float(out["hysteresis"]),
-           "leash": bool(out["leash"])}
+           "leash": bool(out["leash"]), "avoid": bool(out["avoid"])}
     check_pursuit_settings(out["lead"], out["hold"], out["hysteresis"])
     return out
 
@@ -175,14 +185,14 @@ class SlotFeatures:
     (``target_claims``, same target order) if ``claims``, then the agent's previous action (zeros at
     the first step) if ``prev_action``, then the targets' accelerations from the previous observation
     (``target_accelerations``, same target order, zeros at the first step) if ``target_acc``, then the
-    observation-only greedy's action (``pursuit.greedy_actions``) if ``residual``, then the one-hot agent
-    index if ``agent_ids``.
+    observation-only greedy's action (``pursuit.greedy_actions``; greedy-avoid's, ``pursuit.avoid_actions``, with
+    the residual's ``avoid``) if ``residual``, then the one-hot agent index if ``agent_ids``.
 
     With ``residual`` the policy's output is a correction δ to that greedy action: the env gets
     ``compose(δ, base)`` = clip(base + δ, −1, 1) (``base`` computes it), so a policy that outputs 0 plays
-    ``greedy-obs`` with the base's settings (residual policy learning: Silver et al. 2018, Johannink et al.
-    2019). With hysteresis the base keeps the team's assignment from step to step: ``base`` takes and returns it,
-    as callers carry the previous observation.
+    ``greedy-obs`` (``greedy-avoid-obs``'s rule with ``avoid``) with the base's settings (residual policy learning:
+    Silver et al. 2018, Johannink et al. 2019). With hysteresis the base keeps the team's assignment from step to
+    step: ``base`` takes and returns it, as callers carry the previous observation.
 
     Args:
         cfg: the game.
@@ -218,12 +228,13 @@ class SlotFeatures:
     def base(self, obs: np.ndarray, prev_obs: np.ndarray | None,
              assignment: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The residual's base action (..., N, 2) in [-1, 1] and the team's assignment (..., N) it used
-        (``pursuit.greedy_actions``, ``assignment`` the one returned a step before, None at the first step);
-        (None, None) without ``residual``."""
+        (``pursuit.greedy_actions``, or ``pursuit.avoid_actions`` with ``avoid``; ``assignment`` the one returned a
+        step before, None at the first step); (None, None) without ``residual``."""
         if self.residual is None:
             return None, None
         r = self.residual
-        return greedy_actions(self.cfg, obs, prev_obs, r["lead"], r["hold"], r["leash"], assignment, r["hysteresis"])
+        rule = avoid_actions if r["avoid"] else greedy_actions
+        return rule(self.cfg, obs, prev_obs, r["lead"], r["hold"], r["leash"], assignment, r["hysteresis"])
 
     @staticmethod
     def compose(delta: np.ndarray, base: np.ndarray | None) -> np.ndarray:

@@ -10,21 +10,28 @@ velocity held over one control step.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
 from baselines.policies.base import Policy
 from baselines.policies.pursuit import (
+    AVOID_HEADINGS,
+    AVOID_OFFSET_HEADINGS,
+    AVOID_OFFSETS,
+    AVOID_POINTS,
+    AVOID_SPEEDS,
     HOLD,
     LEAD,
     assign_targets,
+    avoid_lookahead,
+    avoid_velocities,
     check_pursuit_settings,
     greedy_actions,
     observed_laws,
+    polar_grid,
     pursuit_velocities,
 )
-from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
+from pe_env.core import target_positions
 from pe_env.observation import observation_slots, slot_slice
 from pe_env.privileged import PrivilegedInfo, PublicInfo
 
@@ -159,9 +166,9 @@ class GreedyAvoidPolicy(GreedyPolicy):
 
     name = "greedy-avoid"
 
-    def __init__(self, headings: int = 16, speeds: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0),
-                 offsets: tuple[float, ...] = (0.45, 0.9), offset_headings: int = 12,
-                 lookahead: float | None = None, lookahead_points: int = 2, **greedy: float) -> None:
+    def __init__(self, headings: int = AVOID_HEADINGS, speeds: tuple[float, ...] = AVOID_SPEEDS,
+                 offsets: tuple[float, ...] = AVOID_OFFSETS, offset_headings: int = AVOID_OFFSET_HEADINGS,
+                 lookahead: float | None = None, lookahead_points: int = AVOID_POINTS, **greedy: float) -> None:
         """Candidate grids and look-ahead.
 
         Args:
@@ -187,8 +194,8 @@ class GreedyAvoidPolicy(GreedyPolicy):
             raise ValueError(f"offsets={offsets!r} is invalid; accepted: fractions of r in (0, 1]")
         if lookahead is not None and not lookahead > 0:
             raise ValueError(f"lookahead={lookahead!r} is invalid; accepted: a number > 0 h, or None")
-        self._vel_grid = _polar_grid(speeds, headings)  # (G, 2), fractions of max_speed
-        self._off_grid = np.concatenate([np.zeros((1, 2)), _polar_grid(offsets, offset_headings)])  # (K, 2)
+        self._vel_grid = polar_grid(speeds, headings)  # (G, 2), fractions of max_speed
+        self._off_grid = np.concatenate([np.zeros((1, 2)), polar_grid(offsets, offset_headings)])  # (K, 2)
         self.lookahead, self.lookahead_points = lookahead, lookahead_points
         self._picked_greedy = 0
         self._decisions = 0
@@ -197,63 +204,19 @@ class GreedyAvoidPolicy(GreedyPolicy):
         super().reset(info, seed)
         cfg = info.config
         self._cfg_ahead = dataclasses.replace(cfg, quadrature_points=self.lookahead_points)
-        half_turn = math.pi / abs(cfg.boresight_rate) if cfg.boresight_rate else cfg.horizon
-        self._steps = max(1, math.ceil((self.lookahead or half_turn) / cfg.dt - 1e-9))
+        self._steps = avoid_lookahead(cfg, self.lookahead)
         self._picked_greedy = 0
         self._decisions = 0
-
-    def candidate_paths(self, x: np.ndarray, v_greedy: np.ndarray, xi: np.ndarray) -> np.ndarray:
-        """Candidate positions at the look-ahead's step boundaries.
-
-        Args:
-            x: (N, 2) agents in km.
-            v_greedy: (N, 2) greedy velocities in km/h.
-            xi: (N, H+1, 2) each agent's target at the look-ahead's step boundaries, km.
-
-        Returns:
-            (N, C, H+1, 2) paths in km, clipped to the arena; candidate 0 is the greedy velocity.
-        """
-        cfg = self._info.config
-        n, h = x.shape[0], xi.shape[1] - 1
-        tau = cfg.dt * np.arange(h + 1)
-        vel = np.concatenate([v_greedy[:, None], np.zeros((n, 1, 2)),
-                              np.broadcast_to(cfg.max_speed * self._vel_grid, (n,) + self._vel_grid.shape)], axis=1)
-        held = x[:, None, None] + vel[:, :, None] * tau[:, None]  # (N, G+2, H+1, 2)
-        o0 = x - xi[:, 0]  # (N, 2) current offset from the target
-        goal = np.concatenate([o0[:, None], np.broadcast_to(cfg.agent_range * self._off_grid,
-                                                            (n,) + self._off_grid.shape)], axis=1)  # (N, K+1, 2)
-        ramp = np.minimum(1.0, np.arange(h + 1) / max(1, h // 2))[:, None]  # (H+1, 1)
-        riding = xi[:, None] + o0[:, None, None] + (goal - o0[:, None])[:, :, None] * ramp  # (N, K+1, H+1, 2)
-        half = cfg.arena_half
-        return np.clip(np.concatenate([held, riding], axis=1), -half, half)
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         x, v_g, laws = self._greedy(obs, t)
         cfg = self._info.config
-        j = self._assignment
-        a, b, c = (k[j][:, None] for k in laws)  # (N, 1, 2)
-        h = max(1, min(self._steps, round((cfg.tf - t) / cfg.dt)))
-        xi = target_positions(a[:, None], b[:, None], c[:, None], t + cfg.dt * np.arange(h + 1))[:, :, 0]  # (N, H+1, 2)
-        xs = self.candidate_paths(x, v_g, xi)  # (N, C, H+1, 2)
-        vs = (xs[:, :, 1:] - xs[:, :, :-1]) / cfg.dt  # (N, C, H, 2)
-        ahead = self._cfg_ahead
-        tq = np.broadcast_to(quadrature_times(ahead, t + cfg.dt * np.arange(h)),
-                             (x.shape[0], h, ahead.quadrature_points))
-        xi_q, s_q, b_q = exogenous(ahead, tq, a, b, c)  # (N, H, Q, 1, 2), (N, H, Q, P, 2)
-        parts = step_integrals(ahead, xs[:, :, :-1, None], vs[:, :, :, None], xi_q[:, None], s_q[:, None],
-                               b_q[:, None], smooth=False)  # (N, C, H); the score uses the hard parts only
-        # Time to close the gap at full speed, capped by the time the game has left after the look-ahead.
-        gap = np.maximum(np.linalg.norm(xs[:, :, -1] - xi[:, None, -1], axis=-1) - cfg.agent_range, 0.0)
-        t_close = np.minimum(gap / cfg.max_speed, max(cfg.tf - t - cfg.dt * h, 0.0))
-        score = running_cost(cfg, parts.energy.sum(-1) + cfg.power_coeff * cfg.max_speed ** 2 * t_close,
-                             parts.missed_hard.sum(-1) + t_close, parts.detect_hard.sum(-1))
-        too_fast = (np.linalg.norm(vs, axis=-1) > cfg.max_speed * (1 + 1e-9)).any(-1)
-        score = np.where(too_fast, np.inf, score)
-        best = np.argmin(score, axis=1)
-        rows = np.arange(len(best))
-        self._picked_greedy += int(np.count_nonzero(score[:, 0] <= score[rows, best]))
-        self._decisions += len(best)
-        return np.clip(vs[rows, best, 0] / cfg.max_speed, -1.0, 1.0).astype(np.float32)
+        a, b, c = (k[self._assignment] for k in laws)  # (N, 2): each agent's target
+        v, greedy_best = avoid_velocities(cfg, self._cfg_ahead, x, v_g, a, b, c, t, self._steps, self._vel_grid,
+                                          self._off_grid)
+        self._picked_greedy += int(np.count_nonzero(greedy_best))
+        self._decisions += len(greedy_best)
+        return np.clip(v / cfg.max_speed, -1.0, 1.0).astype(np.float32)
 
     def solve_info(self) -> dict[str, float]:
         share = self._picked_greedy / self._decisions if self._decisions else 0.0
@@ -285,10 +248,3 @@ class GreedyAvoidObsPolicy(GreedyAvoidPolicy):
         act = super().act(obs, t)
         self._prev = obs
         return act
-
-
-def _polar_grid(radii: tuple[float, ...], headings: int) -> np.ndarray:
-    """(len(radii) · headings, 2) points at the given radii and evenly spaced headings."""
-    ang = 2 * math.pi * np.arange(headings) / headings
-    unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-    return (np.asarray(radii, dtype=float)[:, None, None] * unit[None]).reshape(-1, 2)

@@ -7,20 +7,33 @@ accelerations and laws (33) as the observations show them, and the greedy rule o
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from pe_env.config import PEConfig
-from pe_env.core import target_positions
+from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
 from pe_env.observation import observation_slots, slot_slice
 
-__all__ = ["HOLD", "LEAD", "assign_targets", "check_pursuit_settings", "greedy_actions", "observed_laws",
-           "pursuit_velocities", "target_accelerations"]
+__all__ = ["AVOID_OFFSETS", "AVOID_OFFSET_HEADINGS", "AVOID_POINTS", "AVOID_SPEEDS", "AVOID_HEADINGS", "HOLD", "LEAD",
+           "assign_targets", "avoid_actions", "avoid_candidates", "avoid_lookahead", "avoid_velocities",
+           "check_pursuit_settings", "greedy_actions", "observed_laws", "polar_grid", "pursuit_velocities",
+           "target_accelerations"]
 
 # Greedy's default settings (``GreedyPolicy``, ``GreedyObsPolicy``, ``greedy_actions``): the assignment's look-ahead
 # in h and the fraction of r inside which an agent stops closing in.
 LEAD = 1.0 / 120.0
 HOLD = 0.8
+# greedy-avoid's default candidate grids (``GreedyAvoidPolicy``, ``avoid_actions``): headings of the velocity grid and
+# its speeds as fractions of max_speed, radii of the offset grid as fractions of r and its headings, and quadrature
+# points per step of the look-ahead.
+AVOID_HEADINGS = 16
+AVOID_SPEEDS = (0.1, 0.25, 0.5, 1.0)
+AVOID_OFFSETS = (0.45, 0.9)
+AVOID_OFFSET_HEADINGS = 12
+AVOID_POINTS = 2
 
 
 def check_pursuit_settings(lead: float, hold: float, hysteresis: float = 0.0) -> None:
@@ -169,6 +182,26 @@ def observed_laws(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None) -
     return a, b, c, t
 
 
+def _observed_greedy(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float, hold: float,
+                     leash: bool, current: np.ndarray | None, hysteresis: float) -> tuple[np.ndarray, ...]:
+    """``greedy_actions``' steps: agents (..., N, 2) km, velocities (..., N, 2) km/h, the assignment (..., N), each
+    agent's target's law a, b, c (..., N, 2) and the time t (...) h."""
+    a, b, c, t = observed_laws(cfg, obs, prev_obs)
+    x = obs[..., slot_slice(observation_slots(cfg), "own_position")].astype(float)
+    ahead = target_positions(a, b, c, np.minimum(t + lead, cfg.tf))
+    dist = np.linalg.norm(x[..., :, None, :] - ahead[..., None, :, :], axis=-1)  # (..., N, M)
+    flat = dist.reshape((-1,) + dist.shape[-2:])
+    if current is not None and np.shape(current) != dist.shape[:-1]:
+        raise ValueError(f"current has shape {np.shape(current)}; accepted: {dist.shape[:-1]} (one target per agent)")
+    now = [None] * len(flat) if current is None else np.asarray(current).reshape(len(flat), -1)
+    # scipy has no batched assignment solver: one small problem per team
+    j = np.stack([assign_targets(d, cfg.agent_range, k, hysteresis) for d, k in zip(flat, now)]).reshape(
+        dist.shape[:-1])
+    pick = [np.take_along_axis(k, j[..., None], axis=-2) for k in (a, b, c)]
+    v = pursuit_velocities(cfg, x, t, *pick, hold * cfg.agent_range, leash)
+    return x, v, j, *pick, t
+
+
 def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float = LEAD,
                    hold: float = HOLD, leash: bool = True, current: np.ndarray | None = None,
                    hysteresis: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -189,17 +222,122 @@ def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, 
     Returns:
         ((..., N, 2) float32 actions in [-1, 1] (velocity / max_speed), (..., N) the assignment: target indices).
     """
-    a, b, c, t = observed_laws(cfg, obs, prev_obs)
-    x = obs[..., slot_slice(observation_slots(cfg), "own_position")].astype(float)
-    ahead = target_positions(a, b, c, np.minimum(t + lead, cfg.tf))
-    dist = np.linalg.norm(x[..., :, None, :] - ahead[..., None, :, :], axis=-1)  # (..., N, M)
-    flat = dist.reshape((-1,) + dist.shape[-2:])
-    if current is not None and np.shape(current) != dist.shape[:-1]:
-        raise ValueError(f"current has shape {np.shape(current)}; accepted: {dist.shape[:-1]} (one target per agent)")
-    now = [None] * len(flat) if current is None else np.asarray(current).reshape(len(flat), -1)
-    # scipy has no batched assignment solver: one small problem per team
-    j = np.stack([assign_targets(d, cfg.agent_range, k, hysteresis) for d, k in zip(flat, now)]).reshape(
-        dist.shape[:-1])
-    pick = [np.take_along_axis(k, j[..., None], axis=-2) for k in (a, b, c)]
-    v = pursuit_velocities(cfg, x, t, *pick, hold * cfg.agent_range, leash)
+    _, v, j, *_ = _observed_greedy(cfg, obs, prev_obs, lead, hold, leash, current, hysteresis)
     return np.clip(v / cfg.max_speed, -1.0, 1.0).astype(np.float32), j
+
+
+def polar_grid(radii: tuple[float, ...], headings: int) -> np.ndarray:
+    """(len(radii) · headings, 2) points at the given radii and evenly spaced headings."""
+    ang = 2 * math.pi * np.arange(headings) / headings
+    unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    return (np.asarray(radii, dtype=float)[:, None, None] * unit[None]).reshape(-1, 2)
+
+
+def avoid_lookahead(cfg: PEConfig, lookahead: float | None = None) -> int:
+    """greedy-avoid's look-ahead in steps: ``lookahead`` h, or half a boresight turn π/ω (the horizon if ω = 0)."""
+    half_turn = math.pi / abs(cfg.boresight_rate) if cfg.boresight_rate else cfg.horizon
+    return max(1, math.ceil((lookahead or half_turn) / cfg.dt - 1e-9))
+
+
+def avoid_candidates(cfg: PEConfig, x: np.ndarray, v_greedy: np.ndarray, xi: np.ndarray, vel_grid: np.ndarray,
+                     off_grid: np.ndarray) -> np.ndarray:
+    """greedy-avoid's candidate positions at the look-ahead's step boundaries.
+
+    The greedy velocity held; standing still; the velocity grid held; and riding with the target while the
+    agent–target offset moves in a straight line, over the first half of the look-ahead, from where it is to the
+    offset grid (and to where it is).
+
+    Args:
+        cfg: the game.
+        x: (..., N, 2) agents in km.
+        v_greedy: (..., N, 2) greedy velocities in km/h.
+        xi: (..., N, H+1, 2) each agent's target at the look-ahead's step boundaries, km.
+        vel_grid: (G, 2) velocities as fractions of max_speed; off_grid: (K, 2) offsets as fractions of r.
+
+    Returns:
+        (..., N, C, H+1, 2) paths in km, clipped to the arena; candidate 0 is the greedy velocity.
+    """
+    lead, h = x.shape[:-1], xi.shape[-2] - 1
+    tau = cfg.dt * np.arange(h + 1)
+    vel = np.concatenate([v_greedy[..., None, :], np.zeros(lead + (1, 2)),
+                          np.broadcast_to(cfg.max_speed * vel_grid, lead + vel_grid.shape)], axis=-2)
+    held = x[..., None, None, :] + vel[..., :, None, :] * tau[:, None]  # (..., N, G+2, H+1, 2)
+    o0 = x - xi[..., 0, :]  # (..., N, 2) current offset from the target
+    goal = np.concatenate([o0[..., None, :], np.broadcast_to(cfg.agent_range * off_grid, lead + off_grid.shape)],
+                          axis=-2)  # (..., N, K+1, 2)
+    ramp = np.minimum(1.0, np.arange(h + 1) / max(1, h // 2))[:, None]  # (H+1, 1)
+    riding = xi[..., None, :, :] + o0[..., None, None, :] + (goal - o0[..., None, :])[..., :, None, :] * ramp
+    half = cfg.arena_half
+    return np.clip(np.concatenate([held, riding], axis=-3), -half, half)
+
+
+def avoid_velocities(cfg: PEConfig, ahead: PEConfig, x: np.ndarray, v_greedy: np.ndarray, a: np.ndarray,
+                     b: np.ndarray, c: np.ndarray, t: float, steps: int, vel_grid: np.ndarray,
+                     off_grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """greedy-avoid's choice: per agent, the first step of the candidate path with the lowest look-ahead cost.
+
+    Each path (``avoid_candidates``) is scored with the env's own step integrals and running cost (eqs. 7–12, hard
+    counts) for that agent alone: its energy, whether its target is missed, and its detections by every observer's
+    beam (eqs. 3–4, 34–35). A path that ends with the target out of reach adds the cost of closing the gap d at full
+    speed (missed time τ = d / v_max, capped by the time left, and energy κ v_max² τ). Paths over the speed limit
+    are dropped.
+
+    Args:
+        cfg: the game; ahead: the game with the look-ahead's quadrature points.
+        x, v_greedy: (..., N, 2) agents (km) and their greedy velocities (km/h).
+        a, b, c: (..., N, 2) each agent's target's law (33).
+        t: the current time in h, shared by every team; steps: the look-ahead in steps (cut at tf).
+        vel_grid, off_grid: as ``avoid_candidates``'.
+
+    Returns:
+        ((..., N, 2) velocities in km/h, (..., N) whether the greedy velocity scored as well as the best).
+    """
+    a, b, c = (k[..., None, :] for k in (a, b, c))  # (..., N, 1, 2): each agent's target, a set of one
+    h = max(1, min(steps, round((cfg.tf - t) / cfg.dt)))
+    xi = target_positions(a[..., None, :, :], b[..., None, :, :], c[..., None, :, :],
+                          t + cfg.dt * np.arange(h + 1))[..., 0, :]  # (..., N, H+1, 2)
+    xs = avoid_candidates(cfg, x, v_greedy, xi, vel_grid, off_grid)  # (..., N, C, H+1, 2)
+    vs = (xs[..., 1:, :] - xs[..., :-1, :]) / cfg.dt  # (..., N, C, H, 2)
+    tq = np.broadcast_to(quadrature_times(ahead, t + cfg.dt * np.arange(h)),
+                         x.shape[:-1] + (h, ahead.quadrature_points))
+    xi_q, s_q, b_q = exogenous(ahead, tq, a, b, c)  # (..., N, H, Q, 1, 2), (..., N, H, Q, P, 2)
+    parts = step_integrals(ahead, xs[..., :-1, None, :], vs[..., None, :], xi_q[..., None, :, :, :, :],
+                           s_q[..., None, :, :, :, :], b_q[..., None, :, :, :, :], smooth=False)  # (..., N, C, H)
+    # Time to close the gap at full speed, capped by the time the game has left after the look-ahead.
+    gap = np.maximum(np.linalg.norm(xs[..., -1, :] - xi[..., None, -1, :], axis=-1) - cfg.agent_range, 0.0)
+    t_close = np.minimum(gap / cfg.max_speed, max(cfg.tf - t - cfg.dt * h, 0.0))
+    score = running_cost(cfg, parts.energy.sum(-1) + cfg.power_coeff * cfg.max_speed ** 2 * t_close,
+                         parts.missed_hard.sum(-1) + t_close, parts.detect_hard.sum(-1))  # (..., N, C)
+    too_fast = (np.linalg.norm(vs, axis=-1) > cfg.max_speed * (1 + 1e-9)).any(-1)
+    score = np.where(too_fast, np.inf, score)
+    best = np.argmin(score, axis=-1)[..., None]  # (..., N, 1)
+    v = np.take_along_axis(vs[..., 0, :], best[..., None], axis=-2)[..., 0, :]
+    return v, score[..., 0] <= np.take_along_axis(score, best, axis=-1)[..., 0]
+
+
+def avoid_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float = LEAD,
+                  hold: float = HOLD, leash: bool = True, current: np.ndarray | None = None,
+                  hysteresis: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """greedy-avoid's actions from observations only (``greedy-avoid-obs`` with its default grids), batched.
+
+    ``greedy_actions``' assignment and velocities on the observed laws, then ``avoid_velocities`` with the default
+    grids and look-ahead. Teams at different times (copies reset apart) are scored in one call per time.
+
+    Args: as ``greedy_actions``'.
+
+    Returns:
+        ((..., N, 2) float32 actions in [-1, 1], (..., N) the assignment).
+    """
+    x, v, j, a, b, c, t = _observed_greedy(cfg, obs, prev_obs, lead, hold, leash, current, hysteresis)
+    ahead = dataclasses.replace(cfg, quadrature_points=AVOID_POINTS)
+    steps = avoid_lookahead(cfg)
+    grids = polar_grid(AVOID_SPEEDS, AVOID_HEADINGS), np.concatenate(
+        [np.zeros((1, 2)), polar_grid(AVOID_OFFSETS, AVOID_OFFSET_HEADINGS)])
+    n = x.shape[-2]
+    flat = [k.reshape(-1, n, 2) for k in (x, v, a, b, c)]
+    times = np.asarray(t, dtype=float).reshape(-1)
+    out = np.empty_like(flat[1])
+    for tk in np.unique(times):  # the copies of a vec env step together: one time, one call
+        m = times == tk
+        out[m] = avoid_velocities(cfg, ahead, *(k[m] for k in flat), float(tk), steps, *grids)[0]
+    return np.clip(out.reshape(v.shape) / cfg.max_speed, -1.0, 1.0).astype(np.float32), j

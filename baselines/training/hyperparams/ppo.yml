@@ -105,6 +105,16 @@ recipes:
     residual: suite
     learning_rate: lin_2.5e-4
     policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -2.3}
+  # The same base, each agent paid the team reward instead of its difference reward (session 15, paper's dev seeds:
+  # there every ppo_residual_suite run got worse as it trained).
+  ppo_residual_suite_team:
+    residual: suite
+    reward: team
+  # The residual on greedy-avoid's rule from the observations alone (session 15: greedy-avoid-obs plays as the
+  # board's greedy-avoid, whose laws it rebuilds from two observations), at greedy-avoid's settings (greedy's
+  # defaults, hysteresis 0.2 km): an output of 0 plays greedy-avoid-obs.
+  ppo_residual_avoid:
+    residual: {avoid: true, hysteresis: 0.2}
   kickstart_residual:
     residual: true
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
