@@ -457,7 +457,8 @@ def render_residual(r: dict[str, Any]) -> list[str]:
         ch = [x["chain"] for x in rec["runs"]]
         curves = [np.array(c["dev_curve"]) for c in ch]
         base = ch[0]["residual"]
-        base = (f"{base['lead']:.4f}, {base['hold']:.2f}, {base['hysteresis']:.2f}" if isinstance(base, dict)
+        base = (("greedy-avoid: " if base.get("avoid") else "")
+                + f"{base['lead']:.4f}, {base['hold']:.2f}, {base['hysteresis']:.2f}" if isinstance(base, dict)
                 else "defaults, no hysteresis" if base else "no residual")
         kept0 = sum(int(c[:, 1].argmin() == 0) for c in curves)
         js = ", ".join(f"{x['test_J_mean']:.1f}" for x in rec["runs"])

@@ -163,11 +163,14 @@ def test_residual_settings_are_checked_and_resolved_once():
     from baselines.policies.pursuit import HOLD, LEAD
 
     assert residual_settings(False) is None and residual_settings(None) is None
-    assert residual_settings(True) == {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True, "avoid": False}
+    # a greedy base's settings read as before "avoid" existed (old run directories, --resume's comparison)
+    assert residual_settings(True) == {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True}
+    assert residual_settings({"avoid": False}) == residual_settings(True)
     assert residual_settings({"hysteresis": 0.2})["hysteresis"] == 0.2
     assert residual_settings({"avoid": True})["avoid"] is True
-    with pytest.raises(ValueError, match="avoid"):
-        residual_settings({"avoid": "yes"})
+    for key in ("avoid", "leash"):
+        with pytest.raises(ValueError, match=f"residual {key}='yes' is invalid"):
+            residual_settings({key: "yes"})
     with pytest.raises(ValueError, match="unknown keys"):
         residual_settings({"lag": 1.0})
     with pytest.raises(ValueError, match="hysteresis"):
@@ -187,53 +190,45 @@ def test_the_suite_residual_recipe_takes_the_boards_greedy_settings_for_its_task
 
     model, env, _, hp = build_model(TrainArgs(scenario="random", recipe="ppo_residual_suite", seed=0, n_envs=1))
     tuned = load_suite().task("random").reference_kwargs["greedy"]
-    assert hp["residual"] == {**{k: tuned[k] for k in ("lead", "hold", "hysteresis", "leash")}, "avoid": False}
+    assert hp["residual"] == {k: tuned[k] for k in ("lead", "hold", "hysteresis", "leash")}
     assert env.venv.features.residual == hp["residual"] and hp["residual"]["hysteresis"] > 0
     with pytest.raises(ValueError, match="residual='suite' needs a game that is a task"):
         build_model(TrainArgs(scenario="random", recipe="ppo_residual_suite", seed=0, n_envs=1,
                               config='{"n_agents": 3}'))
 
 
-def test_the_avoid_base_is_greedy_avoid_obs_batched_and_the_zero_residual_plays_it_everywhere():
-    """``avoid_actions`` on B teams is each team's alone; on greedy-avoid-obs' states it acts as greedy-avoid-obs
-    (the time from the observation's float32 against the env's own); and a zero residual on it scores the same J
-    in the training env as in the actor."""
+def test_the_avoid_base_batches_like_one_team_and_its_zero_residual_plays_greedy_avoid_obs():
+    """``avoid_actions`` on B teams is each team's alone, and a zero residual on it scores greedy-avoid-obs' J (which
+    plays the same function) in the actor and in the training env."""
     from baselines.policies.heuristics import GreedyAvoidObsPolicy
     from baselines.policies.pursuit import avoid_actions
-    from pe_env.privileged import PublicInfo
 
     cfg = pe_env.make_config("random")
     env = PursuitEvasionEnv(cfg)
-    policy = GreedyAvoidObsPolicy()
-    teams, prevs, currents, close = [], [], [], 0
+    teams, prevs, currents = [], [], []
     for seed in (10000, 10001):
         obs, _ = env.reset(seed=seed)
-        policy.reset(PublicInfo(cfg, "test"))
-        prev = None
+        prev = current = None
         for _ in range(12):  # the first 12 of 360 steps
             o = _team(obs, env)
-            before = None if policy._assignment is None else policy._assignment.copy()
-            theirs = policy.act(o, env.t)
-            mine, assignment = avoid_actions(cfg, o, prev, hysteresis=0.2, current=before)
-            assert np.array_equal(assignment, policy._assignment)
-            close += np.allclose(mine, theirs, atol=2e-2)  # as the heuristic against greedy-avoid (test_heuristics)
-            if before is not None:
+            act, new, _ = avoid_actions(cfg, o, prev, hysteresis=0.2, current=current)
+            if current is not None:
                 teams.append(o)
                 prevs.append(prev)
-                currents.append(before)
-            prev = o
-            obs, *_ = env.step(dict(zip(env.possible_agents, theirs)))
-    assert close == 24
-    batched, assignment = avoid_actions(cfg, np.stack(teams), np.stack(prevs), hysteresis=0.2,
-                                        current=np.stack(currents))
+                currents.append(current)
+            prev, current = o, new
+            obs, *_ = env.step(dict(zip(env.possible_agents, act)))
+    batched = avoid_actions(cfg, np.stack(teams), np.stack(prevs), hysteresis=0.2, current=np.stack(currents))
     alone = [avoid_actions(cfg, o, p, hysteresis=0.2, current=k) for o, p, k in zip(teams, prevs, currents)]
-    assert np.array_equal(batched, np.stack([a for a, _ in alone]))
-    assert np.array_equal(assignment, np.stack([k for _, k in alone]))
+    for got, want in zip(batched, zip(*alone)):
+        assert np.array_equal(got, np.stack(want))
 
     residual = {"avoid": True, "hysteresis": 0.2}
     seeds = [10000, 10001]
+    harness = [run_episode(SMALL, GreedyAvoidObsPolicy(hysteresis=0.2), s)[0].metrics()["J_hard"] for s in seeds]
     feats = SlotFeatures(SMALL, sort_targets="assigned", residual=residual)
     actor_j = batched_hard_j(TeamActor(_Zero(), None, "shared", feats), SMALL, seeds[0], len(seeds))
+    assert np.allclose(actor_j, harness, rtol=1e-9)
     venv = PEVecEnv(SMALL, len(seeds), sort_targets="assigned", residual=residual)
     venv.seed(seeds[0])
     venv.reset()
@@ -242,6 +237,4 @@ def test_the_avoid_base_is_greedy_avoid_obs_batched_and_the_zero_residual_plays_
         venv.step_async(np.zeros((venv.num_envs, 2), np.float32))
         _, _, dones, infos = venv.step_wait()
         j += np.array([infos[k * SMALL.n_agents]["cost_hard"] for k in range(len(seeds))])
-    assert dones.all() and np.allclose(j, actor_j, rtol=1e-9)
-    harness = [run_episode(SMALL, GreedyAvoidObsPolicy(hysteresis=0.2), s)[0].metrics()["J_hard"] for s in seeds]
-    assert np.mean(actor_j) < 1.05 * np.mean(harness), (actor_j, harness)
+    assert dones.all() and np.allclose(j, harness, rtol=1e-9)

@@ -35,8 +35,9 @@ RESIDUAL_KEYS = ("lead", "hold", "hysteresis", "leash", "avoid")
 
 def residual_settings(residual: bool | dict | None) -> dict | None:
     """The residual base's settings from a recipe's ``residual`` value: None for no residual (False, None), greedy's
-    defaults without hysteresis and without avoidance for True (``greedy-obs``), or those defaults updated by a
-    mapping of ``RESIDUAL_KEYS``; ValueError naming an unknown key or a value out of range."""
+    defaults without hysteresis for True (``greedy-obs``), or those defaults updated by a mapping of
+    ``RESIDUAL_KEYS``; ValueError naming an unknown key or a value out of range. ``avoid`` is in the result only
+    when true."""
     if residual is None or residual is False:
         return None
     out = {"lead": LEAD, "hold": HOLD, "hysteresis": 0.0, "leash": True, "avoid": False}
@@ -47,10 +48,12 @@ def residual_settings(residual: bool | dict | None) -> dict | None:
         if unknown:
             raise ValueError(f"residual has unknown keys {unknown}; accepted: {RESIDUAL_KEYS}")
         out.update(residual)
-    if not isinstance(out["avoid"], (bool, np.bool_)):
-        raise ValueError(f"residual avoid={out['avoid']!r} is invalid; accepted: true or false")
+    for key in ("leash", "avoid"):
+        if not isinstance(out[key], (bool, np.bool_)):
+            raise ValueError(f"residual {key}={out[key]!r} is invalid; accepted: true or false")
+    # "avoid" only when on: the settings of a greedy base read as before it existed (run directories, --resume)
     out = {"lead": float(out["lead"]), "hold": float(out["hold"]), "hysteresis": float(out["hysteresis"]),
-           "leash": bool(out["leash"]), "avoid": bool(out["avoid"])}
+           "leash": bool(out["leash"]), **({"avoid": True} if out["avoid"] else {})}
     check_pursuit_settings(out["lead"], out["hold"], out["hysteresis"])
     return out
 
@@ -233,8 +236,8 @@ class SlotFeatures:
         if self.residual is None:
             return None, None
         r = self.residual
-        rule = avoid_actions if r["avoid"] else greedy_actions
-        return rule(self.cfg, obs, prev_obs, r["lead"], r["hold"], r["leash"], assignment, r["hysteresis"])
+        rule = avoid_actions if r.get("avoid", False) else greedy_actions
+        return rule(self.cfg, obs, prev_obs, r["lead"], r["hold"], r["leash"], assignment, r["hysteresis"])[:2]
 
     @staticmethod
     def compose(delta: np.ndarray, base: np.ndarray | None) -> np.ndarray:

@@ -9,29 +9,23 @@ velocity held over one control step.
 
 from __future__ import annotations
 
-import dataclasses
+from typing import Any
 
 import numpy as np
 
 from baselines.policies.base import Policy
 from baselines.policies.pursuit import (
-    AVOID_HEADINGS,
-    AVOID_OFFSET_HEADINGS,
-    AVOID_OFFSETS,
-    AVOID_POINTS,
-    AVOID_SPEEDS,
     HOLD,
     LEAD,
+    AvoidGrids,
     assign_targets,
-    avoid_lookahead,
+    avoid_actions,
     avoid_velocities,
     check_pursuit_settings,
     greedy_actions,
-    observed_laws,
-    polar_grid,
+    greedy_velocities,
     pursuit_velocities,
 )
-from pe_env.core import target_positions
 from pe_env.observation import observation_slots, slot_slice
 from pe_env.privileged import PrivilegedInfo, PublicInfo
 
@@ -75,26 +69,23 @@ class GreedyPolicy(Policy):
         self._assignment = None
         self._switches = 0
 
-    def _laws(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The targets' laws (33) the rule plays on: a, b, c, each (M, 2) in km/h², km/h, km; here the episode's."""
-        return self._info.target_a, self._info.target_b, self._info.target_c
+    def _keep(self, assignment: np.ndarray) -> None:
+        """Make ``assignment`` (N,) the current one, counting the agents that switched target."""
+        if self._assignment is not None:
+            self._switches += int(np.count_nonzero(assignment != self._assignment))
+        self._assignment = assignment
 
     def _greedy(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-        """(agents' positions (N, 2) km, greedy velocities (N, 2) km/h, the laws ``_laws`` gave); updates the
-        assignment."""
+        """(agents' positions (N, 2) km, greedy velocities (N, 2) km/h, each agent's target's law a, b, c (N, 2));
+        updates the assignment."""
         if self._info is None:
             raise ValueError("reset(info) must be called before act()")
-        cfg = self._info.config
+        info = self._info
         x = obs[:, self._pos].astype(float)
-        a, b, c = self._laws(obs, t)
-        xi = target_positions(a, b, c, min(t + self.lead, cfg.tf))
-        dist = np.linalg.norm(x[:, None, :] - xi[None, :, :], axis=-1)
-        new = assign_targets(dist, cfg.agent_range, self._assignment, self.hysteresis)
-        if self._assignment is not None:
-            self._switches += int(np.count_nonzero(new != self._assignment))
-        self._assignment = new
-        v = pursuit_velocities(cfg, x, t, a[new], b[new], c[new], self.hold * cfg.agent_range, self.leash)
-        return x, v, (a, b, c)
+        v, new, laws = greedy_velocities(info.config, x, t, info.target_a, info.target_b, info.target_c, self.lead,
+                                         self.hold, self.leash, self._assignment, self.hysteresis)
+        self._keep(new)
+        return x, v, laws
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         _, v, _ = self._greedy(obs, t)
@@ -166,10 +157,10 @@ class GreedyAvoidPolicy(GreedyPolicy):
 
     name = "greedy-avoid"
 
-    def __init__(self, headings: int = AVOID_HEADINGS, speeds: tuple[float, ...] = AVOID_SPEEDS,
-                 offsets: tuple[float, ...] = AVOID_OFFSETS, offset_headings: int = AVOID_OFFSET_HEADINGS,
-                 lookahead: float | None = None, lookahead_points: int = AVOID_POINTS, **greedy: float) -> None:
-        """Candidate grids and look-ahead.
+    def __init__(self, headings: int = 16, speeds: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0),
+                 offsets: tuple[float, ...] = (0.45, 0.9), offset_headings: int = 12,
+                 lookahead: float | None = None, lookahead_points: int = 2, **greedy: float) -> None:
+        """Candidate grids and look-ahead (``pursuit.AvoidGrids``, which checks them).
 
         Args:
             headings: headings of the velocity grid, an integer >= 1.
@@ -184,38 +175,27 @@ class GreedyAvoidPolicy(GreedyPolicy):
             **greedy: GreedyPolicy's lead, hysteresis, hold, leash.
         """
         super().__init__(**greedy)
-        for name, value in (("headings", headings), ("offset_headings", offset_headings),
-                            ("lookahead_points", lookahead_points)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}={value!r} is invalid; accepted: an integer >= 1")
-        if not speeds or not all(0 < s <= 1 for s in speeds):
-            raise ValueError(f"speeds={speeds!r} is invalid; accepted: fractions of max_speed in (0, 1]")
-        if not all(0 < o <= 1 for o in offsets):
-            raise ValueError(f"offsets={offsets!r} is invalid; accepted: fractions of r in (0, 1]")
-        if lookahead is not None and not lookahead > 0:
-            raise ValueError(f"lookahead={lookahead!r} is invalid; accepted: a number > 0 h, or None")
-        self._vel_grid = polar_grid(speeds, headings)  # (G, 2), fractions of max_speed
-        self._off_grid = np.concatenate([np.zeros((1, 2)), polar_grid(offsets, offset_headings)])  # (K, 2)
-        self.lookahead, self.lookahead_points = lookahead, lookahead_points
+        self.grids = AvoidGrids(headings, tuple(speeds), tuple(offsets), offset_headings, lookahead, lookahead_points)
+        self._vel_grid, self._off_grid = self.grids.velocity_grid(), self.grids.offset_grid()
         self._picked_greedy = 0
         self._decisions = 0
 
     def reset(self, info: PrivilegedInfo, seed: int | None = None) -> None:
         super().reset(info, seed)
-        cfg = info.config
-        self._cfg_ahead = dataclasses.replace(cfg, quadrature_points=self.lookahead_points)
-        self._steps = avoid_lookahead(cfg, self.lookahead)
+        self._cfg_ahead, self._steps = self.grids.ahead(info.config), self.grids.steps(info.config)
         self._picked_greedy = 0
         self._decisions = 0
 
+    def _count(self, greedy_best: np.ndarray) -> None:
+        self._picked_greedy += int(np.count_nonzero(greedy_best))
+        self._decisions += greedy_best.size
+
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
-        x, v_g, laws = self._greedy(obs, t)
+        x, v_g, (a, b, c) = self._greedy(obs, t)
         cfg = self._info.config
-        a, b, c = (k[self._assignment] for k in laws)  # (N, 2): each agent's target
         v, greedy_best = avoid_velocities(cfg, self._cfg_ahead, x, v_g, a, b, c, t, self._steps, self._vel_grid,
                                           self._off_grid)
-        self._picked_greedy += int(np.count_nonzero(greedy_best))
-        self._decisions += len(greedy_best)
+        self._count(greedy_best)
         return np.clip(v / cfg.max_speed, -1.0, 1.0).astype(np.float32)
 
     def solve_info(self) -> dict[str, float]:
@@ -226,25 +206,31 @@ class GreedyAvoidPolicy(GreedyPolicy):
 class GreedyAvoidObsPolicy(GreedyAvoidPolicy):
     """``greedy-avoid``'s rule on what the agents see: no privileged information.
 
-    The targets' laws (33) are rebuilt from the last two observations (``pursuit.observed_laws``, as
-    ``greedy-obs`` does; the first step assumes no acceleration), and the observers' laws (34–35) come from the
-    public configuration, as they do for ``greedy-avoid``. The candidate paths, their look-ahead score and the
-    settings are ``greedy-avoid``'s.
+    ``pursuit.avoid_actions``: the targets' laws (33) rebuilt from the last two observations (``pursuit.observed_laws``,
+    as ``greedy-obs`` does; the first step assumes no acceleration) and the time from the observation; the observers'
+    laws (34–35) come from the public configuration, as they do for ``greedy-avoid``. The candidate paths, their
+    look-ahead score and the settings are ``greedy-avoid``'s. The avoid residual's base is the same function.
     """
 
     name = "greedy-avoid-obs"
     uses_privileged_info = False
 
-    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
-        super().reset(info, seed)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """As ``GreedyAvoidPolicy``'s."""
+        super().__init__(*args, **kwargs)
         self._prev: np.ndarray | None = None
 
-    def _laws(self, obs: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a, b, c, _ = observed_laws(self._info.config, obs, self._prev)
-        return a, b, c
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
+        super().reset(info, seed)
+        self._prev = None
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        if self._info is None:
+            raise ValueError("reset(info) must be called before act()")
         obs = np.asarray(obs, dtype=np.float32)
-        act = super().act(obs, t)
+        act, new, greedy_best = avoid_actions(self._info.config, obs, self._prev, self.lead, self.hold, self.leash,
+                                              self._assignment, self.hysteresis, self.grids)
+        self._keep(new)
+        self._count(greedy_best)
         self._prev = obs
         return act

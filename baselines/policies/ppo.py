@@ -53,7 +53,7 @@ class TeamActor:
 
     With ``features.prev_action`` (``target_acc``, ``residual``) the actor remembers its last actions
     (observations); ``reset()`` clears them at the start of an episode. With ``features.residual`` the model's
-    output is a correction to the observation-only greedy action (``SlotFeatures.compose``).
+    output is a correction to the observation-only greedy (or greedy-avoid) action (``SlotFeatures.compose``).
     """
 
     def __init__(self, model, normalize: Callable[[np.ndarray], np.ndarray] | None, mode: str,

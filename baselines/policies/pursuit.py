@@ -17,23 +17,64 @@ from pe_env.config import PEConfig
 from pe_env.core import exogenous, quadrature_times, running_cost, step_integrals, target_positions
 from pe_env.observation import observation_slots, slot_slice
 
-__all__ = ["AVOID_OFFSETS", "AVOID_OFFSET_HEADINGS", "AVOID_POINTS", "AVOID_SPEEDS", "AVOID_HEADINGS", "HOLD", "LEAD",
-           "assign_targets", "avoid_actions", "avoid_candidates", "avoid_lookahead", "avoid_velocities",
-           "check_pursuit_settings", "greedy_actions", "observed_laws", "polar_grid", "pursuit_velocities",
-           "target_accelerations"]
+__all__ = ["HOLD", "LEAD", "AvoidGrids", "assign_targets", "avoid_actions", "avoid_candidates", "avoid_velocities",
+           "check_pursuit_settings", "greedy_actions", "greedy_velocities", "observed_laws", "polar_grid",
+           "pursuit_velocities", "target_accelerations"]
 
 # Greedy's default settings (``GreedyPolicy``, ``GreedyObsPolicy``, ``greedy_actions``): the assignment's look-ahead
 # in h and the fraction of r inside which an agent stops closing in.
 LEAD = 1.0 / 120.0
 HOLD = 0.8
-# greedy-avoid's default candidate grids (``GreedyAvoidPolicy``, ``avoid_actions``): headings of the velocity grid and
-# its speeds as fractions of max_speed, radii of the offset grid as fractions of r and its headings, and quadrature
-# points per step of the look-ahead.
-AVOID_HEADINGS = 16
-AVOID_SPEEDS = (0.1, 0.25, 0.5, 1.0)
-AVOID_OFFSETS = (0.45, 0.9)
-AVOID_OFFSET_HEADINGS = 12
-AVOID_POINTS = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class AvoidGrids:
+    """greedy-avoid's candidate grids and look-ahead (``GreedyAvoidPolicy``'s arguments), validated once.
+
+    Attributes:
+        headings: headings of the velocity grid, an integer >= 1.
+        speeds: speeds of the velocity grid as fractions of max_speed, each in (0, 1].
+        offsets: radii of the offset grid as fractions of r, each in (0, 1] (the centre is always in).
+        offset_headings: headings of the offset grid, an integer >= 1.
+        lookahead: look-ahead in h (> 0), or None for half a boresight turn π/ω.
+        lookahead_points: quadrature points per step in the look-ahead, an integer >= 1.
+    """
+
+    headings: int = 16
+    speeds: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)
+    offsets: tuple[float, ...] = (0.45, 0.9)
+    offset_headings: int = 12
+    lookahead: float | None = None
+    lookahead_points: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("headings", "offset_headings", "lookahead_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}={value!r} is invalid; accepted: an integer >= 1")
+        if not self.speeds or not all(0 < s <= 1 for s in self.speeds):
+            raise ValueError(f"speeds={self.speeds!r} is invalid; accepted: fractions of max_speed in (0, 1]")
+        if not all(0 < o <= 1 for o in self.offsets):
+            raise ValueError(f"offsets={self.offsets!r} is invalid; accepted: fractions of r in (0, 1]")
+        if self.lookahead is not None and not self.lookahead > 0:
+            raise ValueError(f"lookahead={self.lookahead!r} is invalid; accepted: a number > 0 h, or None")
+
+    def velocity_grid(self) -> np.ndarray:
+        """(G, 2) velocities as fractions of max_speed."""
+        return polar_grid(self.speeds, self.headings)
+
+    def offset_grid(self) -> np.ndarray:
+        """(K, 2) offsets from the target as fractions of r, the centre first."""
+        return np.concatenate([np.zeros((1, 2)), polar_grid(self.offsets, self.offset_headings)])
+
+    def steps(self, cfg: PEConfig) -> int:
+        """The look-ahead in steps: ``lookahead``, or half a boresight turn π/ω (the horizon if ω = 0)."""
+        half_turn = math.pi / abs(cfg.boresight_rate) if cfg.boresight_rate else cfg.horizon
+        return max(1, math.ceil((self.lookahead or half_turn) / cfg.dt - 1e-9))
+
+    def ahead(self, cfg: PEConfig) -> PEConfig:
+        """The game with the look-ahead's quadrature points."""
+        return dataclasses.replace(cfg, quadrature_points=self.lookahead_points)
 
 
 def check_pursuit_settings(lead: float, hold: float, hysteresis: float = 0.0) -> None:
@@ -182,12 +223,24 @@ def observed_laws(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None) -
     return a, b, c, t
 
 
-def _observed_greedy(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float, hold: float,
-                     leash: bool, current: np.ndarray | None, hysteresis: float) -> tuple[np.ndarray, ...]:
-    """``greedy_actions``' steps: agents (..., N, 2) km, velocities (..., N, 2) km/h, the assignment (..., N), each
-    agent's target's law a, b, c (..., N, 2) and the time t (...) h."""
-    a, b, c, t = observed_laws(cfg, obs, prev_obs)
-    x = obs[..., slot_slice(observation_slots(cfg), "own_position")].astype(float)
+def greedy_velocities(cfg: PEConfig, x: np.ndarray, t: float | np.ndarray, a: np.ndarray, b: np.ndarray,
+                      c: np.ndarray, lead: float, hold: float, leash: bool, current: np.ndarray | None,
+                      hysteresis: float) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """Greedy's rule on the given laws: the Hungarian assignment of agents to the targets' positions ``lead`` h
+    ahead, kept against ``current`` unless a new one saves more than ``hysteresis`` km (``assign_targets``), then
+    ``pursuit_velocities`` towards the assigned targets.
+
+    Args:
+        cfg: the game.
+        x: (..., N, 2) agents in km; t: (...) time in h (a float for one team).
+        a, b, c: (..., M, 2) the targets' laws (33), km/h², km/h, km.
+        lead, hold, leash: as ``GreedyPolicy``'s (lead in h, hold a fraction of r).
+        current: (..., N) the assignment one step before, or None (the first step).
+        hysteresis: km >= 0.
+
+    Returns:
+        ((..., N, 2) velocities in km/h, (..., N) the assignment, each agent's target's (a, b, c), (..., N, 2) each).
+    """
     ahead = target_positions(a, b, c, np.minimum(t + lead, cfg.tf))
     dist = np.linalg.norm(x[..., :, None, :] - ahead[..., None, :, :], axis=-1)  # (..., N, M)
     flat = dist.reshape((-1,) + dist.shape[-2:])
@@ -197,8 +250,17 @@ def _observed_greedy(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None
     # scipy has no batched assignment solver: one small problem per team
     j = np.stack([assign_targets(d, cfg.agent_range, k, hysteresis) for d, k in zip(flat, now)]).reshape(
         dist.shape[:-1])
-    pick = [np.take_along_axis(k, j[..., None], axis=-2) for k in (a, b, c)]
-    v = pursuit_velocities(cfg, x, t, *pick, hold * cfg.agent_range, leash)
+    pick = tuple(np.take_along_axis(k, j[..., None], axis=-2) for k in (a, b, c))
+    return pursuit_velocities(cfg, x, t, *pick, hold * cfg.agent_range, leash), j, pick
+
+
+def _observed_greedy(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float, hold: float,
+                     leash: bool, current: np.ndarray | None, hysteresis: float) -> tuple[np.ndarray, ...]:
+    """``greedy_velocities`` on the observed laws: agents (..., N, 2) km, velocities (..., N, 2) km/h, the assignment
+    (..., N), each agent's target's law a, b, c (..., N, 2) and the time t (...) h, from the observation."""
+    a, b, c, t = observed_laws(cfg, obs, prev_obs)
+    x = obs[..., slot_slice(observation_slots(cfg), "own_position")].astype(float)
+    v, j, pick = greedy_velocities(cfg, x, t, a, b, c, lead, hold, leash, current, hysteresis)
     return x, v, j, *pick, t
 
 
@@ -227,16 +289,11 @@ def greedy_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, 
 
 
 def polar_grid(radii: tuple[float, ...], headings: int) -> np.ndarray:
-    """(len(radii) · headings, 2) points at the given radii and evenly spaced headings."""
+    """(len(radii) · headings, 2) points at the given radii (in the radii's units: fractions, here) and evenly spaced
+    headings."""
     ang = 2 * math.pi * np.arange(headings) / headings
     unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     return (np.asarray(radii, dtype=float)[:, None, None] * unit[None]).reshape(-1, 2)
-
-
-def avoid_lookahead(cfg: PEConfig, lookahead: float | None = None) -> int:
-    """greedy-avoid's look-ahead in steps: ``lookahead`` h, or half a boresight turn π/ω (the horizon if ω = 0)."""
-    half_turn = math.pi / abs(cfg.boresight_rate) if cfg.boresight_rate else cfg.horizon
-    return max(1, math.ceil((lookahead or half_turn) / cfg.dt - 1e-9))
 
 
 def avoid_candidates(cfg: PEConfig, x: np.ndarray, v_greedy: np.ndarray, xi: np.ndarray, vel_grid: np.ndarray,
@@ -285,7 +342,7 @@ def avoid_velocities(cfg: PEConfig, ahead: PEConfig, x: np.ndarray, v_greedy: np
     Args:
         cfg: the game; ahead: the game with the look-ahead's quadrature points.
         x, v_greedy: (..., N, 2) agents (km) and their greedy velocities (km/h).
-        a, b, c: (..., N, 2) each agent's target's law (33).
+        a, b, c: (..., N, 2) each agent's target's law (33), km/h², km/h, km.
         t: the current time in h, shared by every team; steps: the look-ahead in steps (cut at tf).
         vel_grid, off_grid: as ``avoid_candidates``'.
 
@@ -317,27 +374,32 @@ def avoid_velocities(cfg: PEConfig, ahead: PEConfig, x: np.ndarray, v_greedy: np
 
 def avoid_actions(cfg: PEConfig, obs: np.ndarray, prev_obs: np.ndarray | None, lead: float = LEAD,
                   hold: float = HOLD, leash: bool = True, current: np.ndarray | None = None,
-                  hysteresis: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """greedy-avoid's actions from observations only (``greedy-avoid-obs`` with its default grids), batched.
+                  hysteresis: float = 0.0, grids: AvoidGrids = AvoidGrids()) -> tuple[np.ndarray, ...]:
+    """greedy-avoid's rule from the observations only (``greedy-avoid-obs``, the avoid residual's base), batched.
 
-    ``greedy_actions``' assignment and velocities on the observed laws, then ``avoid_velocities`` with the default
-    grids and look-ahead. Teams at different times (copies reset apart) are scored in one call per time.
+    ``greedy_actions``' assignment and velocities on the observed laws and the observation's time, then
+    ``avoid_velocities`` with ``grids``. Teams at different times (copies reset apart) are scored in one call per
+    time. ``greedy-avoid-obs`` plays it with hysteresis 0.2 km (greedy-avoid's); the default here is greedy-obs' 0.
 
-    Args: as ``greedy_actions``'.
+    Args:
+        cfg: the game.
+        obs, prev_obs: (..., N, D) observations now and one step before (or None: the first step).
+        lead, hold, leash, hysteresis: as ``GreedyPolicy``'s (lead in h, hold a fraction of r, hysteresis in km).
+        current: (..., N) the assignment this function returned one step before, or None (the first step).
+        grids: the candidate grids and look-ahead.
 
     Returns:
-        ((..., N, 2) float32 actions in [-1, 1], (..., N) the assignment).
+        ((..., N, 2) float32 actions in [-1, 1], (..., N) the assignment, (..., N) whether the greedy velocity
+        scored as well as the best).
     """
     x, v, j, a, b, c, t = _observed_greedy(cfg, obs, prev_obs, lead, hold, leash, current, hysteresis)
-    ahead = dataclasses.replace(cfg, quadrature_points=AVOID_POINTS)
-    steps = avoid_lookahead(cfg)
-    grids = polar_grid(AVOID_SPEEDS, AVOID_HEADINGS), np.concatenate(
-        [np.zeros((1, 2)), polar_grid(AVOID_OFFSETS, AVOID_OFFSET_HEADINGS)])
+    ahead, steps, arrays = grids.ahead(cfg), grids.steps(cfg), (grids.velocity_grid(), grids.offset_grid())
     n = x.shape[-2]
     flat = [k.reshape(-1, n, 2) for k in (x, v, a, b, c)]
     times = np.asarray(t, dtype=float).reshape(-1)
-    out = np.empty_like(flat[1])
+    out, best = np.empty_like(flat[1]), np.empty(flat[1].shape[:-1], bool)
     for tk in np.unique(times):  # the copies of a vec env step together: one time, one call
         m = times == tk
-        out[m] = avoid_velocities(cfg, ahead, *(k[m] for k in flat), float(tk), steps, *grids)[0]
-    return np.clip(out.reshape(v.shape) / cfg.max_speed, -1.0, 1.0).astype(np.float32), j
+        out[m], best[m] = avoid_velocities(cfg, ahead, *(k[m] for k in flat), float(tk), steps, *arrays)
+    return (np.clip(out.reshape(v.shape) / cfg.max_speed, -1.0, 1.0).astype(np.float32), j,
+            best.reshape(v.shape[:-1]))

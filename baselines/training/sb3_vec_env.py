@@ -87,8 +87,9 @@ class PEVecEnv(VecEnv):
         prev_action: append each agent's previous action to its input (``SlotFeatures``).
         target_acc: append the targets' accelerations seen over the last step (``SlotFeatures``).
         critic_state: append the copy's global state to every slot's input (see above).
-        residual: the slots' actions are corrections to the observation-only greedy action (``SlotFeatures``:
-            a bool or the base's settings): the batched env steps with ``SlotFeatures.compose(action, base)``.
+        residual: the slots' actions are corrections to the observation-only greedy (or greedy-avoid) action
+            (``SlotFeatures``: a bool or the base's settings): the batched env steps with
+            ``SlotFeatures.compose(action, base)``.
     """
 
     def __init__(self, config: PEConfig, num_copies: int, agent_ids: bool = True, sort_targets: bool | str = False,
