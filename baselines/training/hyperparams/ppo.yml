@@ -115,6 +115,12 @@ recipes:
   # defaults, hysteresis 0.2 km): an output of 0 plays greedy-avoid-obs.
   ppo_residual_avoid:
     residual: {avoid: true, hysteresis: 0.2}
+  # The same with ppo_residual_suite_quiet's exploration (sigma 0.1 at the start, half the learning rate): on the
+  # avoid base PPO's corrections made the dev J of random and large worse from the first evaluation on (session 15).
+  ppo_residual_avoid_quiet:
+    residual: {avoid: true, hysteresis: 0.2}
+    learning_rate: lin_2.5e-4
+    policy_kwargs: {net_arch: {pi: [128, 128], vf: [128, 128]}, activation_fn: tanh, log_std_init: -2.3}
   kickstart_residual:
     residual: true
     imitation: {method: kickstart, start: bc, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
