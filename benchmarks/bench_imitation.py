@@ -622,10 +622,12 @@ def plot_choice(r: dict[str, Any], path: Path) -> None:
 
 
 def run_chain(task: str, variants: dict[str, str], seeds: list[int]) -> dict[str, Any]:
-    """Per variant on ``task``: each run's chain (``chain``) and the clone's dev episodes against greedy's.
+    """Per variant on ``task``: each run's chain (``chain``) and its start's dev episodes against greedy's. The start is
+    the clone (or DAgger's kept round), or for a run trained without a teacher its untrained policy (a residual's
+    base).
 
-    ValueError for a variant without a finished run at every seed, a run trained without a teacher or with other
-    seeds, or runs whose greedy reference was played on other dev seeds than the clone's.
+    ValueError for a variant without a finished run at every seed, a run trained with other seeds, or runs whose
+    greedy reference was played on other dev seeds than the start's.
     """
     out: dict[str, Any] = {"task": task, "seeds": seeds, "variants": {}}
     for label, pattern in variants.items():
@@ -642,13 +644,10 @@ def run_chain(task: str, variants: dict[str, str], seeds: list[int]) -> dict[str
                                  "runs at every seed of --seeds")
             ev = json.loads((run / "evaluations.json").read_text())
             args = json.loads((run / "args.json").read_text())
-            if not ev.get("imitation"):
-                raise ValueError(f"--variants {label!r}: {run} was trained without a teacher; accepted: runs of an "
-                                 "imitation recipe")
             if int(args["seed"]) != sd:
                 raise ValueError(f"--variants {label!r}: {run} was trained with seed {args['seed']}; accepted: {sd}")
             greedy = np.asarray(ev.get("references", {}).get("greedy", {}).get("J", []), dtype=float)
-            clone = np.asarray(ev["history"][0]["J"], dtype=float)  # the clone (or DAgger's kept round) plays first
+            clone = np.asarray(ev["history"][0]["J"], dtype=float)  # the clone, DAgger's kept round or the untrained
             if greedy.shape != clone.shape:
                 raise ValueError(f"--variants {label!r}: {run} has no greedy reference on its dev seeds; accepted: "
                                  "runs trained with --references greedy")
@@ -667,7 +666,8 @@ def render_chain(r: dict[str, Any]) -> list[str]:
     lines = [f"The teacher chain on `{r['task']}`, step by step on the dev seeds (training seeds per variant in "
              f"its runs column; dev J on {first[0]['dev_episodes']} dev seeds, greedy "
              f"{first[0]['greedy_dev_J']:.1f} on the same seeds; MSE of the actor's mean action against the teacher's, "
-             "actions in [-1, 1]²; the start is the clone, or DAgger's kept round; means over runs). "
+             "actions in [-1, 1]²; the start is the clone, DAgger's kept round, or without a teacher the untrained "
+             "policy; means over runs). "
              f"{measured(r)}:", "",
              "| variant | runs (seeds) | demos fitted (the set's planning s) | held-out MSE | start dev J ± sd | "
              "start beats greedy on | start's worst dev episode (greedy's) | DAgger dev J by round (label s) | "
@@ -684,10 +684,12 @@ def render_chain(r: dict[str, Any]) -> list[str]:
             dag = (" → ".join(f"{np.mean([x['dagger'][i]['dev_J'] for x in runs]):.1f}" for i in range(k))
                    + f" (kept {', '.join(str(x['kept_round']) for x in runs)}; "
                      f"{np.mean([x['label_s'] for x in runs]):.0f} s)")
+        taught = runs[0]["method"] is not None
         lines.append(
             f"| {label} | {len(runs)} ({', '.join(str(x['seed']) for x in runs)}) | "
-            f"{runs[0]['demo_episodes']} ({runs[0]['demo_teacher_s']:.0f} s) | "
-            f"{np.mean([x['held_out_mse'] for x in runs]):.4f} | {starts.mean():.1f} ± {sd(starts):.1f} | "
+            + (f"{runs[0]['demo_episodes']} ({runs[0]['demo_teacher_s']:.0f} s) | "
+               f"{np.mean([x['held_out_mse'] for x in runs]):.4f} | " if taught else "— (no teacher) | — | ")
+            + f"{starts.mean():.1f} ± {sd(starts):.1f} | "
             f"{np.mean([x['start_wins'] for x in runs]):.1f} of {runs[0]['dev_episodes']} | "
             f"{np.mean([x['start_worst'] for x in runs]):.1f} ({runs[0]['greedy_worst']:.1f}) | {dag} | "
             f"{starts.mean():.1f} → {bests.mean():.1f} → {np.mean([c[-1] for c in curves]):.1f} | "
@@ -714,7 +716,7 @@ def plot_chain(r: dict[str, Any], path: Path) -> None:
         ax.plot(steps, np.mean([c[:n, 1] for c in curves], axis=0), "o-", color=f"C{i}", ms=3, lw=1.6, label=label)
     g = next(iter(r["variants"].values()))[0]["greedy_dev_J"]
     ax.axhline(g, color="k", ls="--", lw=1, label=f"greedy ({g:.1f})")
-    ax.set_xlabel("PPO agent-steps (M); 0: the clone, or DAgger's kept round")
+    ax.set_xlabel("PPO agent-steps (M); 0: the clone, DAgger's kept round or the untrained policy")
     ax.set_ylabel("hard J, dev seeds (lower is better)")
     ax.set_title(f"the teacher chain on {r['task']} (thin: each run; thick: the mean over a variant's runs)",
                  fontsize=10)

@@ -328,9 +328,10 @@ def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_ent
                    ["random"])
 
 
-def test_imitation_chain_reads_each_step_of_finished_runs_and_refuses_runs_without_a_teacher() -> None:
+def test_imitation_chain_reads_each_step_of_finished_runs_with_a_teacher_or_without() -> None:
     """bench_imitation's chain section: per variant the clone's dev J and its wins over greedy seed by seed, as the
-    runs' evaluations.json hold them; a teacher-free run or a missing seed is refused, naming the variant."""
+    runs' evaluations.json hold them; a teacher-free run starts from its untrained policy; a missing seed is refused,
+    naming the variant."""
     sys.path.insert(0, str(BENCH))
     from bench_imitation import render_chain, run_chain
 
@@ -349,8 +350,12 @@ def test_imitation_chain_reads_each_step_of_finished_runs_and_refuses_runs_witho
     assert f"of {runs[0]['dev_episodes']} |" in table
     own = run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}@200"}, seeds)
     assert [x["seed"] for x in own["variants"]["student"]] == [200]  # a variant's own seeds over --seeds
-    with pytest.raises(ValueError, match="'residual'.* trained without a teacher"):
-        run_chain("small", {"residual": "leaderboard/models/ppo-residual/seed{seed}/{task}"}, seeds)
+    # a run without a teacher starts from its untrained policy (a residual's base), and has no demonstrations
+    res = run_chain("small", {"residual": "leaderboard/models/ppo-residual/seed{seed}/{task}"}, seeds)
+    base = json.loads((ROOT / "leaderboard/models/ppo-residual/seed0/small/evaluations.json").read_text())["history"][0]
+    assert res["variants"]["residual"][0]["start_worst"] == max(base["J"])
+    assert "| residual | 2 (0, 100) | — (no teacher) | — |" in "\n".join(render_chain(
+        {**res, "date": "d", "machine": "m", "load_average": [0.0, 0.0, 0.0], "command": "c"}))
     with pytest.raises(ValueError, match="'student' has no finished run at .*seed7"):
         run_chain("small", {"student": "leaderboard/models/student/seed{seed}/{task}"}, [0, 7])
     with pytest.raises(ValueError, match="seeds 'x' are invalid"):
