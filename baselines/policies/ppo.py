@@ -240,9 +240,10 @@ class ResidualPPOPolicy(PPOPolicy):
 
 class ResidualStudentPolicy(PPOPolicy):
     """The leaderboard entry ``student-residual``: on each task, the run of the recipe that won on the dev
-    seeds, between the oracle's students (kickstarted from ``oracle-fast``'s demonstrations) and PPO correcting
-    the observation-only greedy action (``ppo_residual_suite``); deterministic. Each model's args.json says
-    which it is, and the actor follows it (``load_run``).
+    seeds, between the oracle's students (kickstarted from ``oracle-fast``'s demonstrations), PPO correcting
+    the observation-only greedy action (``ppo_residual_suite``) and PPO correcting ``greedy-avoid-obs``'s action
+    (``ppo_residual_avoid``); deterministic. Each model's args.json says which it is, and the actor follows it
+    (``load_run``).
 
     It acts on the agents' observations only (learned track); where a teacher trained it, its privileged
     information reached training through the teacher's actions only. Without ``model=`` it plays the model
