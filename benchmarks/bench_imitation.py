@@ -42,8 +42,10 @@ greedy on the same dev seeds. Figure: ``docs/img/residual_tasks.png``. Nothing i
 the pattern a run directory with ``{seed}`` and ``{task}``, e.g. ``leaderboard/models/student/seed{seed}/{task}``),
 over ``--seeds``: per task each candidate's runs' dev J (untrained or clone, best, end) from their evaluations.json,
 the candidate with the lowest mean best dev J (the dev seeds choose), and the composed entry's test scores, whose
-models must be the chosen candidate's runs (the same evaluations.json). Figure: ``docs/img/choice_tasks.png``.
-Nothing is replayed.
+models must be the chosen candidate's runs (the same evaluations.json). With ``--choice-paired ENTRY`` (e.g. the
+heuristic a residual corrects) it adds, per task, the entry's J minus that entry's on the same test seeds: the mean
+over seeds of the runs' mean difference, a 95 % bootstrap interval over test seeds, and the share of (run, seed)
+episodes where the entry is lower. Figure: ``docs/img/choice_tasks.png``. Nothing is replayed.
 
 ``chain``: the teacher chain of one task step by step, over variants trained beforehand (``--task``,
 ``--variants``: ``label=pattern`` pairs as ``--candidates``, each over ``--seeds`` or its own ``@S+S`` after the
@@ -491,15 +493,43 @@ def _same_files(a: Path, b: Path, names: tuple[str, ...] = ("evaluations.json", 
     return bool(present) and all((b / n).is_file() and (a / n).read_bytes() == (b / n).read_bytes() for n in present)
 
 
+def paired_difference(e: dict[str, Any], other: dict[str, Any], task: str) -> dict[str, Any]:
+    """``e``'s hard J minus ``other``'s on the same test seeds of ``task``: per seed the mean over ``e``'s runs minus
+    the mean over ``other``'s, its mean with a 95 % bootstrap interval over seeds, and the share of ``e``'s (run, seed)
+    episodes below ``other``'s mean on that seed. ValueError when the two entries' seeds on ``task`` differ."""
+    from bench_recipes import BOOT_SEED, REPS
+
+    def per_seed(entry: dict[str, Any]) -> dict[int, list[float]]:
+        out: dict[int, list[float]] = {}
+        for x in entry["episodes"]:
+            if x["task"] == task:
+                out.setdefault(int(x["seed"]), []).append(float(x["J_hard"]))
+        return out
+
+    mine, theirs = per_seed(e), per_seed(other)
+    if sorted(mine) != sorted(theirs) or not mine:
+        raise ValueError(f"--choice-paired: {other['method']['name']}'s test seeds on {task} are not the entry's "
+                         f"({len(theirs)} against {len(mine)}); accepted: an entry of the same suite and tasks")
+    seeds = sorted(mine)
+    ref = np.array([np.mean(theirs[sd]) for sd in seeds])
+    d = np.array([np.mean(mine[sd]) for sd in seeds]) - ref
+    rng = np.random.default_rng(BOOT_SEED)
+    boot = d[rng.integers(0, d.size, (REPS, d.size))].mean(axis=1)
+    below = np.mean([j < r for sd, r in zip(seeds, ref) for j in mine[sd]])
+    return {"against": other["method"]["name"], "seeds": len(seeds), "mean": float(d.mean()),
+            "ci": np.percentile(boot, [2.5, 97.5]).tolist(), "share_below": float(below)}
+
+
 def run_choice(suite: str, entry: Path, candidates: dict[str, str], seeds: list[int],
-               tasks: list[str]) -> dict[str, Any]:
+               tasks: list[str], paired: Path | None = None) -> dict[str, Any]:
     """Per task: every candidate's runs on the dev seeds, the one with the lowest mean best dev J, and the composed
     ``entry``'s test scores.
 
     A candidate runs on a task with every seed of ``seeds`` or with none (it then does not compete there); a tie goes
     to the candidate named first. The entry's runs on a task must be the chosen candidate's, seed for seed (their
-    evaluations.json, args.json and best_model.zip byte for byte). ValueError otherwise, and for a candidate with no
-    run on any task.
+    evaluations.json, args.json and best_model.zip byte for byte). With ``paired`` (another entry of the suite), each
+    task also gets ``paired_difference`` against it. ValueError otherwise, and for a candidate with no run on any
+    task.
     """
     from bench_recipes import over_runs, task_references
 
@@ -508,6 +538,7 @@ def run_choice(suite: str, entry: Path, candidates: dict[str, str], seeds: list[
     if len(seeds) < 2:
         raise ValueError(f"--seeds={seeds} is invalid for the choice; accepted: at least 2 training seeds")
     e = _load_entry(suite, entry)
+    other = None if paired is None else _load_entry(suite, paired)
     suite_tasks = load_suite(suite)
     out: dict[str, Any] = {"suite": suite, "entry": str(entry.resolve().relative_to(ROOT)
                                                         if entry.resolve().is_relative_to(ROOT) else entry),
@@ -550,6 +581,8 @@ def run_choice(suite: str, entry: Path, candidates: dict[str, str], seeds: list[
         out["tasks"][task] = {"candidates": cands, "chosen": chosen,
                               "greedy_dev_J": cands[chosen]["runs"][0]["greedy_dev_J"],  # as its training played it
                               "test": over_runs(runs)}
+        if other is not None:
+            out["tasks"][task]["paired"] = paired_difference(e, other, task)
     if unused := [c for c in candidates if c not in used]:
         raise ValueError(f"--candidates {unused[0]!r} names no run on any of the tasks {tasks}; accepted: patterns of "
                          "finished runs")
@@ -561,14 +594,19 @@ def run_choice(suite: str, entry: Path, candidates: dict[str, str], seeds: list[
 def render_choice(r: dict[str, Any]) -> list[str]:
     """The choice's table: per task each candidate's best dev J over runs, the chosen one, its test s."""
     labels = list(r["candidates"])
+    against = next((x["paired"]["against"] for x in r["tasks"].values() if "paired" in x), None)
     lines = [f"The per-task recipe of `{r['entry_name']}`, chosen on the dev seeds ({len(r['seeds'])} training seeds "
              "per candidate; dev J on 20 dev seeds: the mean over runs of each run's best evaluation, ± one standard "
              "deviation; the lowest wins; greedy as the chosen runs' training played it on the same seeds; then s on "
-             "the task's test seeds, 95 % bootstrap intervals over runs). "
-             f"{_tasks_source(r)}:", "",
+             "the task's test seeds, 95 % bootstrap intervals over runs"
+             + (f"; ΔJ against `{against}`: the entry's J (mean over its runs) minus `{against}`'s on the same test "
+                "seed, averaged over the seeds, 95 % bootstrap interval over test seeds, negative where the entry is "
+                f"better, and the share of the entry's episodes below `{against}`'s J on their seed" if against else "")
+             + f"). {_tasks_source(r)}:", "",
              "| task | greedy (dev J) | " + " | ".join(f"{lb}: best dev J" for lb in labels)
-             + " | chosen | test J̄ | test s [95 % CI] |",
-             "|---|---|" + "---|" * len(labels) + "---|---|---|"]
+             + " | chosen | test J̄ | test s [95 % CI] |" + (f" ΔJ against {against}, paired [95 % CI] | "
+                                                              "episodes below it |" if against else ""),
+             "|---|---|" + "---|" * len(labels) + "---|---|---|" + ("---|---|" if against else "")]
     for task, rec in r["tasks"].items():
         cells = [f"{rec['candidates'][lb]['best_mean']:.1f} ± {rec['candidates'][lb]['best_sd']:.1f}"
                  if lb in rec["candidates"] else "–" for lb in labels]
@@ -577,7 +615,9 @@ def render_choice(r: dict[str, Any]) -> list[str]:
         greedy = f"{rec['greedy_dev_J']:.1f}" if rec["greedy_dev_J"] is not None else "–"
         lines.append(f"| {task} | {greedy} | " + " | ".join(cells) + f" | {rec['chosen']} | "
                      f"{np.mean([x['test_J_mean'] for x in t['runs']]):.2f} | "
-                     f"{t['mean']:.3f} [{t['mean_ci'][0]:.3f}, {t['mean_ci'][1]:.3f}] |")
+                     f"{t['mean']:.3f} [{t['mean_ci'][0]:.3f}, {t['mean_ci'][1]:.3f}] |"
+                     + (f" {rec['paired']['mean']:+.2f} [{rec['paired']['ci'][0]:+.2f}, {rec['paired']['ci'][1]:+.2f}]"
+                        f" | {rec['paired']['share_below']:.0%} |" if against else ""))
     agg = r["aggregates"]
     if agg:
         lines += ["", "The entry over its tasks, as the board scores it: " + "; ".join(
@@ -821,6 +861,8 @@ def main(argv: list[str] | None = None) -> None:
                         "section reads (a teacher-free recipe's runs)")
     parser.add_argument("--choice-entry", default=str(CHOICE_ENTRY), help="leaderboard entry the choice section "
                         "reads (composed per task from --candidates)")
+    parser.add_argument("--choice-paired", default=None, help="another leaderboard entry of the suite: the choice "
+                        "section adds the chosen entry's J minus its J on the same test seeds, per task")
     parser.add_argument("--candidates", default=None, help="the choice section's candidates: comma-separated "
                         "label=pattern, the pattern a run directory with {seed} and {task}")
     parser.add_argument("--variants", default=None, help="the chain section's variants of --task: comma-separated "
@@ -894,10 +936,14 @@ def main(argv: list[str] | None = None) -> None:
     if a.candidates is not None and "choice" not in sections:
         parser.error(f"--candidates={a.candidates!r} is read by the choice section only; accepted: --sections with "
                      "choice")
+    if a.choice_paired is not None and "choice" not in sections:
+        parser.error(f"--choice-paired={a.choice_paired!r} is read by the choice section only; accepted: --sections "
+                     "with choice")
     if "choice" in sections and not a.quick:
         pairs = label_patterns(parser, "--candidates", a.candidates, ("{seed}", "{task}"))
         try:
-            choice_section = run_choice(suite.name, Path(a.choice_entry), dict(pairs), seeds, tasks)
+            choice_section = run_choice(suite.name, Path(a.choice_entry), dict(pairs), seeds, tasks,
+                                        Path(a.choice_paired) if a.choice_paired else None)
         except ValueError as err:  # EntryError included
             parser.error(f"--choice-entry={a.choice_entry!r}: {err}")
     if a.variants is not None and "chain" not in sections:

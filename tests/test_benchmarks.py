@@ -328,6 +328,30 @@ def test_imitation_choice_takes_each_tasks_best_dev_candidate_and_checks_the_ent
                    ["random"])
 
 
+def test_imitation_choice_pairs_the_entry_with_another_on_the_same_test_seeds() -> None:
+    """bench_imitation's paired difference: zero against itself, the per-seed mean over runs minus the other's J on
+    that seed, an interval around it, and a refusal when the two entries' test seeds differ."""
+    sys.path.insert(0, str(BENCH))
+    from bench_imitation import paired_difference
+
+    entries = ROOT / "leaderboard" / "entries"
+    mine = json.loads((entries / "student-residual.json").read_text())
+    other = json.loads((entries / "greedy-avoid-obs.json").read_text())
+    same = paired_difference(mine, mine, "random")
+    assert same["mean"] == 0.0 and same["ci"] == [0.0, 0.0] and same["share_below"] < 1.0
+    r = paired_difference(mine, other, "random")
+    theirs = {x["seed"]: x["J_hard"] for x in other["episodes"] if x["task"] == "random"}
+    runs = {x["run"] for x in mine["episodes"] if x["task"] == "random"}
+    diffs = [x["J_hard"] - theirs[x["seed"]] for x in mine["episodes"] if x["task"] == "random"]
+    assert len(runs) == 5 and r["seeds"] == len(theirs) == 100 and r["against"] == "greedy-avoid-obs"
+    assert abs(r["mean"] - sum(diffs) / len(diffs)) < 1e-9  # equal runs per seed: the two means agree
+    assert r["ci"][0] < r["mean"] < r["ci"][1]
+    assert r["share_below"] == sum(d < 0 for d in diffs) / len(diffs)
+    short = {**other, "episodes": [x for x in other["episodes"] if x["seed"] != min(theirs)]}
+    with pytest.raises(ValueError, match="test seeds on random are not the entry's"):
+        paired_difference(mine, short, "random")
+
+
 def test_imitation_chain_reads_each_step_of_finished_runs_with_a_teacher_or_without() -> None:
     """bench_imitation's chain section: per variant the clone's dev J and its wins over greedy seed by seed, as the
     runs' evaluations.json hold them; a teacher-free run starts from its untrained policy; a missing seed is refused,
