@@ -218,8 +218,10 @@ def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, 
     record, _ = run_episode(pe_env.make_config(scenario), policy, seed=hist["eval_seed"])
     assert record.metrics()["J_hard"] == pytest.approx(best["J"][0], rel=1e-6)
     args = json.loads((run / "args.json").read_text())
-    if name == "student" or (name == "student-residual" and scenario == "small"):  # the dev seeds' choice there
+    if name == "student":
         assert hist["imitation"]["teacher"] == "oracle-fast" and hist["imitation"]["method"] == "kickstart"
+    elif name == "student-residual" and scenario != "paper":  # the dev seeds' choice: greedy-avoid-obs's residual
+        assert not hist.get("imitation") and args["recipe"] == "ppo_residual_avoid" and args["residual"]["avoid"]
     else:  # no teacher: plain PPO on the residual of greedy-obs
         assert not hist.get("imitation") and args["residual"] and args["recipe"] == "ppo_residual_suite"
-        assert args["residual"]["hysteresis"] > 0  # the suite's greedy settings, hysteresis included
+        assert args["residual"]["hysteresis"] > 0 and not args["residual"].get("avoid")  # the suite's greedy settings
