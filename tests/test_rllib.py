@@ -8,6 +8,11 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -77,8 +82,9 @@ def test_copies_take_the_runs_seeds_across_env_runners():
     ctx = EnvContext({"config": cfg.to_dict(), "seed": 7, "copies_per_runner": 3}, worker_index=2, vector_index=1)
     obs, _ = SeededCopyEnv(ctx).reset(seed=123)  # RLlib's seed for this copy would be 7 + 2 + 1
     expected, _ = pe_env.parallel_env("small").reset(seed=7 + 3 + 1)
-    for agent, value in expected.items():
-        np.testing.assert_array_equal(obs[agent], value)
+    assert list(obs) == list(range(cfg.n_agents))  # agent_i is i (a set of them iterates in order)
+    for i, value in enumerate(expected.values()):
+        np.testing.assert_array_equal(obs[i], value)
 
 
 def test_the_learner_sees_the_unit_box_and_the_scaled_reward():
@@ -89,14 +95,16 @@ def test_the_learner_sees_the_unit_box_and_the_scaled_reward():
     env, ref = SeededCopyEnv(ctx), pe_env.parallel_env("small")
     (obs, _), (raw, _) = env.reset(), ref.reset(seed=3)
     to_input = policy_input(cfg, unit_box=True)
-    agents = list(raw)
+    names = list(raw)  # agent i of the RLlib env is names[i]
     for step in range(cfg.n_steps):  # one whole episode
-        np.testing.assert_array_equal(np.stack([obs[a] for a in agents]), to_input(np.stack([raw[a] for a in agents])))
-        assert all(env.observation_space[a].contains(obs[a]) for a in agents)
-        act = {a: np.full(2, 0.9 if step % 7 else -1.0, dtype=np.float32) for a in agents}
+        np.testing.assert_array_equal(np.stack([obs[i] for i in range(len(names))]),
+                                      to_input(np.stack([raw[a] for a in names])))
+        assert all(env.observation_space[i].contains(obs[i]) for i in range(len(names)))
+        act = {i: np.full(2, 0.9 if (step + i) % 7 else -1.0, dtype=np.float32) for i in range(len(names))}
         obs, rew, term, trunc, _ = env.step(act)
-        raw, raw_rew, *_ = ref.step(act)
-        np.testing.assert_allclose([rew[a] for a in agents], [0.05 * raw_rew[a] for a in agents], rtol=1e-12)
+        raw, raw_rew, *_ = ref.step({a: act[i] for i, a in enumerate(names)})
+        np.testing.assert_allclose([rew[i] for i in range(len(names))], [0.05 * raw_rew[a] for a in names],
+                                   rtol=1e-12)
     assert trunc["__all__"] or term["__all__"]
     assert policy_input(cfg, unit_box=False) is None
 
@@ -160,6 +168,77 @@ def test_a_recipe_applies_or_is_refused(tmp_path):
         with pytest.raises(UsageError, match=f"--recipe='{recipe}' sets .*'{key}'.* does not apply"):
             train_rllib(TrainArgs(scenario="small", backend="rllib", recipe=recipe, out=str(tmp_path / recipe)))
         assert not (tmp_path / recipe).exists()
+
+
+def _same(x, y) -> bool:
+    if isinstance(x, dict):
+        return x.keys() == y.keys() and all(_same(x[k], y[k]) for k in x)
+    if isinstance(x, (list, tuple)):
+        return len(x) == len(y) and all(_same(a, b) for a, b in zip(x, y, strict=True))
+    if hasattr(x, "shape"):
+        return np.array_equal(np.asarray(x), np.asarray(y))
+    return x == y
+
+
+def _learner_state(run: Path) -> dict:
+    """The final learner's module weights and optimiser state, from RLlib's checkpoint."""
+    learner = run / "checkpoint" / "learner_group" / "learner"
+    return {"optimizer": pickle.loads((learner / "state.pkl").read_bytes())["optimizer"],
+            "module": pickle.loads((learner / "rl_module" / MODULE_ID / "module_state.pkl").read_bytes())}
+
+
+def test_a_run_killed_after_a_checkpoint_resumes_and_ends_as_if_never_killed(tmp_path):
+    """--resume of an RLlib run: the same evaluations, learner statistics, weights and optimiser as one never killed.
+
+    An iteration samples 45 steps of each copy and small's episodes are 30, so the first checkpoint falls mid-episode:
+    the game copies, RLlib's episode chunks and the generators must all carry over. The three processes hash strings
+    differently (PYTHONHASHSEED 0, 5, 7; with the env's agent names, 0 and 5 sampled different first iterations).
+    """
+    import yaml
+
+    table = yaml.safe_load((ROOT / "baselines" / "training" / "hyperparams" / "ppo.yml").read_text())
+    table["small"]["n_steps"] = 45
+    (tmp_path / "hp.yml").write_text(yaml.safe_dump(table))
+    flags = ["train.py", "--backend", "rllib", "--scenario", "small", "--hyperparams", str(tmp_path / "hp.yml"),
+             "--n-envs", "2", "--total-timesteps", "720", "--eval-freq", "360", "--eval-episodes", "2",
+             "--checkpoint-freq", "180", "--references=", "--num-env-runners", "0"]
+    clean, killed = tmp_path / "clean", tmp_path / "killed"
+
+    def env(hash_seed: int) -> dict[str, str]:
+        return {**os.environ, "PYTHONHASHSEED": str(hash_seed)}
+
+    def python(*args: str, hash_seed: int) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                              check=False, env=env(hash_seed))
+
+    res = python(*flags, "--out", str(clean), hash_seed=0)
+    assert res.returncode == 0, res.stderr
+    child = subprocess.Popen([sys.executable, *flags, "--out", str(killed)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, env=env(5))
+    try:
+        for _ in range(30_000):  # at most 5 minutes
+            if (killed / "checkpoints" / "resume.pkl").exists() or child.poll() is not None:
+                break
+            time.sleep(0.01)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=60)
+    assert child.returncode == -signal.SIGKILL and not (killed / "evaluations.json").exists()
+    res = python("train.py", "--resume", str(killed), hash_seed=7)
+    assert res.returncode == 0, res.stderr
+    ea, eb = (json.loads((run / "evaluations.json").read_text()) for run in (clean, killed))
+    assert [(h["timesteps"], h["J"]) for h in ea["history"]] == [(h["timesteps"], h["J"]) for h in eb["history"]]
+    assert len(ea["history"]) == 3 and len(ea["train_returns"]) == 4
+
+    def stats(ev: dict) -> list[dict]:
+        return [{k: v for k, v in it.items() if k != "wall_s"} for it in ev["train_returns"]]
+
+    assert stats(ea) == stats(eb)  # returns, σ, losses, entropy, gradient norm per iteration
+    assert _same(_learner_state(clean), _learner_state(killed))
+    assert (clean / "best_module" / "module_state.pkl").read_bytes() == \
+        (killed / "best_module" / "module_state.pkl").read_bytes()
+    res = python("train.py", "--resume", str(killed), hash_seed=7)  # a finished run is not resumed
+    assert res.returncode == 2 and "finished already" in res.stderr
 
 
 def test_the_shipped_RLlib_entries_still_reproduce_on_a_sample():

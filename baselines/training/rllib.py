@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -32,7 +33,7 @@ except ImportError as err:  # train.py imports this module only for --backend rl
                      "torch==2.13.0 && pip install -e \".[rllib]\")") from None
 from baselines.policies.ppo import batched_hard_j
 from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir, policy_input
-from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run
+from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run, resumed_args
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
 from pe_env.observation import observation_slots, slot_bounds, unit_box_bounds
@@ -49,6 +50,13 @@ _LEARNER_STATS = ("policy_loss", "vf_loss", "entropy", "vf_explained_var", "grad
 # The learner's reward factor where SB3's block normalises the reward (VecNormalize's running scale has no RLlib
 # knob): BenchMARL's shipped reward_scale (benchmarl.yml), which took its value loss to the policy's order.
 NORM_REWARD_SCALE = 0.05
+# The resume point: the last checkpoint's name, the sampling env runners' state and the training loop's.
+RESUME_FILE = Path("checkpoints") / "resume.pkl"
+# What an env runner carries from one sample() to the next besides its module and connectors (which RLlib's
+# checkpoint holds) and its vector env (the game copies mid-episode with their generators, the autoreset flags):
+# RLlib's episode chunks, the connector output cached for the next forward pass, the episodes its metrics count.
+_RUNNER_STATE = ("_ongoing_episodes", "_cached_to_module", "_needs_initial_reset", "_shared_data",
+                 "_ongoing_episodes_for_metrics", "_done_episodes_for_metrics")
 
 
 class SeededCopyEnv(ParallelPettingZooEnv):
@@ -59,38 +67,55 @@ class SeededCopyEnv(ParallelPettingZooEnv):
     ``reward_scale`` (the factor on the rewards it sees; J is scored on the env's own cost). RLlib would
     seed env runner w's copy i with S + w + i, which overlap across runners; copy (w − 1)·B/K + i of the
     run takes S + (w − 1)·B/K + i instead, as SB3's copies do.
+
+    Agents are named by their index 0 … N − 1 (the env's ``agent_i``). RLlib walks each episode's agents as a
+    set, and a set of strings iterates in the order of the process's string hashes (``PYTHONHASHSEED``, random
+    per process): with the env's names, which agent got which sampled action, and so the whole run, changed
+    from one process to the next. A set of small integers iterates in their order.
     """
 
     def __init__(self, env_config: Any) -> None:
         cfg = PEConfig(**env_config["config"])
         super().__init__(PursuitEvasionEnv(cfg))
+        self._names = list(self.par_env.possible_agents)  # index i -> the env's name
+        self._index = {name: i for i, name in enumerate(self._names)}
+        ids = list(range(len(self._names)))
+        self._agent_ids, self.agents, self.possible_agents = set(ids), ids.copy(), ids.copy()
         # Worker 0 is the local runner: it samples only when there are no remote ones.
         copy = (max(env_config.worker_index, 1) - 1) * env_config["copies_per_runner"] + env_config.vector_index
         self._first_seed: int | None = env_config["seed"] + copy
         self._input = policy_input(cfg, bool(env_config.get("unit_box", False)))
         self._scale = float(env_config.get("reward_scale", 1.0))
+        box = self.par_env.observation_space(self._names[0])
         if self._input is not None:
             box = gym.spaces.Box(*unit_box_bounds(*slot_bounds(observation_slots(cfg))), dtype=np.float32)
-            self.observation_space = gym.spaces.Dict({aid: box for aid in self._agent_ids})
-            self.observation_spaces = {aid: box for aid in self._agent_ids}
+        self.observation_spaces = {i: box for i in ids}
+        self.action_spaces = {i: self.par_env.action_space(name) for i, name in enumerate(self._names)}
+        self.observation_space = gym.spaces.Dict(self.observation_spaces)
+        self.action_space = gym.spaces.Dict(self.action_spaces)
 
-    def _seen(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _indexed(self, per_name: dict[str, Any]) -> dict[Any, Any]:
+        return {self._index.get(k, k): v for k, v in per_name.items()}
+
+    def _seen(self, obs: dict[str, np.ndarray]) -> dict[int, np.ndarray]:
         if self._input is None or not obs:
-            return obs
-        agents = list(obs)
-        mapped = self._input(np.stack([obs[a] for a in agents]))  # one call for the team
-        return dict(zip(agents, mapped, strict=True))
+            return self._indexed(obs)
+        names = [n for n in self._names if n in obs]
+        mapped = self._input(np.stack([obs[n] for n in names]))  # one call for the team
+        return {self._index[n]: row for n, row in zip(names, mapped, strict=True)}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         first, self._first_seed = self._first_seed, None
-        obs, info = super().reset(seed=first if first is not None else seed, options=options)
-        return self._seen(obs), info
+        obs, info = self.par_env.reset(seed=first if first is not None else seed, options=options)
+        return self._seen(obs), self._indexed(info or {})
 
     def step(self, action_dict):
-        obs, rew, terminated, truncated, info = super().step(action_dict)
-        if self._scale != 1.0:
-            rew = {a: r * self._scale for a, r in rew.items()}
-        return self._seen(obs), rew, terminated, truncated, info
+        obs, rew, terminated, truncated, info = self.par_env.step(
+            {self._names[i]: a for i, a in action_dict.items()})
+        terminated, truncated = self._indexed(terminated), self._indexed(truncated)
+        terminated["__all__"], truncated["__all__"] = all(terminated.values()), all(truncated.values())
+        return (self._seen(obs), {self._index[n]: r * self._scale for n, r in rew.items()}, terminated,
+                truncated, self._indexed(info))
 
 
 def _start(value: Any) -> float:
@@ -189,6 +214,57 @@ def build_algo(cfg: PEConfig, settings: dict[str, Any], seed: int, num_env_runne
     return algo
 
 
+def _rng_state() -> dict[str, Any]:
+    """The process's global generators (RLlib's exploration samples from torch's; its minibatches shuffle)."""
+    import torch
+
+    return {"numpy": np.random.get_state(), "random": random.getstate(), "torch": torch.get_rng_state()}  # noqa: NPY002
+
+
+def _set_rng_state(rng: dict[str, Any]) -> None:
+    import torch
+
+    np.random.set_state(rng["numpy"])  # noqa: NPY002
+    random.setstate(rng["random"])
+    torch.set_rng_state(rng["torch"])
+
+
+def _runner_state(runner: Any) -> bytes:
+    """One env runner's state between two iterations (``_RUNNER_STATE``, its metrics, its process's generators)."""
+    from ray import cloudpickle
+
+    # The vector env's make-functions are a generator spent at its construction, and not state.
+    env = {k: v for k, v in vars(runner.env).items() if k != "env_fns"}
+    return cloudpickle.dumps({"attrs": {k: getattr(runner, k) for k in _RUNNER_STATE}, "env": env,
+                              "metrics": runner.metrics.get_state(), "rng": _rng_state()})
+
+
+def _set_runner_state(runner: Any, blob: bytes) -> None:
+    from ray import cloudpickle
+
+    state = cloudpickle.loads(blob)
+    for k, v in state["attrs"].items():
+        setattr(runner, k, v)
+    vars(runner.env).update(state["env"])
+    runner.metrics.set_state(state["metrics"])
+    _set_rng_state(state["rng"])
+
+
+def _runner_states(algo: Any, num_env_runners: int) -> list[bytes]:
+    """The sampling env runners' states: the local one without remote runners, else each remote one's."""
+    if num_env_runners == 0:
+        return [_runner_state(algo.env_runner)]
+    return algo.env_runner_group.foreach_env_runner(_runner_state, local_env_runner=False)
+
+
+def _set_runner_states(algo: Any, num_env_runners: int, blobs: list[bytes]) -> None:
+    if num_env_runners == 0:
+        _set_runner_state(algo.env_runner, blobs[0])
+    else:
+        algo.env_runner_group.foreach_env_runner(_set_runner_state, kwargs=[{"blob": b} for b in blobs],
+                                                 local_env_runner=False)
+
+
 def _check(args: TrainArgs) -> None:
     """Refuse the flags the RLlib path does not take, naming them."""
     if args.mode != "shared":
@@ -215,6 +291,19 @@ def _check(args: TrainArgs) -> None:
                              f"{sorted(_APPLIED_POLICY_KWARGS)}")
 
 
+def _write_resume(path: Path, state: dict[str, Any]) -> None:
+    from ray import cloudpickle
+
+    write_atomic(path, cloudpickle.dumps(state))
+
+
+def _load_resume(path: Path) -> dict[str, Any]:
+    """The resume point ``_write_resume`` wrote."""
+    from ray import cloudpickle
+
+    return cloudpickle.loads(path.read_bytes())
+
+
 def train_rllib(args: TrainArgs) -> Path:
     """Train with RLlib, evaluate on the dev seeds and write the run directory; returns its path.
 
@@ -222,7 +311,11 @@ def train_rllib(args: TrainArgs) -> Path:
     (as SB3's, plus per iteration ``train_returns``: the mean training return per team, as RLlib's episode
     return sums the agents', the policy's mean scale σ and the learner's losses, entropy, explained variance,
     gradient norm and learning rate), best_module/ (the RLModule best on the evaluation seeds), checkpoint/
-    (the final algorithm), checkpoints/ (every ``checkpoint_freq`` agent-steps) and training_curve.png.
+    (the final algorithm), checkpoints/ (every ``checkpoint_freq`` agent-steps, with the resume point
+    ``checkpoints/resume.pkl``) and training_curve.png. ``args.resume`` continues a killed run from its resume
+    point: RLlib's checkpoint (module, optimiser, connectors, counters) plus what it leaves out, the env runners'
+    game copies and episodes, the global generators and the loop's evaluations, so the run ends as if never
+    killed. ``train_seconds`` then sums the run's pieces up to the resume point and after it.
 
     Raises:
         UsageError: an argument is refused (before any work starts), naming its flag.
@@ -230,18 +323,29 @@ def train_rllib(args: TrainArgs) -> Path:
     import ray
     import torch
 
+    resume = None
+    if args.resume:
+        args = resumed_args(args, RESUME_FILE)
+        run_dir = Path(args.out)
+        resume = _load_resume(run_dir / RESUME_FILE)
     _check(args)
-    run_dir = prepare_run(replace(args, out=args.out or f"runs/rllib_{args.scenario}_seed{args.seed}"))
+    if resume is None:
+        run_dir = prepare_run(replace(args, out=args.out or f"runs/rllib_{args.scenario}_seed{args.seed}"))
     hp = load_hyperparams(args.hyperparams, args.scenario, args.recipe)
     if args.n_envs is not None:
         hp["n_envs"] = args.n_envs
     cfg = parse_config(args.scenario, args.config)
     total = int(float(hp["n_timesteps"] if args.total_timesteps is None else args.total_timesteps))
     settings = rllib_settings(hp, cfg.n_agents, total, args.num_env_runners)
-    write_atomic(run_dir / "config.json", cfg.to_json())
-    write_atomic(run_dir / "args.json", json.dumps({**asdict(args), "out": str(run_dir), "total_timesteps": total,
-                                                   "n_envs": int(hp["n_envs"])}, indent=2))
-    write_atomic(run_dir / "hyperparams.json", json.dumps(settings, indent=2))
+    if resume is None:
+        write_atomic(run_dir / "config.json", cfg.to_json())
+        write_atomic(run_dir / "args.json", json.dumps({**asdict(args), "out": str(run_dir), "total_timesteps": total,
+                                                       "n_envs": int(hp["n_envs"])}, indent=2))
+        write_atomic(run_dir / "hyperparams.json", json.dumps(settings, indent=2))
+    elif json.loads((run_dir / "hyperparams.json").read_text()) != json.loads(json.dumps(settings)):
+        raise UsageError(f"--resume={args.resume!r}: the settings this code builds from "
+                         f"{args.hyperparams or 'ppo.yml'} differ from the run's hyperparams.json; accepted: a run "
+                         "whose settings are unchanged")
     torch.set_num_threads(1)
     started = not ray.is_initialized()
     if started:
@@ -249,7 +353,15 @@ def train_rllib(args: TrainArgs) -> Path:
     algo = build_algo(cfg, settings, args.seed, args.num_env_runners)
     history: list[dict[str, Any]] = []
     returns: list[dict[str, float]] = []
+    steps, next_eval, next_ckpt, first = 0, 0, args.checkpoint_freq, 0
     t0 = time.perf_counter()
+    if resume is not None:
+        algo.restore_from_path((run_dir / "checkpoints" / resume["checkpoint"]).resolve())
+        _set_runner_states(algo, args.num_env_runners, resume["runners"])
+        _set_rng_state(resume["rng"])
+        history, returns = resume["history"], resume["returns"]
+        steps, next_eval, next_ckpt, first = resume["steps"], resume["next_eval"], resume["next_ckpt"], resume["it"]
+        t0 -= resume["train_seconds"]
 
     def evaluate(steps: int) -> None:
         actor = ModuleActor(algo.get_module(MODULE_ID), policy_input(cfg, settings["unit_box"]))
@@ -259,8 +371,7 @@ def train_rllib(args: TrainArgs) -> Path:
         if history[-1]["J_mean"] <= min(h["J_mean"] for h in history):
             algo.get_module(MODULE_ID).save_to_path(module_dir(run_dir, "best"))
 
-    steps, next_eval, next_ckpt = 0, 0, args.checkpoint_freq
-    for it in range(settings["iterations"]):
+    for it in range(first, settings["iterations"]):
         if args.eval_freq > 0 and steps >= next_eval:
             evaluate(steps)
             next_eval += args.eval_freq
@@ -283,8 +394,14 @@ def train_rllib(args: TrainArgs) -> Path:
             print(f"iteration {it + 1}/{settings['iterations']}: {steps} agent-steps, mean team return "
                   + ("– (no episode ended)" if ret is None else f"{ret:.2f}"))
         if steps >= next_ckpt:
-            algo.save_to_path((run_dir / "checkpoints" / f"iter_{it + 1:05d}").resolve())
+            name = f"iter_{it + 1:05d}"
+            algo.save_to_path((run_dir / "checkpoints" / name).resolve())
             next_ckpt += args.checkpoint_freq
+            # Written after the checkpoint it names: a kill in between leaves the previous point whole.
+            _write_resume(run_dir / RESUME_FILE, {
+                "checkpoint": name, "it": it + 1, "steps": steps, "next_eval": next_eval, "next_ckpt": next_ckpt,
+                "history": history, "returns": returns, "train_seconds": time.perf_counter() - t0,
+                "runners": _runner_states(algo, args.num_env_runners), "rng": _rng_state()})
     train_s = time.perf_counter() - t0
     if not history or history[-1]["timesteps"] != steps:
         evaluate(steps)

@@ -10,7 +10,7 @@ model selection and testing never share an episode.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -25,13 +25,17 @@ from pe_env.config import SCENARIOS, PEConfig
 
 __all__ = ["DEFAULT_HYPERPARAMS", "EVAL_SEED", "RECIPES_KEY", "TEST_SEED", "TrainArgs", "check_device",
            "check_references", "finish_run", "load_hyperparams", "plot_curve", "prepare_run", "recipe_names",
-           "reference_scores"]
+           "reference_scores", "resume_backend", "resumed_args"]
 
 # The default suite's seed sets: training copies draw from ``train``, model selection uses ``dev``.
 EVAL_SEED = load_suite().seed_sets["dev"].first
 TEST_SEED = load_suite().seed_sets["test"].first
 DEFAULT_HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams" / "ppo.yml"
 RECIPES_KEY = "recipes"
+# Flags --resume accepts besides itself: how the run is shown, not what it computes.
+RESUME_FLAGS = ("resume", "progress_bar", "verbose")
+# The backends whose runs --resume continues, each from its own resume point.
+RESUMABLE = ("sb3", "rllib")
 
 
 def recipe_names(path: str | Path | None = None) -> list[str]:
@@ -69,12 +73,13 @@ class TrainArgs:
     eval_episodes: int = field(default=20, metadata={
         "help": f"evaluation episodes (seeds {EVAL_SEED} upward)", "min": 1})
     checkpoint_freq: int = field(default=5_000_000, metadata={
-        "help": "checkpoint every this many timesteps (SB3's checkpoints/ppo_*_steps.zip, and the resume point "
-                "checkpoints/resume.pt that --resume continues from)", "min": 1})
+        "help": "checkpoint every this many timesteps (SB3: checkpoints/ppo_*_steps.zip and the resume point "
+                "checkpoints/resume.pt; RLlib: checkpoints/iter_* and checkpoints/resume.pkl), which --resume "
+                "continues from", "min": 1})
     resume: str | None = field(default=None, metadata={
-        "help": "RUN_DIR of a killed run: continue it from its last resume point (model, optimiser, VecNormalize, "
-                "the env copies, RNG states, curriculum, evaluations), ending as if never killed; the other flags "
-                "come from RUN_DIR/args.json"})
+        "help": "RUN_DIR of a killed sb3 or rllib run: continue it from its last resume point (model, optimiser, "
+                "normalisation, the env copies, RNG states, curriculum, evaluations), ending as if never killed; "
+                "the other flags, and the backend, come from RUN_DIR/args.json"})
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
     references: str = field(default="greedy,greedy-avoid", metadata={
         "help": "comma-separated policies whose mean J on the evaluation seeds is drawn on the curve ('' for "
@@ -162,6 +167,49 @@ def prepare_run(args: TrainArgs) -> Path:
     check_references(args.references)
     # Last, so that a refused flag never costs the user the contents of --out.
     return prepare_out(args.out or f"runs/ppo_{args.scenario}_{args.mode}_seed{args.seed}", args.overwrite)
+
+
+def resume_backend(args: TrainArgs) -> str:
+    """The backend of the run that ``--resume`` names, from its args.json; UsageError naming --resume."""
+    path = Path(args.resume) / "args.json"
+    if not path.is_file():
+        raise UsageError(f"--resume={args.resume!r} is not a train.py run directory (no args.json)")
+    backend = json.loads(path.read_text()).get("backend", "sb3")
+    if backend not in RESUMABLE:
+        raise UsageError(f"--resume={args.resume!r} is a --backend {backend} run; accepted: a run of "
+                         f"--backend {' or '.join(RESUMABLE)}")
+    return backend
+
+
+def resumed_args(args: TrainArgs, resume_file: Path) -> TrainArgs:
+    """The killed run's arguments, from RUN_DIR/args.json, with ``args``' display flags.
+
+    ``resume_file`` is the backend's resume point, relative to the run directory.
+
+    Raises:
+        UsageError: naming --resume: other flags given, not a run directory, a finished run or no resume point.
+    """
+    run_dir = Path(args.resume)
+    defaults = TrainArgs()
+    extra = [f.name for f in fields(TrainArgs) if f.name not in RESUME_FLAGS
+             and getattr(args, f.name) != getattr(defaults, f.name)]
+    if extra:
+        raise UsageError(f"--resume={args.resume!r} takes the run's own flags from its args.json; accepted: no other "
+                         f"flags besides --progress-bar/--verbose (got --{extra[0].replace('_', '-')})")
+    if not (run_dir / "args.json").is_file():
+        raise UsageError(f"--resume={args.resume!r} is not a train.py run directory (no args.json)")
+    ev = run_dir / "evaluations.json"
+    if ev.is_file() and "train_seconds" in json.loads(ev.read_text()):
+        raise UsageError(f"--resume={args.resume!r} finished already (evaluations.json has its training time)")
+    if not (run_dir / resume_file).is_file():
+        raise UsageError(f"--resume={args.resume!r} has no resume point {resume_file} (killed before the first "
+                         "checkpoint, every --checkpoint-freq timesteps); accepted: a run that reached one")
+    saved = json.loads((run_dir / "args.json").read_text())
+    resumed = TrainArgs(**{f.name: saved[f.name] for f in fields(TrainArgs) if f.name in saved and
+                           f.name not in RESUME_FLAGS})
+    resumed.out, resumed.resume = str(run_dir), args.resume
+    resumed.progress_bar, resumed.verbose = args.progress_bar, args.verbose
+    return resumed
 
 
 def check_device(device: str) -> None:

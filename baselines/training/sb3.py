@@ -11,7 +11,7 @@ import random
 import shutil
 import time
 import warnings
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from baselines.training.rundir import (
     finish_run,
     load_hyperparams,
     prepare_run,
+    resumed_args,
 )
 from pe_env.config import PEConfig
 
@@ -44,8 +45,6 @@ RESUME_FILE = Path("checkpoints") / "resume.pt"
 # The SB3 model's state between two rollouts besides its parameters and optimiser (saved with get_parameters).
 _SB3_STATE = ("num_timesteps", "_n_updates", "_last_obs", "_last_episode_starts", "_last_original_obs",
               "_current_progress_remaining", "_episode_num", "ep_info_buffer", "ep_success_buffer")
-# Flags --resume accepts besides itself: how the run is shown, not what it computes.
-_RESUME_FLAGS = ("resume", "progress_bar", "verbose")
 
 
 def _schedule(value: Any) -> Any:
@@ -291,30 +290,9 @@ def _resumed_args(args: TrainArgs) -> tuple[TrainArgs, dict[str, Any]]:
     """The killed run's arguments (from its args.json) and its resume point; UsageError naming --resume."""
     import torch
 
-    run_dir = Path(args.resume)
-    defaults = TrainArgs()
-    extra = [f.name for f in fields(TrainArgs) if f.name not in _RESUME_FLAGS
-             and getattr(args, f.name) != getattr(defaults, f.name)]
-    if extra:
-        raise UsageError(f"--resume={args.resume!r} takes the run's own flags from its args.json; accepted: no other "
-                         f"flags besides --progress-bar/--verbose (got --{extra[0].replace('_', '-')})")
-    if not (run_dir / "args.json").is_file():
-        raise UsageError(f"--resume={args.resume!r} is not a train.py run directory (no args.json)")
-    ev = run_dir / "evaluations.json"
-    if ev.is_file() and "train_seconds" in json.loads(ev.read_text()):
-        raise UsageError(f"--resume={args.resume!r} finished already (evaluations.json has its training time)")
-    if not (run_dir / RESUME_FILE).is_file():
-        raise UsageError(f"--resume={args.resume!r} has no resume point {RESUME_FILE} (killed before the first "
-                         "checkpoint, every --checkpoint-freq timesteps); accepted: a run that reached one")
-    saved = json.loads((run_dir / "args.json").read_text())
-    resumed = TrainArgs(**{f.name: saved[f.name] for f in fields(TrainArgs) if f.name in saved and
-                           f.name not in _RESUME_FLAGS})
-    resumed.out, resumed.resume = str(run_dir), args.resume
-    resumed.progress_bar, resumed.verbose = args.progress_bar, args.verbose
-    if resumed.backend != "sb3":
-        raise UsageError(f"--resume={args.resume!r} is a --backend {resumed.backend} run; accepted: an sb3 run")
+    resumed = resumed_args(args, RESUME_FILE)
     check_device(resumed.device)
-    return resumed, torch.load(run_dir / RESUME_FILE, weights_only=False)
+    return resumed, torch.load(Path(args.resume) / RESUME_FILE, weights_only=False)
 
 
 def _resume_point(path: Path, model, env, snapshot) -> Any:

@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from baselines.cli import UsageError, parse_args, run_cli
-from baselines.training.rundir import EVAL_SEED, TEST_SEED, TrainArgs, finish_run, recipe_names
+from baselines.cli import parse_args, run_cli
+from baselines.training.rundir import EVAL_SEED, TEST_SEED, TrainArgs, finish_run, recipe_names, resume_backend
 from baselines.training.sb3 import build_model, train_sb3
 
 __all__ = ["EVAL_SEED", "TEST_SEED", "TrainArgs", "build_model", "finish_run", "main", "recipe_names", "train"]
@@ -25,13 +25,13 @@ def train(args: TrainArgs) -> Path:
     Raises:
         UsageError: an argument is refused (before any work starts), naming its flag.
     """
-    if args.resume and args.backend != "sb3":
-        raise UsageError(f"--resume is invalid with --backend {args.backend}; accepted: --backend sb3 runs")
-    if args.backend == "rllib":
+    # A resumed run keeps its own backend (its args.json); --backend beside --resume is refused as any other flag.
+    backend = resume_backend(args) if args.resume else args.backend
+    if backend == "rllib":
         from baselines.training.rllib import train_rllib
 
         return train_rllib(args)
-    if args.backend == "benchmarl":
+    if backend == "benchmarl":
         from baselines.training.benchmarl import train_benchmarl
 
         return train_benchmarl(args)
