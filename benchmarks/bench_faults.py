@@ -31,15 +31,13 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from report import add_output_args, check_at_least, measured, parse_sections, provenance, publish  # noqa: E402
-from tamper import FAULTY_POLICIES, RESUME_HP, TAMPERS, fuzz  # noqa: E402
+from tamper import FAULTY_POLICIES, RESUME_HP, TAMPERS, fuzz, kill_when  # noqa: E402
 
 from baselines.leaderboard.entries import EntryError, evaluate_entry, load_entry, verify_entry  # noqa: E402
 from baselines.leaderboard.jobs import read_records  # noqa: E402
@@ -58,19 +56,6 @@ class Drift(Policy):
     def act(self, obs, t):
         return np.full((obs.shape[0], 2), 0.1, dtype=np.float32)
 """
-
-
-def _kill_when(cmd: list[str], ready: Callable[[], bool], limit_s: float = 600.0) -> int:
-    """Start ``cmd``, SIGKILL it as soon as ``ready()`` holds; its return code (−9 when killed in time)."""
-    child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + limit_s
-    try:
-        while child.poll() is None and time.monotonic() < deadline and not ready():
-            time.sleep(0.01)
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(timeout=60)
-    return child.returncode
 
 
 def _run(cmd: list[str]) -> subprocess.CompletedProcess:
@@ -111,7 +96,7 @@ def fault_train(tmp: Path, quick: bool) -> dict:
     clean, killed = tmp / "train_clean", tmp / "train_killed"
     _run([*flags, "--out", str(clean)])
     point = killed / "checkpoints" / "resume.pt"
-    rc = _kill_when([*flags, "--out", str(killed)], point.exists)
+    rc = kill_when([*flags, "--out", str(killed)], point.exists)
     resumed_from = int(torch.load(point, weights_only=False)["sb3"]["num_timesteps"]) if point.exists() else None
     steps = [int(p.stem.split("_")[1]) for p in (killed / "checkpoints").glob("ppo_*_steps.zip")]
     _run([sys.executable, "train.py", "--resume", str(killed), "--no-progress-bar"])
@@ -140,7 +125,7 @@ def fault_leaderboard(tmp: Path, quick: bool, suite: str) -> dict:
         files = list(cache.glob("*.jsonl"))
         return len(read_records(files[0])) if files else 0
 
-    rc = _kill_when([*args, "--out", str(killed), "--jobs-cache", str(cache)], lambda: cached() >= after)
+    rc = kill_when([*args, "--out", str(killed), "--jobs-cache", str(cache)], lambda: cached() >= after)
     kept = cached()
     _run([*args, "--out", str(killed), "--jobs-cache", str(cache)])
     total = len(json.loads(clean.read_text())["episodes"])
@@ -163,7 +148,7 @@ def fault_references(tmp: Path, quick: bool, suite: str) -> dict:
             out[f.name] = {r["seed"]: {k: v for k, v in r.items() if k != "wall_s"} for r in read_records(f)}
         return out
 
-    rc = _kill_when([sys.executable, "-c", code, str(cache)],
+    rc = kill_when([sys.executable, "-c", code, str(cache)],
                     lambda: sum(len(v) for v in records(cache).values()) >= after)
     kept = sum(len(v) for v in records(cache).values())
     _run([sys.executable, "-c", code, str(cache)])

@@ -5,7 +5,8 @@
 seeds) as entry file text; ``fuzz`` feeds them to the loader and counts what it refused, accepted, or
 crashed on (anything but a one-line ``EntryError``). ``FAULTY_POLICIES`` (a module's source: a policy
 that kills its own process once, one that returns NaN once) and ``RESUME_HP`` (a tiny PPO on ``small``
-carrying every piece of state a resume restores) are the injected faults of the tests and ``bench_faults``.
+carrying every piece of state a resume restores) are the injected faults of the tests and ``bench_faults``;
+``kill_when`` is their SIGKILL: a child process killed the moment a condition holds.
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ from __future__ import annotations
 import copy
 import json
 import os
+import signal
+import subprocess
 import tempfile
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -22,7 +26,24 @@ import numpy as np
 
 from baselines.leaderboard.entries import EntryError, load_entry
 
-__all__ = ["FAULTY_POLICIES", "MUTATIONS", "RESUME_HP", "TAMPERS", "fuzz", "mutations"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def kill_when(cmd: list[str], ready: Callable[[], bool], limit_s: float = 600.0,
+              env: dict[str, str] | None = None) -> int:
+    """Start ``cmd`` in the repository root, SIGKILL it as soon as ``ready()`` holds (or it has run ``limit_s``
+    seconds); its return code: −9 when it was killed, its own when it ended first."""
+    child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    deadline = time.monotonic() + limit_s
+    try:
+        while child.poll() is None and time.monotonic() < deadline and not ready():
+            time.sleep(0.01)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=60)
+    return child.returncode
+
+__all__ = ["FAULTY_POLICIES", "MUTATIONS", "RESUME_HP", "TAMPERS", "fuzz", "kill_when", "mutations"]
 
 # A module of two faulty policies, written to a file on the import path by the tests that use it.
 FAULTY_POLICIES = """import os

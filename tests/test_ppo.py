@@ -8,7 +8,6 @@ import pickle
 import signal
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -30,7 +29,7 @@ from baselines.training.train import train  # noqa: E402
 from pe_env.observation import observation_slots, slot_slice  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # shared with bench_faults.py
-from tamper import RESUME_HP  # noqa: E402
+from tamper import RESUME_HP, kill_when  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = pe_env.make_config("small")
@@ -334,17 +333,9 @@ def test_run_killed_after_a_checkpoint_and_resumed_ends_bitwise_identical(tmp_pa
     clean, killed = tmp_path / "clean", tmp_path / "killed"
     res = _python(*flags, "--out", str(clean))
     assert res.returncode == 0, res.stderr
-    child = subprocess.Popen([sys.executable, *flags, "--out", str(killed)], cwd=ROOT, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
-    try:
-        for _ in range(12_000):  # at most 2 minutes
-            if (killed / "checkpoints" / "resume.pt").exists() or child.poll() is not None:
-                break
-            time.sleep(0.01)
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(timeout=60)
-    assert child.returncode == -signal.SIGKILL and not (killed / "model.zip").exists()
+    rc = kill_when([sys.executable, *flags, "--out", str(killed)], (killed / "checkpoints" / "resume.pt").exists,
+                   limit_s=120)
+    assert rc == -signal.SIGKILL and not (killed / "model.zip").exists()
     res = _python("train.py", "--resume", str(killed), "--no-progress-bar")
     assert res.returncode == 0, res.stderr
     for name in ("model.zip", "best_model.zip"):  # parameters and optimiser state

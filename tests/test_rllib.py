@@ -12,7 +12,6 @@ import pickle
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +29,9 @@ from baselines.leaderboard.entries import RERUN_TOL  # noqa: E402
 from baselines.policies.rllib import MODULE_ID, policy_input  # noqa: E402
 from baselines.training.rllib import NORM_REWARD_SCALE, SeededCopyEnv, build_algo, rllib_settings, train_rllib  # noqa: E402
 from baselines.training.rundir import EVAL_SEED, TrainArgs  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # shared with bench_faults.py
+from tamper import kill_when  # noqa: E402
 
 EVAL_EPISODES = 2
 ROOT = Path(__file__).resolve().parents[1]
@@ -213,17 +215,9 @@ def test_a_run_killed_after_a_checkpoint_resumes_and_ends_as_if_never_killed(tmp
 
     res = python(*flags, "--out", str(clean), hash_seed=0)
     assert res.returncode == 0, res.stderr
-    child = subprocess.Popen([sys.executable, *flags, "--out", str(killed)], cwd=ROOT, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=env(5))
-    try:
-        for _ in range(30_000):  # at most 5 minutes
-            if (killed / "checkpoints" / "resume.pkl").exists() or child.poll() is not None:
-                break
-            time.sleep(0.01)
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(timeout=60)
-    assert child.returncode == -signal.SIGKILL and not (killed / "evaluations.json").exists()
+    rc = kill_when([sys.executable, *flags, "--out", str(killed)], (killed / "checkpoints" / "resume.pkl").exists,
+                   limit_s=300, env=env(5))
+    assert rc == -signal.SIGKILL and not (killed / "evaluations.json").exists()
     res = python("train.py", "--resume", str(killed), hash_seed=7)
     assert res.returncode == 0, res.stderr
     ea, eb = (json.loads((run / "evaluations.json").read_text()) for run in (clean, killed))
