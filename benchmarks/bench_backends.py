@@ -8,7 +8,8 @@ one; a backend whose interpreter lacks it is an error naming the flag). Every si
 ``--n-envs`` game copies × the scenario's ``n_steps`` (``ppo.yml``) env-steps, and trains on it with its own
 shipped settings (SB3 and RLlib: ``ppo.yml``'s epochs and minibatch; BenchMARL: ``benchmarl.yml``'s). Each rate
 is over ``--iterations`` timed iterations (collection + update) after a warm-up one, the best of interleaved
-``--rounds``; start-up (building the learner, Ray's start) is reported apart. One env-step moves every agent.
+``--rounds``, and each round's ratio to SB3's rate in the same round is reported beside it; start-up (building
+the learner, Ray's start) is reported apart. One env-step moves every agent.
 For BenchMARL the script also splits each timed iteration into collection (the collector stepping the
 batched env with the policy) and update (the PPO epochs), from callbacks at the end of each.
 
@@ -206,6 +207,16 @@ def child(side: str, a: argparse.Namespace) -> None:
     print(json.dumps({**row, "versions": versions}))
 
 
+def _paired(r: dict, name: str) -> str:
+    """Each round's rate of ``name`` over SB3's in the same round ("0.91, 1.03"; "—" when a round failed or the
+    results predate the per-round record): interleaved rounds share the machine's load, so their ratio is paired."""
+    ours = (r.get("per_round") or {}).get(name)
+    sb3 = (r.get("per_round") or {}).get(SIDES["sb3"])
+    if not ours or not sb3 or None in ours or None in sb3:
+        return "—"
+    return ", ".join(f"{x / b:.2f}" for x, b in zip(ours, sb3))
+
+
 def render(r: dict) -> str:
     """The docs table of a results dict."""
     rows = r["rows"]
@@ -214,18 +225,20 @@ def render(r: dict) -> str:
              f"× {r['n_steps']} steps an iteration, each with its own shipped settings, {r['iterations']} timed "
              f"iterations after a warm-up one, best of {r['rounds']} interleaved rounds, 1 torch thread in the "
              "learner:", "",
-             "| backend | versions | env-steps/s | agent-steps/s | × SB3 | start-up (s) |", "|---|---|---|---|---|---|"]
+             "| backend | versions | env-steps/s | agent-steps/s | × SB3 | × SB3, each round | start-up (s) |",
+             "|---|---|---|---|---|---|---|"]
     for name in SIDES.values():
         if name not in rows:
             continue
         row = rows[name]
         if "error" in row:
-            lines.append(f"| {name} | — | failed: {row['error']} | — | — | — |")
+            lines.append(f"| {name} | — | failed: {row['error']} | — | — | — | — |")
             continue
         versions = ", ".join(f"{k} {v}" for k, v in sorted(row["versions"].items()))
         ratio = "—" if base is None else f"{row['env_steps_per_s'] / base:.2f}"
         lines.append(f"| {name} | {versions} | {row['env_steps_per_s']:,.0f} | "
-                     f"{row['env_steps_per_s'] * r['n_agents']:,.0f} | {ratio} | {row['startup_s']:.0f} |")
+                     f"{row['env_steps_per_s'] * r['n_agents']:,.0f} | {ratio} | {_paired(r, name)} | "
+                     f"{row['startup_s']:.0f} |")
     split = [(name, rows[name]) for name in (SIDES["mappo"], SIDES["ippo"]) if "collection_s" in rows.get(name, {})]
     if split:
         lines += ["", "Where a timed BenchMARL iteration's time goes (callbacks at the end of its collection and of "
@@ -284,10 +297,12 @@ def main() -> None:
         parser.error(f"argument --n-envs: invalid value {a.n_envs}; accepted: an even number (2 env runners)")
     pythons = {"python": sys.executable, "rllib_python": a.rllib_python, "benchmarl_python": a.benchmarl_python}
     rows: dict[str, dict] = {}
+    per_round: dict[str, list[float | None]] = {SIDES[side]: [] for side in sides}
     for _ in range(a.rounds):
         for side in sides:
             row = run_child(side, pythons[_PYTHON[side]], a)
             print(f"{SIDES[side]}: {row.get('env_steps_per_s', row.get('error'))}", flush=True)
+            per_round[SIDES[side]].append(row.get("env_steps_per_s"))
             # A failed round (no rate) counts below any measured one.
             if SIDES[side] not in rows or row.get("env_steps_per_s", -1.0) > rows[SIDES[side]].get("env_steps_per_s",
                                                                                                      -1.0):
@@ -301,7 +316,7 @@ def main() -> None:
     results = {**provenance("bench_backends.py", sys.argv[1:]), "quick": a.quick, "scenario": a.scenario,
                "n_agents": make_config(a.scenario).n_agents, "n_envs": a.n_envs,
                "n_steps": int(load_hyperparams(None, a.scenario)["n_steps"]), "iterations": a.iterations,
-               "rounds": a.rounds, "rows": rows, "sweep": sweep}
+               "rounds": a.rounds, "rows": rows, "per_round": per_round, "sweep": sweep}
     table = render(results)
     print(table)
     publish("bench_backends", results, table, a.out, a.quick)

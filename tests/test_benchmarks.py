@@ -220,6 +220,24 @@ def test_render_into_several_blocks(tmp_path: Path) -> None:
     assert "<!-- bench:a -->\none string\n<!-- /bench:a -->" in doc.read_text() and "two" in doc.read_text()
 
 
+def test_backends_table_pairs_each_round_with_sb3s_and_marks_a_failed_round() -> None:
+    """bench_backends' ratio column divides each round's rate by SB3's in the same round, not by SB3's best."""
+    sys.path.insert(0, str(BENCH))
+    from bench_backends import SIDES, render
+
+    row = {"env_steps_per_s": 3000.0, "startup_s": 0.0, "versions": {}}
+    results = {"date": "2026-12-24", "machine": "m", "load_average": [1.0, 1.0, 1.0], "command": "c",
+               "scenario": "random", "n_agents": 4, "n_envs": 16, "n_steps": 180, "iterations": 2, "rounds": 2,
+               "rows": {SIDES["sb3"]: {**row, "env_steps_per_s": 4000.0}, SIDES["mappo"]: row, SIDES["ippo"]: row},
+               "per_round": {SIDES["sb3"]: [4000.0, 2000.0], SIDES["mappo"]: [3000.0, 2500.0],
+                             SIDES["ippo"]: [3000.0, None]}}
+    lines = {line.split(" | ")[0].lstrip("| "): line for line in render(results).splitlines() if line.startswith("|")}
+    assert "| 0.75 | 0.75, 1.25 |" in lines[SIDES["mappo"]]  # best 3000 / 4000; rounds 3000/4000, 2500/2000
+    assert "| 0.75 | — |" in lines[SIDES["ippo"]]  # a failed round: no paired ratios
+    del results["per_round"]  # results saved before the per-round record
+    assert "| 0.75 | — |" in render(results).splitlines()[5]
+
+
 def test_outside_summarises_variants_and_keeps_saved_runs(tmp_path: Path, monkeypatch) -> None:
     """bench_outside: ``<algorithm>_<recipe>`` folders, a per-variant table, a saved run kept when its folder went."""
     import shutil
