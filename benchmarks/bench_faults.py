@@ -149,7 +149,7 @@ def fault_references(tmp: Path, quick: bool, suite: str) -> dict:
         return out
 
     rc = kill_when([sys.executable, "-c", code, str(cache)],
-                    lambda: sum(len(v) for v in records(cache).values()) >= after)
+                   lambda: sum(len(v) for v in records(cache).values()) >= after)
     kept = sum(len(v) for v in records(cache).values())
     _run([sys.executable, "-c", code, str(cache)])
     want, have = records(clean), records(cache)
