@@ -65,6 +65,17 @@ recipes:
   assigned_ids_difference:
     features: {agent_ids: true, sort_targets: assigned}
     reward: difference
+  # SB3's shipped block as BenchMARL has knobs for it (ppo.yml's random): its features and difference reward, 32
+  # copies, its learning rate 5e-4 decayed linearly, and its action distribution (an unbounded Normal starting at
+  # scale 0.3, clipped into the box, entropy bonus 0.003); its 5 epochs of 960-frame (3,840 agent-step)
+  # minibatches as the block. The reward stays the fixed 0.05 (VecNormalize's running scale has no knob here).
+  sb3_block:
+    n_envs: 32
+    features: {agent_ids: true, sort_targets: assigned}
+    reward: difference
+    lr_schedule: linear
+    experiment: {<<: *experiment, lr: 5.0e-4}
+    algorithm: {use_tanh_normal: false, entropy_coef: 0.003, lmbda: 0.95, scale_mapping: biased_softplus_0.3}
   # Issue 24's candidates against the collapse of the earlier settings' exploration on `small` (scale 0.50 -> 0.04
   # by 2 M agent-steps while the clip fraction climbs to 0.2): one change each over them, for the dev seeds to
   # choose; `entropy_lr_decay` won and is the shipped block since 2026-12-18. Each recipe states both changed
