@@ -70,8 +70,8 @@ recipes:
   # scale 0.3, clipped into the box, entropy bonus 0.003); its 5 epochs of 960-frame (3,840 agent-step)
   # minibatches as the block. The reward stays the fixed 0.05 (VecNormalize's running scale has no knob here).
   # On `large` SB3 runs 8 copies (of 16 agents), so there this is not SB3's block: 32 copies make 11 iterations of 1 M.
-  # Measured 2026-12-24 with IPPO, best dev J against the shipped block's (docs/results.md): `random` 82.0 +- 5.7
-  # (4 seeds) against 151.4 +- 11.0, `paper` 91.3 +- 2.2 (4 seeds) against 216.4 +- 8.6, but `small` 108.6 +- 6.5
+  # Measured 2026-12-24 with IPPO, best dev J against the shipped block's (docs/results.md): `random` 83.1 +- 5.6
+  # (5 seeds) against 151.4 +- 11.0, `paper` 91.1 +- 2.0 (5 seeds) against 216.4 +- 8.6, but `small` 108.6 +- 6.5
   # (3 seeds) against 97.6 +- 3.2. Not the shipped block (yet): the board's entries were trained with that.
   sb3_block:
     n_envs: 32
