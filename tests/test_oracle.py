@@ -393,3 +393,50 @@ def test_mpc_oracle_replans_and_never_loses_to_its_open_loop_plan():
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], abs=1e-6)  # actions travel as float32
     with pytest.raises(ValueError, match="every"):
         make_policy("oracle-mpc", every=0)
+
+
+def test_target_accelerations_read_back_twice_a_from_the_second_step():
+    """The reader's targets' accelerations are 2a (eq. 33) from step 1 on, to 1e-4 of |2a| (float32 velocities
+    differenced over dt), and 0 at step 0; the agents' own moves do not enter them."""
+    from baselines.policies.pursuit import target_accelerations
+
+    for name in ("small", "random"):
+        cfg = make_config(name)
+        env = PursuitEvasionEnv(cfg)
+        obs, _ = env.reset(seed=10007)
+        rng = np.random.default_rng(0)
+        prev = None
+        for _ in range(8):
+            team = np.stack([obs[a] for a in env.possible_agents])
+            acc = target_accelerations(cfg, team, prev)
+            want = np.broadcast_to(2.0 * env.privileged.target_a, acc.shape)
+            if prev is None:
+                assert np.array_equal(acc, np.zeros_like(acc))
+            else:
+                assert np.abs(acc - want).max() <= 1e-4 * np.abs(want).max(), name
+            prev = team
+            obs, *_ = env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.possible_agents})
+
+
+def test_obs_oracle_plans_from_observations_only_and_nears_the_oracle():
+    """``oracle-obs`` gets the public view only (the harness ends the episode if it reads a private field), stands
+    still at step 0, plans on the read-back laws (its planned J is the env's J) and scores near the oracle's J,
+    below greedy-avoid-obs's, on the same seeds."""
+    assert POLICIES["oracle-obs"] == "baselines.policies.oracle:ObsOraclePolicy"
+    obs_oracle = make_policy("oracle-obs", every=10, **FAST)
+    assert not type(obs_oracle).uses_privileged_info
+    oracle, avoid = make_policy("oracle", **FAST), make_policy("greedy-avoid-obs")
+    js = {"obs": [], "oracle": [], "avoid": []}
+    for seed in (20000, 20001, 20002):
+        rec, _ = run_episode(CFG, obs_oracle, seed=seed)
+        m = rec.metrics()
+        assert np.array_equal(rec.actions[0], np.zeros_like(rec.actions[0]))  # no laws yet: stand still
+        assert m["mpc_replans"] == 1 + (CFG.n_steps - 1) // 10  # step 1's, then every 10 steps
+        assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)  # read-back laws = the env's
+        js["obs"].append(m["J_hard"])
+        js["oracle"].append(run_episode(CFG, oracle, seed=seed)[0].metrics()["J_hard"])
+        js["avoid"].append(run_episode(CFG, avoid, seed=seed)[0].metrics()["J_hard"])
+    mean = {k: float(np.mean(v)) for k, v in js.items()}
+    assert mean["obs"] < mean["avoid"] and mean["obs"] <= 1.1 * mean["oracle"], mean
+    with pytest.raises(RuntimeError, match="before reset"):
+        make_policy("oracle-obs").act(np.zeros((2, 3), np.float32), 0.0)

@@ -23,6 +23,7 @@ POLICIES: dict[str, str] = {
     "oracle-fast": "baselines.policies.oracle:FastOraclePolicy",  # the name "oracle" had before pe-bench-v2
     "oracle-v1": "baselines.policies.oracle:OracleV1Policy",
     "oracle-mpc": "baselines.policies.oracle:MPCOraclePolicy",
+    "oracle-obs": "baselines.policies.oracle:ObsOraclePolicy",
     "oracle-paper": "baselines.policies.oracle_paper:OraclePaperPolicy",
     "ppo": "baselines.policies.ppo:PPOPolicy",
     "student": "baselines.policies.ppo:StudentPolicy",

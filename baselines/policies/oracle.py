@@ -62,7 +62,7 @@ from baselines.policies.base import Policy
 from pe_env import core
 from pe_env.config import PEConfig
 from pe_env.observation import observation_slots, slot_slice
-from pe_env.privileged import PrivilegedInfo
+from pe_env.privileged import PrivilegedInfo, PublicInfo
 
 __all__ = ["DEFAULT_ALPHAS", "FAST_SETTINGS", "LARGE_AGENTS", "LARGE_SETTINGS", "V1_SETTINGS", "FastOraclePolicy",
            "MPCOraclePolicy", "OraclePolicy", "OracleV1Policy", "PlannedPolicy", "Transcription", "execute_plan",
@@ -1047,13 +1047,78 @@ class MPCOraclePolicy(FastOraclePolicy):
         return super().act(obs, t)
 
     def solve_info(self) -> dict[str, Any]:
-        """The reset's diagnostics, with the last plan's J and the replans' count, time and statuses."""
+        """The reset's diagnostics, with the last plan's J, the replans' count, time and statuses, and ``planning_s``:
+        the seconds of the first plan and every replan."""
         info = dict(self._first)
         if self._replans:
             last = self._replans[-1]
             info.update({"J_hard_planned": last["J_hard_planned"], "J_smooth_planned": last["J_smooth_planned"],
                          "J_hard_open_loop": self._first["J_hard_planned"]})
-        info.update({"mpc_replans": len(self._replans), "mpc_replan_s": sum(r["oracle_time"] for r in self._replans),
+        replan_s = sum(r["oracle_time"] for r in self._replans)
+        info.update({"mpc_replans": len(self._replans), "mpc_replan_s": replan_s,
+                     "planning_s": self._first.get("oracle_time", 0.0) + replan_s,
                      "mpc_statuses": ";".join(f"{r['replan_k']}:{r['solver_status'].split(':')[0]}"
                                               for r in self._replans)})
         return info
+
+
+class ObsOraclePolicy(MPCOraclePolicy):
+    """``oracle-obs``: ``oracle-mpc`` on the targets' laws read back from the observations; no privileged field.
+
+    The quadratic laws (33) follow from two consecutive observations (``pursuit.observed_laws``): the
+    positions and velocities seen at step 1 and the velocity change since step 0, which is 2a. So the team
+    stands still for step 0 (the only step without those laws), then plans the episode with ``oracle`` on
+    the read-back laws from the observed start, re-plans from step 1's observed positions with the whole
+    continuation (its pinned past the standing step), and from there re-plans every ``every`` steps as
+    ``oracle-mpc`` does. It reads ``info.config`` and the observations only (``uses_privileged_info =
+    False``): the observation-only planner, the teacher whose student sees what it sees.
+
+    Args:
+        every: re-plan every this many steps, >= 1 (the step-1 replan is always made).
+        stages: continuation stages per periodic replan (see ``OraclePolicy.replan``).
+        **kwargs: ``FastOraclePolicy`` arguments.
+    """
+
+    name = "oracle-obs"
+    uses_privileged_info = False
+
+    def reset(self, info: PublicInfo, seed: int | None = None) -> None:
+        self._cfg, self._seed = info.config, seed
+        self._xs = self._episode = self._first_obs = None
+        self._first, self._replans = {}, []
+
+    def initial_positions(self, info: PublicInfo) -> None:
+        return None  # the task places the team; this planner does not choose the start
+
+    def act(self, obs: np.ndarray, t: float) -> np.ndarray:
+        cfg = self._cfg
+        if cfg is None:
+            raise RuntimeError(f"{self.name}: act() called before reset()")
+        obs = np.asarray(obs, dtype=np.float32)
+        k = int(round((t - cfg.t0) / cfg.dt))
+        if self._episode is None:
+            if k == 0:  # the laws need a second frame: stand still (zero velocity) for the first step
+                self._first_obs = obs
+                return np.zeros((cfg.n_agents, 2), np.float32)
+            if self._first_obs is None or k != 1:
+                raise RuntimeError(f"{self.name}: act() must be called from the episode's first step (got step {k})")
+            self._plan_from_observations(obs)
+        return super().act(obs, t)
+
+    def _plan_from_observations(self, obs: np.ndarray) -> None:
+        """Read the laws from steps 0 and 1, plan from the step-0 start, re-plan from step 1 (whole continuation)."""
+        cfg, pos = self._cfg, slot_slice(observation_slots(self._cfg), "own_position")
+        from baselines.policies.pursuit import observed_laws  # a sibling module, imported where it is used
+
+        a, b, c, _ = observed_laws(cfg, obs, self._first_obs)
+        x0 = np.asarray(self._first_obs, dtype=float)[:, pos]
+        x1 = np.asarray(obs, dtype=float)[:, pos]
+        h = cfg.arena_half
+        laws = PrivilegedInfo(config=cfg, target_a=a, target_b=b, target_c=c, initial_positions=np.clip(x0, -h, h))
+        MPCOraclePolicy.reset(self, laws, self._seed)
+        self.replan(laws, 1, np.clip(x1, -h, h), past=laws.initial_positions[None], stages=len(self.alphas))
+        self._replans.append(dict(self._info))
+
+    def solve_info(self) -> dict[str, Any]:
+        """``oracle-mpc``'s diagnostics; ``mpc_replans`` counts the step-1 replan, ``oracle_time`` the first plan."""
+        return super().solve_info() if self._first else {}

@@ -107,6 +107,7 @@ def _play_shard(cfg_json: str, teacher: str, kwargs: dict[str, Any], seeds: list
     from minari.data_collector import EpisodeBuffer
 
     from pe_env import GYM_ID
+    from pe_env.privileged import PublicInfo
 
     cfg = PEConfig(**json.loads(cfg_json))
     overrides = {k: v for k, v in cfg.to_dict().items() if k != "name"}
@@ -118,7 +119,8 @@ def _play_shard(cfg_json: str, teacher: str, kwargs: dict[str, Any], seeds: list
     for seed in seeds:
         t0 = time.perf_counter()
         obs, info = env.reset(seed=seed)
-        policy.reset(par.privileged, seed=seed)
+        policy.reset(par.privileged if type(policy).uses_privileged_info else PublicInfo(cfg, f"teacher {teacher}"),
+                     seed=seed)
         plan_s = time.perf_counter() - t0
         rec = {"observations": [obs], "actions": [], "rewards": [], "terminations": [], "truncations": [],
                "infos": {k: [v] for k, v in info.items()}}
@@ -138,7 +140,7 @@ def _play_shard(cfg_json: str, teacher: str, kwargs: dict[str, Any], seeds: list
             truncations=rec["truncations"], infos={k: np.asarray(v) for k, v in rec["infos"].items()}))
         diag = {k: v for k, v in policy.solve_info().items() if isinstance(v, (int, float, str))}
         episodes.append({"seed": int(seed), "J_hard": -float(np.sum(rec["rewards"])),
-                         "teacher_s": plan_s + float(diag.get("mpc_replan_s", 0.0)),
+                         "teacher_s": float(diag.get("planning_s", plan_s)),
                          "episode_s": time.perf_counter() - t0,
                          **{k: diag[k] for k in ("J_hard_planned", "solver_status") if k in diag}})
     root = Path(shard_dir)
