@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 import pe_env
+from baselines.cli import UsageError
 from baselines.policies.features import SlotFeatures, sort_targets, target_accelerations, target_order
 from baselines.policies.ppo import load_run
 from baselines.training.demos import DemoArgs, build_demonstrations, load_demonstrations
@@ -225,3 +226,25 @@ def test_the_learned_families_play_their_shipped_models_on_every_scenario(name, 
     else:  # no teacher: plain PPO on the residual of greedy-obs
         assert not hist.get("imitation") and args["residual"] and args["recipe"] == "ppo_residual_suite"
         assert args["residual"]["hysteresis"] > 0 and not args["residual"].get("avoid")  # the suite's greedy settings
+
+
+def test_dart_set_keeps_the_clean_labels_and_replays_the_noisy_path(tmp_path):
+    """``--noise`` (DART): the env gets the noisy action, the set's labels are the teacher's clean ones; a teacher
+    that re-plans labels the states off its path; the replay for the student's slots follows the executed actions."""
+    out = tmp_path / "dart"
+    args = DemoArgs(scenario="small", teacher="greedy-obs", episodes=2, shard=2, out=str(out), progress=False,
+                    noise=0.3)
+    build_demonstrations(args)
+    data = load_demonstrations(out)
+    gap = np.abs(data.labels - data.actions)
+    assert gap.max() > 0.1 and np.all(np.abs(data.actions) <= 1.0)  # noisy actions, clipped to the box
+    clean = load_demonstrations(build_demonstrations(DemoArgs(**{**args.__dict__, "noise": 0.0,
+                                                                 "out": str(tmp_path / "clean")})))
+    assert np.array_equal(clean.labels, clean.actions) and not np.allclose(clean.obs, data.obs)
+    slots = teacher_slots(data, SlotFeatures(SMALL, sort_targets="assigned", target_acc=True), "difference")
+    assert np.allclose(slots.j_hard, data.j_hard)  # replayed with the executed actions
+    assert np.array_equal(slots.actions, data.labels.transpose(1, 0, 2, 3).reshape(SMALL.n_steps, -1, 2))
+    again = load_demonstrations(build_demonstrations(args))  # the same seeds draw the same noise
+    assert np.array_equal(again.actions, data.actions)
+    with pytest.raises(UsageError, match="--overwrite"):
+        build_demonstrations(DemoArgs(**{**args.__dict__, "noise": 0.1}))

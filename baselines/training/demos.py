@@ -56,10 +56,15 @@ class DemoArgs:
     shard: int = field(default=25, metadata={"help": "episodes per shard (the unit of work and of resuming)",
                                              "min": 1})
     workers: int = field(default=1, metadata={"help": "worker processes (one thread each)", "min": 1})
-    out: str | None = field(default=None, metadata={"help": "directory; default runs/demos/<scenario>/<teacher>"})
+    out: str | None = field(default=None, metadata={
+        "help": "directory; default runs/demos/<scenario>/<teacher> (<teacher>-dart<noise> with --noise)"})
     overwrite: bool = field(default=False, metadata={
         "help": "start again: clear an --out that holds another build (other scenario, teacher or arguments)"})
     progress: bool = field(default=True, metadata={"help": "show a progress bar over episodes"})
+    noise: float = field(default=0.0, metadata={
+        "help": "DART: the std of Gaussian noise added to the teacher's actions before the env gets them (action "
+                "units, clipped to [-1, 1]; seeded by the episode's seed); the dataset's labels stay the teacher's "
+                "clean actions (infos['teacher_action']). 0: the teacher's own path", "min": 0.0})
 
 
 def dataset_id(scenario: str, teacher: str) -> str:
@@ -98,8 +103,12 @@ def _teacher(name: str, kwargs: dict[str, Any]):
 
 
 def _play_shard(cfg_json: str, teacher: str, kwargs: dict[str, Any], seeds: list[int], shard_dir: str,
-                shard_id: str) -> dict[str, Any]:
-    """Play ``seeds`` with the teacher through the Gymnasium wrapper and write them as one Minari dataset."""
+                shard_id: str, noise: float = 0.0) -> dict[str, Any]:
+    """Play ``seeds`` with the teacher through the Gymnasium wrapper and write them as one Minari dataset.
+
+    With ``noise`` > 0 (DART, Laskey et al. 2017) the env gets clip(teacher + N(0, noise²), −1, 1), so the
+    episode leaves the teacher's path and a re-planning teacher labels states off it; the clean action is
+    kept as the label in ``infos["teacher_action"]`` (zeros at the reset entry)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     import gymnasium as gym
@@ -122,12 +131,19 @@ def _play_shard(cfg_json: str, teacher: str, kwargs: dict[str, Any], seeds: list
         policy.reset(par.privileged if type(policy).uses_privileged_info else PublicInfo(cfg, f"teacher {teacher}"),
                      seed=seed)
         plan_s = time.perf_counter() - t0
+        rng = np.random.default_rng([int(seed), 38])  # the noise of this episode, whatever the shard
         rec = {"observations": [obs], "actions": [], "rewards": [], "terminations": [], "truncations": [],
                "infos": {k: [v] for k, v in info.items()}}
+        if noise:
+            rec["infos"]["teacher_action"] = [np.zeros(2 * n, np.float32)]
         done = False
         while not done:
-            act = np.asarray(policy.act(obs.reshape(n, -1), par.t), dtype=np.float32).reshape(-1)
+            label = np.asarray(policy.act(obs.reshape(n, -1), par.t), dtype=np.float32).reshape(-1)
+            act = np.clip(label + noise * rng.standard_normal(label.shape), -1.0, 1.0).astype(np.float32) \
+                if noise else label
             obs, rew, term, trunc, info = env.step(act)
+            if noise:
+                info = {**info, "teacher_action": label}
             for key, val in (("observations", obs), ("actions", act), ("rewards", rew), ("terminations", term),
                              ("truncations", trunc)):
                 rec[key].append(val)
@@ -182,12 +198,14 @@ def build_demonstrations(args: DemoArgs) -> Path:
     if args.first_seed + args.episodes - 1 > train.last:
         raise UsageError(f"--first-seed={args.first_seed} with --episodes={args.episodes} is invalid; accepted: "
                          f"seeds within the train seeds {train.first}..{train.last}")
-    out = Path(args.out or f"runs/demos/{args.scenario}/{args.teacher}").resolve()  # Minari wants absolute paths
-    build = {"config": cfg.to_dict(), "teacher": args.teacher, "teacher_kwargs": kwargs, "shard": args.shard}
+    default = f"runs/demos/{args.scenario}/{args.teacher}" + (f"-dart{args.noise:g}" if args.noise else "")
+    out = Path(args.out or default).resolve()  # Minari wants absolute paths
+    build = {"config": cfg.to_dict(), "teacher": args.teacher, "teacher_kwargs": kwargs, "shard": args.shard,
+             **({"noise": args.noise} if args.noise else {})}
     manifest_path = out / MANIFEST
     if manifest_path.is_file():
         old = json.loads(manifest_path.read_text())
-        if {k: old.get(k) for k in build} != build:
+        if {k: old.get(k) for k in build} != build or old.get("noise", 0.0) != args.noise:
             if not args.overwrite:
                 raise UsageError(f"--out={str(out)!r} holds another build ({old.get('teacher')} on "
                                  f"{old.get('config', {}).get('name')}); pass --overwrite to replace it")
@@ -218,12 +236,12 @@ def build_demonstrations(args: DemoArgs) -> Path:
 
     if args.workers == 1:
         for sid, block in todo:
-            finish(sid, _play_shard(cfg_json, args.teacher, kwargs, block, str(out), sid))
+            finish(sid, _play_shard(cfg_json, args.teacher, kwargs, block, str(out), sid, args.noise))
     elif todo:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_play_shard, cfg_json, args.teacher, kwargs, block, str(out), sid): sid
+            futures = {pool.submit(_play_shard, cfg_json, args.teacher, kwargs, block, str(out), sid, args.noise): sid
                        for sid, block in todo}
             for fut in as_completed(futures):
                 finish(futures[fut], fut.result())
@@ -291,6 +309,8 @@ class TeacherEpisodes:
         actions: (E, T, N, 2) float32 the teacher's actions.
         rewards: (E, T) team rewards.
         j_hard: (E,) the episodes' hard J (= −Σ rewards).
+        labels: (E, T, N, 2) float32 the teacher's actions at the states visited: ``actions`` itself, except in
+            a DART set (``noise`` > 0), where ``actions`` are what the env got and these the clean actions.
         teacher_s: seconds the teacher spent planning, summed over the episodes.
         teacher: the teacher's registered name.
     """
@@ -303,11 +323,17 @@ class TeacherEpisodes:
     j_hard: np.ndarray
     teacher_s: float
     teacher: str
+    labels: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.labels is None:
+            self.labels = self.actions
 
     def subset(self, index: np.ndarray | slice) -> TeacherEpisodes:
         """The episodes ``index`` (e.g. a split into fitting and held-out episodes)."""
         return TeacherEpisodes(self.config, self.seeds[index], self.obs[index], self.actions[index],
-                               self.rewards[index], self.j_hard[index], self.teacher_s, self.teacher)
+                               self.rewards[index], self.j_hard[index], self.teacher_s, self.teacher,
+                               self.labels[index])
 
 
 def load_demonstrations(path: str | Path) -> TeacherEpisodes:
@@ -326,10 +352,13 @@ def load_demonstrations(path: str | Path) -> TeacherEpisodes:
     cfg = PEConfig(**man["config"])
     ds = minari.MinariDataset(out / man["dataset_id"] / "data")
     n = cfg.n_agents
-    seeds, obs, act, rew = [m["seed"] for m in ds.storage.get_episode_metadata(range(ds.total_episodes))], [], [], []
+    seeds = [m["seed"] for m in ds.storage.get_episode_metadata(range(ds.total_episodes))]
+    obs, act, lab, rew = [], [], [], []
     for ep in ds.iterate_episodes():
         obs.append(ep.observations.reshape(len(ep.observations), n, -1))
         act.append(ep.actions.reshape(len(ep.actions), n, 2))
+        lab.append(ep.infos["teacher_action"][1:].reshape(len(ep.actions), n, 2) if "teacher_action" in ep.infos
+                   else act[-1])
         rew.append(ep.rewards)
     order = np.argsort(seeds)
     seeds_arr = np.asarray(seeds)[order]
@@ -338,7 +367,7 @@ def load_demonstrations(path: str | Path) -> TeacherEpisodes:
     rewards = np.stack(rew)[order].astype(float)
     return TeacherEpisodes(cfg, seeds_arr, np.stack(obs)[order].astype(np.float32),
                            np.stack(act)[order].astype(np.float32), rewards, -rewards.sum(axis=1),
-                           float(man["teacher_s"]), man["teacher"])
+                           float(man["teacher_s"]), man["teacher"], np.stack(lab)[order].astype(np.float32))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -39,6 +39,7 @@ from baselines.training.sb3_vec_env import slot_rewards
 from baselines.training.warmstart import BCSpec, Demonstrations, behaviour_clone
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
+from pe_env.privileged import PublicInfo
 
 __all__ = ["METHODS", "ImitationSpec", "imitate", "imitation_error", "imitation_spec", "kickstart_callback",
            "teacher_slots"]
@@ -149,8 +150,8 @@ def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) ->
             raise ValueError(f"demonstrations of {data.teacher}: the replay leaves the stored observations at step {t}")
         base, assignment = features.base(obs, prev_obs, assignment)
         rec_x.append(features(obs, prev_act, prev_obs, base).reshape(e * n, -1))
-        act = data.actions[:, t]
-        rec_y.append((act if base is None else act - base).reshape(e * n, 2))
+        act, label = data.actions[:, t], data.labels[:, t]  # the label differs from the action in a DART set
+        rec_y.append((label if base is None else label - base).reshape(e * n, 2))
         prev_obs, prev_act = obs, act
         obs, team, _, info = env.step(act)
         rec_r.append(slot_rewards(cfg, reward, team, info))
@@ -187,7 +188,8 @@ def _dagger_round(cfg: PEConfig, actor: Any, labeller: Any, seeds: list[int], fe
         obs_d, _ = env.reset(seed=seed)
         batched.reset(seed=seed)  # the same episode, for the per-agent rewards
         t0 = time.perf_counter()
-        labeller.reset(env.privileged, seed=seed)
+        labeller.reset(env.privileged if type(labeller).uses_privileged_info
+                       else PublicInfo(cfg, f"labeller {labeller.name}"), seed=seed)
         label_s += time.perf_counter() - t0
         actor.reset()
         prev_obs = prev_act = assignment = None
