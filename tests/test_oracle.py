@@ -431,7 +431,8 @@ def test_obs_oracle_plans_from_observations_only_and_nears_the_oracle():
         rec, _ = run_episode(CFG, obs_oracle, seed=seed)
         m = rec.metrics()
         assert np.array_equal(rec.actions[0], np.zeros_like(rec.actions[0]))  # no laws yet: stand still
-        assert m["mpc_replans"] == 1 + (CFG.n_steps - 1) // 10  # step 1's, then every 10 steps
+        assert m["mpc_replans"] == (CFG.n_steps - 1) // 10
+        assert np.allclose(rec.agent_pos[1], rec.agent_pos[0]) and not np.allclose(rec.agent_pos[2], rec.agent_pos[1])
         assert m["J_hard"] == pytest.approx(m["J_hard_planned"], rel=1e-6)  # read-back laws = the env's
         js["obs"].append(m["J_hard"])
         js["oracle"].append(run_episode(CFG, oracle, seed=seed)[0].metrics()["J_hard"])

@@ -560,6 +560,7 @@ class OraclePolicy(PlannedPolicy):
 
     name = "oracle"
     _START_KINDS = ("assign", "random", "greedy", "paper")
+    _held = 0  # steps the team stands at its start before the plan moves it (``ObsOraclePolicy``: 1)
 
     def __init__(self, alphas: tuple[float | tuple[float, float, float], ...] = DEFAULT_ALPHAS,
                  starts: tuple[str, ...] = ("assign", "greedy"), n_random: int = 1,
@@ -618,7 +619,7 @@ class OraclePolicy(PlannedPolicy):
             self._xs, self._info, self._warm = cached[1], cached[2], cached[3]
         else:
             self._xs, self._info = self._solve(info, fixed_start=info.initial_positions,
-                                               seed=self.seed if seed is None else seed)
+                                               seed=self.seed if seed is None else seed, held=self._held)
         self._free_plan = None
         self._plan_key = self._key(info)
 
@@ -812,7 +813,10 @@ class OraclePolicy(PlannedPolicy):
                       "ipopt_s": run.ipopt_s}
         return best.xs.copy()
 
-    def _solve(self, info: PrivilegedInfo, fixed_start: np.ndarray | None, seed: int) -> tuple[np.ndarray, dict]:
+    def _solve(self, info: PrivilegedInfo, fixed_start: np.ndarray | None, seed: int,
+               held: int = 0) -> tuple[np.ndarray, dict]:
+        """The plan (T+1, N, 2) and its diagnostics; ``held`` steps at ``fixed_start`` first (nodes 0..held pinned to
+        it, every start delayed by as many steps)."""
         t_start = time.perf_counter()
         cfg = info.config
         a, b, c = info.target_a, info.target_b, info.target_c
@@ -823,9 +827,10 @@ class OraclePolicy(PlannedPolicy):
         h, n = cfg.arena_half, nlp.n
         lbx, ubx = np.full(n, -h), np.full(n, h)
         free = np.ones(n, dtype=bool)
+        pin = 2 * cfg.n_agents * (1 + held)
         if fixed_start is not None:
-            lbx[:2 * cfg.n_agents] = ubx[:2 * cfg.n_agents] = np.asarray(fixed_start, dtype=float).ravel()
-            free[:2 * cfg.n_agents] = False
+            lbx[:pin] = ubx[:pin] = np.tile(np.asarray(fixed_start, dtype=float).ravel(), 1 + held)
+            free[:pin] = False
         ubg = cfg.max_speed**2 * (1.0 - 1e-6)  # a hair inside the disc: the env never has to project
         world = nlp.world(a, b, c)
         solve = _Problem(self.alphas, world, lbx, ubx, ubg)
@@ -864,10 +869,12 @@ class OraclePolicy(PlannedPolicy):
         # the order of the starts, so the plan does not depend on ``workers``.
         starts = []
         for label, xs0 in plans:
+            if held:  # the start as it would go after standing still for the held steps
+                xs0 = np.concatenate([np.repeat(xs0[:1], held, axis=0), xs0[:len(xs0) - held]])
             run.offer(_Candidate(xs0, *score_plan(cfg, xs0, a, b, c), label=f"{label}/start"))
             x = np.clip(xs0.ravel(), -h, h)
             if fixed_start is not None:
-                x[:2 * cfg.n_agents] = lbx[:2 * cfg.n_agents]
+                x[:pin] = lbx[:pin]
             starts.append(((0,), (label, x, None, None)))
         firsts = []
         for chain in self._chains(cfg, starts, solve, on_stage):
@@ -1068,19 +1075,20 @@ class ObsOraclePolicy(MPCOraclePolicy):
     The quadratic laws (33) follow from two consecutive observations (``pursuit.observed_laws``): the
     positions and velocities seen at step 1 and the velocity change since step 0, which is 2a. So the team
     stands still for step 0 (the only step without those laws), then plans the episode with ``oracle`` on
-    the read-back laws from the observed start, re-plans from step 1's observed positions with the whole
-    continuation (its pinned past the standing step), and from there re-plans every ``every`` steps as
-    ``oracle-mpc`` does. It reads ``info.config`` and the observations only (``uses_privileged_info =
-    False``): the observation-only planner, the teacher whose student sees what it sees.
+    the read-back laws from the observed start, its first step pinned to that standing step (nodes 0 and 1
+    at the start, every start delayed by one step), and from there re-plans every ``every`` steps from the
+    observed positions as ``oracle-mpc`` does. It reads ``info.config`` and the observations only
+    (``uses_privileged_info = False``): the observation-only planner, the teacher whose student sees what it sees.
 
     Args:
-        every: re-plan every this many steps, >= 1 (the step-1 replan is always made).
+        every: re-plan every this many steps, >= 1 (more than the episode's steps: never).
         stages: continuation stages per periodic replan (see ``OraclePolicy.replan``).
         **kwargs: ``FastOraclePolicy`` arguments.
     """
 
     name = "oracle-obs"
     uses_privileged_info = False
+    _held = 1
 
     def reset(self, info: PublicInfo, seed: int | None = None) -> None:
         self._cfg, self._seed = info.config, seed
@@ -1106,19 +1114,15 @@ class ObsOraclePolicy(MPCOraclePolicy):
         return super().act(obs, t)
 
     def _plan_from_observations(self, obs: np.ndarray) -> None:
-        """Read the laws from steps 0 and 1, plan from the step-0 start, re-plan from step 1 (whole continuation)."""
+        """Read the laws from steps 0 and 1 and plan the episode from the start the team stood at."""
         cfg, pos = self._cfg, slot_slice(observation_slots(self._cfg), "own_position")
         from baselines.policies.pursuit import observed_laws  # a sibling module, imported where it is used
 
         a, b, c, _ = observed_laws(cfg, obs, self._first_obs)
-        x0 = np.asarray(self._first_obs, dtype=float)[:, pos]
-        x1 = np.asarray(obs, dtype=float)[:, pos]
-        h = cfg.arena_half
-        laws = PrivilegedInfo(config=cfg, target_a=a, target_b=b, target_c=c, initial_positions=np.clip(x0, -h, h))
-        MPCOraclePolicy.reset(self, laws, self._seed)
-        self.replan(laws, 1, np.clip(x1, -h, h), past=laws.initial_positions[None], stages=len(self.alphas))
-        self._replans.append(dict(self._info))
+        x0 = np.clip(np.asarray(self._first_obs, dtype=float)[:, pos], -cfg.arena_half, cfg.arena_half)
+        MPCOraclePolicy.reset(self, PrivilegedInfo(config=cfg, target_a=a, target_b=b, target_c=c,
+                                                   initial_positions=x0), self._seed)
 
     def solve_info(self) -> dict[str, Any]:
-        """``oracle-mpc``'s diagnostics; ``mpc_replans`` counts the step-1 replan, ``oracle_time`` the first plan."""
+        """``oracle-mpc``'s diagnostics (empty before the plan at step 1); ``oracle_time`` is the first plan's."""
         return super().solve_info() if self._first else {}

@@ -13,8 +13,8 @@ Layout of ``--out`` (default ``runs/demos/<scenario>/<teacher>``):
   interrupted build resumes at the first missing shard.
 - ``pe_env/<scenario>/<teacher>-v<ENV_VERSION>/``: the combined dataset
   (``minari.MinariDataset(path / "data")``, or ``minari.load_dataset`` with ``MINARI_DATASETS_PATH=OUT``).
-- ``manifest.json``: the config, the teacher and its arguments, the seeds, each episode's J and the
-  demonstration cost (teacher seconds summed over episodes, and the build's wall time).
+- ``manifest.json``: the config, the teacher and its arguments, the code commit the build began at, the seeds,
+  each episode's J and the demonstration cost (teacher seconds summed over episodes, and the build's wall time).
 
 ``load_demonstrations(OUT)`` reads it back as arrays (``TeacherEpisodes``). Nothing is downloaded: Minari
 runs offline here.
@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -200,6 +201,9 @@ def build_demonstrations(args: DemoArgs) -> Path:
                          f"seeds within the train seeds {train.first}..{train.last}")
     default = f"runs/demos/{args.scenario}/{args.teacher}" + (f"-dart{args.noise:g}" if args.noise else "")
     out = Path(args.out or default).resolve()  # Minari wants absolute paths
+    from baselines.evaluation.provenance import git_commit
+
+    commit = git_commit()
     build = {"config": cfg.to_dict(), "teacher": args.teacher, "teacher_kwargs": kwargs, "shard": args.shard,
              **({"noise": args.noise} if args.noise else {})}
     manifest_path = out / MANIFEST
@@ -210,7 +214,12 @@ def build_demonstrations(args: DemoArgs) -> Path:
                 raise UsageError(f"--out={str(out)!r} holds another build ({old.get('teacher')} on "
                                  f"{old.get('config', {}).get('name')}); pass --overwrite to replace it")
             shutil.rmtree(out)
+        elif old.get("code_commit", commit) != commit:
+            print(f"demos.py: {out} was begun at commit {old['code_commit']}, this is {commit}: the new shards are "
+                  "played by this code", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
+    if not manifest_path.is_file():  # the commit the build began at, for the episodes it plays
+        _write_json(manifest_path, {**build, "code_commit": commit, "seeds": [], "episodes": []})
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     blocks = [seeds[i:i + args.shard] for i in range(0, len(seeds), args.shard)]
     done: dict[str, dict[str, Any]] = {}
@@ -248,7 +257,8 @@ def build_demonstrations(args: DemoArgs) -> Path:
     bar.close()
     episodes = sorted((e for d in done.values() for e in d["episodes"]), key=lambda e: e["seed"])
     _combine(out, cfg, args.teacher, [_shard_id(args.scenario, args.teacher, b[0]) for b in blocks])
-    _write_json(manifest_path, {**build, "dataset_id": dataset_id(args.scenario, args.teacher),
+    began = json.loads(manifest_path.read_text()).get("code_commit", commit)
+    _write_json(manifest_path, {**build, "code_commit": began, "dataset_id": dataset_id(args.scenario, args.teacher),
                                 "seeds": seeds, "episodes": episodes,
                                 "teacher_s": float(sum(e["teacher_s"] for e in episodes)),
                                 "episode_s": float(sum(e["episode_s"] for e in episodes)),
@@ -349,6 +359,9 @@ def load_demonstrations(path: str | Path) -> TeacherEpisodes:
     if not manifest_path.is_file():
         raise ValueError(f"demos={str(out)!r} is not a demos.py output directory: {MANIFEST} is missing")
     man = json.loads(manifest_path.read_text())
+    if "dataset_id" not in man:
+        raise ValueError(f"demos={str(out)!r} is a build still under way (its shards are not combined); run demos.py "
+                         "again to finish it")
     cfg = PEConfig(**man["config"])
     ds = minari.MinariDataset(out / man["dataset_id"] / "data")
     n = cfg.n_agents

@@ -54,7 +54,8 @@ class ImitationSpec:
     Args:
         method: "bc", "dagger" or "kickstart".
         demos: the ``demos.py`` output directory; ``{scenario}`` is replaced by the scenario's name.
-        episodes: demonstration episodes fitted (the first ones).
+        episodes: demonstration episodes fitted (the first ones), or "all": every episode of the set but the
+            held-out ones.
         held_out: the last episodes of the set, never fitted: the imitation error on teacher states.
         epochs, batch_size, learning_rate, vf_coef: the fit (``warmstart.BCSpec``).
         labeller: registered policy that labels the student's states (DAgger), with ``labeller_kwargs``.
@@ -72,7 +73,7 @@ class ImitationSpec:
 
     method: str
     demos: str = "runs/demos/{scenario}/oracle-fast"
-    episodes: int = 400
+    episodes: int | str = 400
     held_out: int = 50
     epochs: int = 30
     batch_size: int = 1024
@@ -101,9 +102,12 @@ class ImitationSpec:
                              "integer >= 1")
         for key in ("episodes", "held_out", "rounds", "round_episodes", "bc_steps"):
             val = getattr(self, key)
+            if key == "episodes" and val == "all":
+                continue
             if isinstance(val, bool) or not isinstance(val, int) or val < (0 if key in ("held_out", "rounds") else 1):
                 raise ValueError(f"imitation.{key}={val!r} is invalid; accepted: an integer >= "
-                                 f"{0 if key in ('held_out', 'rounds') else 1}")
+                                 f"{0 if key in ('held_out', 'rounds') else 1}" + (" or 'all'" if key == "episodes"
+                                                                                     else ""))
         if not 0 < self.bc_decay_fraction <= 1 or not self.bc_weight >= 0:
             raise ValueError(f"imitation.bc_decay_fraction={self.bc_decay_fraction!r} / bc_weight={self.bc_weight!r} "
                              "is invalid; accepted: a fraction in (0, 1] and a weight >= 0")
@@ -112,7 +116,8 @@ class ImitationSpec:
 
     def bc(self, epochs: int | None = None) -> BCSpec:
         """The fit's settings as ``warmstart.BCSpec`` (with ``epochs`` instead of the block's, if given)."""
-        return BCSpec(expert="oracle", episodes=self.episodes, epochs=epochs or self.epochs,
+        return BCSpec(expert="oracle", episodes=1 if self.episodes == "all" else self.episodes,
+                      epochs=epochs or self.epochs,
                       batch_size=self.batch_size, learning_rate=self.learning_rate, vf_coef=self.vf_coef)
 
 
@@ -241,20 +246,23 @@ def imitate(model: Any, env: Any, cfg: PEConfig, features: SlotFeatures, hp: dic
     try:
         data = load_demonstrations(path)
     except ValueError as err:
-        raise ValueError(f"{err}; build it with: python demos.py --scenario {cfg.name} --teacher oracle-fast "
-                         f"--episodes {spec.episodes + spec.held_out} --out {path}") from None
+        teacher = "oracle-obs" if "oracle-obs" in spec.demos else "oracle-fast"
+        count = "N" if spec.episodes == "all" else spec.episodes + spec.held_out
+        raise ValueError(f"{err}; build it with: python demos.py --scenario {cfg.name} --teacher {teacher} "
+                         f"--episodes {count} --out {path}") from None
     if data.config.to_dict() | {"name": cfg.name} != cfg.to_dict():
         raise ValueError(f"the demonstrations in {path} were played on another game than {cfg.name!r}")
-    if len(data.seeds) < spec.episodes + spec.held_out:
+    n_fit = len(data.seeds) - spec.held_out if spec.episodes == "all" else spec.episodes
+    if n_fit < 1 or len(data.seeds) < n_fit + spec.held_out:
         raise ValueError(f"imitation.episodes={spec.episodes} + held_out={spec.held_out} is invalid: {path} holds "
                          f"{len(data.seeds)} episodes")
     reward, gamma = str(hp.get("reward", "team")), float(hp.get("gamma", 0.99))
     t0 = time.perf_counter()
-    fit = teacher_slots(data.subset(slice(0, spec.episodes)), features, reward)
+    fit = teacher_slots(data.subset(slice(0, n_fit)), features, reward)
     held = teacher_slots(data.subset(slice(len(data.seeds) - spec.held_out, None)), features, reward) \
         if spec.held_out else None
     stats: dict[str, Any] = {"method": spec.method, "teacher": data.teacher, "demos": str(path),
-                             "demo_episodes": spec.episodes, "demo_teacher_s": data.teacher_s,
+                             "demo_episodes": n_fit, "demo_teacher_s": data.teacher_s,
                              "teacher_J_fit": float(fit.j_hard.mean()),
                              "privileged_in_training": "the teacher's actions (it plans from the targets' laws and "
                                                        "the observers' schedule) and its returns for the critic"}

@@ -79,6 +79,24 @@ recipes:
   bc_oracle_acc:
     target_acc: true
     imitation: {method: bc}
+  # Issue 38: the teacher that sees what the student sees. oracle-obs plans on the targets' laws read back from two
+  # observations (demos.py --teacher oracle-obs), and the student gets the same read-back accelerations
+  # (target_acc), so nothing the teacher acts on is hidden from it. Every episode of the set is fitted but the
+  # scenario's held-out ones; benchmarks/bench_curve.py varies the count (the learning curve).
+  bc_obs:
+    target_acc: true
+    imitation: {method: bc, demos: "runs/demos/{scenario}/oracle-obs", episodes: all}
+  # DAgger with that teacher: oracle-obs re-planning from every state the student visits (every: 1) labels it.
+  dagger_obs:
+    target_acc: true
+    imitation: {method: dagger, demos: "runs/demos/{scenario}/oracle-obs", episodes: all, labeller: oracle-obs,
+                labeller_kwargs: {every: 1, stages: 8}, rounds: 6, round_episodes: 16, round_epochs: 10}
+  # PPO fine-tuning (kickstart) from the DAgger student.
+  kickstart_obs:
+    target_acc: true
+    imitation: {method: kickstart, demos: "runs/demos/{scenario}/oracle-obs", episodes: all, start: dagger,
+                labeller: oracle-obs, labeller_kwargs: {every: 1, stages: 8}, rounds: 6, round_episodes: 16,
+                round_epochs: 10, log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
   # DAgger: the re-planning oracle (oracle-mpc, every: 1) labels every state the student visits.
   dagger_oracle:
     imitation: {method: dagger, labeller: oracle-mpc, labeller_kwargs: {every: 1, stages: 8}, rounds: 6,
