@@ -134,6 +134,16 @@ def _check_imitation(r: dict) -> None:
     assert len(learners["teacher_test"]["J"]) == 4
 
 
+def _check_curve(r: dict) -> None:
+    (small,) = r["tasks"].values()
+    assert small["counts"] == [2, 5] and set(small["learners"]) == {"bc_obs", "dagger_obs"}
+    for rows in small["learners"].values():
+        assert [row["episodes"] for row in rows] == [2, 5]
+        assert all(row["runs"][0]["demo_episodes"] == row["episodes"] and row["held_out_mse"][0] > 0 for row in rows)
+    assert all(len(row["runs"][0]["dagger_dev_J"]) == 1 for row in small["learners"]["dagger_obs"])
+    assert small["references"]["greedy-avoid-obs"] > 0
+
+
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
 def _check_outside(r: dict) -> None:
     assert [(x["algorithm"], x["task"]) for x in r["runs"]] == [("mappo", "small"), ("ippo", "small")]
@@ -162,6 +172,7 @@ QUICK = [
     # Scored with the references of the archived suite (pe-bench-v2 has none shipped yet).
     ("bench_imitation.py", ("--suite", "pe-bench-v1"), "bench_imitation.json", ("mpc", "learners"), _check_imitation),
     ("bench_outside.py", (), "bench_outside.json", ("runs",), _check_outside),
+    ("bench_curve.py", (), "bench_curve.json", ("tasks",), _check_curve),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
