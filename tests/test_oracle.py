@@ -396,25 +396,25 @@ def test_mpc_oracle_replans_and_never_loses_to_its_open_loop_plan():
 
 
 def test_target_accelerations_read_back_twice_a_from_the_second_step():
-    """The reader's targets' accelerations are 2a (eq. 33) from step 1 on, to 1e-4 of |2a| (float32 velocities
-    differenced over dt), and 0 at step 0; the agents' own moves do not enter them."""
-    from baselines.policies.pursuit import target_accelerations
+    """The learners' observation reader gives the targets' accelerations 2a (eq. 33) from step 1 on, to 1e-4 of
+    |2a| (float32 velocities differenced over dt), and 0 at step 0; the agents' own moves do not enter them."""
+    from baselines.policies.features import ObservationReader
 
     for name in ("small", "random"):
         cfg = make_config(name)
         env = PursuitEvasionEnv(cfg)
         obs, _ = env.reset(seed=10007)
         rng = np.random.default_rng(0)
-        prev = None
+        reader = ObservationReader(cfg)
         for _ in range(8):
             team = np.stack([obs[a] for a in env.possible_agents])
-            acc = target_accelerations(cfg, team, prev)
+            prev = reader.read(team)
+            acc = reader.accelerations(team, prev)
             want = np.broadcast_to(2.0 * env.privileged.target_a, acc.shape)
             if prev is None:
                 assert np.array_equal(acc, np.zeros_like(acc))
             else:
                 assert np.abs(acc - want).max() <= 1e-4 * np.abs(want).max(), name
-            prev = team
             obs, *_ = env.step({a: rng.uniform(-1, 1, 2).astype(np.float32) for a in env.possible_agents})
 
 

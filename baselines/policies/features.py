@@ -181,6 +181,37 @@ def target_claims(cfg: PEConfig, obs: np.ndarray) -> np.ndarray:
     return (others - own).astype(np.float32)
 
 
+class ObservationReader:
+    """The one stateful reader of an observation stream that every learner uses, at training and at play.
+
+    For B teams stepping together it keeps the previous observation, so that each new observation comes
+    with the frame before it: the targets' accelerations (``target_accelerations``, 2a of eq. 33 exactly up to
+    the float32 of the observations) follow from the two, and are 0 at an episode's first step. It keeps
+    nothing of the team's own actions, so a clone cannot learn to copy itself through it. ``SlotFeatures``
+    turns (observation, previous observation) into a policy's input.
+
+    Args:
+        cfg: the game.
+    """
+
+    def __init__(self, cfg: PEConfig) -> None:
+        self.cfg = cfg
+        self._prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """A new episode starts for every team: forget the previous observation."""
+        self._prev = None
+
+    def read(self, obs: np.ndarray) -> np.ndarray | None:
+        """Take the teams' observations (..., N, D) now; return the ones a step before (None at the first step)."""
+        prev, self._prev = self._prev, np.array(obs, dtype=np.float32)  # a copy: the caller may reuse its array
+        return prev
+
+    def accelerations(self, obs: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+        """(..., N, M, 2) targets' accelerations in km/h² seen between ``prev`` and ``obs`` (zeros without ``prev``)."""
+        return target_accelerations(self.cfg, obs, prev)
+
+
 class SlotFeatures:
     """The policy input of every agent built from the env's observations (shared mode).
 

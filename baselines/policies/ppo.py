@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from baselines.policies.base import Policy, check_trained_game
-from baselines.policies.features import SlotFeatures
+from baselines.policies.features import ObservationReader, SlotFeatures
 from pe_env.batched import BatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.observation import state_slots
@@ -63,12 +63,14 @@ class TeamActor:
         self.model, self.normalize, self.mode, self.features = model, normalize, mode, features
         self.critic_dim = int(critic_dim)
         self._prev: np.ndarray | None = None
-        self._prev_obs: np.ndarray | None = None
+        self.reader = ObservationReader(features.cfg) if features else None  # the previous observation
         self._assignment: np.ndarray | None = None  # the residual base's assignment (its hysteresis)
 
     def reset(self) -> None:
         """Forget the previous actions, observations and base assignment (a new episode starts)."""
-        self._prev = self._prev_obs = self._assignment = None
+        self._prev = self._assignment = None
+        if self.reader is not None:
+            self.reader.reset()
 
     def _predict(self, x: np.ndarray) -> np.ndarray:
         """The deterministic actions (S, 2) of slot inputs ``x`` (S, D').
@@ -90,11 +92,12 @@ class TeamActor:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
         b, n, _ = obs.shape
-        base = None
+        base = prev_obs = None
         if self.mode == "shared" and self.features:
-            base, self._assignment = self.features.base(obs, self._prev_obs, self._assignment)
+            prev_obs = self.reader.read(obs)
+            base, self._assignment = self.features.base(obs, prev_obs, self._assignment)
         if self.mode == "shared":
-            x = (self.features(obs, self._prev, self._prev_obs, base) if self.features else obs).reshape(b * n, -1)
+            x = (self.features(obs, self._prev, prev_obs, base) if self.features else obs).reshape(b * n, -1)
             if self.critic_dim:
                 x = np.concatenate([x, np.zeros((b * n, self.critic_dim), np.float32)], axis=-1)
         else:
@@ -103,7 +106,7 @@ class TeamActor:
             x = self.normalize(x)
         act = self._predict(x)
         act = SlotFeatures.compose(np.clip(act.reshape(b, n, 2), -1.0, 1.0), base)
-        self._prev, self._prev_obs = act.astype(np.float32), obs
+        self._prev = act.astype(np.float32)
         return act
 
 

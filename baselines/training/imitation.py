@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from baselines.policies.features import SlotFeatures
+from baselines.policies.features import ObservationReader, SlotFeatures
 from baselines.training.demos import TeacherEpisodes, load_demonstrations
 from baselines.training.sb3_vec_env import slot_rewards
 from baselines.training.warmstart import BCSpec, Demonstrations, behaviour_clone
@@ -148,16 +148,18 @@ def teacher_slots(data: TeacherEpisodes, features: SlotFeatures, reward: str) ->
     e, n = len(data.seeds), cfg.n_agents
     env = BatchedPursuitEvasion(cfg, e, smooth_infos=False, agent_parts=reward == "difference")
     obs = env.reset(seed=[int(s) for s in data.seeds])
-    prev_obs = prev_act = assignment = None
+    reader = ObservationReader(cfg)
+    prev_act = assignment = None
     rec_x, rec_y, rec_r, j = [], [], [], np.zeros(e)
     for t in range(cfg.n_steps):
         if not np.allclose(obs, data.obs[:, t], atol=1e-4):
             raise ValueError(f"demonstrations of {data.teacher}: the replay leaves the stored observations at step {t}")
+        prev_obs = reader.read(obs)
         base, assignment = features.base(obs, prev_obs, assignment)
         rec_x.append(features(obs, prev_act, prev_obs, base).reshape(e * n, -1))
         act, label = data.actions[:, t], data.labels[:, t]  # the label differs from the action in a DART set
         rec_y.append((label if base is None else label - base).reshape(e * n, 2))
-        prev_obs, prev_act = obs, act
+        prev_act = act
         obs, team, _, info = env.step(act)
         rec_r.append(slot_rewards(cfg, reward, team, info))
         j += info["cost_hard"]
@@ -197,18 +199,20 @@ def _dagger_round(cfg: PEConfig, actor: Any, labeller: Any, seeds: list[int], fe
                        else PublicInfo(cfg, f"labeller {labeller.name}"), seed=seed)
         label_s += time.perf_counter() - t0
         actor.reset()
-        prev_obs = prev_act = assignment = None
+        reader = ObservationReader(cfg)
+        prev_act = assignment = None
         ex, ea, er, j = [], [], [], 0.0
         while env.agents:
             obs = np.stack([obs_d[a] for a in env.possible_agents])
             t0 = time.perf_counter()
             label = labeller.act(obs, env.t)
             label_s += time.perf_counter() - t0
+            prev_obs = reader.read(obs[None])
             base, assignment = features.base(obs[None], prev_obs, assignment)
             ex.append(features(obs[None], prev_act, prev_obs, base)[0])
             ea.append(label if base is None else label - base[0])
             act = actor(obs[None])[0]
-            prev_obs, prev_act = obs[None], act[None].astype(np.float32)
+            prev_act = act[None].astype(np.float32)
             obs_d, *_ = env.step(dict(zip(env.possible_agents, act)))
             _, team, _, info = batched.step(act[None])
             er.append(slot_rewards(cfg, reward, team, info))

@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from baselines.policies.features import (
     TARGET_ORDERS,
+    ObservationReader,
     SlotFeatures,
     add_agent_ids,
     assigned_target,
@@ -121,7 +122,7 @@ class PEVecEnv(VecEnv):
         self._seed: int | None = None
         self._alpha: float | None = None
         self._prev = np.zeros((self.num_copies, self.n_agents, 2), np.float32)
-        self._prev_obs: np.ndarray | None = None  # the copies' last observations (target_acc, residual)
+        self.reader = ObservationReader(config)  # the copies' last observations (target_acc, residual)
         self._base: np.ndarray | None = None  # the residual's base action of the current observations
         self._assignment: np.ndarray | None = None  # the base's agent-to-target assignment (its hysteresis)
         self._actions: np.ndarray | None = None
@@ -134,9 +135,9 @@ class PEVecEnv(VecEnv):
 
     def _slots(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, D) → (B·N, D') slot observations."""
-        self._base, self._assignment = self.features.base(obs, self._prev_obs, self._assignment)
-        x = self.features(obs, self._prev, self._prev_obs, self._base)
-        self._prev_obs = obs
+        prev_obs = self.reader.read(obs)
+        self._base, self._assignment = self.features.base(obs, prev_obs, self._assignment)
+        x = self.features(obs, self._prev, prev_obs, self._base)
         if self.critic_state:
             state = np.repeat(self.batched.state()[:, None, :], self.n_agents, axis=1)
             x = np.concatenate([x, state], axis=-1)
@@ -165,7 +166,8 @@ class PEVecEnv(VecEnv):
         seeds = [None] * self.num_copies if self._seed is None else [self._seed + i for i in range(self.num_copies)]
         self._seed = None
         self._prev[:] = 0.0
-        self._prev_obs = self._assignment = None
+        self._assignment = None
+        self.reader.reset()
         self._reset_stats()
         self.reset_infos = [{"t": self.config.t0, "copy_seed": seeds[k // self.n_agents]}
                             for k in range(self.num_envs)]
