@@ -183,6 +183,22 @@ def test_evaluate_names_a_missing_or_corrupt_model_file_and_a_model_for_another_
 
 
 @requires_rl
+def test_leaderboard_names_a_model_for_another_game_in_one_line_before_any_episode(trained_run, tmp_path):
+    """Issue 39's `--leaderboard --policy ppo --model runs/small --provisional`: a model of `small` on every task."""
+    from baselines.evaluation.rollout import PolicyError
+    from baselines.leaderboard.jobs import job_of, run_job
+
+    entry = tmp_path / "entry.json"
+    res = _run("evaluate.py", "--leaderboard", "--policy", "ppo", "--model", str(trained_run), "--provisional",
+               "--workers", "2", "--out", str(entry), "--jobs-cache", str(tmp_path / "cache"))
+    _assert_usage_error(res, "--model", "task 'paper'", "(N, M, P) = (2, 2, 1)", "accepted:")
+    assert not entry.exists()
+    # A worker says the same in one line (--verify plays its jobs without the check before them).
+    with pytest.raises(PolicyError, match=r"task 'large', run 0 \(--model .*\(N, M, P\) = \(2, 2, 1\)"):
+        run_job(job_of("large", "ppo", {"model": str(trained_run)}, 0, 20000, "pe-bench-v2"))
+
+
+@requires_rl
 def test_ship_says_what_it_replaces_and_leaves_no_file_of_the_old_model(tmp_path, capsys):
     from baselines.training.sb3 import ship
 

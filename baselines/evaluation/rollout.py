@@ -26,9 +26,10 @@ __all__ = ["EpisodeRecord", "PolicyError", "check_policy_action", "own_seed", "r
 
 
 class PolicyError(ValueError):
-    """A policy returned an invalid action or reached for privileged information it does not get.
+    """A policy returned an invalid action or reached for privileged information it does not get, or (in the
+    leaderboard's jobs) does not load or cannot play the task, e.g. a model trained on another game.
 
-    The one-line message names the policy, task, seed and step, and the value or the field.
+    The one-line message names the policy, task, seed and step (or run and model), and the value or the field.
     """
 
 

@@ -28,7 +28,16 @@ from typing import Any
 
 from baselines.evaluation.provenance import git_commit, package_versions
 from baselines.files import write_atomic
-from baselines.leaderboard.jobs import RECORD_FIELDS, Job, append_record, job_key, job_of, read_records, run_jobs
+from baselines.leaderboard.jobs import (
+    RECORD_FIELDS,
+    Job,
+    append_record,
+    check_jobs,
+    job_key,
+    job_of,
+    read_records,
+    run_jobs,
+)
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, SUITE_HASHES, Suite, canonical_hash, load_suite
 
@@ -298,6 +307,7 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
     shown = ("name", "description", "url")  # the method's fields that no record depends on
     context = {"artefacts": artefacts, "method": {k: v for k, v in method.items() if k not in shown}}
     path = None if cache is None else _cache_path(cache, jobs, context)
+    check_jobs(jobs)  # a model that does not fit a task's game: one line before any episode, not after hours
     [records] = _run_cached([jobs], path, workers=workers, backend=backend, address=address, desc=f"{policy} episodes")
     episodes = [{k: r[k] for k in ("task", "run", "seed", *RECORD_FIELDS)} for r in records]
     entry = {

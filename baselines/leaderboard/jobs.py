@@ -21,9 +21,10 @@ from typing import Any
 from tqdm import tqdm
 
 from baselines.evaluation.rollout import PolicyError
+from baselines.policies.base import Policy
 
-__all__ = ["BACKENDS", "RECORD_FIELDS", "RETRIES", "Job", "append_record", "job_key", "job_of", "read_records",
-           "run_job", "run_jobs"]
+__all__ = ["BACKENDS", "RECORD_FIELDS", "RETRIES", "Job", "append_record", "check_jobs", "job_key", "job_of",
+           "read_records", "run_job", "run_jobs"]
 
 BACKENDS = ("process", "ray")
 # A job whose worker process dies (killed, out of memory, os._exit) is run again up to this many times, on
@@ -63,7 +64,7 @@ def job_key(rec: dict[str, Any]) -> tuple[str, int, int]:
     return rec["task"], int(rec["run"]), int(rec["seed"])
 
 
-_POLICIES: dict[tuple[str, str], Any] = {}
+_POLICIES: dict[tuple[str, str], Policy] = {}
 
 
 def _single_thread() -> None:
@@ -76,6 +77,50 @@ def _single_thread() -> None:
     torch.set_num_threads(1)
 
 
+def _policy(job: Job, built: dict[tuple[str, str], Policy]) -> Policy:
+    """The job's policy (built once per (policy, kwargs) in ``built``), checked against its task's game.
+
+    A policy that does not load or cannot play the task (e.g. a model trained on another game) is the
+    entry's mistake, not a crash: a PolicyError of one line naming the job and its model, as evaluate mode
+    gives.
+    """
+    from baselines.evaluation.registry import add_code_path, make_policy
+    from baselines.leaderboard.suite import load_suite
+
+    kwargs = json.loads(job.kwargs)
+    where = (f"policy {job.policy!r} on task {job.task!r}, run {job.run}"
+             + (f" (--model {kwargs['model']})" if "model" in kwargs else ""))
+    key = (job.policy, job.kwargs)
+    if key not in built:
+        if job.path:
+            add_code_path(job.path)
+        try:
+            built[key] = make_policy(job.policy, **kwargs)
+        except Exception as err:  # a model that does not load: the loaders' messages name the file
+            raise PolicyError(f"{where}: cannot load ({type(err).__name__}: {' '.join(str(err).split())})") \
+                from None
+    try:
+        built[key].check_config(load_suite(job.suite).task(job.task).config)
+    except ValueError as err:
+        fix = ("; accepted: a model trained on the task's game (--model RUN with one subdirectory per task, "
+               "RUN/<task>)") if "model" in kwargs else ""
+        raise PolicyError(f"{where}: {' '.join(str(err).split())}{fix}") from None
+    return built[key]
+
+
+def check_jobs(jobs: Iterable[Job]) -> None:
+    """Build each distinct (policy, kwargs, task) of ``jobs`` once, here, before any episode is played.
+
+    Raises:
+        PolicyError: one line naming the first job whose policy does not load or cannot play its task.
+    """
+    seen = set()
+    for job in jobs:
+        if (job.policy, job.kwargs, job.task, job.path) not in seen:
+            seen.add((job.policy, job.kwargs, job.task, job.path))
+            _policy(job, {})  # a fresh policy per task: one that loads its model lazily loads the task's
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Play one job's episode (fixed start) and return its record.
 
@@ -85,19 +130,14 @@ def run_job(job: Job) -> dict[str, Any]:
     Returns:
         {task, policy, run, seed, J_hard, J_smooth, energy, m_bar, n_bar, return, wall_s, [oracle fields]}.
     """
-    from baselines.evaluation.registry import add_code_path, make_policy
     from baselines.evaluation.rollout import run_episode
     from baselines.leaderboard.suite import load_suite
 
     suite = load_suite(job.suite)
     cfg = suite.task(job.task).config
-    key = (job.policy, job.kwargs)
-    if key not in _POLICIES:
-        if job.path:
-            add_code_path(job.path)
-        _POLICIES[key] = make_policy(job.policy, **json.loads(job.kwargs))
+    policy = _policy(job, _POLICIES)
     t0 = time.perf_counter()
-    record, _ = run_episode(cfg, _POLICIES[key], job.seed)
+    record, _ = run_episode(cfg, policy, job.seed)
     metrics = record.metrics()
     out: dict[str, Any] = {"task": job.task, "policy": job.policy, "run": job.run, "seed": job.seed}
     out.update({k: float(metrics[k]) for k in RECORD_FIELDS})
