@@ -378,6 +378,21 @@ def test_learned_entry_needs_five_runs(tmp_path):
         evaluate_entry("ppo", [str(ROOT / "baselines" / "models" / "random")], tmp_path / "e.json", tasks=["random"])
 
 
+def test_an_entry_is_named_after_its_class_unless_the_class_keeps_the_base_name():
+    from baselines.leaderboard.entries import default_name
+    from baselines.policies.base import Policy
+
+    class Named(Policy):
+        name = "nearest-target"
+
+    class Nameless(Policy):
+        pass
+
+    assert default_name("mypolicies:Named", Named) == "nearest-target"
+    assert default_name("mypolicies:Nameless", Nameless) == "mypolicies:Nameless"
+    assert default_name("oracle-fast", Named) == "oracle-fast"  # a registered name is kept (its class says "oracle")
+
+
 def test_outside_policy_enters_without_edits_and_its_file_is_hashed(tmp_path, monkeypatch):
     source = ("import numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
               "class Drift(Policy):\n    name = 'drift'\n\n"
@@ -391,6 +406,7 @@ def test_outside_policy_enters_without_edits_and_its_file_is_hashed(tmp_path, mo
     monkeypatch.syspath_prepend(str(tmp_path))
     entry = load_entry(out)
     assert entry["method"]["track"] == "learned" and entry["evaluation"]["provisional"]
+    assert entry["method"]["name"] == "drift"  # no --name: the class's name, not "mypolicy:Drift"
     assert entry["method"]["code"] == {"module": "mypolicy", "sha256": {
         "mypolicy.py": hashlib.sha256(source.encode()).hexdigest()}}
     proc = _evaluate("--verify", str(out), "--workers", "1", env=env)

@@ -59,7 +59,9 @@ class EvalArgs:
     tasks: str | None = field(default=None, metadata={
         "help": "comma-separated suite tasks (--leaderboard: leaving out a ranked task makes a partial entry, "
                 "not ranked; --verify: only these)"})
-    name: str | None = field(default=None, metadata={"help": "method name in the entry (default: --policy)"})
+    name: str | None = field(default=None, metadata={
+        "help": "method name in the entry (default: a package.module:Class policy's name attribute, when it sets "
+                "one; else --policy)"})
     description: str = field(default="", metadata={"help": "method description in the entry"})
     url: str = field(default="", metadata={"help": "method URL (code or paper) in the entry"})
     provisional: bool = field(default=False, metadata={

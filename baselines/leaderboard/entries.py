@@ -41,8 +41,8 @@ from baselines.leaderboard.jobs import (
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, SUITE_HASHES, Suite, canonical_hash, load_suite
 
-__all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "evaluate_entry", "load_entry", "policy_code", "run_models",
-           "validate_entry", "verify_entry"]
+__all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "default_name", "evaluate_entry", "load_entry", "policy_code",
+           "run_models", "validate_entry", "verify_entry"]
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "entry.schema.json"
 MIN_RUNS = 5  # a learned method is at least this many independent training runs, unless provisional
@@ -243,6 +243,15 @@ def _training_block(artefacts: list[dict[str, Any]]) -> dict[str, Any] | None:
             "teacher": teachers.pop() if teachers else None, "demonstrations": demos}
 
 
+def default_name(policy: str, cls: type) -> str:
+    """An entry's method name without ``--name``: the class's ``name`` for ``package.module:Class`` when the class
+    sets one (not the base's "policy"), else ``policy`` itself (a registered name is kept as given)."""
+    from baselines.evaluation.registry import POLICIES
+    from baselines.policies.base import Policy
+
+    return cls.name if policy not in POLICIES and cls.name != Policy.name else policy
+
+
 def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[str] | None = None,
                    name: str | None = None, description: str = "", url: str = "", provisional: bool = False,
                    policy_kwargs: dict[str, Any] | None = None, workers: int | None = None, backend: str = "process",
@@ -255,7 +264,7 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
         models: training runs' directories (``--model``), one per run; empty for policies without one.
         out: the entry file to write (atomically).
         tasks: a subset of the suite's tasks (a partial entry, not ranked); default all.
-        name, description, url: the method's metadata (name defaults to ``policy``).
+        name, description, url: the method's metadata (name defaults to ``default_name``'s).
         provisional: allow a learned entry with fewer than ``MIN_RUNS`` runs (shown as provisional).
         policy_kwargs: constructor arguments besides ``model``.
         workers, backend, address: see ``jobs.run_jobs``.
@@ -298,7 +307,7 @@ def evaluate_entry(policy: str, models: list[str], out: str | Path, tasks: list[
             model = _model_for(artefacts, base, run, task)
             kw = {**kwargs, "model": model} if model is not None else kwargs
             jobs.extend(job_of(task, policy, kw, run, s, suite.name) for s in suite.task(task).test.seeds)
-    method = {"name": name or policy, "track": cls.track, "description": description, "url": url,
+    method = {"name": name or default_name(policy, cls), "track": cls.track, "description": description, "url": url,
               "code_commit": git_commit(), "uses_privileged_info": cls.uses_privileged_info,
               "policy": policy, "policy_kwargs": kwargs}
     code = policy_code(policy)
