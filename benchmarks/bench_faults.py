@@ -117,7 +117,7 @@ def fault_train(tmp: Path, quick: bool) -> dict:
 def fault_leaderboard(tmp: Path, quick: bool, suite: str) -> dict:
     policy, after = ("stationary", 10) if quick else ("greedy", 40)
     args = [sys.executable, "evaluate.py", "--leaderboard", "--policy", policy, "--tasks", "small", "--suite", suite,
-            "--workers", "1"]
+            "--workers", "1", "--allow-dirty"]  # a fault benchmark, not an entry: run from a checkout being edited too
     clean, killed, cache = tmp / "lb_clean.json", tmp / "lb_killed.json", tmp / "lb_cache"
     _run([*args, "--out", str(clean), "--jobs-cache", str(tmp / "lb_cache0")])
 

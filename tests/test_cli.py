@@ -198,6 +198,34 @@ def test_leaderboard_names_a_model_for_another_game_in_one_line_before_any_episo
         run_job(job_of("large", "ppo", {"model": str(trained_run)}, 0, 20000, "pe-bench-v2"))
 
 
+def test_leaderboard_refuses_a_dirty_checkout_unless_the_entry_is_provisional_or_allow_dirty(tmp_path, monkeypatch,
+                                                                                             capsys):
+    from baselines.evaluation import evaluate
+    from baselines.leaderboard import entries
+
+    def reached(*args, **kwargs):
+        raise entries.EntryError("the evaluation was reached")
+
+    monkeypatch.setattr(evaluate, "git_commit", lambda: "0123456789ab" + "0" * 28 + "-dirty")
+    monkeypatch.setattr(entries, "evaluate_entry", reached)  # what the check lets through goes no further
+
+    def said(*args: str) -> str:
+        with pytest.raises(SystemExit) as ended:
+            evaluate.main(["--leaderboard", "--tasks", "small", "--out", str(tmp_path / "e.json"), *args])
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert ended.value.code == 2 and len(lines) == 1, lines
+        return lines[0]
+
+    refused = said("--policy", "greedy")
+    assert "uncommitted changes" in refused and "0123456789ab" in refused, refused
+    assert "--provisional" in refused and "--allow-dirty" in refused, refused
+    assert "uncommitted changes" in said("--policy", "greedy", "--provisional")  # a heuristic is never provisional
+    assert "was reached" in said("--policy", "greedy", "--allow-dirty")
+    assert "was reached" in said("--policy", "ppo", "--model", str(tmp_path), "--provisional")
+    monkeypatch.setattr(evaluate, "git_commit", lambda: "0" * 40)
+    assert "was reached" in said("--policy", "greedy")
+
+
 @requires_rl
 def test_ship_says_what_it_replaces_and_leaves_no_file_of_the_old_model(tmp_path, capsys):
     from baselines.training.sb3 import ship

@@ -205,7 +205,8 @@ def test_statistics_match_rliable_and_scipy():
 @pytest.fixture(scope="module")
 def stationary_entry(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("entry") / "stationary.json"
-    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--workers", "2", "--out", str(out))
+    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--workers", "2", "--out", str(out),
+                     "--allow-dirty")  # the tests run in a checkout being edited
     assert proc.returncode == 0, proc.stderr
     return out
 
@@ -610,7 +611,7 @@ def test_build_refuses_an_entry_of_another_suite(tmp_path, monkeypatch):
 def archived_entry(tmp_path_factory) -> Path:
     """A partial stationary entry on the archived suite (100 episodes of `small`, not a reference)."""
     out = tmp_path_factory.mktemp("archived") / "stationary.json"
-    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--suite", ARCHIVE,
+    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--suite", ARCHIVE, "--allow-dirty",
                      "--workers", "2", "--out", str(out), "--jobs-cache", str(out.parent / "cache"))
     assert proc.returncode == 0, proc.stderr
     return out
@@ -688,7 +689,7 @@ def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "shape (1, 2)" in lines[0] and "seed 0" in lines[0], proc.stderr
     proc = _evaluate("--leaderboard", "--policy", "badpolicies:NaN", "--tasks", "small", "--suite", ARCHIVE,
-                     "--workers", "2",
+                     "--workers", "2", "--allow-dirty",
                      "--out", str(bad_policies / "nan.json"), "--jobs-cache", str(bad_policies / "c"), env=env)
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
@@ -846,7 +847,8 @@ def _wait_for_lines(path: Path, count: int, proc: subprocess.Popen, limit_s: flo
 
 
 def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
-    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--suite", ARCHIVE, "--workers", "1"]
+    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--suite", ARCHIVE, "--workers", "1",
+            "--allow-dirty"]
     count = load_suite(ARCHIVE).task("small").test.count
     clean = tmp_path / "clean.json"
     proc = _evaluate(*args, "--out", str(clean), "--jobs-cache", str(tmp_path / "c0"))

@@ -13,6 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from baselines.cli import UsageError, parse_args, parse_config, parse_json_object, prepare_out, run_cli
+from baselines.evaluation.provenance import git_commit
 from baselines.evaluation.registry import POLICIES, make_policy, policy_class
 from baselines.evaluation.rollout import EpisodeRecord, PolicyError, run_episode, write_metrics
 from baselines.leaderboard.jobs import BACKENDS
@@ -66,6 +67,10 @@ class EvalArgs:
     url: str = field(default="", metadata={"help": "method URL (code or paper) in the entry"})
     provisional: bool = field(default=False, metadata={
         "help": "allow a learned entry with fewer than 5 training runs (marked provisional)"})
+    allow_dirty: bool = field(default=False, metadata={
+        "help": "development only: --leaderboard from a checkout with uncommitted changes to tracked files (the "
+                "entry's code_commit then ends in -dirty and does not reproduce it; without this flag only a "
+                "provisional entry may)"})
     verify: str | None = field(default=None, metadata={
         "help": "re-run the entry from its artefacts; exit 0 when every per-episode number matches to 1e-6 relative "
                 "(each record's own sums to 1e-9), else 1",
@@ -98,7 +103,8 @@ class EvalArgs:
         "output (every mode)": ("out", "overwrite"),
         "evaluate (no mode)": ("policy", "policy_kwargs", "scenario", "episodes", "seed", "free_start", "model",
                                "config"),
-        "entries (--leaderboard, --verify, --submit)": ("tasks", "name", "description", "url", "provisional"),
+        "entries (--leaderboard, --verify, --submit)": ("tasks", "name", "description", "url", "provisional",
+                                                        "allow_dirty"),
         "the board (--submit, --build-leaderboard, --build-references)": ("entries", "cache", "suite"),
         "jobs (--leaderboard, --verify, --submit, --build-references)": ("workers", "backend", "address",
                                                                          "jobs_cache"),
@@ -222,6 +228,19 @@ def _tasks(args: EvalArgs) -> list[str] | None:
     return tasks
 
 
+def _check_clean(args: EvalArgs, cls: type[Policy]) -> None:
+    """Refuse ``--leaderboard`` from a checkout with uncommitted changes: the entry's ``code_commit`` would end in
+    ``-dirty`` and not reproduce it. A provisional entry may, and so may ``--allow-dirty`` (development)."""
+    from baselines.leaderboard.entries import MIN_RUNS
+
+    commit = git_commit()
+    provisional = cls.track == "learned" and args.provisional and max(1, len(args.model)) < MIN_RUNS
+    if commit.endswith("-dirty") and not (provisional or args.allow_dirty):
+        raise UsageError(f"--leaderboard: the checkout has uncommitted changes (code_commit {commit[:12]}…-dirty "
+                         "would not reproduce the entry); accepted: a clean checkout (commit or stash first), a "
+                         "--provisional learned entry, or --allow-dirty (development only)")
+
+
 def _leaderboard(args: EvalArgs) -> None:
     from baselines.leaderboard.build import entry_scores
     from baselines.leaderboard.entries import EntryError, evaluate_entry
@@ -236,8 +255,10 @@ def _leaderboard(args: EvalArgs) -> None:
     except ValueError as err:
         raise UsageError(f"--policy: {err}") from None
     kwargs = _policy_kwargs(args, cls)
+    tasks = _tasks(args)
+    _check_clean(args, cls)
     try:
-        entry = evaluate_entry(args.policy, args.model, args.out, tasks=_tasks(args), name=args.name,
+        entry = evaluate_entry(args.policy, args.model, args.out, tasks=tasks, name=args.name,
                                description=args.description, url=args.url, provisional=args.provisional,
                                policy_kwargs=kwargs,
                                workers=args.workers, backend=args.backend, address=args.address, suite_name=args.suite,
