@@ -898,7 +898,7 @@ class DieAlways(DieOnce):
 """
 
 
-def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path, monkeypatch):
+def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path, monkeypatch, capsys):
     from baselines.evaluation.rollout import PolicyError
 
     (tmp_path / "dieonce.py").write_text(FAULTY_POLICIES)
@@ -908,11 +908,15 @@ def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_s
     faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
                             policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
     assert marker.exists()  # a worker did die
+    retries = [line for line in capsys.readouterr().err.splitlines() if "a worker process died" in line]
+    assert 1 <= len(retries) <= 2, retries  # one line per job the pool was playing, the one that died among them
+    assert any("retry 1 of 3 of task 'small', run 0, seed 20002," in line for line in retries), retries
     clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
                            policy_kwargs={"marker": str(marker)}, workers=1, suite_name=ARCHIVE)
     assert faulty == clean
     assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
-    with pytest.raises(PolicyError, match="seed 20002: the worker process playing it died 4 times") as err:
+    with pytest.raises(PolicyError, match=r"seed 20002\b.*: the worker process playing (it|one of them) died 4 times") \
+            as err:
         evaluate_entry("diealways:DieAlways", [], tmp_path / "always.json", tasks=["small"],
                        policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
     assert "\n" not in str(err.value) and not (tmp_path / "always.json").exists()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -157,26 +158,37 @@ def _process(jobs: list[Job], workers: int) -> Iterator[dict[str, Any]]:
         return
     todo, tries = list(jobs), dict.fromkeys(jobs, 0)
     while todo:
-        # A dead worker breaks the whole pool: every job it had not finished is run again in a new one, each
-        # at most RETRIES more times (which job killed the worker, the pool cannot tell).
+        # A dead worker breaks the whole pool: every job it had not finished is run again in a new one.
         with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread) as pool:
             futures = {pool.submit(run_job, job): job for job in todo}
-            todo = []
+            broken = set()
             try:
                 for fut in as_completed(futures):
                     try:
                         yield fut.result()
                     except BrokenProcessPool:
-                        todo.append(futures[fut])
+                        broken.add(futures[fut])
             except PolicyError as err:  # the worker's one line, without concurrent.futures' remote traceback
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise PolicyError(str(err)) from None
-        for job in todo:
+        todo = [job for job in futures.values() if job in broken]  # in the order submitted
+        # The pool hands out jobs in the order submitted, so the dead worker was playing one of the first
+        # `workers` unfinished ones (which one, the pool cannot tell): those are retried, each at most RETRIES
+        # times and named in one line each; the others had not started.
+        playing = todo[:workers]
+        for job in playing:
             tries[job] += 1
-            if tries[job] > RETRIES:
-                raise PolicyError(f"policy {job.policy!r} on task {job.task!r}, run {job.run}, seed {job.seed}: the "
-                                  f"worker process playing it died {tries[job]} times; accepted: at most {RETRIES} "
-                                  "retries")
+        over = [job for job in playing if tries[job] > RETRIES]
+        if over:
+            which = " or ".join(f"task {job.task!r}, run {job.run}, seed {job.seed}" for job in over)
+            raise PolicyError(f"policy {over[0].policy!r} on {which}: the worker process playing "
+                              f"{'it' if len(over) == 1 else 'one of them'} died {tries[over[0]]} times; accepted: "
+                              f"at most {RETRIES} retries")
+        for job in playing:
+            model = json.loads(job.kwargs).get("model")
+            tqdm.write(f"a worker process died: retry {tries[job]} of {RETRIES} of task {job.task!r}, run {job.run}, "
+                       f"seed {job.seed}" + (f" (model {model})" if model else "")
+                       + f", one of the {len(playing)} job(s) the pool was playing", file=sys.stderr)
 
 
 def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
