@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -14,6 +16,7 @@ from baselines.policies.oracle import (
     FastOraclePolicy,
     OraclePolicy,
     Transcription,
+    compile_functions,
     execute_plan,
     score_plan,
 )
@@ -165,6 +168,21 @@ def test_compiled_derivatives_match_casadi():
     e[7] = 1e-6
     fd = (float(f(x + e, p)) - float(f(x - e, p))) / 2e-6
     assert np.asarray(cc._grad_f(x, p)[1]).ravel()[7] == pytest.approx(fd, rel=1e-5, abs=1e-6)
+
+
+def test_a_compile_says_so_in_one_line_and_a_cached_library_says_nothing(tmp_path, monkeypatch, capsys):
+    if shutil.which("gcc") is None:
+        pytest.skip("no C compiler: nothing is compiled")
+    monkeypatch.setenv("PE_ENV_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    square = ca.Function("test_square", [x], [ca.dot(x, x)])
+    [compiled] = compile_functions([square], label="small")
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "compiling the oracle's derivatives for small with gcc -O0" in lines[0], lines
+    assert str(tmp_path / "oracle") in lines[0] and "once per config" in lines[0]
+    assert float(compiled([3.0, 4.0])) == 25.0
+    compile_functions([square], label="small")
+    assert capsys.readouterr().err == ""
 
 
 def test_continuation_skips_duplicate_and_distant_optima():

@@ -30,7 +30,8 @@ _COLUMNS = ("seed", "J_hard", "J_smooth", "energy", "m_bar", "n_bar", "solve_tim
 class EvalArgs:
     """Evaluate a pe_env policy and print its metrics table, or enter, verify, submit and build the leaderboard.
 
-    Without arguments: the oracle on the paper scenario, fixed start, seed 0 (about a minute on 2 cores).
+    Without arguments: the oracle on the paper scenario, fixed start, seed 0 (on 2 cores: 32 s the first time, most
+    of it compiling the oracle's derivatives, once per config; 6 s once they are cached).
     """
 
     policy: str = field(default="oracle", metadata={
@@ -374,3 +375,7 @@ def _main(args: EvalArgs) -> None:
     mode = "free start" if args.free_start else "fixed start"
     print(f"policy={args.policy} scenario={args.scenario} ({mode}), {len(records)} episode(s)")
     print(format_table([r.metrics() for r in records]))
+    built = [(r.seed, r.solve_info["build_s"]) for r in records if r.solve_info.get("build_s", 0.0) >= 1.0]
+    for seed, seconds in built:  # the oracle's NLP is built (and compiled, once per config) at its first reset
+        print(f"seed {seed}: solve_time includes {seconds:.1f} s of building the oracle's NLP (build_s in "
+              "metrics.json; its compiled derivatives are cached on disk, so a second run builds faster)")

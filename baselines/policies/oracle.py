@@ -45,6 +45,7 @@ import multiprocessing as mp
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -213,7 +214,8 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("PE_ENV_CACHE", Path.home() / ".cache" / "pe_env")) / "oracle"
 
 
-def compile_functions(funcs: list[ca.Function], compiler: str = "gcc", opt_level: int = 0) -> list[ca.Function] | None:
+def compile_functions(funcs: list[ca.Function], compiler: str = "gcc", opt_level: int = 0,
+                      label: str = "") -> list[ca.Function] | None:
     """The same Functions as C code compiled to a shared library (cached on disk by a hash of the code).
 
     CasADi's SX virtual machine spends most of an IPOPT iteration evaluating the per-step Hessian;
@@ -227,6 +229,8 @@ def compile_functions(funcs: list[ca.Function], compiler: str = "gcc", opt_level
         opt_level: the compiler's optimisation level, 0..3 (``-O0``..``-O3``; part of the cache key).
             Higher levels take several times longer to compile (once) and evaluate about twice as fast;
             without fast-math they compute the same numbers bitwise.
+        label: the game the Functions are of, named in the one line on stderr that a compile (not a cached
+            library) prints first.
 
     Returns:
         The compiled Functions in the same order (``ca.external``), or None when no compiler is found
@@ -246,6 +250,8 @@ def compile_functions(funcs: list[ca.Function], compiler: str = "gcc", opt_level
         key = src if opt_level == 0 else src + flag.encode()
         lib = cache / f"oracle_{hashlib.sha256(key).hexdigest()[:24]}.so"
         if not lib.exists():
+            tqdm.write(f"compiling the oracle's derivatives{f' for {label}' if label else ''} with {compiler} {flag} "
+                       f"(about 25 s at -O3, once per config; cached in {cache})", file=sys.stderr)
             cache.mkdir(parents=True, exist_ok=True)
             part = cache / f"{lib.name}.{os.getpid()}.part"
             try:
@@ -327,7 +333,7 @@ class Transcription:
         step_h = ca.Function("oracle_step_h", [z_col, w_col, al], [ca.densify(hess_step)])
         self.compiled = False
         if compiled and step_h.n_instructions() <= _COMPILE_MAX_INSTRUCTIONS:
-            funcs = compile_functions([step_fg, step_h], opt_level=opt_level)
+            funcs = compile_functions([step_fg, step_h], opt_level=opt_level, label=cfg.name)
             if funcs is not None:
                 (step_fg, step_h), self.compiled = funcs, True
 
