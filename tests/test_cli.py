@@ -62,8 +62,8 @@ def paths(tmp_path: Path) -> dict[str, str]:
     (("--policy", "greedy", "--model", "<full>"), "--model"),
     (("--policy", "greedy", "--free-start"), "--free-start"),
     (("--policy", "nosuch"), "--policy"),
-    (("--policy", "rllib"), "model=RUN_DIR"),  # no shipped RLlib model: it says what to pass
-    (("--policy", "benchmarl"), "model=RUN_DIR"),  # nor a BenchMARL one
+    (("--policy", "rllib"), "--model RUN_DIR"),  # no shipped RLlib model: it says what to pass
+    (("--policy", "benchmarl"), "--model RUN_DIR"),  # nor a BenchMARL one
     (("--policy", "benchmarl", "--model", "<full>"), "--model"),  # not an experiment folder (or no benchmarl here)
     (("--out", "<file>"), "--out"),
     (("--out", "<full>"), "--out"),
@@ -257,6 +257,8 @@ def test_help_groups_modes_shows_each_default_once_and_gives_an_example_per_mode
     assert "--no-overwrite" not in text and "--no-leaderboard" not in text and "--no-ship" not in text
     sections = re.findall(r"^(\S[^\n]*):\n", proc.stdout, re.M)
     assert len(sections) >= 4, sections  # options plus the groups
+    ungrouped = proc.stdout.split("options:\n")[1].split("\n\n")[0]
+    assert re.findall(r"^  (-\S+)", ungrouped, re.M) == ["-h,"], ungrouped  # every flag sits in its group
     examples = proc.stdout.split("examples, one per mode:")[1]
     for mode in modes:
         assert mode in examples, mode

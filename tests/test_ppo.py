@@ -249,6 +249,23 @@ def test_learning_beats_random_and_stationary_on_small(tmp_path):
     assert j_ppo < j_ref["random"] and j_ppo < j_ref["stationary"], (j_ppo, j_ref)
 
 
+def test_the_progress_bar_ends_at_the_agent_steps_that_run():
+    """PPO runs whole rollouts: --total-timesteps 200000 on small (64 slots × 60 steps) runs 53 of them."""
+    from types import SimpleNamespace
+
+    from baselines.training.sb3 import progress_bar
+
+    env = SimpleNamespace(num_envs=64)
+    for done, total, want in ((0, 200_000, 203_520), (3_840, 200_000, 199_680), (0, 7_680, 7_680)):
+        bar = progress_bar()
+        bar.init_callback(SimpleNamespace(n_steps=60, num_timesteps=done, get_env=lambda: env))
+        bar.on_training_start({"total_timesteps": total}, {})
+        try:
+            assert bar.pbar.total == want, (done, total)
+        finally:
+            bar.pbar.close()
+
+
 def test_ppo_policy_errors():
     with pytest.raises(ValueError, match="not a train.py run"):
         PPOPolicy(model=str(ROOT))

@@ -128,7 +128,7 @@ class BenchmarlPolicy(Policy):
 
     def __init__(self, model: str | None = None, which: str = "best") -> None:
         if model is None:
-            raise ValueError("the benchmarl policy needs model=RUN_DIR (evaluate.py --model), a BenchMARL experiment "
+            raise ValueError("the benchmarl policy needs --model RUN_DIR (model= in Python), a BenchMARL experiment "
                              "folder; none is shipped")
         try:
             from baselines.benchmarl_task import GROUP, PursuitEvasionTask

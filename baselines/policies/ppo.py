@@ -196,8 +196,9 @@ class PPOPolicy(Policy):
         if self._actor is None:
             run = shipped_model_dir(config.name, self.family)
             if not run.is_dir():
-                raise ValueError(f"no shipped {self.name} model for scenario {config.name!r}; pass model=RUN_DIR "
-                                 f"(shipped: {sorted(p.parent.name for p in run.parent.glob('*/best_model.zip'))})")
+                shipped = sorted(p.parent.name for p in run.parent.glob("*/best_model.zip"))
+                raise ValueError(f"no shipped {self.name} model for scenario {config.name!r}; pass --model RUN_DIR "
+                                 f"(model= in Python; shipped: {shipped})")
             self._load(run)
         check_trained_game(self._cfg, config, self._run, shape_only=True)
 

@@ -80,7 +80,7 @@ class RLlibPolicy(Policy):
 
     def __init__(self, model: str | None = None, which: str = "best") -> None:
         if model is None:
-            raise ValueError("the rllib policy needs model=RUN_DIR (evaluate.py --model), a train.py --backend "
+            raise ValueError("the rllib policy needs --model RUN_DIR (model= in Python), a train.py --backend "
                              "rllib run directory; none is shipped")
         try:
             from ray.rllib.core.rl_module.rl_module import RLModule

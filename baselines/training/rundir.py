@@ -107,6 +107,7 @@ class TrainArgs:
         "evaluation and output": ("out", "overwrite", "resume", "eval_freq", "eval_episodes", "checkpoint_freq",
                                   "references", "ship", "progress_bar", "verbose"),
         "RLlib (--backend rllib)": ("num_env_runners", "address"),
+        "BenchMARL (--backend benchmarl)": ("algorithm",),
     }
     EXAMPLES: ClassVar[str] = """
         examples, one per mode:

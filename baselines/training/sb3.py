@@ -33,7 +33,7 @@ from baselines.training.rundir import (
 )
 from pe_env.config import PEConfig
 
-__all__ = ["build_model", "make_train_env", "save_model", "ship", "train_sb3", "warm_start"]
+__all__ = ["build_model", "make_train_env", "progress_bar", "save_model", "ship", "train_sb3", "warm_start"]
 
 SHIPPED_FILES = ("best_model.zip", "best_vecnormalize.pkl", "config.json", "args.json", "hyperparams.json",
                  "evaluations.json", "training_curve.png")
@@ -424,8 +424,9 @@ def train_sb3(args: TrainArgs) -> Path:
             c.n_calls = n
         point.next = resume["resume_next"]
         _restore_rng(resume["rng"])
-    model.learn(total_timesteps=total - model.num_timesteps, callback=CallbackList(callbacks),
-                progress_bar=args.progress_bar, tb_log_name="ppo", reset_num_timesteps=resume is None)
+    shown = [progress_bar()] if args.progress_bar else []  # not in callbacks: a resume point keeps their counters
+    model.learn(total_timesteps=total - model.num_timesteps, callback=CallbackList([*callbacks, *shown]),
+                tb_log_name="ppo", reset_num_timesteps=resume is None)
     # An imitation learner's training cost includes its fits (not the teacher's labelling, reported apart).
     train_s = before + time.perf_counter() - t0 + imitation.get("fit_s", 0.0)
     if extra:
@@ -442,6 +443,27 @@ def train_sb3(args: TrainArgs) -> Path:
     if args.ship:
         ship(run_dir, shipped_model_dir(args.scenario))
     return run_dir
+
+
+def progress_bar() -> Any:
+    """SB3's progress bar with the agent-steps that will run as its total, not ``--total-timesteps``.
+
+    PPO collects whole rollouts of ``n_steps`` × the vector env's slots, so a total between two rollouts runs to
+    the next one: 200,000 on ``small`` (32 copies × 2 agents × 60 steps a rollout) runs 203,520.
+    """
+    from stable_baselines3.common.callbacks import ProgressBarCallback
+    from tqdm import TqdmExperimentalWarning
+    from tqdm.rich import tqdm
+
+    class WholeRollouts(ProgressBarCallback):
+        def _on_training_start(self) -> None:
+            rollout = self.model.n_steps * self.training_env.num_envs
+            left = self.locals["total_timesteps"] - self.model.num_timesteps
+            with warnings.catch_warnings():  # SB3's own bar, the rich one, says it is experimental
+                warnings.simplefilter("ignore", TqdmExperimentalWarning)
+                self.pbar = tqdm(total=-(-left // rollout) * rollout)
+
+    return WholeRollouts()
 
 
 def ship(run_dir: Path, dest: Path) -> None:
