@@ -62,8 +62,8 @@ def paths(tmp_path: Path) -> dict[str, str]:
     (("--policy", "greedy", "--model", "<full>"), "--model"),
     (("--policy", "greedy", "--free-start"), "--free-start"),
     (("--policy", "nosuch"), "--policy"),
-    (("--policy", "rllib"), "model=RUN_DIR"),  # no shipped RLlib model: it says what to pass
-    (("--policy", "benchmarl"), "model=RUN_DIR"),  # nor a BenchMARL one
+    (("--policy", "rllib"), "--model RUN_DIR"),  # no shipped RLlib model: it says what to pass
+    (("--policy", "benchmarl"), "--model RUN_DIR"),  # nor a BenchMARL one
     (("--policy", "benchmarl", "--model", "<full>"), "--model"),  # not an experiment folder (or no benchmarl here)
     (("--out", "<file>"), "--out"),
     (("--out", "<full>"), "--out"),
@@ -183,6 +183,50 @@ def test_evaluate_names_a_missing_or_corrupt_model_file_and_a_model_for_another_
 
 
 @requires_rl
+def test_leaderboard_names_a_model_for_another_game_in_one_line_before_any_episode(trained_run, tmp_path):
+    """Issue 39's `--leaderboard --policy ppo --model runs/small --provisional`: a model of `small` on every task."""
+    from baselines.evaluation.rollout import PolicyError
+    from baselines.leaderboard.jobs import job_of, run_job
+
+    entry = tmp_path / "entry.json"
+    res = _run("evaluate.py", "--leaderboard", "--policy", "ppo", "--model", str(trained_run), "--provisional",
+               "--workers", "2", "--out", str(entry), "--jobs-cache", str(tmp_path / "cache"))
+    _assert_usage_error(res, "--model", "task 'paper'", "(N, M, P) = (2, 2, 1)", "accepted:")
+    assert not entry.exists()
+    # A worker says the same in one line (--verify plays its jobs without the check before them).
+    with pytest.raises(PolicyError, match=r"task 'large', run 0 \(--model .*\(N, M, P\) = \(2, 2, 1\)"):
+        run_job(job_of("large", "ppo", {"model": str(trained_run)}, 0, 20000, "pe-bench-v2"))
+
+
+def test_leaderboard_refuses_a_dirty_checkout_unless_the_entry_is_provisional_or_allow_dirty(tmp_path, monkeypatch,
+                                                                                             capsys):
+    from baselines.evaluation import evaluate
+    from baselines.leaderboard import entries
+
+    def reached(*args, **kwargs):
+        raise entries.EntryError("the evaluation was reached")
+
+    monkeypatch.setattr(evaluate, "git_commit", lambda: "0123456789ab" + "0" * 28 + "-dirty")
+    monkeypatch.setattr(entries, "evaluate_entry", reached)  # what the check lets through goes no further
+
+    def said(*args: str) -> str:
+        with pytest.raises(SystemExit) as ended:
+            evaluate.main(["--leaderboard", "--tasks", "small", "--out", str(tmp_path / "e.json"), *args])
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert ended.value.code == 2 and len(lines) == 1, lines
+        return lines[0]
+
+    refused = said("--policy", "greedy")
+    assert "uncommitted changes" in refused and "0123456789ab" in refused, refused
+    assert "--provisional" in refused and "--allow-dirty" in refused, refused
+    assert "uncommitted changes" in said("--policy", "greedy", "--provisional")  # a heuristic is never provisional
+    assert "was reached" in said("--policy", "greedy", "--allow-dirty")
+    assert "was reached" in said("--policy", "ppo", "--model", str(tmp_path), "--provisional")
+    monkeypatch.setattr(evaluate, "git_commit", lambda: "0" * 40)
+    assert "was reached" in said("--policy", "greedy")
+
+
+@requires_rl
 def test_ship_says_what_it_replaces_and_leaves_no_file_of_the_old_model(tmp_path, capsys):
     from baselines.training.sb3 import ship
 
@@ -213,6 +257,8 @@ def test_help_groups_modes_shows_each_default_once_and_gives_an_example_per_mode
     assert "--no-overwrite" not in text and "--no-leaderboard" not in text and "--no-ship" not in text
     sections = re.findall(r"^(\S[^\n]*):\n", proc.stdout, re.M)
     assert len(sections) >= 4, sections  # options plus the groups
+    ungrouped = proc.stdout.split("options:\n")[1].split("\n\n")[0]
+    assert re.findall(r"^  (-\S+)", ungrouped, re.M) == ["-h,"], ungrouped  # every flag sits in its group
     examples = proc.stdout.split("examples, one per mode:")[1]
     for mode in modes:
         assert mode in examples, mode

@@ -205,7 +205,8 @@ def test_statistics_match_rliable_and_scipy():
 @pytest.fixture(scope="module")
 def stationary_entry(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("entry") / "stationary.json"
-    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--workers", "2", "--out", str(out))
+    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--workers", "2", "--out", str(out),
+                     "--allow-dirty")  # the tests run in a checkout being edited
     assert proc.returncode == 0, proc.stderr
     return out
 
@@ -378,6 +379,21 @@ def test_learned_entry_needs_five_runs(tmp_path):
         evaluate_entry("ppo", [str(ROOT / "baselines" / "models" / "random")], tmp_path / "e.json", tasks=["random"])
 
 
+def test_an_entry_is_named_after_its_class_unless_the_class_keeps_the_base_name():
+    from baselines.leaderboard.entries import default_name
+    from baselines.policies.base import Policy
+
+    class Named(Policy):
+        name = "nearest-target"
+
+    class Nameless(Policy):
+        pass
+
+    assert default_name("mypolicies:Named", Named) == "nearest-target"
+    assert default_name("mypolicies:Nameless", Nameless) == "mypolicies:Nameless"
+    assert default_name("oracle-fast", Named) == "oracle-fast"  # a registered name is kept (its class says "oracle")
+
+
 def test_outside_policy_enters_without_edits_and_its_file_is_hashed(tmp_path, monkeypatch):
     source = ("import numpy as np\nfrom baselines.policies.base import Policy\n\n\n"
               "class Drift(Policy):\n    name = 'drift'\n\n"
@@ -391,6 +407,7 @@ def test_outside_policy_enters_without_edits_and_its_file_is_hashed(tmp_path, mo
     monkeypatch.syspath_prepend(str(tmp_path))
     entry = load_entry(out)
     assert entry["method"]["track"] == "learned" and entry["evaluation"]["provisional"]
+    assert entry["method"]["name"] == "drift"  # no --name: the class's name, not "mypolicy:Drift"
     assert entry["method"]["code"] == {"module": "mypolicy", "sha256": {
         "mypolicy.py": hashlib.sha256(source.encode()).hexdigest()}}
     proc = _evaluate("--verify", str(out), "--workers", "1", env=env)
@@ -594,7 +611,7 @@ def test_build_refuses_an_entry_of_another_suite(tmp_path, monkeypatch):
 def archived_entry(tmp_path_factory) -> Path:
     """A partial stationary entry on the archived suite (100 episodes of `small`, not a reference)."""
     out = tmp_path_factory.mktemp("archived") / "stationary.json"
-    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--suite", ARCHIVE,
+    proc = _evaluate("--leaderboard", "--policy", "stationary", "--tasks", "small", "--suite", ARCHIVE, "--allow-dirty",
                      "--workers", "2", "--out", str(out), "--jobs-cache", str(out.parent / "cache"))
     assert proc.returncode == 0, proc.stderr
     return out
@@ -672,7 +689,7 @@ def test_bad_policy_is_one_line_from_the_cli_and_the_workers(bad_policies):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "shape (1, 2)" in lines[0] and "seed 0" in lines[0], proc.stderr
     proc = _evaluate("--leaderboard", "--policy", "badpolicies:NaN", "--tasks", "small", "--suite", ARCHIVE,
-                     "--workers", "2",
+                     "--workers", "2", "--allow-dirty",
                      "--out", str(bad_policies / "nan.json"), "--jobs-cache", str(bad_policies / "c"), env=env)
     errors = [line for line in proc.stderr.splitlines() if "error:" in line]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
@@ -830,7 +847,8 @@ def _wait_for_lines(path: Path, count: int, proc: subprocess.Popen, limit_s: flo
 
 
 def test_leaderboard_killed_and_rerun_writes_a_byte_identical_entry(tmp_path):
-    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--suite", ARCHIVE, "--workers", "1"]
+    args = ["--leaderboard", "--policy", "greedy", "--tasks", "small", "--suite", ARCHIVE, "--workers", "1",
+            "--allow-dirty"]
     count = load_suite(ARCHIVE).task("small").test.count
     clean = tmp_path / "clean.json"
     proc = _evaluate(*args, "--out", str(clean), "--jobs-cache", str(tmp_path / "c0"))
@@ -880,7 +898,7 @@ class DieAlways(DieOnce):
 """
 
 
-def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path, monkeypatch):
+def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_same(tmp_path, monkeypatch, capsys):
     from baselines.evaluation.rollout import PolicyError
 
     (tmp_path / "dieonce.py").write_text(FAULTY_POLICIES)
@@ -890,11 +908,15 @@ def test_the_process_pool_retries_a_job_whose_worker_died_and_the_entry_is_the_s
     faulty = evaluate_entry("dieonce:DieOnce", [], tmp_path / "faulty.json", tasks=["small"],
                             policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
     assert marker.exists()  # a worker did die
+    retries = [line for line in capsys.readouterr().err.splitlines() if "a worker process died" in line]
+    assert 1 <= len(retries) <= 2, retries  # one line per job the pool was playing, the one that died among them
+    assert any("retry 1 of 3 of task 'small', run 0, seed 20002," in line for line in retries), retries
     clean = evaluate_entry("dieonce:DieOnce", [], tmp_path / "clean.json", tasks=["small"],
                            policy_kwargs={"marker": str(marker)}, workers=1, suite_name=ARCHIVE)
     assert faulty == clean
     assert (tmp_path / "faulty.json").read_bytes() == (tmp_path / "clean.json").read_bytes()
-    with pytest.raises(PolicyError, match="seed 20002: the worker process playing it died 4 times") as err:
+    with pytest.raises(PolicyError, match=r"seed 20002\b.*: the worker process playing (it|one of them) died 4 times") \
+            as err:
         evaluate_entry("diealways:DieAlways", [], tmp_path / "always.json", tasks=["small"],
                        policy_kwargs={"marker": str(marker)}, workers=2, suite_name=ARCHIVE)
     assert "\n" not in str(err.value) and not (tmp_path / "always.json").exists()

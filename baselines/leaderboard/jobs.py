@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -21,9 +22,10 @@ from typing import Any
 from tqdm import tqdm
 
 from baselines.evaluation.rollout import PolicyError
+from baselines.policies.base import Policy
 
-__all__ = ["BACKENDS", "RECORD_FIELDS", "RETRIES", "Job", "append_record", "job_key", "job_of", "read_records",
-           "run_job", "run_jobs"]
+__all__ = ["BACKENDS", "RECORD_FIELDS", "RETRIES", "Job", "append_record", "check_jobs", "job_key", "job_of",
+           "read_records", "run_job", "run_jobs"]
 
 BACKENDS = ("process", "ray")
 # A job whose worker process dies (killed, out of memory, os._exit) is run again up to this many times, on
@@ -63,7 +65,7 @@ def job_key(rec: dict[str, Any]) -> tuple[str, int, int]:
     return rec["task"], int(rec["run"]), int(rec["seed"])
 
 
-_POLICIES: dict[tuple[str, str], Any] = {}
+_POLICIES: dict[tuple[str, str], Policy] = {}
 
 
 def _single_thread() -> None:
@@ -76,6 +78,50 @@ def _single_thread() -> None:
     torch.set_num_threads(1)
 
 
+def _policy(job: Job, built: dict[tuple[str, str], Policy]) -> Policy:
+    """The job's policy (built once per (policy, kwargs) in ``built``), checked against its task's game.
+
+    A policy that does not load or cannot play the task (e.g. a model trained on another game) is the
+    entry's mistake, not a crash: a PolicyError of one line naming the job and its model, as evaluate mode
+    gives.
+    """
+    from baselines.evaluation.registry import add_code_path, make_policy
+    from baselines.leaderboard.suite import load_suite
+
+    kwargs = json.loads(job.kwargs)
+    where = (f"policy {job.policy!r} on task {job.task!r}, run {job.run}"
+             + (f" (--model {kwargs['model']})" if "model" in kwargs else ""))
+    key = (job.policy, job.kwargs)
+    if key not in built:
+        if job.path:
+            add_code_path(job.path)
+        try:
+            built[key] = make_policy(job.policy, **kwargs)
+        except Exception as err:  # a model that does not load: the loaders' messages name the file
+            raise PolicyError(f"{where}: cannot load ({type(err).__name__}: {' '.join(str(err).split())})") \
+                from None
+    try:
+        built[key].check_config(load_suite(job.suite).task(job.task).config)
+    except ValueError as err:
+        fix = ("; accepted: a model trained on the task's game (--model RUN with one subdirectory per task, "
+               "RUN/<task>)") if "model" in kwargs else ""
+        raise PolicyError(f"{where}: {' '.join(str(err).split())}{fix}") from None
+    return built[key]
+
+
+def check_jobs(jobs: Iterable[Job]) -> None:
+    """Build each distinct (policy, kwargs, task) of ``jobs`` once, here, before any episode is played.
+
+    Raises:
+        PolicyError: one line naming the first job whose policy does not load or cannot play its task.
+    """
+    seen = set()
+    for job in jobs:
+        if (job.policy, job.kwargs, job.task, job.path) not in seen:
+            seen.add((job.policy, job.kwargs, job.task, job.path))
+            _policy(job, {})  # a fresh policy per task: one that loads its model lazily loads the task's
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Play one job's episode (fixed start) and return its record.
 
@@ -85,19 +131,14 @@ def run_job(job: Job) -> dict[str, Any]:
     Returns:
         {task, policy, run, seed, J_hard, J_smooth, energy, m_bar, n_bar, return, wall_s, [oracle fields]}.
     """
-    from baselines.evaluation.registry import add_code_path, make_policy
     from baselines.evaluation.rollout import run_episode
     from baselines.leaderboard.suite import load_suite
 
     suite = load_suite(job.suite)
     cfg = suite.task(job.task).config
-    key = (job.policy, job.kwargs)
-    if key not in _POLICIES:
-        if job.path:
-            add_code_path(job.path)
-        _POLICIES[key] = make_policy(job.policy, **json.loads(job.kwargs))
+    policy = _policy(job, _POLICIES)
     t0 = time.perf_counter()
-    record, _ = run_episode(cfg, _POLICIES[key], job.seed)
+    record, _ = run_episode(cfg, policy, job.seed)
     metrics = record.metrics()
     out: dict[str, Any] = {"task": job.task, "policy": job.policy, "run": job.run, "seed": job.seed}
     out.update({k: float(metrics[k]) for k in RECORD_FIELDS})
@@ -117,26 +158,37 @@ def _process(jobs: list[Job], workers: int) -> Iterator[dict[str, Any]]:
         return
     todo, tries = list(jobs), dict.fromkeys(jobs, 0)
     while todo:
-        # A dead worker breaks the whole pool: every job it had not finished is run again in a new one, each
-        # at most RETRIES more times (which job killed the worker, the pool cannot tell).
+        # A dead worker breaks the whole pool: every job it had not finished is run again in a new one.
         with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread) as pool:
             futures = {pool.submit(run_job, job): job for job in todo}
-            todo = []
+            broken = set()
             try:
                 for fut in as_completed(futures):
                     try:
                         yield fut.result()
                     except BrokenProcessPool:
-                        todo.append(futures[fut])
+                        broken.add(futures[fut])
             except PolicyError as err:  # the worker's one line, without concurrent.futures' remote traceback
                 pool.shutdown(wait=True, cancel_futures=True)
                 raise PolicyError(str(err)) from None
-        for job in todo:
+        todo = [job for job in futures.values() if job in broken]  # in the order submitted
+        # The pool hands out jobs in the order submitted, so the dead worker was playing one of the first
+        # `workers` unfinished ones (which one, the pool cannot tell): those are retried, each at most RETRIES
+        # times and named in one line each; the others had not started.
+        playing = todo[:workers]
+        for job in playing:
             tries[job] += 1
-            if tries[job] > RETRIES:
-                raise PolicyError(f"policy {job.policy!r} on task {job.task!r}, run {job.run}, seed {job.seed}: the "
-                                  f"worker process playing it died {tries[job]} times; accepted: at most {RETRIES} "
-                                  "retries")
+        over = [job for job in playing if tries[job] > RETRIES]
+        if over:
+            which = " or ".join(f"task {job.task!r}, run {job.run}, seed {job.seed}" for job in over)
+            raise PolicyError(f"policy {over[0].policy!r} on {which}: the worker process playing "
+                              f"{'it' if len(over) == 1 else 'one of them'} died {tries[over[0]]} times; accepted: "
+                              f"at most {RETRIES} retries")
+        for job in playing:
+            model = json.loads(job.kwargs).get("model")
+            tqdm.write(f"a worker process died: retry {tries[job]} of {RETRIES} of task {job.task!r}, run {job.run}, "
+                       f"seed {job.seed}" + (f" (model {model})" if model else "")
+                       + f", one of the {len(playing)} job(s) the pool was playing", file=sys.stderr)
 
 
 def _ray(jobs: list[Job], workers: int, address: str | None) -> Iterator[dict[str, Any]]:
