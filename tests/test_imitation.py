@@ -107,6 +107,7 @@ def test_bc_fits_the_teacher_and_the_run_loads(tmp_path):
     assert ev["imitation"]["teacher"] == "oracle-fast" and ev["total_timesteps"] == 0  # no PPO after the fit
     assert bc["train_mse"] < 0.05 and bc["held_out_mse"] > 0 and ev["history"][0]["timesteps"] == 0
     assert ev["history"][0]["J_mean"] == pytest.approx(bc["dev_J"])
+    assert "targets' laws and the observers' schedule" in ev["imitation"]["privileged_in_training"]  # oracle-fast's
     actor, cfg, args = load_run(run)
     assert args["target_acc"] and args["prev_action"] and cfg.name == "small"
 
@@ -154,6 +155,13 @@ def test_an_imitation_runs_entry_names_its_teacher(tmp_path):
     assert block["teacher"] == "oracle-fast"
     demo = block["demonstrations"]["small"]
     assert demo["episodes"] == 5 and demo["method"] == "bc" and demo["teacher_s"] > 0
+
+
+def test_an_observation_only_teacher_passes_nothing_privileged():
+    from baselines.training.imitation import _privileged_in_training
+
+    assert _privileged_in_training("oracle-obs").startswith("none beyond the observations")
+    assert "targets' laws" in _privileged_in_training("oracle-mpc")
 
 
 def test_bad_imitation_blocks():

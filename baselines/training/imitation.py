@@ -183,6 +183,17 @@ def _concat(a: Demonstrations, b: Demonstrations) -> Demonstrations:
                             for f in ("obs", "actions", "rewards", "j_hard")))
 
 
+def _privileged_in_training(teacher: str) -> str:
+    """What the teacher's labels carry beyond the student's own inputs, for the run's training block."""
+    from baselines.evaluation.registry import policy_class
+
+    if policy_class(teacher).uses_privileged_info:
+        return ("the teacher's actions (it plans from the targets' laws and the observers' schedule) and its returns "
+                "for the critic")
+    return (f"none beyond the observations: {teacher} plans from the targets' laws read back from two consecutive "
+            "observations and the public configuration; its actions and returns are the labels")
+
+
 def _dagger_round(cfg: PEConfig, actor: Any, labeller: Any, seeds: list[int], features: SlotFeatures,
                   reward: str) -> tuple[Demonstrations, float]:
     """The student drives ``seeds`` (one env each, in turn); the labeller labels every state. (data, label s)."""
@@ -268,8 +279,7 @@ def imitate(model: Any, env: Any, cfg: PEConfig, features: SlotFeatures, hp: dic
     stats: dict[str, Any] = {"method": spec.method, "teacher": data.teacher, "demos": str(path),
                              "demo_episodes": n_fit, "demo_teacher_s": data.teacher_s,
                              "teacher_J_fit": float(fit.j_hard.mean()),
-                             "privileged_in_training": "the teacher's actions (it plans from the targets' laws and "
-                                                       "the observers' schedule) and its returns for the critic"}
+                             "privileged_in_training": _privileged_in_training(data.teacher)}
     fit_stats = behaviour_clone(model, env, fit, spec.bc(), gamma, seed)
     stats["bc"] = {**fit_stats, "train_mse": imitation_error(model, env, fit),
                    "held_out_mse": imitation_error(model, env, held) if held else None, "dev_J": eval_j(model)}
