@@ -127,9 +127,37 @@ def plot(results: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def demo_sets(root: Path = ROOT / "runs" / "demos") -> list[dict[str, Any]]:
+    """Every finished ``oracle-obs`` demonstration set under ``root`` (its manifest): size, teacher and cost."""
+    sets = []
+    for man_path in sorted(root.glob("*/oracle-obs*/manifest.json")):
+        man = json.loads(man_path.read_text())
+        if "dataset_id" not in man:  # a build still under way
+            continue
+        n = len(man["seeds"])
+        sets.append({"path": man_path.parent.relative_to(ROOT).as_posix(), "task": man["config"]["name"],
+                     "episodes": n, "first_seed": min(man["seeds"]), "teacher": man["teacher"],
+                     "teacher_kwargs": man["teacher_kwargs"], "noise": man.get("noise", 0.0),
+                     "teacher_s": man["teacher_s"], "teacher_s_per_episode": man["teacher_s"] / n,
+                     "J_hard_mean": man["J_hard_mean"], "code_commit": man.get("code_commit")})
+    return sets
+
+
 def render(results: dict[str, Any]) -> dict[str, str]:
-    """Each task's table in its own docs block ``bench_curve_<task>``."""
-    return {f"bench_curve_{task}": _render_task(r) for task, r in results["tasks"].items()}
+    """Each task's table in its own docs block ``bench_curve_<task>``, and the sets' in ``bench_curve_sets``."""
+    blocks = {f"bench_curve_{task}": _render_task(r) for task, r in results["tasks"].items()}
+    if results.get("sets"):
+        lines = ["The demonstration sets (`demos.py`, train seeds; the teacher's planning seconds summed over "
+                 "episodes, on the shared 2-core machine beside one other heavy process):", "",
+                 "| set | task | episodes (seeds) | teacher arguments | DART noise | mean teacher J | planning s | "
+                 "s per episode |", "|---|---|---|---|---|---|---|---|"]
+        for d in results["sets"]:
+            seeds = f"{d['first_seed']}–{d['first_seed'] + d['episodes'] - 1}"
+            lines.append(f"| `{d['path']}` | `{d['task']}` | {d['episodes']} ({seeds}) | "
+                         f"`{json.dumps(d['teacher_kwargs'], sort_keys=True)}` | {d['noise']:g} | "
+                         f"{d['J_hard_mean']:.2f} | {d['teacher_s']:.0f} | {d['teacher_s_per_episode']:.2f} |")
+        blocks["bench_curve_sets"] = "\n".join(lines)
+    return blocks
 
 
 def _render_task(results: dict[str, Any]) -> str:
@@ -227,7 +255,8 @@ def main(argv: list[str] | None = None) -> None:
     saved = HERE / "results" / "bench_curve.json"
     tasks = json.loads(saved.read_text())["tasks"] if a.out is None and not a.quick and saved.is_file() else {}
     tasks[a.task] = results
-    if publish("bench_curve", {"tasks": tasks}, render({"tasks": tasks}), a.out, a.quick) and a.out is None:
+    payload = {"tasks": tasks, "sets": [] if a.quick else demo_sets()}
+    if publish("bench_curve", payload, render(payload), a.out, a.quick) and a.out is None:
         plot(results, Path(str(FIGURE).format(task=a.task)))
     elif a.out is not None:
         plot(results, Path(a.out) / f"learning_curve_{a.task}.png")

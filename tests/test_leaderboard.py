@@ -496,6 +496,38 @@ def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
                    f"[{min(walls):.1f}–{max(walls):.1f}]", cell
 
 
+def test_a_residual_entry_names_its_base_and_its_paired_gain(tmp_path):
+    """Issue 39: student-residual's base per task is the heuristic that plays its runs' residual rule, and its gain
+    over it is paired by seed (the entry's J minus the base's on each test seed)."""
+    from baselines.leaderboard.bases import paired_gain
+
+    entries = tmp_path / "leaderboard" / "entries"
+    entries.mkdir(parents=True)
+    for name in ("greedy", "greedy-avoid-obs", "greedy-obs", "student-residual", "ppo"):
+        entry = json.loads((ENTRIES / f"{name}.json").read_text())
+        for art in entry["artefacts"]:  # the shipped models, from the new folder
+            art["path"] = Path(os.path.relpath(ENTRIES / art["path"], entries)).as_posix()
+        (entries / f"{name}.json").write_text(json.dumps(entry))
+    payload = build(entries, tmp_path, suite_name=SUITE.name)
+    by_name = {m["name"]: m for m in payload["methods"]}
+    bases = by_name["student-residual"]["base"]
+    assert {t: b["base"] for t, b in bases.items()} == {
+        "paper": "greedy", "random": "greedy-avoid-obs", "small": "greedy-avoid-obs", "large": "greedy-avoid-obs"}
+    assert "base" not in by_name["ppo"]  # no residual: no base
+    small = bases["small"]
+    lo, hi = small["ci"]
+    assert lo < small["delta"] < hi and lo < 0 < hi and small["seeds"] == SUITE.task("small").test.count
+    entry = json.loads((ENTRIES / "student-residual.json").read_text())
+    base = json.loads((ENTRIES / "greedy-avoid-obs.json").read_text())
+    j = np.array([[e["J_hard"] for e in sorted(entry["episodes"], key=lambda e: e["seed"])
+                   if e["task"] == "small" and e["run"] == r] for r in range(5)])
+    jb = np.array([e["J_hard"] for e in sorted(base["episodes"], key=lambda e: e["seed"]) if e["task"] == "small"])
+    assert small["delta"] == pytest.approx(j.mean() - jb.mean(), abs=1e-6)
+    assert paired_gain(j, jb)["delta"] == pytest.approx(small["delta"], abs=1e-6)
+    md = (tmp_path / "LEADERBOARD.md").read_text()
+    assert "| student-residual | small | greedy-avoid-obs | 78.38 | 78.79 |" in md
+
+
 def _fake_run(path: Path, task: str, seed: int, teacher: str | None) -> dict:
     """A train.py run directory's files that the training block reads (args, evaluations), with or without a teacher."""
     path.mkdir(parents=True)

@@ -18,6 +18,7 @@ import numpy as np
 
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import axis, stats
+from baselines.leaderboard.bases import BASE_BOOTSTRAP, paired_gain, residual_settings_of, rule_settings, same_rule
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry, teacher_label
 from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
@@ -42,7 +43,9 @@ class Method:
     name: str
     file: str
     entry: dict[str, Any]
+    folder: Path = Path(".")  # the entry file's folder: its artefacts' paths are relative to it
     j: dict[str, np.ndarray] = field(default_factory=dict)  # task -> (runs, episodes) hard J
+    seeds: dict[str, list[int]] = field(default_factory=dict)  # task -> the test seeds, in the columns' order
     parts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)  # task -> metric -> (runs, episodes)
     ranked: bool = False
     aggregates: dict[str, Any] = field(default_factory=dict)
@@ -74,12 +77,47 @@ class Method:
 
 def _method(path: Path, suite_name: str) -> Method:
     entry = load_entry(path, suite_name)
-    m = Method(entry["method"]["name"], path.name, entry)
+    m = Method(entry["method"]["name"], path.name, entry, path.parent)
     for task in entry["evaluation"]["tasks"]:
         recs = sorted((e for e in entry["episodes"] if e["task"] == task), key=lambda e: (e["run"], e["seed"]))
         m.parts[task] = {k: np.array([e[k] for e in recs], dtype=float).reshape(m.runs, -1) for k in _METRICS}
         m.j[task] = m.parts[task]["J_hard"]
+        m.seeds[task] = [e["seed"] for e in recs if e["run"] == recs[0]["run"]]
     return m
+
+
+def _base_of(settings: dict[str, Any], heuristics: list[Method], task: str) -> Method | None:
+    """The heuristic entry that plays a residual's base rule on ``task`` (observation-only entries first)."""
+    for h in sorted(heuristics, key=lambda h: (h.entry["method"]["uses_privileged_info"], h.name)):
+        meth = h.entry["method"]
+        if task in h.j and h.runs == 1:
+            rule = rule_settings(meth["policy"], {**meth["policy_kwargs"], **meth.get("task_kwargs", {}).get(task, {})})
+            if rule is not None and same_rule(settings, rule):
+                return h
+    return None
+
+
+def _base_gains(methods: list[Method]) -> None:
+    """Each residual learned entry's base per task and its paired gain over it (``bases``), in its aggregates."""
+    heuristics = [h for h in methods if h.track == "heuristic"]
+    for m in methods:
+        if m.track != "learned":
+            continue
+        out = {}
+        for t in m.j:
+            settings = residual_settings_of(m.entry, m.folder, t)
+            if settings is None:
+                continue
+            base = _base_of(settings, heuristics, t)
+            row: dict[str, Any] = {"settings": settings, "base": base.name if base else None}
+            if base is not None and base.seeds[t] == m.seeds[t]:
+                gain = paired_gain(m.j[t], base.j[t][0])
+                row.update({"J_hard_mean": _r(m.j[t].mean()), "base_J_hard_mean": _r(base.j[t].mean()),
+                            "delta": _r(gain["delta"]), "ci": [_r(gain["ci"][0]), _r(gain["ci"][1])],
+                            "seeds": gain["seeds"]})
+            out[t] = row
+        if out:
+            m.aggregates["base"] = out
 
 
 def _units(m: Method, tasks: list[str], means: dict[str, dict[str, float]], anchors: tuple[str, str]) -> list:
@@ -113,6 +151,8 @@ def _analyse(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
                            "J_hard_sd": _r(m.j[t].std(ddof=1)), "episodes": int(m.j[t].size),
                            "ranked": t in ranked}
         m.aggregates = {"per_task": per_task}
+    _base_gains(methods)
+    for m in methods:
         if not m.ranked:
             continue
         point, ci = stats.interval_estimates(_units(m, ranked, means, suite.anchors), boot["reps"], boot["seed"])
@@ -184,6 +224,7 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
                          f"{m.runs} × {eps} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
                          f"{m.teacher or '–'} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
         lines.append("")
+    lines += _over_base(methods)
     partial = [m for m in methods if not m.ranked]
     if partial:
         lines += ["## Partial entries (not ranked)", "", "| method | track | tasks |", "|---|---|---|"]
@@ -209,6 +250,28 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
               f"![Performance profile]({figures}/performance_profile.png)", "",
               f"![Per-task J]({figures}/per_task_J.png)", ""]
     return "\n".join(lines)
+
+
+def _over_base(methods: list[Method]) -> list[str]:
+    """The learned entries that keep a hand-written base: per task the base and the paired gain over it."""
+    rows = [(m, t, b) for m in sorted(methods, key=lambda m: m.name) for t, b in m.aggregates.get("base", {}).items()]
+    if not rows:
+        return []
+    lines = ["## Learned entries over a hand-written base", "",
+             "A residual entry's network outputs a correction to a hand-written rule (its base): an output of 0 plays",
+             "the base. ΔJ is what learning adds: the entry's J (mean over its runs) minus the base's, paired on each",
+             f"test seed, mean over seeds with a {100 * BASE_BOOTSTRAP['confidence']:.0f} % percentile bootstrap "
+             f"interval over seeds ({BASE_BOOTSTRAP['reps']} replicates, seed {BASE_BOOTSTRAP['seed']}); negative: "
+             "the entry is better. An interval that holds 0 is no measurable gain.", "",
+             "| method | task | base | J̄ | base J̄ | ΔJ [95 % CI] | seeds |", "|---|---|---|---|---|---|---|"]
+    for m, t, b in rows:
+        if "delta" not in b:
+            lines.append(f"| {m.name} | {t} | {b['base'] or 'no board entry plays its rule'} | – | – | – | – |")
+            continue
+        lo, hi = b["ci"]
+        lines.append(f"| {m.name} | {t} | {b['base']} | {b['J_hard_mean']:.2f} | {b['base_J_hard_mean']:.2f} | "
+                     f"{b['delta']:+.2f} [{lo:+.2f}, {hi:+.2f}] | {b['seeds']} |")
+    return [*lines, ""]
 
 
 def _by_library(suite: Suite, methods: list[Method]) -> list[str]:
