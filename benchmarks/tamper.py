@@ -102,7 +102,7 @@ Entry = dict[str, Any]
 
 
 def _retrack(e: Entry) -> None:
-    e["method"]["track"] = {"learned": "heuristic", "heuristic": "privileged", "privileged": "heuristic"}[
+    e["method"]["track"] = {"learned": "heuristic", "heuristic": "planner", "planner": "heuristic"}[
         e["method"]["track"]]
 
 

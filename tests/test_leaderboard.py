@@ -822,7 +822,7 @@ class Rebuild(Policy):
 
 class Planner(Rebuild):
     name = "rebuild-privileged"
-    track = "privileged"
+    track = "planner"
     uses_privileged_info = True
 """
 
@@ -1002,7 +1002,7 @@ def _rot_sample(entry: dict, current: bool) -> set[tuple[str, int, int]]:
     size = {t: (suite.task(t).config.n_agents, suite.task(t).config.n_steps) for t in suite.tasks}
     smallest, largest = min(size, key=size.get), max(size, key=size.get)
     ev = entry["evaluation"]
-    tasks = ev["tasks"] if current and entry["method"]["track"] != "privileged" else [smallest]
+    tasks = ev["tasks"] if current and entry["method"]["track"] != "planner" else [smallest]
     return {(t, r, s) for t in tasks if t in ev["tasks"] for r in range(ev["runs"])
             for s in list(suite.task(t).test.seeds)[:SAMPLE_SEEDS if current and t != largest else 1]}
 

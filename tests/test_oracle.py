@@ -406,7 +406,7 @@ def test_mpc_oracle_replans_and_never_loses_to_its_open_loop_plan():
     pol = make_policy("oracle-mpc", every=10, **FAST)
     rec, _ = run_episode(CFG, pol, seed=4)
     m = rec.metrics()
-    assert pol.track == "privileged" and m["mpc_replans"] == (CFG.n_steps - 1) // 10
+    assert pol.track == "planner" and m["mpc_replans"] == (CFG.n_steps - 1) // 10
     assert m["J_hard"] <= m["J_hard_open_loop"] + 1e-6
     assert m["J_hard"] == pytest.approx(m["J_hard_planned"], abs=1e-6)  # actions travel as float32
     with pytest.raises(ValueError, match="every"):

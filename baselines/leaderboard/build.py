@@ -19,7 +19,7 @@ import numpy as np
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import axis, stats
 from baselines.leaderboard.bases import BASE_BOOTSTRAP, paired_gain, residual_settings_of, rule_settings, same_rule
-from baselines.leaderboard.entries import EntryError, load_entry, reference_entry, teacher_label
+from baselines.leaderboard.entries import EntryError, information, load_entry, reference_entry, teacher_label
 from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
 from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
@@ -30,7 +30,7 @@ __all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_sco
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
 BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
-TRACKS = ("learned", "heuristic", "privileged")
+TRACKS = ("learned", "heuristic", "planner")
 SHIPPED_PPO = "ppo"
 _METRICS = ("J_hard", "energy", "m_bar", "n_bar")
 _README_MARKS = ("<!-- leaderboard:top -->", "<!-- /leaderboard:top -->")
@@ -214,14 +214,14 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
             continue
         lines += [f"## Track: {track}", "",
                   "| rank | method | IQM [95 % CI] | mean [95 % CI] | optimality gap [95 % CI] | P(>greedy) | P(>ppo) "
-                  "| CI unit | runs × episodes | privileged info | teacher | status | commit |",
+                  "| CI unit | runs × episodes | information | teacher | status | commit |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for k, m in enumerate(rows, 1):
             a = m.aggregates
             eps = sum(a["per_task"][t]["episodes"] for t in ranked) // m.runs
             lines.append(f"| {k} | {m.name} | {_fmt(a['IQM'])} | {_fmt(a['mean'])} | {_fmt(a['optimality_gap'])} | "
                          f"{_fmt(a.get('P(>greedy)'), 2)} | {_fmt(a.get('P(>ppo)'), 2)} | {a['ci_unit']} | "
-                         f"{m.runs} × {eps} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
+                         f"{m.runs} × {eps} | {information(m.entry['method'])} | "
                          f"{m.teacher or '–'} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
         lines.append("")
     lines += _over_base(methods)
@@ -306,8 +306,8 @@ def _by_library(suite: Suite, methods: list[Method]) -> list[str]:
 
 def _top_rows(methods: list[Method]) -> str:
     rows = sorted((m for m in methods if m.ranked), key=lambda m: (-m.aggregates["IQM"]["point"], m.name))
-    out = ["| method | track | privileged info | IQM [95 % CI] | CI unit |", "|---|---|---|---|---|"]
-    out += [f"| {m.name} | {m.track} | {'yes' if m.entry['method']['uses_privileged_info'] else 'no'} | "
+    out = ["| method | track | information | IQM [95 % CI] | CI unit |", "|---|---|---|---|---|"]
+    out += [f"| {m.name} | {m.track} | {information(m.entry['method'])} | "
             f"{_fmt(m.aggregates['IQM'])} | {m.aggregates['ci_unit']} |" for m in rows]
     return "\n".join(out)
 

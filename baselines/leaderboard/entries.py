@@ -41,8 +41,8 @@ from baselines.leaderboard.jobs import (
 from baselines.leaderboard.references import load_references, policy_kwargs, ranking
 from baselines.leaderboard.suite import DEFAULT_SUITE, SUITE_HASHES, Suite, canonical_hash, load_suite
 
-__all__ = ["MIN_RUNS", "SCHEMA_PATH", "EntryError", "default_name", "evaluate_entry", "load_entry", "policy_code",
-           "run_models", "validate_entry", "verify_entry"]
+__all__ = ["INFORMATION", "MIN_RUNS", "SCHEMA_PATH", "EntryError", "default_name", "evaluate_entry", "information",
+           "load_entry", "policy_code", "run_models", "validate_entry", "verify_entry"]
 
 SCHEMA_PATH = Path(__file__).resolve().parent / "entry.schema.json"
 MIN_RUNS = 5  # a learned method is at least this many independent training runs, unless provisional
@@ -178,6 +178,20 @@ def _algorithm(args: dict[str, Any]) -> str:
     if backend == "benchmarl":
         return f"{args['algorithm'].upper()} (BenchMARL, one group of agents)"
     return f"PPO ({args['mode']} mode)" if backend == "sb3" else "PPO (one module shared by every agent)"
+
+
+# The information column, apart from the track (how a policy acts): what the policy reads when it plays.
+INFORMATION = {
+    "observations": "observations: the agents' observations, with memory, and the public configuration (the "
+                    "targets' laws follow from two consecutive observations)",
+    "privileged": "privileged: the episode's PrivilegedInfo at reset (the targets' laws before any observation "
+                  "shows them, the drawn start positions)",
+}
+
+
+def information(method: dict[str, Any]) -> str:
+    """An entry's information, as the board shows it: "privileged" or "observations" (``INFORMATION``)."""
+    return "privileged" if method["uses_privileged_info"] else "observations"
 
 
 def teacher_label(training: dict[str, Any] | None) -> str | None:

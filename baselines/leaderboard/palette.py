@@ -20,7 +20,7 @@ TRACK_PALETTES: dict[str, tuple[str, ...]] = {
     "learned": ("#9ecae1", "#6a3d9a", "#17becf", "#08306b", "#9467bd", "#00a087", "#7b68ee", "#b07aa1", "#3182bd"),
     "heuristic": ("#2ca02c", "#ff7f0e", "#8c564b", "#bcbd22", "#e6a817", "#5d8a3a", "#b5651d", "#7f7f7f", "#d95f02",
                   "#a6761d", "#66a61e"),
-    "privileged": ("#d62728", "#e377c2", "#a50f15", "#f0027f", "#c44e52", "#8b1a4a"),
+    "planner": ("#d62728", "#e377c2", "#a50f15", "#f0027f", "#c44e52", "#8b1a4a"),
 }
 _OTHER = ("#555555",)
 

@@ -23,14 +23,14 @@ from typing import Any
 
 from baselines.files import write_atomic
 from baselines.leaderboard import axis
-from baselines.leaderboard.entries import teacher_label
+from baselines.leaderboard.entries import INFORMATION, information, teacher_label
 from baselines.leaderboard.palette import colour
 
 __all__ = ["entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name", "task_svg",
            "write_site"]
 
 _AGGS = (("IQM", "IQM"), ("mean", "mean"), ("optimality_gap", "optimality gap"))
-_TRACKS = ("learned", "heuristic", "privileged")
+_TRACKS = ("learned", "heuristic", "planner")
 _GENERATED = ("*.html", "*.svg", "*.css", "*.js", "*.png")
 DEFAULT_ENTRIES = "leaderboard/entries"
 
@@ -124,14 +124,14 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
     # The scores first; a phone shows rank, method and IQM with its interval (the "wide" columns are hidden).
     cols = [("rank", "num", ""), ("method", "text", ""), ("IQM", "num", ""), ("mean", "num", "wide"),
             ("optimality gap", "num", "wide"), ("CI unit", "text", "wide"), ("track", "text", "wide"),
-            ("privileged info", "text", "wide"), ("P(>greedy)", "num", "wide"), ("P(>ppo)", "num", "wide"),
+            ("information", "text", "wide"), ("P(>greedy)", "num", "wide"), ("P(>ppo)", "num", "wide"),
             ("runs × episodes", "num", "wide"), ("teacher", "text", "wide"), ("status", "text", "wide")]
     head = "".join(f'<th data-type="{kind}"' + (f' class="{cls}"' if cls else "") + f' aria-sort="none">'
                    f'<button type="button">{_e(label)}</button></th>' for label, kind, cls in cols)
     rows = []
     rank = 0
     for i, m in enumerate(_rank_order(payload["methods"])):
-        priv = "yes" if m["method"]["uses_privileged_info"] else "no"
+        priv = information(m["method"])
         if m["ranked"]:
             rank += 1
         name = (f'<a href="{page_name("entry", m["name"])}">{_e(m["name"])}</a>' if link else _e(m["name"]))
@@ -162,8 +162,9 @@ def _filters(payload: dict[str, Any]) -> str:
     opts = "".join(f'<option value="{t}">{t}</option>' for t in tracks)
     return ('<form class="filters" id="filters">'
             f'<label>track <select id="filter-track"><option value="all">all</option>{opts}</select></label>'
-            '<label>uses privileged information <select id="filter-priv"><option value="all">either</option>'
-            '<option value="yes">yes</option><option value="no">no</option></select></label>'
+            '<label>information <select id="filter-priv"><option value="all">either</option>'
+            '<option value="observations">observations</option><option value="privileged">privileged</option>'
+            '</select></label>'
             f'<output id="shown">{len(payload["methods"])} of {len(payload["methods"])} entries</output></form>\n')
 
 
@@ -328,12 +329,12 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
     rows = sorted((m for m in payload["methods"] if task in m["per_task"]),
                   key=lambda m: (m["per_task"][task]["J_hard_mean"], m["name"]))
     head = "".join(f'<th data-type="{k}" aria-sort="none"><button type="button">{_e(h)}</button></th>' for h, k in (
-        ("method", "text"), ("track", "text"), ("privileged info", "text"), ("s", "num"), ("J̄", "num"),
+        ("method", "text"), ("track", "text"), ("information", "text"), ("s", "num"), ("J̄", "num"),
         ("sd J", "num"), ("E (W·h)", "num"), ("m̄", "num"), ("n̄", "num"), ("episodes", "num")))
     body_rows = []
     for i, m in enumerate(rows):
         p = m["per_task"][task]
-        priv = "yes" if m["method"]["uses_privileged_info"] else "no"
+        priv = information(m["method"])
         cells = [(m["name"], f'{_swatch(m)}<a href="{page_name("entry", m["name"])}">{_e(m["name"])}</a>', ""),
                  (m["track"], _e(m["track"]), ""), (priv, priv, ""),
                  (repr(p["score"]) if ranked else "", _num(p["score"]) if ranked else "–", "num"),
@@ -506,7 +507,7 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
     meth, ev = m["method"], m["evaluation"]
     url = meth.get("url") or ""
     yes = {True: "yes", False: "no"}
-    items = [("track", _e(m["track"])), ("uses privileged information", yes[bool(meth["uses_privileged_info"])]),
+    items = [("track", _e(m["track"])), ("information", INFORMATION[information(meth)]),
              ("description", _inline(meth.get("description") or "–")),
              ("policy", f"<code>{_e(meth['policy'])}</code>"),
              ("constructor arguments", _arguments(meth.get("policy_kwargs", {}))),

@@ -19,10 +19,14 @@ class Policy(ABC):
     Subclasses set ``name`` and implement ``act``. Planners override ``reset`` (to plan) and, for
     the free-start problem, ``initial_positions``. ``track`` is the leaderboard track the policy
     competes in: "learned" (trained, acting on the agents' own observations; the default),
-    "heuristic" (hand-written rules) or "privileged" (planners). ``uses_privileged_info`` says whether
-    the policy needs the episode's ``PrivilegedInfo`` (the targets' laws, the drawn start positions)
-    beyond what the observations and the public configuration carry; the leaderboard shows it beside
-    every entry. The harness (``run_episode``) holds the class to it: a class that says False gets, at
+    "heuristic" (hand-written rules) or "planner" (policies that optimise the episode when they play). The
+    track says how a policy acts, not what it knows: ``uses_privileged_info`` says whether the policy needs
+    the episode's ``PrivilegedInfo`` (the targets' laws at reset, before any observation shows them, and the
+    drawn start positions) beyond what the observations, with memory, and the public configuration carry; the
+    leaderboard shows it beside every entry as its information ("privileged" or "observations"). The laws
+    themselves follow from two consecutive observations (``pursuit.observed_laws``), so a planner on
+    observations (``oracle-obs``) plans as the oracle does, one step later.
+    The harness (``run_episode``) holds the class to it: a class that says False gets, at
     ``reset`` and ``initial_positions``, a ``PublicInfo`` (the public configuration, the observers' laws),
     and reaching for anything else ends the episode with a ``PolicyError`` naming the field. On the learned
     track such a class gets at ``reset`` not the episode's seed (from which the env would re-draw the laws)

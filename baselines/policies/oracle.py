@@ -174,7 +174,7 @@ def assign_targets(cfg: PEConfig, x0: np.ndarray, xi0: np.ndarray) -> np.ndarray
 class PlannedPolicy(Policy):
     """A policy that replays a plan xs (T+1, N, 2): action = planned velocity / max_speed of the current step."""
 
-    track = "privileged"
+    track = "planner"
     uses_privileged_info = True  # plans from the targets' laws and the observers' schedule
 
     def __init__(self) -> None:
