@@ -32,6 +32,7 @@ BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
 TRACKS = ("learned", "heuristic", "privileged")
 SHIPPED_PPO = "ppo"
 _METRICS = ("J_hard", "energy", "m_bar", "n_bar")
+_TRACK_STYLE = {"learned": "-", "heuristic": "--", "privileged": "-."}  # the profile's lines: track by style
 _README_MARKS = ("<!-- leaderboard:top -->", "<!-- /leaderboard:top -->")
 
 
@@ -270,7 +271,8 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         for y, m in enumerate(agg):
             a = m.aggregates[name]
             ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-            ax.plot([a["point"]], [y], "k|", ms=12)
+            # The point in the method's colour, edged in black: an interval narrower than the bar's ends still shows
+            ax.plot([a["point"]], [y], "o", ms=6, mfc=colors[m.name], mec="k", mew=1.0)
             if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
                 inwards = a["point"] < 0
                 ax.annotate(axis.label(a["point"], a["ci"]), (a["ci"][1] if inwards else a["ci"][0], y),
@@ -292,16 +294,20 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
-    taus = np.linspace(-1.0, 1.5, 101)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for m in agg:
-        # Episodes of every run for every method, so the curves compare like with like.
-        episodes = [stats.normalised(m.j[t], *(means[t][a] for a in suite.anchors)).ravel() for t in ranked]
-        ax.plot(taus, stats.performance_profile(episodes, taus), color=colors[m.name],
-                label=f"{m.name} ({m.runs} run{'s' if m.runs > 1 else ''})")
+    # Episodes of every run for every method, so the curves compare like with like.
+    episodes = {m.name: [stats.normalised(m.j[t], *(means[t][a] for a in suite.anchors)).ravel() for t in ranked]
+                for m in agg}
+    # τ up to the best episode's score, so that every curve (the oracle's too) is drawn down to 0.
+    top = max(float(e.max()) for eps in episodes.values() for e in eps)
+    taus = np.linspace(-1.0, np.ceil(top * 10) / 10, 201)
+    fig, ax = plt.subplots(figsize=(7.2, 4.6))
+    for m in reversed(agg):  # the legend in the board's order, best first
+        ax.plot(taus, stats.performance_profile(episodes[m.name], taus), color=colors[m.name], ls=_TRACK_STYLE[m.track],
+                lw=1.6, label=f"{m.name} ({m.runs} run{'s' if m.runs > 1 else ''})")
+    ax.set_xlim(taus[0], taus[-1])
     ax.set_xlabel("oracle-normalised score τ of an episode")
     ax.set_ylabel("fraction of test episodes with score > τ")
-    ax.set_title(f"Performance profile, ranked tasks of {suite.name}", fontsize=10)
+    ax.set_title(f"Performance profile, ranked tasks of {suite.name} (line style: track)", fontsize=10)
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -309,19 +315,29 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
+    # Raw J spans a decade and more (the oracle near 50, random near 500 to 1900): a logarithmic axis, so that the
+    # best entries are not squeezed into the first bar's width. Each entry: its mean, and ± sd as a line.
     tasks = list(suite.tasks)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 0.32 * len(methods) + 1.8))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 0.32 * len(methods) + 1.8))
     for ax, t in zip(axes, tasks):
         rows = sorted((m for m in methods if t in m.j), key=lambda m: -m.aggregates["per_task"][t]["J_hard_mean"])
+        floor = min(m.aggregates["per_task"][t]["J_hard_mean"] for m in rows) / 2
         for y, m in enumerate(rows):
             p = m.aggregates["per_task"][t]
-            ax.barh(y, p["J_hard_mean"], xerr=p["J_hard_sd"], color=colors[m.name], alpha=0.8, ecolor="0.3")
+            ax.plot([max(p["J_hard_mean"] - p["J_hard_sd"], floor), p["J_hard_mean"] + p["J_hard_sd"]], [y, y],
+                    color="0.35", lw=1.0)
+            ax.plot([p["J_hard_mean"]], [y], "o", ms=6, mfc=colors[m.name], mec="k", mew=0.6)
+        ax.set_xscale("log")
+        ax.set_xlim(left=floor)
         ax.set_yticks(range(len(rows)), [m.name for m in rows], fontsize=8)
+        ax.set_ylim(-0.7, len(rows) - 0.3)
         for ref, ls in ((suite.anchors[0], "--"), (suite.anchors[1], ":")):
             ax.axvline(means[t][ref], color="k", ls=ls, lw=0.8)
         ax.set_title(f"{t} ({'ranked' if t in ranked else 'not ranked'})", fontsize=10)
-        ax.set_xlabel("hard J")
-    fig.suptitle("Raw J per task, mean ± sd over test episodes (dashed: greedy, dotted: oracle)", fontsize=10)
+        ax.set_xlabel("hard J (log scale)")
+        ax.grid(axis="x", which="both", alpha=0.25)
+    fig.suptitle("Raw J per task, mean (dot) ± sd (line) over test episodes, log scale (dashed: greedy, dotted: oracle)",
+                 fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "per_task_J.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
@@ -431,9 +447,10 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "score": suite.raw["score"], "bootstrap": BOOTSTRAP, "ranked_tasks": ranked, "unranked_tasks": unranked,
         "test_seeds": {t: [suite.task(t).test.first, suite.task(t).test.last] for t in suite.tasks},
         "reference_means": {t: {p: _r(v) for p, v in d.items()} for t, d in means.items()},
+        "task_definitions": {t: _task_definition(suite, t) for t in suite.tasks},
         "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
                      "ranked": m.ranked, "teacher": m.teacher, "method": m.entry["method"],
-                     "training": m.entry["training"],
+                     "training": m.entry["training"], "training_curves": _training_curves(m, Path(entries_dir)),
                      "evaluation": m.entry["evaluation"], "artefacts": m.entry["artefacts"], **m.aggregates}
                     for m in methods],
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
@@ -450,6 +467,32 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
     write_site(payload, board / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
                entries=entries_label(entries_dir, out), figures=figures)
     return payload
+
+
+# The game's fields a reader needs to tell the tasks apart (the suite file pins every field).
+_GAME_FIELDS = ("n_agents", "n_targets", "n_observers", "workspace_size", "t0", "tf", "dt", "max_speed",
+                "agent_range", "observer_range", "target_model", "initial_positions", "w_energy", "w_missed",
+                "w_detect")
+
+
+def _task_definition(suite: Suite, task: str) -> dict[str, Any]:
+    """What the site shows of a task's game: the suite's description, start and the main ``PEConfig`` fields."""
+    raw = suite.raw["tasks"][task]
+    return {"description": raw["description"], "start": raw["start"],
+            "config": {k: raw["config"][k] for k in _GAME_FIELDS if k in raw["config"]}}
+
+
+def _training_curves(m: Method, entries_dir: Path) -> dict[str, list[list[list[float]]]]:
+    """Per task, each run's dev-seed evaluations during training as [agent-steps, mean J] pairs, read from the
+    ``evaluations.json`` that train.py writes in a model folder (hashed with the artefacts); {} without one."""
+    curves: dict[str, list[list[list[float]]]] = {}
+    for art in sorted(m.entry["artefacts"], key=lambda a: (a["run"], a["task"] or "")):
+        if "evaluations.json" not in art["sha256"]:
+            continue
+        ev = json.loads((entries_dir / art["path"] / "evaluations.json").read_text())
+        for task in [art["task"]] if art["task"] else list(m.j):
+            curves.setdefault(task, []).append([[int(h["timesteps"]), _r(h["J_mean"], 3)] for h in ev["history"]])
+    return curves
 
 
 def _update_readme(path: Path, table: str) -> None:

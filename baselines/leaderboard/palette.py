@@ -11,16 +11,33 @@ import hashlib
 
 __all__ = ["TRACK_PALETTES", "colour"]
 
-# Tableau/ColorBrewer-derived hues, split by track: blues, purples and teals for learned (no two alike: light blue,
-# dark purple, cyan, navy, purple, teal, slate blue, mauve, mid blue), greens-oranges-browns for heuristics, reds
-# for privileged planners. Each palette's size is chosen so that the shipped entries' hashes fall on distinct
-# colours (learned: with 8, ppo-residual and rllib-ppo shared one; heuristic: with 8, random and greedy-avoid-obs;
-# tests/test_site.py checks it).
+# Tableau/ColorBrewer-derived hues, split by track: blues, purples and teals for learned, greens, oranges, browns and
+# grey for heuristics, reds for privileged planners. Each palette's size is chosen so that the shipped entries' hashes
+# fall on distinct slots (and oracle-obs's on a free one of the heuristic and privileged palettes), and the slots they
+# fall on hold colours at least 25 apart in CIELAB (ΔE*76) from every other shipped entry's, on any track
+# (tests/test_site.py checks both). The slot comments name the entry whose hash picks it.
 TRACK_PALETTES: dict[str, tuple[str, ...]] = {
-    "learned": ("#9ecae1", "#6a3d9a", "#17becf", "#08306b", "#9467bd", "#00a087", "#7b68ee", "#b07aa1", "#3182bd"),
-    "heuristic": ("#2ca02c", "#ff7f0e", "#8c564b", "#bcbd22", "#e6a817", "#5d8a3a", "#b5651d", "#7f7f7f", "#d95f02",
-                  "#a6761d", "#66a61e"),
-    "privileged": ("#d62728", "#e377c2", "#a50f15", "#f0027f", "#c44e52", "#8b1a4a"),
+    "learned": ("#00897b",  # rllib-ppo
+                "#1f77b4",  # ppo
+                "#b39ddb",  # student-residual
+                "#08306b",  # benchmarl-mappo
+                "#3949ab",
+                "#17becf",  # benchmarl-ippo
+                "#9ecae1",  # ppo-residual
+                "#5e35b1",  # student
+                "#80cbc4"),
+    "heuristic": ("#7f7f7f",  # random
+                  "#e6ab02",
+                  "#5d4037",
+                  "#ff7f0e",  # greedy-avoid
+                  "#8c564b",  # stationary
+                  "#1b5e20",  # greedy-obs
+                  "#bcbd22",  # oracle-obs, were it heuristic
+                  "#fdae6b",  # greedy-avoid-obs
+                  "#2ca02c"),  # greedy
+    "privileged": ("#e377c2",  # oracle-obs, were it privileged
+                   "#8b0000",
+                   "#d62728"),  # oracle
 }
 _OTHER = ("#555555",)
 

@@ -119,15 +119,22 @@ def _episodes_per_run(m: dict[str, Any], tasks: list[str]) -> int:
     return sum(m["per_task"][t]["episodes"] for t in tasks if t in m["per_task"]) // m["runs"]
 
 
+def _th(label: str, kind: str, best: str = "") -> str:
+    """A sortable column's header; ``best`` ("high" or "low") is the direction of its first click."""
+    return (f'<th data-type="{kind}"' + (f' data-best="{best}"' if best else "") + ' aria-sort="none">'
+            f'<button type="button">{_e(label)}</button></th>')
+
+
 def _board_table(payload: dict[str, Any], link: bool) -> str:
     """The main table: one row per entry, ranked by IQM (unranked entries last, without aggregates)."""
     # The scores first; a phone shows rank, method and IQM with its interval (the "wide" columns are hidden).
-    cols = [("rank", "num", ""), ("method", "text", ""), ("IQM", "num", ""), ("mean", "num", "wide"),
-            ("optimality gap", "num", "wide"), ("CI unit", "text", "wide"), ("track", "text", "wide"),
-            ("privileged info", "text", "wide"), ("P(>greedy)", "num", "wide"), ("P(>ppo)", "num", "wide"),
-            ("runs × episodes", "num", "wide"), ("teacher", "text", "wide"), ("status", "text", "wide")]
-    head = "".join(f'<th data-type="{kind}"' + (f' class="{cls}"' if cls else "") + f' aria-sort="none">'
-                   f'<button type="button">{_e(label)}</button></th>' for label, kind, cls in cols)
+    # The scores first; on a phone the table scrolls sideways under a sticky rank and method. A numeric column's
+    # first click sorts it best first: "high" (IQM, mean, P) descending, "low" (rank, optimality gap) ascending.
+    cols = [("rank", "num", "low"), ("method", "text", ""), ("IQM", "num", "high"), ("mean", "num", "high"),
+            ("optimality gap", "num", "low"), ("CI unit", "text", ""), ("track", "text", ""),
+            ("privileged info", "text", ""), ("P(>greedy)", "num", "high"), ("P(>ppo)", "num", "high"),
+            ("runs × episodes", "num", "high"), ("teacher", "text", ""), ("status", "text", "")]
+    head = "".join(_th(label, kind, best) for label, kind, best in cols)
     rows = []
     rank = 0
     for i, m in enumerate(_rank_order(payload["methods"])):
@@ -138,18 +145,18 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
         runs_eps = f'{m["runs"]} × {_episodes_per_run(m, payload["ranked_tasks"])}'
         status = m["status"] if m["ranked"] else f'not ranked ({m["status"]})'  # "partial" says why
         cells = [
-            (str(rank) if m["ranked"] else "", str(rank) if m["ranked"] else "–", "num"),
-            (m["name"], _swatch(m) + name, ""),
-            *[(_sortkey(m.get(k)), _interval(m.get(k)), "num" if k == "IQM" else "num wide") for k, _ in _AGGS],
-            (m.get("ci_unit", ""), _e(m.get("ci_unit", "–")), "wide"),
-            (m["track"], _e(m["track"]), "wide"),
-            (priv, priv, "wide"),
-            (_sortkey(m.get("P(>greedy)")), _interval(m.get("P(>greedy)"), 2), "num wide"),
-            (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num wide"),
-            (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num wide"),
+            (str(rank) if m["ranked"] else "", str(rank) if m["ranked"] else "–", "num stick1"),
+            (m["name"], _swatch(m) + name, "stick2"),
+            *[(_sortkey(m.get(k)), _interval(m.get(k)), "num") for k, _ in _AGGS],
+            (m.get("ci_unit", ""), _e(m.get("ci_unit", "–")), ""),
+            (m["track"], _e(m["track"]), ""),
+            (priv, priv, ""),
+            (_sortkey(m.get("P(>greedy)")), _interval(m.get("P(>greedy)"), 2), "num"),
+            (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num"),
+            (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num"),
             # absent from boards built before it; wraps: a teacher of some tasks names them ("oracle-fast (small)")
-            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wide wrap"),
-            (status, _e(status), "wide wrap"),
+            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wrap"),
+            (status, _e(status), "wrap"),
         ]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
         rows.append(f'<tr data-i="{i}" data-track="{_e(m["track"])}" data-priv="{priv}">{tds}</tr>')
@@ -327,9 +334,10 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
     a, z = payload["test_seeds"][task]
     rows = sorted((m for m in payload["methods"] if task in m["per_task"]),
                   key=lambda m: (m["per_task"][task]["J_hard_mean"], m["name"]))
-    head = "".join(f'<th data-type="{k}" aria-sort="none"><button type="button">{_e(h)}</button></th>' for h, k in (
-        ("method", "text"), ("track", "text"), ("privileged info", "text"), ("s", "num"), ("J̄", "num"),
-        ("sd J", "num"), ("E (W·h)", "num"), ("m̄", "num"), ("n̄", "num"), ("episodes", "num")))
+    head = "".join(_th(h, k, best) for h, k, best in (
+        ("method", "text", ""), ("track", "text", ""), ("privileged info", "text", ""), ("s", "num", "high"),
+        ("J̄", "num", "low"), ("sd J", "num", "low"), ("E (W·h)", "num", "low"), ("m̄", "num", "low"),
+        ("n̄", "num", "low"), ("episodes", "num", "high")))
     body_rows = []
     for i, m in enumerate(rows):
         p = m["per_task"][task]
@@ -369,20 +377,38 @@ def _model_dirs(m: dict[str, Any], entries: str) -> list[str]:
     return dirs
 
 
+def _quote(arg: str) -> str:
+    """``arg`` as one shell word: bare when safe, else in single quotes, else (it holds a ') in double quotes when
+    nothing in it is special there, else ``shlex.quote``'s '"'"' splices (the one form for every string)."""
+    if "'" not in arg or re.search(r'["$`\\!]', arg):
+        return shlex.quote(arg)
+    return f'"{arg}"'
+
+
+def code_folder(m: dict[str, Any], entries: str = DEFAULT_ENTRIES) -> str | None:
+    """The folder holding an outside entry's kept code (``method.code.path``) from the repository's root, or None."""
+    rel = m["method"].get("code", {}).get("path")
+    return posixpath.normpath(posixpath.join(entries, rel)) if rel else None
+
+
 def entry_commands(payload: dict[str, Any], m: dict[str, Any], entries: str = DEFAULT_ENTRIES) -> dict[str, str]:
     """The shell commands that reproduce (``reproduce``) and verify (``verify``) the entry ``m`` of ``payload``.
 
-    ``entries`` is the entries folder as seen from where the commands run (the repository's root).
+    ``entries`` is the entries folder as seen from where the commands run (the repository's root). An outside
+    policy's module is imported from its kept code: the reproduce command puts that folder on ``PYTHONPATH``
+    (the verify command finds it through the entry's ``method.code.path``).
     """
     path = posixpath.join(entries, m["file"])
-    q = shlex.quote
+    q = _quote
     verify = f"python evaluate.py --verify {q(path)}"
     if m["method"].get("reference"):
         where = "" if entries == DEFAULT_ENTRIES else f" --entries {q(entries)}"
         return {"reproduce": f"python evaluate.py --build-references --suite {q(payload['suite'])}{where}",
                 "verify": verify}
     ev, meth = m["evaluation"], m["method"]
-    parts = ["python evaluate.py --leaderboard", f"--policy {q(meth['policy'])}"]
+    kept = code_folder(m, entries)
+    parts = [(f"PYTHONPATH={q(kept)} " if kept else "") + "python evaluate.py --leaderboard",
+             f"--policy {q(meth['policy'])}"]
     parts += [f"--model {q(d)}" for d in _model_dirs(m, entries)]
     if set(ev["tasks"]) != set(payload["test_seeds"]):
         parts.append(f"--tasks {q(','.join(ev['tasks']))}")
@@ -471,7 +497,11 @@ def _task_arguments(task_kwargs: dict[str, dict[str, Any]], order: list[str]) ->
             f"{_e(_full_json(task_kwargs, 2))}</code></pre></details>")
 
 
-def _training(tr: dict[str, Any] | None) -> str:
+def _training(m: dict[str, Any]) -> str:
+    tr = m.get("training")
+    if not tr and m["track"] == "learned":
+        return ("<p>Not recorded: the entry has no training block (its models were not written by "
+                "<code>train.py</code>, and none was given; docs/leaderboard.md says how to give one).</p>\n")
     if not tr:
         return "<p>None: the policy is not trained (no training block).</p>\n"
     steps = ", ".join(f"{_e(t)} {n:,}" for t, n in sorted(tr.get("agent_steps_per_run", {}).items()))
@@ -498,7 +528,42 @@ def _training(tr: dict[str, Any] | None) -> str:
                 f"{heads}</tr></thead><tbody>{wall_rows}</tbody></table></div>\n")
     if tr.get("hyperparameters"):
         out += f"<details><summary>Hyperparameters</summary>{_json_block(tr['hyperparameters'])}</details>\n"
+    if m.get("training_curves"):
+        out += ("<h3>Training curves</h3>\n<p>Each run's evaluations during training on the dev seeds (mean hard J, "
+                "lower is better; the checkpoint kept is the best of them), as <code>evaluations.json</code> in each "
+                f'model folder records them.</p>\n<div class="plotbox"><img class="plot" src="{_slug(m["name"])}-'
+                f'training.svg" alt="Training curves of {_e(m["name"])}"></div>\n')
     return out
+
+
+def repo_href(entries: str, path: str) -> str:
+    """The link from the site to ``path`` (from the repository's root): the site is the folder ``site`` beside the
+    entries folder ``entries`` (``leaderboard/site`` beside ``leaderboard/entries``), as ``build`` writes it."""
+    return posixpath.relpath(path, posixpath.join(posixpath.dirname(entries) or ".", "site"))
+
+
+def _files(m: dict[str, Any], entries: str) -> str:
+    """Links to the entry's JSON, its models' folders and its kept code, in the repository beside the site."""
+    out = [f'<a href="{_e(repo_href(entries, posixpath.join(entries, m["file"])))}">{_e(m["file"])}</a> (the entry)']
+    dirs = _model_dirs(m, entries)
+    if dirs:
+        top = posixpath.commonpath(dirs) if len(dirs) > 1 else dirs[0]
+        out.append(f'<a href="{_e(repo_href(entries, top))}/">{_e(top)}/</a> (models: {len(dirs)} run folders)')
+    kept = code_folder(m, entries)
+    if kept:
+        out.append(f'<a href="{_e(repo_href(entries, kept))}/">{_e(kept)}/</a> (the policy\'s code)')
+    return "<br>".join(out)
+
+
+def _same_models(payload: dict[str, Any], m: dict[str, Any], task: str) -> list[str]:
+    """The other entries whose models on ``task`` are the same files as ``m``'s (so their episodes are too)."""
+    def files(x: dict[str, Any]) -> list[list[str]]:
+        return sorted(sorted(a["sha256"].values()) for a in x.get("artefacts", []) if a["task"] == task)
+    mine = files(m)
+    return [o["name"] for o in payload["methods"] if mine and o["name"] != m["name"] and files(o) == mine]
+
+
+_FOLD_ROWS = 12  # a hash table longer than this is folded in a <details>
 
 
 def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, dict[str, Any]],
@@ -512,7 +577,10 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
              ("constructor arguments", _arguments(meth.get("policy_kwargs", {}))),
              ("url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url) else
               (_e(url) or "–")),
-             ("code commit", f"<code>{_e(meth['code_commit'])}</code>"), ("status", _e(m["status"]))]
+             ("files", _files(m, entries)),
+             ("code commit", f"<code>{_e(meth['code_commit'])}</code> (<code>git checkout "
+                             f"{_e(meth['code_commit'].removesuffix('-dirty'))}</code> in a clone)"),
+             ("status", _e(m["status"]) + _status_note(m))]
     if meth.get("code"):
         code = meth["code"]
         items.append(("code", f"module <code>{_e(code['module'])}</code>"
@@ -523,21 +591,28 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
         items.append(("per-task arguments", _task_arguments(meth["task_kwargs"], _tasks(payload))))
     aggs = "".join(f"<tr><td>{_e(label)}</td><td class=\"num\">{_interval(m.get(k), nd)}</td></tr>" for k, label, nd in
                    [*((k, label, 3) for k, label in _AGGS), ("P(>greedy)", "P(>greedy)", 2), ("P(>ppo)", "P(>ppo)", 2)])
+    missing = [t for t in payload["ranked_tasks"] if t not in m["per_task"]]
     aggregates = (f"<p>CI unit: {_e(m['ci_unit'])}.</p>\n<div class=\"scroll\"><table><tbody>{aggs}</tbody></table>"
-                  "</div>\n" if m["ranked"] else "<p>Not ranked: the entry leaves out a ranked task (partial).</p>\n")
+                  "</div>\n" if m["ranked"] else
+                  f"<p>Not ranked: the entry leaves out the ranked task{'s' if len(missing) > 1 else ''} "
+                  f"{_e(', '.join(missing))} (partial).</p>\n")
     per_task = "".join(
         f'<tr><td><a href="{page_name("task", t)}">{_e(t)}</a></td><td>{"yes" if p["ranked"] else "no"}</td>'
         f'<td class="num">{_num(p["score"]) if p["ranked"] else "–"}</td><td class="num">{_num(p["J_hard_mean"], 2)}'
         f'</td><td class="num">{_num(p["J_hard_sd"], 2)}</td><td class="num">{_num(p["energy_mean"], 2)}</td>'
         f'<td class="num">{_num(p["m_bar_mean"])}</td><td class="num">{_num(p["n_bar_mean"])}</td>'
-        f'<td class="num">{p["episodes"]}</td></tr>' for t in _tasks(payload) if (p := m["per_task"].get(t)))
+        f'<td class="num">{p["episodes"]}</td><td class="wrap">{_same_note(payload, m, t)}</td></tr>'
+        for t in _tasks(payload) if (p := m["per_task"].get(t)))
     arts = m.get("artefacts", [])
     art_rows = "".join(f"<tr><td>{a['run']}</td><td>{_e(a['task'] or 'all')}</td><td><code>{_e(a['path'])}/{_e(f)}"
                        f"</code></td><td><code class=\"hash\">{_e(h)}</code></td></tr>"
                        for a in arts for f, h in sorted(a["sha256"].items()))
-    artefacts = ('<div class="scroll"><table><thead><tr><th>run</th><th>task</th><th>file (relative to the entry)'
-                 f"</th><th>sha256</th></tr></thead><tbody>{art_rows}</tbody></table></div>\n" if art_rows else
-                 "<p>None: the policy has no model files.</p>\n")
+    n_files = sum(len(a["sha256"]) for a in arts)
+    table = ('<div class="scroll"><table><thead><tr><th>run</th><th>task</th><th>file (relative to the entry)'
+             f"</th><th>sha256</th></tr></thead><tbody>{art_rows}</tbody></table></div>\n")
+    artefacts = ("<p>None: the policy has no model files.</p>\n" if not art_rows else table if n_files <= _FOLD_ROWS
+                 else f"<details><summary>{n_files} files in {len(arts)} model folders (SHA-256)</summary>\n{table}"
+                      "</details>\n")
     cmd = entry_commands(payload, m, entries)
     evaluation = _dl([("suite", f"{_e(ev['suite'])} (sha256 <code>{_e(ev['suite_sha256'])}</code>, env "
                                 f"v{_e(ev['env_version'])})"),
@@ -550,16 +625,32 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
     body = (_dl(items)
             + "<h2>Aggregates over the ranked tasks</h2>\n" + aggregates
             + '<h2>Per task</h2>\n<div class="scroll"><table><thead><tr><th>task</th><th>ranked</th><th>s</th>'
-              "<th>J̄</th><th>sd J</th><th>E (W·h)</th><th>m̄</th><th>n̄</th><th>episodes</th></tr></thead>"
+              "<th>J̄</th><th>sd J</th><th>E (W·h)</th><th>m̄</th><th>n̄</th><th>episodes</th><th>note</th></tr></thead>"
               f"<tbody>{per_task}</tbody></table></div>\n"
-            + "<h2>Training</h2>\n" + _training(m.get("training"))
+            + "<h2>Training</h2>\n" + _training(m)
             + "<h2>Evaluation</h2>\n" + evaluation
             + "<h2>Reproduce and verify</h2>\n<p>From the repository's root; the verify command re-runs every "
               "episode from the artefacts and exits 0 when each per-episode number matches to 1e-6 relative.</p>\n"
-              f'<pre><code class="reproduce">{_e(cmd["reproduce"])}</code></pre>\n'
-              f'<pre><code class="verify">{_e(cmd["verify"])}</code></pre>\n'
+              f'<pre class="cmd"><code class="reproduce">{_e(cmd["reproduce"])}</code></pre>\n'
+              f'<pre class="cmd"><code class="verify">{_e(cmd["verify"])}</code></pre>\n'
             + "<h2>Artefacts</h2>\n" + artefacts)
     return _page(f"Entry: {m['name']}", body, _nav(payload, archives), _footer(payload))
+
+
+def _same_note(payload: dict[str, Any], m: dict[str, Any], task: str) -> str:
+    same = _same_models(payload, m, task)
+    if not same:
+        return ""
+    links = ", ".join(f'<a href="{page_name("entry", n)}">{_e(n)}</a>' for n in same)
+    return f"the same models as {links} (its runs, entered again), so the same episodes"
+
+
+def _status_note(m: dict[str, Any]) -> str:
+    notes = {"reference": "a reference of the suite (the score's 0 or 1, or a fixed baseline), played by the "
+                          "project", "self-reported": "entered by its authors and verified from its artefacts",
+             "partial": "leaves out a ranked task: not ranked", "provisional": "a learned entry of fewer than 5 runs"}
+    said = [notes[f] for f in m["status"].split(", ") if f in notes]
+    return f' <span class="note">({"; ".join(said)})</span>' if said else ""
 
 
 def _archive_page(payload: dict[str, Any], suite: str, old: dict[str, Any],

@@ -56,7 +56,9 @@ def format_scores(method: dict[str, Any], ranked_tasks: list[str],
                      f"{_fmt(method['optimality_gap'])} (95 % CI over {method['ci_unit']}; ranked tasks "
                      f"{', '.join(ranked_tasks)})")
     else:
-        lines.append(f"  not ranked: it leaves out a ranked task ({', '.join(ranked_tasks)})")
+        missing = [t for t in ranked_tasks if t not in method["per_task"]]
+        lines.append(f"  not ranked: it leaves out the ranked task{'s' if len(missing) > 1 else ''} "
+                     f"{', '.join(missing)}")
     per_task = method["per_task"]
     lines.append("  per task: " + ", ".join(
         f"{t} s = {p['score']:.3f} (J̄ {p['J_hard_mean']:.2f})" if p["ranked"] else f"{t} J̄ {p['J_hard_mean']:.2f}"
