@@ -8,6 +8,10 @@ interval is drawn, none is cut to an arrow; a row whose point lies on a logarith
 value written beside it (``label``), being hard to read off there. Ticks are picked from 0, ±1, ±10, ±100, …
 first, then ±2, ±5, ±20, …, then the halves of the linear part, so that no two are closer than a fraction of
 the panel.
+
+Raw J (the per-task plots) spans a decade and more on one task (the oracle near 50, random actions near 500):
+its axis is logarithmic, from the 1-2-5 value below the least mean to the one above the largest mean + sd
+(``log_bounds``), ticked at the 1-2-5 values between (``log_ticks``).
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["LINEAR", "WINDOWS", "far", "label", "squash", "tick_label", "ticks", "unsquash", "window"]
+__all__ = ["LINEAR", "WINDOWS", "far", "label", "log_bounds", "log_ticks", "squash", "tick_label", "ticks", "unsquash",
+           "window"]
 
 LINEAR = 1.5
 # Each aggregate's least x range (around greedy = 0 and oracle = 1); the data widen it.
@@ -83,3 +88,21 @@ def far(point: float) -> bool:
 def label(point: float, ci: list[float] | None) -> str:
     """``point [lo, hi]`` at one decimal, for a row on a logarithmic part."""
     return _number(point) + (f" [{_number(ci[0])}, {_number(ci[1])}]" if ci else "")
+
+
+def log_ticks(lo: float, hi: float) -> list[float]:
+    """The 1-2-5 values of each decade in [lo, hi] (0 < lo < hi)."""
+    k, out = math.floor(math.log10(lo)), []
+    while 10 ** k <= hi:
+        out += [float(m * 10 ** k) for m in (1, 2, 5) if lo <= m * 10 ** k <= hi]
+        k += 1
+    return out
+
+
+def log_bounds(lo: float, hi: float) -> tuple[float, float]:
+    """The 1-2-5 value at or below ``lo`` and the one at or above ``hi`` (0 < lo <= hi)."""
+    k = math.floor(math.log10(lo))
+    below = max(m * 10 ** j for j in (k - 1, k) for m in (1, 2, 5) if m * 10 ** j <= lo)
+    k = math.floor(math.log10(hi))
+    above = min(m * 10 ** j for j in (k, k + 1) for m in (1, 2, 5) if m * 10 ** j >= hi)
+    return float(below), float(above)

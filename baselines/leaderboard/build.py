@@ -8,6 +8,7 @@ shown in raw J.
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.evaluation.registry import policy_class
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import axis, stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry, teacher_label
@@ -34,6 +36,7 @@ SHIPPED_PPO = "ppo"
 _METRICS = ("J_hard", "energy", "m_bar", "n_bar")
 _TRACK_STYLE = {"learned": "-", "heuristic": "--", "privileged": "-."}  # the profile's lines: track by style
 _README_MARKS = ("<!-- leaderboard:top -->", "<!-- /leaderboard:top -->")
+_ROOT = Path(__file__).resolve().parents[2]  # the repository's root, that the project's code files are named from
 
 
 @dataclass
@@ -270,9 +273,11 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
                 ax.axvspan(b0, b1, color="0.95", lw=0, zorder=0)
         for y, m in enumerate(agg):
             a = m.aggregates[name]
-            ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-            # The point in the method's colour, edged in black: an interval narrower than the bar's ends still shows
-            ax.plot([a["point"]], [y], "o", ms=6, mfc=colors[m.name], mec="k", mew=1.0)
+            ax.plot(a["ci"], [y, y], lw=7, color=colors[m.name], alpha=0.75, solid_capstyle="butt")
+            # A square of the bar's height under the point: an interval narrower than it shows as the square (its
+            # colour, never a bare tick); the point a black tick on it.
+            ax.plot([a["point"]], [y], "s", ms=7, mfc=colors[m.name], mew=0, alpha=0.75)
+            ax.plot([a["point"]], [y], "|", ms=11, mew=1.5, color="k")
             if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
                 inwards = a["point"] < 0
                 ax.annotate(axis.label(a["point"], a["ci"]), (a["ci"][1] if inwards else a["ci"][0], y),
@@ -287,8 +292,9 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         ax.grid(axis="x", alpha=0.3)
         ax.set_xlabel("oracle-normalised score")
     axes[0].set_yticks(range(len(agg)), [f"{m.name} ({m.unit})" for m in agg])
-    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)}); shaded: the axis "
-                 f"is logarithmic beyond ±{axis.tick_label(axis.LINEAR)}", fontsize=10)
+    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)}), at least a square "
+                 "wide; black tick: the estimate;\nshaded: the axis is logarithmic beyond "
+                 f"±{axis.tick_label(axis.LINEAR)}", fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "interval_estimates.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
@@ -315,28 +321,36 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
-    # Raw J spans a decade and more (the oracle near 50, random near 500 to 1900): a logarithmic axis, so that the
-    # best entries are not squeezed into the first bar's width. Each entry: its mean, and ± sd as a line.
+    # Raw J spans a decade and more (the oracle near 50, random near 500 to 1900): a logarithmic axis (axis.log_bounds),
+    # so that the best entries are not squeezed into the first bar's width. Each entry: its mean, and ± sd as a line.
     tasks = list(suite.tasks)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.4 * len(tasks), 0.32 * len(methods) + 1.8))
-    for ax, t in zip(axes, tasks):
+    cols = 2
+    nrows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(11, nrows * (0.3 * len(methods) + 1.3)), squeeze=False)
+    for ax in axes.flat[len(tasks):]:
+        ax.set_visible(False)
+    for ax, t in zip(axes.flat, tasks):
         rows = sorted((m for m in methods if t in m.j), key=lambda m: -m.aggregates["per_task"][t]["J_hard_mean"])
-        floor = min(m.aggregates["per_task"][t]["J_hard_mean"] for m in rows) / 2
-        for y, m in enumerate(rows):
-            p = m.aggregates["per_task"][t]
-            ax.plot([max(p["J_hard_mean"] - p["J_hard_sd"], floor), p["J_hard_mean"] + p["J_hard_sd"]], [y, y],
+        ps = [m.aggregates["per_task"][t] for m in rows]
+        lo, hi = axis.log_bounds(min(p["J_hard_mean"] for p in ps) / 1.25,
+                                 max(p["J_hard_mean"] + p["J_hard_sd"] for p in ps))
+        for y, (m, p) in enumerate(zip(rows, ps)):
+            ax.plot([max(p["J_hard_mean"] - p["J_hard_sd"], lo), p["J_hard_mean"] + p["J_hard_sd"]], [y, y],
                     color="0.35", lw=1.0)
             ax.plot([p["J_hard_mean"]], [y], "o", ms=6, mfc=colors[m.name], mec="k", mew=0.6)
         ax.set_xscale("log")
-        ax.set_xlim(left=floor)
+        ax.set_xlim(lo, hi)
+        ticks = axis.log_ticks(lo, hi)
+        ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_yticks(range(len(rows)), [m.name for m in rows], fontsize=8)
         ax.set_ylim(-0.7, len(rows) - 0.3)
         for ref, ls in ((suite.anchors[0], "--"), (suite.anchors[1], ":")):
             ax.axvline(means[t][ref], color="k", ls=ls, lw=0.8)
         ax.set_title(f"{t} ({'ranked' if t in ranked else 'not ranked'})", fontsize=10)
         ax.set_xlabel("hard J (log scale)")
-        ax.grid(axis="x", which="both", alpha=0.25)
-    fig.suptitle("Raw J per task, mean (dot) ± sd (line) over test episodes, log scale (dashed: greedy, dotted: oracle)",
+        ax.grid(axis="x", alpha=0.3)
+    fig.suptitle("Raw J per task: mean (dot) ± sd (line) over test episodes (dashed: greedy, dotted: oracle)",
                  fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "per_task_J.png") as tmp:
@@ -451,6 +465,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
                      "ranked": m.ranked, "teacher": m.teacher, "method": m.entry["method"],
                      "training": m.entry["training"], "training_curves": _training_curves(m, Path(entries_dir)),
+                     "code_file": _code_file(m.entry["method"]),
                      "evaluation": m.entry["evaluation"], "artefacts": m.entry["artefacts"], **m.aggregates}
                     for m in methods],
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
@@ -465,7 +480,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
     write_site(payload, board / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
-               entries=entries_label(entries_dir, out), figures=figures)
+               entries=entries_label(entries_dir, out), figures=figures, site=entries_label(entries_dir, out, board / "site"))
     return payload
 
 
@@ -480,6 +495,15 @@ def _task_definition(suite: Suite, task: str) -> dict[str, Any]:
     raw = suite.raw["tasks"][task]
     return {"description": raw["description"], "start": raw["start"],
             "config": {k: raw["config"][k] for k in _GAME_FIELDS if k in raw["config"]}}
+
+
+def _code_file(method: dict[str, Any]) -> str | None:
+    """The source file of a project policy's class, from the repository's root; None for an outside policy (its
+    code is ``method.code``)."""
+    if method.get("code"):
+        return None
+    cls = policy_class(method["policy"])
+    return Path(inspect.getsourcefile(cls)).resolve().relative_to(_ROOT).as_posix()
 
 
 def _training_curves(m: Method, entries_dir: Path) -> dict[str, list[list[list[float]]]]:

@@ -56,9 +56,11 @@ PROJECT_PACKAGES = ("baselines", "pe_env")  # code identified by the entry's cod
 MAX_ENTRY_BYTES = 64 * 2**20
 CHECKPOINT_RULE = ("best_model.zip: the best of train.py's evaluations (every --eval-freq steps) on the first 20 "
                    "dev seeds")
-# The same rule for the other train.py backends, naming the file each keeps.
+# The same rule for the other train.py backends, naming the file each keeps; None: model folders train.py did not
+# write (no args.json), whose checkpoint the entrant chose.
 CHECKPOINT_RULES = {"sb3": CHECKPOINT_RULE, "rllib": CHECKPOINT_RULE.replace("best_model.zip", "best_module/"),
-                    "benchmarl": CHECKPOINT_RULE.replace("best_model.zip", "checkpoints/best.pt")}
+                    "benchmarl": CHECKPOINT_RULE.replace("best_model.zip", "checkpoints/best.pt"),
+                    None: "the entrant's: the models were not written by train.py (no args.json in their folders)"}
 
 
 class EntryError(ValueError):

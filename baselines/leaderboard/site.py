@@ -14,10 +14,12 @@ from __future__ import annotations
 import hashlib
 import html
 import json
+import math
 import os
 import posixpath
 import re
 import shlex
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +129,6 @@ def _th(label: str, kind: str, best: str = "") -> str:
 
 def _board_table(payload: dict[str, Any], link: bool) -> str:
     """The main table: one row per entry, ranked by IQM (unranked entries last, without aggregates)."""
-    # The scores first; a phone shows rank, method and IQM with its interval (the "wide" columns are hidden).
     # The scores first; on a phone the table scrolls sideways under a sticky rank and method. A numeric column's
     # first click sorts it best first: "high" (IQM, mean, P) descending, "low" (rank, optimality gap) ascending.
     cols = [("rank", "num", "low"), ("method", "text", ""), ("IQM", "num", "high"), ("mean", "num", "high"),
@@ -188,8 +189,30 @@ def _intro(payload: dict[str, Any]) -> str:
         f"<p>IQM, mean and optimality gap (γ = 1) over the ranked tasks, each with its {100 * b['confidence']:.0f} % "
         f"stratified percentile bootstrap interval in brackets ({b['reps']} replicates, seed {b['seed']}). "
         "<b>CI unit</b> says what is resampled: training runs (learned methods) or episodes (one-run policies). "
-        "P(>X): probability of improvement over X. Click a column's header to sort by it.</p>\n"
+        "P(>X): probability of improvement over X. Click a column's header to sort it, best first; click again to "
+        "reverse. The <a href=\"#glossary\">glossary</a> below says what each column means.</p>\n"
+        + _iqm_note(payload)
     )
+
+
+def _iqm_note(payload: dict[str, Any]) -> str:
+    """Why the score's "one" (the oracle) has an IQM other than 1 while its s is 1 on every task, in its numbers."""
+    one = payload["score"]["one"]
+    m = next((m for m in payload["methods"] if m["name"] == one and m["ranked"]), None)
+    records = payload.get("episodes", {}).get("entries", {}).get(one)
+    if m is None or not records or m["ci_unit"] != "episodes":
+        return ""
+    zero, means = payload["score"]["zero"], payload["reference_means"]
+    scores = sorted((means[r["task"]][zero] - r["J_hard"]) / (means[r["task"]][zero] - means[r["task"]][one])
+                    for r in records if r["task"] in payload["ranked_tasks"])
+    counts = ", ".join(f"{_e(t)} {m['per_task'][t]['episodes']}" for t in payload["ranked_tasks"])
+    return (f"<p id=\"iqm-note\"><b>Why {_e(one)}'s IQM is {_num(m['IQM']['point'])} while its s is 1.000 on every "
+            f"task.</b> A task's s is the mean score of the entry's test episodes there, and {_e(one)}'s mean is the "
+            "score's 1 by definition. The IQM is not a mean of the per-task s: it pools the units of every ranked "
+            "task (episodes for a one-run policy; for a learned entry, each run's mean s per task), drops the lowest "
+            f"and the highest quarter, and averages the middle half. {_e(one)}'s {len(scores)} pooled episodes "
+            f"({counts}) are skewed: a few score far below 1 (the lowest {_num(scores[0], 2)}), so its median episode "
+            f"scores {_num(statistics.median(scores))} and the middle half averages {_num(m['IQM']['point'])}.</p>\n")
 
 
 # --- SVG plots, drawn here so that the bytes depend on the numbers only (no renderer version)
@@ -207,35 +230,47 @@ def _svg(width: float, height: float, body: list[str], label: str) -> str:
             f'<rect width="{width:.0f}" height="{height:.0f}" fill="#ffffff"/>\n' + "\n".join(body) + "\n</svg>\n")
 
 
-def interval_svg(payload: dict[str, Any]) -> str:
-    """The interval estimates of the ranked entries, one panel per aggregate (SVG text)."""
+MIN_BAR = 6.0  # px: an interval narrower than this is drawn this wide, centred on its point
+
+
+def interval_svg(payload: dict[str, Any], stacked: bool = False) -> str:
+    """The interval estimates of the ranked entries, one panel per aggregate, side by side or ``stacked`` (SVG).
+
+    Each interval is a bar in the entry's colour, drawn at least ``MIN_BAR`` px wide (centred on its point), so
+    that a narrow one still shows its colour; the point estimate is a black tick on it.
+    """
     rows = [m for m in _rank_order(payload["methods"]) if m["ranked"]]
     labels = [f'{m["name"]} ({m["ci_unit"]})' for m in rows]
     left = 12 + max((_text_width(s) for s in labels), default=40)
     panel, gap, top, row_h = 280.0, 24.0, 34.0, 26.0
-    width = left + 3 * panel + 2 * gap + 12
-    height = top + row_h * len(rows) + 58
+    block = top + row_h * len(rows) + 44  # a panel's height with its title and axis
+    width = left + (panel if stacked else 3 * panel + 2 * gap) + 12
+    height = (3 * block if stacked else block) + 14
     out = []
-    for y, s in enumerate(labels):
-        out.append(f'<text x="{left - 8:.1f}" y="{top + row_h * (y + 0.5) + 4:.1f}" text-anchor="end">{_e(s)}</text>')
     for k, (agg, title) in enumerate(_AGGS):
+        x0 = left if stacked else left + k * (panel + gap)
+        y0 = k * block if stacked else 0.0
+        if stacked or k == 0:
+            for y, s in enumerate(labels):
+                out.append(f'<text x="{left - 8:.1f}" y="{y0 + top + row_h * (y + 0.5) + 4:.1f}" '
+                           f'text-anchor="end">{_e(s)}</text>')
         lo, hi = axis.window(agg, [v for m in rows for v in (m[agg]["point"], *(m[agg].get("ci") or ()))])
-        x0 = left + k * (panel + gap)
         a0, a1 = float(axis.squash(lo)), float(axis.squash(hi))
 
         def sx(v: float, x0: float = x0, a0: float = a0, a1: float = a1) -> float:
             return x0 + (float(axis.squash(v)) - a0) / (a1 - a0) * panel
 
-        bottom = top + row_h * len(rows)
-        out.append(f'<text x="{x0 + panel / 2:.1f}" y="20" text-anchor="middle" font-weight="600">{_e(title)}</text>')
+        ytop, bottom = y0 + top, y0 + top + row_h * len(rows)
+        out.append(f'<text x="{x0 + panel / 2:.1f}" y="{y0 + 20:.1f}" text-anchor="middle" font-weight="600">'
+                   f'{_e(title)}</text>')
         for b0, b1 in ((lo, -axis.LINEAR), (axis.LINEAR, hi)):  # the logarithmic parts, shaded
             if b0 < b1:
-                out.append(f'<rect x="{sx(b0):.1f}" y="{top:.1f}" width="{sx(b1) - sx(b0):.1f}" '
-                           f'height="{bottom - top:.1f}" fill="#f2f2f2"/>')
-        out.append(f'<rect x="{x0:.1f}" y="{top:.1f}" width="{panel:.1f}" height="{bottom - top:.1f}" fill="none" '
+                out.append(f'<rect x="{sx(b0):.1f}" y="{ytop:.1f}" width="{sx(b1) - sx(b0):.1f}" '
+                           f'height="{bottom - ytop:.1f}" fill="#f2f2f2"/>')
+        out.append(f'<rect x="{x0:.1f}" y="{ytop:.1f}" width="{panel:.1f}" height="{bottom - ytop:.1f}" fill="none" '
                    'stroke="#888"/>')
         ref = 1.0 if agg == "optimality_gap" else 0.0
-        out.append(f'<line x1="{sx(ref):.1f}" y1="{top:.1f}" x2="{sx(ref):.1f}" y2="{bottom:.1f}" stroke="#aaa" '
+        out.append(f'<line x1="{sx(ref):.1f}" y1="{ytop:.1f}" x2="{sx(ref):.1f}" y2="{bottom:.1f}" stroke="#aaa" '
                    'stroke-dasharray="2 3"/>')
         for t in axis.ticks(lo, hi):
             out.append(f'<line x1="{sx(t):.1f}" y1="{bottom:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" '
@@ -245,87 +280,204 @@ def interval_svg(payload: dict[str, Any]) -> str:
         out.append(f'<text x="{x0 + panel / 2:.1f}" y="{bottom + 32:.1f}" text-anchor="middle" font-size="11">'
                    "oracle-normalised score</text>")
         for y, m in enumerate(rows):
-            a, c, cy = m[agg], colour(m["name"], m["track"]), top + row_h * (y + 0.5)
+            a, c, cy = m[agg], colour(m["name"], m["track"]), ytop + row_h * (y + 0.5)
             ci_lo, ci_hi = a["ci"] if a.get("ci") else (a["point"], a["point"])
-            out.append(f'<line x1="{sx(ci_lo):.1f}" y1="{cy:.1f}" x2="{sx(ci_hi):.1f}" y2="{cy:.1f}" stroke="{c}" '
-                       'stroke-opacity="0.65" stroke-width="9"/>')
-            out.append(f'<line x1="{sx(a["point"]):.1f}" y1="{cy - 8:.1f}" x2="{sx(a["point"]):.1f}" '
-                       f'y2="{cy + 8:.1f}" stroke="#000" stroke-width="1.5"/>')
+            x1, x2, xp = sx(ci_lo), sx(ci_hi), sx(a["point"])
+            if x2 - x1 < MIN_BAR:  # too narrow to see: MIN_BAR wide around the point, inside the panel
+                x1 = min(max(xp - MIN_BAR / 2, x0), x0 + panel - MIN_BAR)
+                x2 = x1 + MIN_BAR
+            out.append(f'<line x1="{x1:.1f}" y1="{cy:.1f}" x2="{x2:.1f}" y2="{cy:.1f}" stroke="{c}" '
+                       'stroke-opacity="0.75" stroke-width="10"/>')
+            out.append(f'<line x1="{xp:.1f}" y1="{cy - 7:.1f}" x2="{xp:.1f}" y2="{cy + 7:.1f}" stroke="#000" '
+                       'stroke-width="1.5"/>')
             if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
-                anchor, tx = ("start", sx(ci_hi) + 5) if a["point"] < 0 else ("end", sx(ci_lo) - 5)
+                anchor, tx = ("start", x2 + 5) if a["point"] < 0 else ("end", x1 - 5)
                 out.append(f'<text x="{tx:.1f}" y="{cy + 4:.1f}" text-anchor="{anchor}" font-size="10">'
                            f'{_e(axis.label(a["point"], a.get("ci")))}</text>')
-    out.append(f'<text x="{left:.1f}" y="{height - 6:.1f}" font-size="11" fill="#555">Shaded: the axis is '
-               f"logarithmic beyond ±{_e(axis.tick_label(axis.LINEAR))} (linear between).</text>")
+    out.append(f'<text x="{left:.1f}" y="{height - 6:.1f}" font-size="11" fill="#555">Bars: 95 % intervals (at least '
+               f"{MIN_BAR:.0f} px wide); black tick: the estimate. Shaded: the axis is logarithmic beyond "
+               f"±{_e(axis.tick_label(axis.LINEAR))}.</text>")
     return _svg(width, height, out, f"{payload['suite']}: interval estimates over the ranked tasks")
 
 
 def task_svg(payload: dict[str, Any], task: str) -> str:
-    """Raw hard J (mean ± sd over test episodes) of every method on ``task``, with the references (SVG)."""
+    """Raw hard J of every method on ``task`` on a logarithmic axis: the mean (a dot) ± sd over test episodes (a
+    line), with the references as vertical lines and each mean written in a column right of the plot (SVG)."""
     rows = sorted((m for m in payload["methods"] if task in m["per_task"]),
                   key=lambda m: (m["per_task"][task]["J_hard_mean"], m["name"]))
     left = 12 + max((_text_width(m["name"]) for m in rows), default=40)
-    plot, top, row_h = 520.0, 14.0, 24.0
-    width, bottom = left + plot + 70, top + row_h * len(rows)
+    plot, top, row_h, values = 360.0, 22.0, 22.0, 56.0
+    width, bottom = left + plot + values, top + row_h * max(len(rows), 1)
     height = bottom + 40
-    hi = max((m["per_task"][task]["J_hard_mean"] + m["per_task"][task]["J_hard_sd"] for m in rows), default=1.0)
-    step = _nice_step(hi)
-    hi = step * (int(hi / step) + 1)
+    ps = [m["per_task"][task] for m in rows] or [{"J_hard_mean": 1.0, "J_hard_sd": 0.0}]
+    lo, hi = axis.log_bounds(min(p["J_hard_mean"] for p in ps) / 1.25,
+                         max(p["J_hard_mean"] + p["J_hard_sd"] for p in ps))
+    l0, l1 = math.log10(lo), math.log10(hi)
 
     def sx(v: float) -> float:
-        return left + max(v, 0.0) / hi * plot
+        return left + (math.log10(min(max(v, lo), hi)) - l0) / (l1 - l0) * plot
 
     out = [f'<rect x="{left:.1f}" y="{top:.1f}" width="{plot:.1f}" height="{bottom - top:.1f}" fill="none" '
-           'stroke="#888"/>']
-    for i in range(int(round(hi / step)) + 1):
-        t = i * step
-        out.append(f'<line x1="{sx(t):.1f}" y1="{bottom:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" stroke="#888"/>')
+           'stroke="#888"/>',
+           f'<text x="{left + plot + 8:.1f}" y="{top - 8:.1f}" font-size="10" fill="#555">J̄</text>']
+    for t in axis.log_ticks(lo, hi):
+        out.append(f'<line x1="{sx(t):.1f}" y1="{top:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" stroke="#ddd"/>')
         out.append(f'<text x="{sx(t):.1f}" y="{bottom + 16:.1f}" text-anchor="middle" font-size="10">{t:g}</text>')
     out.append(f'<text x="{left + plot / 2:.1f}" y="{bottom + 32:.1f}" text-anchor="middle" font-size="11">'
-               "hard J, mean ± sd over test episodes (dashed: greedy, dotted: oracle)</text>")
-    for y, m in enumerate(rows):
-        p, cy = m["per_task"][task], top + row_h * (y + 0.5)
-        c = colour(m["name"], m["track"])
-        out.append(f'<text x="{left - 8:.1f}" y="{cy + 4:.1f}" text-anchor="end">{_e(m["name"])}</text>')
-        out.append(f'<rect x="{left:.1f}" y="{cy - 8:.1f}" width="{sx(p["J_hard_mean"]) - left:.1f}" height="16" '
-                   f'fill="{c}" fill-opacity="0.8"/>')
-        a, b = sx(p["J_hard_mean"] - p["J_hard_sd"]), sx(p["J_hard_mean"] + p["J_hard_sd"])
-        out.append(f'<line x1="{a:.1f}" y1="{cy:.1f}" x2="{b:.1f}" y2="{cy:.1f}" stroke="#333"/>')
-        out.append(f'<text x="{b + 4:.1f}" y="{cy + 4:.1f}" font-size="10">{p["J_hard_mean"]:.1f}</text>')
+               "hard J (log scale): mean ± sd over test episodes; dashed: greedy, dotted: oracle</text>")
     means = payload["reference_means"][task]
     for ref, dash in (("greedy", "5 3"), ("oracle", "2 3")):
         if ref in means:
             x = sx(means[ref])
             out.append(f'<line x1="{x:.1f}" y1="{top:.1f}" x2="{x:.1f}" y2="{bottom:.1f}" stroke="#000" '
                        f'stroke-dasharray="{dash}"/>')
+    for y, m in enumerate(rows):
+        p, cy = m["per_task"][task], top + row_h * (y + 0.5)
+        out.append(f'<text x="{left - 8:.1f}" y="{cy + 4:.1f}" text-anchor="end">{_e(m["name"])}</text>')
+        a, b = sx(p["J_hard_mean"] - p["J_hard_sd"]), sx(p["J_hard_mean"] + p["J_hard_sd"])
+        out.append(f'<line x1="{a:.1f}" y1="{cy:.1f}" x2="{b:.1f}" y2="{cy:.1f}" stroke="#555" stroke-width="1.5"/>')
+        out.append(f'<circle cx="{sx(p["J_hard_mean"]):.1f}" cy="{cy:.1f}" r="5" '
+                   f'fill="{colour(m["name"], m["track"])}" stroke="#000" stroke-width="0.8"/>')
+        out.append(f'<text class="value" x="{left + plot + 8:.1f}" y="{cy + 4:.1f}" font-size="10">'
+                   f'{p["J_hard_mean"]:.1f}</text>')
     return _svg(width, height, out, f"raw J on task {task}")
 
 
 def _nice_step(hi: float) -> float:
     raw = max(hi, 1e-9) / 5
-    mag = 10 ** int(f"{raw:e}".split("e")[1])
+    mag = 10 ** math.floor(math.log10(raw))
     return next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+
+
+def training_svg(m: dict[str, Any], tasks: list[str]) -> str:
+    """Each run's dev-seed evaluations during training (``m["training_curves"]``), one panel per task in
+    ``tasks``' order, two a row; a dot marks each run's best evaluation, the checkpoint train.py keeps (SVG)."""
+    curves = m["training_curves"]
+    order = [t for t in tasks if t in curves] + sorted(set(curves) - set(tasks))
+    pw, ph, left, top, gap_x, gap_y = 250.0, 140.0, 52.0, 26.0, 40.0, 58.0
+    cols = min(2, len(order))
+    width = left + cols * pw + (cols - 1) * (gap_x + left) + 16
+    height = math.ceil(len(order) / cols) * (top + ph + gap_y) + 4
+    c = colour(m["name"], m["track"])
+    out = []
+    for k, task in enumerate(order):
+        x0 = left + (k % cols) * (pw + gap_x + left)
+        y0 = (k // cols) * (top + ph + gap_y) + top
+        runs = curves[task]
+        steps = max((s for run in runs for s, _ in run), default=1) or 1
+        js = [j for run in runs for _, j in run]
+        xstep, ystep = _nice_step(steps), _nice_step(max(js) - min(js) or 1.0)
+        xhi = xstep * math.ceil(steps / xstep)
+        ylo, yhi = ystep * math.floor(min(js) / ystep), ystep * math.ceil(max(js) / ystep)
+        yhi = yhi if yhi > ylo else ylo + ystep
+
+        def sx(v: float, x0: float = x0, xhi: float = xhi) -> float:
+            return x0 + v / xhi * pw
+
+        def sy(v: float, y0: float = y0, ylo: float = ylo, yhi: float = yhi) -> float:
+            return y0 + ph - (v - ylo) / (yhi - ylo) * ph
+
+        out.append(f'<text x="{x0 + pw / 2:.1f}" y="{y0 - 9:.1f}" text-anchor="middle" font-weight="600">'
+                   f'{_e(task)} ({len(runs)} run{"s" if len(runs) > 1 else ""})</text>')
+        out.append(f'<rect x="{x0:.1f}" y="{y0:.1f}" width="{pw:.1f}" height="{ph:.1f}" fill="none" stroke="#888"/>')
+        for i in range(round(xhi / xstep) + 1):
+            v = i * xstep
+            out.append(f'<text x="{sx(v):.1f}" y="{y0 + ph + 14:.1f}" text-anchor="middle" font-size="10">'
+                       f'{v / 1e6:g}</text>')
+        for i in range(round((yhi - ylo) / ystep) + 1):
+            v = ylo + i * ystep
+            out.append(f'<line x1="{x0:.1f}" y1="{sy(v):.1f}" x2="{x0 + pw:.1f}" y2="{sy(v):.1f}" stroke="#eee"/>')
+            out.append(f'<text x="{x0 - 5:.1f}" y="{sy(v) + 3.5:.1f}" text-anchor="end" font-size="10">{v:g}</text>')
+        out.append(f'<text x="{x0 + pw / 2:.1f}" y="{y0 + ph + 30:.1f}" text-anchor="middle" font-size="11">'
+                   "agent-steps (millions)</text>")
+        out.append(f'<text transform="translate({x0 - 40:.1f} {y0 + ph / 2:.1f}) rotate(-90)" text-anchor="middle" '
+                   'font-size="11">dev mean J</text>')
+        for run in runs:
+            pts = " ".join(f"{sx(s):.1f},{sy(j):.1f}" for s, j in run)
+            out.append(f'<polyline class="run" points="{pts}" fill="none" stroke="{c}" stroke-opacity="0.8" '
+                       'stroke-width="1.5"/>')
+            bs, bj = min(run, key=lambda p: p[1])
+            out.append(f'<circle cx="{sx(bs):.1f}" cy="{sy(bj):.1f}" r="3" fill="{c}" stroke="#000" '
+                       'stroke-width="0.6"/>')
+    return _svg(width, height, out, f"training curves of {m['name']}")
 
 
 # --- pages
 
 
-def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]], profile: bool) -> str:
-    tasks = "".join(f'<li><a href="{page_name("task", t)}">{_e(t)}</a> '
-                    f'({"ranked" if t in payload["ranked_tasks"] else "not ranked"}; test seeds '
-                    f'{payload["test_seeds"][t][0]}–{payload["test_seeds"][t][1]})</li>' for t in _tasks(payload))
+_DOCS = "docs/leaderboard.md"  # the protocol, from the repository's root
+
+
+def _glossary(payload: dict[str, Any]) -> str:
+    one, zero = payload["score"]["one"], payload["score"]["zero"]
+    items = [
+        ("hard J", "the game's cost of an episode (eq. 10 of the paper, with the hard indicators): energy "
+                   "w<sub>E</sub>·E plus w<sub>m</sub>·m̄ for the targets missed plus w<sub>n</sub>·n̄ for the "
+                   "detections by the observers; lower is better. J̄: its mean over a task's test episodes."),
+        ("s", f"a task's score, (J̄<sub>{_e(zero)}</sub> − J̄) / (J̄<sub>{_e(zero)}</sub> − J̄<sub>{_e(one)}</sub>): "
+              f"{_e(zero)} 0, {_e(one)} 1, above 1 allowed."),
+        ("IQM, mean, optimality gap", "over the ranked tasks' units (below): the interquartile mean (the middle "
+                                      "half of the pooled units), the mean of the per-task means, and "
+                                      "1 − mean(min(s, 1)); <a href=\"#iqm-note\">why the IQM is not the mean of s"
+                                      "</a>."),
+        ("CI unit", "what the bootstrap resamples: runs (each training run's mean s per task; learned entries of "
+                    "several runs) or episodes (one-run policies)."),
+        ("status", "<b>reference</b>: one of the suite's references, written by the project from its shipped "
+                   "episodes; <b>self-reported</b>: entered by its authors with <code>--leaderboard</code> and "
+                   "re-run from its artefacts before it joined the board; <b>partial</b>: it leaves out a ranked "
+                   "task and is not ranked; <b>provisional</b>: a learned entry of fewer than 5 runs."),
+        ("teacher", "the policy whose actions trained a learned entry (imitation, from its demonstrations); "
+                    "<b>none</b>: trained without one; a teacher of some tasks only is shown with them "
+                    "(<code>oracle-fast (small)</code>); <b>–</b>: the entry records no training."),
+        ("runs × episodes", "the entry's training runs, and the test episodes each run plays over the ranked "
+                            "tasks."),
+    ]
+    return '<h2 id="glossary">Glossary</h2>\n' + _dl(items)
+
+
+def _task_list(payload: dict[str, Any]) -> str:
+    """Each task: its page, whether it is ranked, its test seeds, its definition and its raw-J plot."""
+    out = []
+    for t in _tasks(payload):
+        a, z = payload["test_seeds"][t]
+        d = payload.get("task_definitions", {}).get(t)
+        out.append(f'<figure><figcaption><a href="{page_name("task", t)}"><b>{_e(t)}</b></a> '
+                   f'({"ranked" if t in payload["ranked_tasks"] else "not ranked"}; test seeds {a}–{z})'
+                   + (f": {_e(d['description'])}" if d else "") + "</figcaption>"
+                   f'<a href="{page_name("task", t)}"><img class="plot" src="{_slug(t)}-J.svg" '
+                   f'alt="Raw J per method on {_e(t)}"></a></figure>')
+    return ('<h2>Tasks</h2>\n<p>Raw hard J per task (log scale; each task\'s page has its table and its game\'s '
+            'settings).</p>\n<div class="tasks">' + "".join(out) + "</div>\n")
+
+
+def _submit(site: str) -> str:
+    docs = _e(posixpath.relpath(_DOCS, site))
+    return ('<h2 id="submit">Submit an entry</h2>\n<p>Train (training seeds only; choose models on the dev seeds), '
+            "evaluate on the test seeds, then submit: <code>--submit</code> re-runs every episode from your models, "
+            "copies the entry, its models and an outside policy's code into the board, and rebuilds it. The "
+            f'protocol: <a href="{docs}#submitting-an-entry-outside-groups-included">submitting an entry</a> '
+            f'(and the <a href="{docs}#entries">entry\'s fields</a>); '
+            "from the repository's root:</p>\n"
+            '<pre class="cmd"><code>python evaluate.py --leaderboard --policy NAME_OR_package.module:Class '
+            "--model RUN0 ... --model RUN4 --name NAME --description TEXT --url URL --out my_entry.json\n"
+            "python evaluate.py --submit my_entry.json</code></pre>\n")
+
+
+def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]], profile: bool, site: str) -> str:
     old = "".join(f'<li><a href="{page_name("archive", s)}">{_e(s)}</a> ({len(p["methods"])} entries)</li>'
                   for s, p in archives.items())
     body = (_intro(payload) + _filters(payload) + _board_table(payload, link=True)
-            + '<h2>Interval estimates</h2>\n<div class="plotbox"><img class="plot" src="intervals.svg" '
-              'alt="Interval estimates of the ranked entries"></div>\n'
-            + ('<h2>Performance profile</h2>\n<p><img class="plot" src="performance_profile.png" '
-               'alt="Performance profile of the ranked entries"></p>\n' if profile else "")
-            + f"<h2>Tasks</h2>\n<ul>{tasks}</ul>\n"
+            + '<h2>Interval estimates</h2>\n<div class="plotbox"><picture><source media="(max-width: 700px)" '
+              'srcset="intervals-stacked.svg"><img class="plot" src="intervals.svg" '
+              'alt="Interval estimates of the ranked entries"></picture></div>\n'
+            + ('<h2>Performance profile</h2>\n<p>For each τ, the fraction of an entry\'s test episodes (every run\'s, '
+               "over the ranked tasks, each task weighted equally) that score above τ; line style: track.</p>\n"
+               '<div class="plotbox"><img class="plot" src="performance_profile.png" '
+               'alt="Performance profile of the ranked entries"></div>\n' if profile else "")
+            + _task_list(payload)
+            + _glossary(payload)
             + (f"<h2>Older suite versions</h2>\n<ul>{old}</ul>\n" if old else "")
-            + '<h2>Enter</h2>\n<p>Evaluate, submit, and see your row (the protocol is docs/leaderboard.md in '
-              "the repository):</p>\n<pre><code>python evaluate.py --leaderboard --policy NAME [--model RUN ...] "
-              "--out my_entry.json\npython evaluate.py --submit my_entry.json</code></pre>\n")
+            + _submit(site))
     return _page(f"Leaderboard: {payload['suite']}", body, _nav(payload, archives), _footer(payload))
 
 
@@ -337,7 +489,7 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
     head = "".join(_th(h, k, best) for h, k, best in (
         ("method", "text", ""), ("track", "text", ""), ("privileged info", "text", ""), ("s", "num", "high"),
         ("J̄", "num", "low"), ("sd J", "num", "low"), ("E (W·h)", "num", "low"), ("m̄", "num", "low"),
-        ("n̄", "num", "low"), ("episodes", "num", "high")))
+        ("n̄", "num", "low"), ("episodes", "num", "high"), ("note", "text", "")))
     body_rows = []
     for i, m in enumerate(rows):
         p = m["per_task"][task]
@@ -350,7 +502,8 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
                  (repr(p["energy_mean"]), _num(p["energy_mean"], 2), "num"),
                  (repr(p["m_bar_mean"]), _num(p["m_bar_mean"]), "num"),
                  (repr(p["n_bar_mean"]), _num(p["n_bar_mean"]), "num"),
-                 (str(p["episodes"]), str(p["episodes"]), "num")]
+                 (str(p["episodes"]), str(p["episodes"]), "num"),
+                 (note := _same_note(payload, m, task), note, "wrap")]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
         body_rows.append(f'<tr data-i="{i}" data-track="{_e(m["track"])}" data-priv="{priv}">{tds}</tr>')
     means = payload["reference_means"][task]
@@ -360,11 +513,25 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
             "Means over every run's test episodes: the score s (ranked tasks only), hard J̄ and its sd over "
             "episodes, energy E, mean missed targets m̄ and detections n̄.</p>\n"
             f"<p>References' mean hard J: {refs}.</p>\n"
-            '<div class="scroll"><table class="sortable">\n'
+            + _task_definition(payload, task)
+            + '<h2>Methods</h2>\n<div class="scroll"><table class="sortable">\n'
             f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body_rows) + "\n</tbody>\n</table></div>\n"
             f'<div class="plotbox"><img class="plot" src="{_slug(task)}-J.svg" alt="Raw J per method on {_e(task)}">'
             '</div>\n')
     return _page(f"Task {task} ({payload['suite']})", body, _nav(payload, archives), _footer(payload))
+
+
+def _task_definition(payload: dict[str, Any], task: str) -> str:
+    """The task's game as the suite defines it: its description, start and main settings (boards built before
+    leaderboard.json held them: nothing)."""
+    d = payload.get("task_definitions", {}).get(task)
+    if not d:
+        return ""
+    rows = "".join(f"<tr><td><code>{_e(k)}</code></td><td>{_e(v)}</td></tr>" for k, v in sorted(d["config"].items()))
+    return (f"<h2>Definition</h2>\n<p>{_e(d['description'])} (start: {_e(d['start'])}; the suite file "
+            f"<code>baselines/leaderboard/suites/{_e(payload['suite'])}.json</code> pins every setting).</p>\n"
+            '<div class="scroll"><table><thead><tr><th>PEConfig field</th><th>value</th></tr></thead>'
+            f"<tbody>{rows}</tbody></table></div>\n")
 
 
 def _model_dirs(m: dict[str, Any], entries: str) -> list[str]:
@@ -497,13 +664,15 @@ def _task_arguments(task_kwargs: dict[str, dict[str, Any]], order: list[str]) ->
             f"{_e(_full_json(task_kwargs, 2))}</code></pre></details>")
 
 
-def _training(m: dict[str, Any]) -> str:
+def _training(m: dict[str, Any], site: str) -> str:
     tr = m.get("training")
     if not tr and m["track"] == "learned":
-        return ("<p>Not recorded: the entry has no training block (its models were not written by "
-                "<code>train.py</code>, and none was given; docs/leaderboard.md says how to give one).</p>\n")
+        return ("<p>Not recorded. <code>--leaderboard</code> reads the training block from the run folders "
+                "<code>train.py</code> writes (<code>args.json</code>, <code>evaluations.json</code>); these models "
+                "were made otherwise and the entry gives none (<a href=\""
+                f'{_e(posixpath.relpath(_DOCS, site))}#entries">how an entrant fills it in</a>).</p>\n')
     if not tr:
-        return "<p>None: the policy is not trained (no training block).</p>\n"
+        return f"<p>None: a {_e(m['track'])} policy, not trained (no training block).</p>\n"
     steps = ", ".join(f"{_e(t)} {n:,}" for t, n in sorted(tr.get("agent_steps_per_run", {}).items()))
     walls = {(w["run"], w["task"]): w["seconds"] for w in tr.get("wall_time_s_per_run", [])}
     wall_tasks = sorted({t for _, t in walls})
@@ -536,22 +705,23 @@ def _training(m: dict[str, Any]) -> str:
     return out
 
 
-def repo_href(entries: str, path: str) -> str:
-    """The link from the site to ``path`` (from the repository's root): the site is the folder ``site`` beside the
-    entries folder ``entries`` (``leaderboard/site`` beside ``leaderboard/entries``), as ``build`` writes it."""
-    return posixpath.relpath(path, posixpath.join(posixpath.dirname(entries) or ".", "site"))
+def _files(m: dict[str, Any], entries: str, site: str) -> str:
+    """Links to the entry's JSON, its models' folders and its code, in the repository around the site (the paths
+    from its root: the site is the folder ``site`` there, ``entries`` the entries folder)."""
+    def link(path: str, what: str, folder: bool = False) -> str:
+        slash = "/" if folder else ""
+        return f'<a href="{_e(posixpath.relpath(path, site))}{slash}">{_e(path)}{slash}</a> ({what})'
 
-
-def _files(m: dict[str, Any], entries: str) -> str:
-    """Links to the entry's JSON, its models' folders and its kept code, in the repository beside the site."""
-    out = [f'<a href="{_e(repo_href(entries, posixpath.join(entries, m["file"])))}">{_e(m["file"])}</a> (the entry)']
+    out = [link(posixpath.join(entries, m["file"]), "the entry")]
     dirs = _model_dirs(m, entries)
     if dirs:
         top = posixpath.commonpath(dirs) if len(dirs) > 1 else dirs[0]
-        out.append(f'<a href="{_e(repo_href(entries, top))}/">{_e(top)}/</a> (models: {len(dirs)} run folders)')
+        out.append(link(top, f"the models: {len(dirs)} run folder{'s' if len(dirs) > 1 else ''}", folder=True))
     kept = code_folder(m, entries)
     if kept:
-        out.append(f'<a href="{_e(repo_href(entries, kept))}/">{_e(kept)}/</a> (the policy\'s code)')
+        out.append(link(kept, "the policy's code, as submitted", folder=True))
+    elif m.get("code_file"):
+        out.append(link(m["code_file"], "the policy's code in this checkout; the entry was made at its code commit"))
     return "<br>".join(out)
 
 
@@ -567,19 +737,21 @@ _FOLD_ROWS = 12  # a hash table longer than this is folded in a <details>
 
 
 def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, dict[str, Any]],
-                entries: str) -> str:
+                entries: str, site: str) -> str:
     meth, ev = m["method"], m["evaluation"]
     url = meth.get("url") or ""
     yes = {True: "yes", False: "no"}
+    commit = meth["code_commit"]
     items = [("track", _e(m["track"])), ("uses privileged information", yes[bool(meth["uses_privileged_info"])]),
              ("description", _inline(meth.get("description") or "–")),
              ("policy", f"<code>{_e(meth['policy'])}</code>"),
              ("constructor arguments", _arguments(meth.get("policy_kwargs", {}))),
-             ("url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url) else
-              (_e(url) or "–")),
-             ("files", _files(m, entries)),
-             ("code commit", f"<code>{_e(meth['code_commit'])}</code> (<code>git checkout "
-                             f"{_e(meth['code_commit'].removesuffix('-dirty'))}</code> in a clone)"),
+             ("paper or url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url)
+              else (_e(url) or "– (the entry gives none)")),
+             ("files", _files(m, entries, site)),
+             ("code commit", f"<code>{_e(commit)}</code>" + (
+                 " (made from uncommitted changes: the commit alone does not reproduce it)" if commit.endswith("-dirty")
+                 else f" (<code>git checkout {_e(commit)}</code> in a clone gives the code that made it)")),
              ("status", _e(m["status"]) + _status_note(m))]
     if meth.get("code"):
         code = meth["code"]
@@ -618,7 +790,8 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
                                 f"v{_e(ev['env_version'])})"),
                       ("seed set", _e(ev["seed_set"])), ("tasks", _e(", ".join(ev["tasks"]))),
                       ("runs", str(ev["runs"])), ("deterministic", yes[bool(ev["deterministic"])]),
-                      ("checkpoint rule", _e(ev["checkpoint_rule"])), ("partial", yes[bool(ev["partial"])]),
+                      ("checkpoint rule", _e(ev["checkpoint_rule"])),
+                      ("partial", yes[bool(ev["partial"])]),
                       ("provisional", yes[bool(ev["provisional"])]),
                       ("package versions", _e(", ".join(f"{k} {v}" for k, v in
                                                         sorted(ev["package_versions"].items()))))])
@@ -627,7 +800,7 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
             + '<h2>Per task</h2>\n<div class="scroll"><table><thead><tr><th>task</th><th>ranked</th><th>s</th>'
               "<th>J̄</th><th>sd J</th><th>E (W·h)</th><th>m̄</th><th>n̄</th><th>episodes</th><th>note</th></tr></thead>"
               f"<tbody>{per_task}</tbody></table></div>\n"
-            + "<h2>Training</h2>\n" + _training(m)
+            + "<h2>Training</h2>\n" + _training(m, site)
             + "<h2>Evaluation</h2>\n" + evaluation
             + "<h2>Reproduce and verify</h2>\n<p>From the repository's root; the verify command re-runs every "
               "episode from the artefacts and exits 0 when each per-episode number matches to 1e-6 relative.</p>\n"
@@ -690,46 +863,54 @@ def find_archives(root: str | Path, current: str) -> dict[str, dict[str, Any]]:
     return out
 
 
-def entries_label(entries_dir: str | Path, out: str | Path) -> str:
-    """``entries_dir`` as the site's commands name it: from the checkout's root (the folder holding evaluate.py
-    above it), else from ``out``; never from the working directory, so that the pages do not depend on it."""
+def entries_label(entries_dir: str | Path, out: str | Path, path: str | Path | None = None) -> str:
+    """``entries_dir`` (or ``path``) as the site's commands and links name it: from the checkout's root (the folder
+    holding evaluate.py above ``entries_dir``), else from ``out``; never from the working directory, so that the
+    pages do not depend on it."""
     entries_dir = Path(entries_dir).resolve()
     root = next((p for p in entries_dir.parents if (p / "evaluate.py").is_file()), Path(out).resolve())
-    return Path(os.path.relpath(entries_dir, root)).as_posix()
+    return Path(os.path.relpath(Path(path).resolve() if path is not None else entries_dir, root)).as_posix()
 
 
 def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dict[str, Any]] | None = None,
-               entries: str = DEFAULT_ENTRIES, figures: str | Path | None = None) -> list[Path]:
+               entries: str = DEFAULT_ENTRIES, figures: str | Path | None = None,
+               site: str | None = None) -> list[Path]:
     """Write the site for ``payload`` (leaderboard.json's content) into ``out``; stale pages are removed.
 
     Args:
         payload: what ``build`` wrote to leaderboard.json.
         out: the site folder (``leaderboard/site``; an archived board's is ``leaderboard/<suite>/site``).
         archives: suite name -> built payload of each older suite, for its archive page.
-        entries: the entries folder from the repository's root, for the pages' commands.
+        entries: the entries folder from the repository's root, for the pages' commands and links.
         figures: the folder of the board's PNG figures; its performance profile is copied into the site,
             which then stands alone (None: no profile).
+        site: ``out`` from the repository's root, for the links to the entries' files and the docs (None:
+            ``site`` in the entries folder's parent, ``leaderboard/site`` for ``leaderboard/entries``).
 
     Returns:
         The files written, sorted.
     """
     # As leaderboard.json holds it (sorted keys), so that the site from build() and from the file agree.
     payload = json.loads(json.dumps(payload, sort_keys=True))
+    site = site or posixpath.join(posixpath.dirname(entries) or ".", "site")
     archives = {k: json.loads(json.dumps(v, sort_keys=True)) for k, v in sorted((archives or {}).items())}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     assets = Path(__file__).resolve().parent / "site_assets"
     files: dict[str, str | bytes] = {"style.css": (assets / "style.css").read_text(),
                              "app.js": (assets / "app.js").read_text(),
-                             "index.html": _index(payload, archives, figures is not None),
-                             "intervals.svg": interval_svg(payload)}
+                             "index.html": _index(payload, archives, figures is not None, site),
+                             "intervals.svg": interval_svg(payload),
+                             "intervals-stacked.svg": interval_svg(payload, stacked=True)}
     if figures is not None:
         files["performance_profile.png"] = (Path(figures) / "performance_profile.png").read_bytes()
     for t in _tasks(payload):
         files[page_name("task", t)] = _task_page(payload, t, archives)
         files[f"{_slug(t)}-J.svg"] = task_svg(payload, t)
     for m in payload["methods"]:
-        files[page_name("entry", m["name"])] = _entry_page(payload, m, archives, entries)
+        files[page_name("entry", m["name"])] = _entry_page(payload, m, archives, entries, site)
+        if m.get("training_curves"):
+            files[f"{_slug(m['name'])}-training.svg"] = training_svg(m, _tasks(payload))
     for suite, old in archives.items():
         files[page_name("archive", suite)] = _archive_page(payload, suite, old, archives)
         files[f"{_slug(suite)}-intervals.svg"] = interval_svg(old)
