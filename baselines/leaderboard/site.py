@@ -206,13 +206,15 @@ def _iqm_note(payload: dict[str, Any]) -> str:
     scores = sorted((means[r["task"]][zero] - r["J_hard"]) / (means[r["task"]][zero] - means[r["task"]][one])
                     for r in records if r["task"] in payload["ranked_tasks"])
     counts = ", ".join(f"{_e(t)} {m['per_task'][t]['episodes']}" for t in payload["ranked_tasks"])
-    return (f"<p id=\"iqm-note\"><b>Why {_e(one)}'s IQM is {_num(m['IQM']['point'])} while its s is 1.000 on every "
-            f"task.</b> A task's s is the mean score of the entry's test episodes there, and {_e(one)}'s mean is the "
-            "score's 1 by definition. The IQM is not a mean of the per-task s: it pools the units of every ranked "
-            "task (episodes for a one-run policy; for a learned entry, each run's mean s per task), drops the lowest "
-            f"and the highest quarter, and averages the middle half. {_e(one)}'s {len(scores)} pooled episodes "
-            f"({counts}) are skewed: a few score far below 1 (the lowest {_num(scores[0], 2)}), so its median episode "
-            f"scores {_num(statistics.median(scores))} and the middle half averages {_num(m['IQM']['point'])}.</p>\n")
+    iqm = _num(m["IQM"]["point"])
+    return (f'<details id="iqm-note"><summary>Why {_e(one)}\'s IQM is {iqm} while its s is 1.000 on every task'
+            f"</summary><p>A task's s is the mean score of the entry's test episodes there, and {_e(one)}'s mean is "
+            "the score's 1 by definition. The IQM is not a mean of the per-task s: it pools the units of every "
+            "ranked task (episodes for a one-run policy; for a learned entry, each run's mean s per task), drops the "
+            f"lowest and the highest quarter, and averages the middle half. {_e(one)}'s {len(scores)} pooled "
+            f"episodes ({counts}) are skewed: a few score far below 1 (the lowest {_num(scores[0], 2)}), so its "
+            f"median episode scores {_num(statistics.median(scores))} and the middle half averages {iqm}.</p>"
+            "</details>\n")
 
 
 # --- SVG plots, drawn here so that the bytes depend on the numbers only (no renderer version)
@@ -245,7 +247,7 @@ def interval_svg(payload: dict[str, Any], stacked: bool = False) -> str:
     panel, gap, top, row_h = 280.0, 24.0, 34.0, 26.0
     block = top + row_h * len(rows) + 44  # a panel's height with its title and axis
     width = left + (panel if stacked else 3 * panel + 2 * gap) + 12
-    height = (3 * block if stacked else block) + 14
+    height = (3 * block if stacked else block) + 28
     out = []
     for k, (agg, title) in enumerate(_AGGS):
         x0 = left if stacked else left + k * (panel + gap)
@@ -294,9 +296,10 @@ def interval_svg(payload: dict[str, Any], stacked: bool = False) -> str:
                 anchor, tx = ("start", x2 + 5) if a["point"] < 0 else ("end", x1 - 5)
                 out.append(f'<text x="{tx:.1f}" y="{cy + 4:.1f}" text-anchor="{anchor}" font-size="10">'
                            f'{_e(axis.label(a["point"], a.get("ci")))}</text>')
-    out.append(f'<text x="{left:.1f}" y="{height - 6:.1f}" font-size="11" fill="#555">Bars: 95 % intervals (at least '
-               f"{MIN_BAR:.0f} px wide); black tick: the estimate. Shaded: the axis is logarithmic beyond "
-               f"±{_e(axis.tick_label(axis.LINEAR))}.</text>")
+    out.append(f'<text x="{left:.1f}" y="{height - 20:.1f}" font-size="11" fill="#555">Bars: 95 % intervals (at '
+               f"least {MIN_BAR:.0f} px wide); black tick: the estimate.</text>")
+    out.append(f'<text x="{left:.1f}" y="{height - 6:.1f}" font-size="11" fill="#555">Shaded: the axis is '
+               f"logarithmic beyond ±{_e(axis.tick_label(axis.LINEAR))}.</text>")
     return _svg(width, height, out, f"{payload['suite']}: interval estimates over the ranked tasks")
 
 
@@ -367,7 +370,7 @@ def training_svg(m: dict[str, Any], tasks: list[str]) -> str:
         steps = max((s for run in runs for s, _ in run), default=1) or 1
         js = [j for run in runs for _, j in run]
         xstep, ystep = _nice_step(steps), _nice_step(max(js) - min(js) or 1.0)
-        xhi = xstep * math.ceil(steps / xstep)
+        xhi = float(steps)
         ylo, yhi = ystep * math.floor(min(js) / ystep), ystep * math.ceil(max(js) / ystep)
         yhi = yhi if yhi > ylo else ylo + ystep
 
@@ -380,7 +383,7 @@ def training_svg(m: dict[str, Any], tasks: list[str]) -> str:
         out.append(f'<text x="{x0 + pw / 2:.1f}" y="{y0 - 9:.1f}" text-anchor="middle" font-weight="600">'
                    f'{_e(task)} ({len(runs)} run{"s" if len(runs) > 1 else ""})</text>')
         out.append(f'<rect x="{x0:.1f}" y="{y0:.1f}" width="{pw:.1f}" height="{ph:.1f}" fill="none" stroke="#888"/>')
-        for i in range(round(xhi / xstep) + 1):
+        for i in range(math.floor(xhi / xstep + 1e-9) + 1):
             v = i * xstep
             out.append(f'<text x="{sx(v):.1f}" y="{y0 + ph + 14:.1f}" text-anchor="middle" font-size="10">'
                        f'{v / 1e6:g}</text>')
