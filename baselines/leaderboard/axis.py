@@ -10,8 +10,8 @@ first, then ±2, ±5, ±20, …, then the halves of the linear part, so that no 
 the panel.
 
 Raw J (the per-task plots) spans a decade and more on one task (the oracle near 50, random actions near 500):
-its axis is logarithmic, from the 1-2-5 value below the least mean to the one above the largest mean + sd
-(``log_bounds``), ticked at the 1-2-5 values between (``log_ticks``).
+its axis is logarithmic, from the value of 1, 1.5, 2, 3, 5, 7 × 10^k below the least mean to the one above the
+largest mean + sd (``log_bounds``), ticked at those values between (``log_ticks``).
 """
 
 from __future__ import annotations
@@ -90,19 +90,22 @@ def label(point: float, ci: list[float] | None) -> str:
     return _number(point) + (f" [{_number(ci[0])}, {_number(ci[1])}]" if ci else "")
 
 
+_LOG_STEPS = (1, 1.5, 2, 3, 5, 7)  # the values of a decade a raw-J axis starts, ends and is ticked at
+
+
 def log_ticks(lo: float, hi: float) -> list[float]:
-    """The 1-2-5 values of each decade in [lo, hi] (0 < lo < hi)."""
+    """The ``_LOG_STEPS`` values of each decade in [lo, hi] (0 < lo < hi)."""
     k, out = math.floor(math.log10(lo)), []
     while 10 ** k <= hi:
-        out += [float(m * 10 ** k) for m in (1, 2, 5) if lo <= m * 10 ** k <= hi]
+        out += [float(m * 10 ** k) for m in _LOG_STEPS if lo <= m * 10 ** k <= hi]
         k += 1
     return out
 
 
 def log_bounds(lo: float, hi: float) -> tuple[float, float]:
-    """The 1-2-5 value at or below ``lo`` and the one at or above ``hi`` (0 < lo <= hi)."""
+    """The ``_LOG_STEPS`` value at or below ``lo`` and the one at or above ``hi`` (0 < lo <= hi)."""
     k = math.floor(math.log10(lo))
-    below = max(m * 10 ** j for j in (k - 1, k) for m in (1, 2, 5) if m * 10 ** j <= lo)
+    below = max(m * 10 ** j for j in (k - 1, k) for m in _LOG_STEPS if m * 10 ** j <= lo)
     k = math.floor(math.log10(hi))
-    above = min(m * 10 ** j for j in (k, k + 1) for m in (1, 2, 5) if m * 10 ** j >= hi)
+    above = min(m * 10 ** j for j in (k, k + 1) for m in _LOG_STEPS if m * 10 ** j >= hi)
     return float(below), float(above)

@@ -23,10 +23,10 @@ from baselines.leaderboard import axis, stats
 from baselines.leaderboard.entries import EntryError, load_entry, reference_entry, teacher_label
 from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
-from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
+from baselines.leaderboard.site import entries_label, find_archives, fixed, rank_order, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_scores", "outputs",
+__all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_scores", "outputs", "profile_figure",
            "reference_entry_paths", "refuse_existing", "write_reference_entries"]
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
@@ -253,7 +253,8 @@ def _top_rows(methods: list[Method]) -> str:
     return "\n".join(out)
 
 
-def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str], out: Path) -> None:
+def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str], out: Path,
+             payload: dict[str, Any]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -300,23 +301,7 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
-    # Episodes of every run for every method, so the curves compare like with like.
-    episodes = {m.name: [stats.normalised(m.j[t], *(means[t][a] for a in suite.anchors)).ravel() for t in ranked]
-                for m in agg}
-    # τ up to the best episode's score, so that every curve (the oracle's too) is drawn down to 0.
-    top = max(float(e.max()) for eps in episodes.values() for e in eps)
-    taus = np.linspace(-1.0, np.ceil(top * 10) / 10, 201)
-    fig, ax = plt.subplots(figsize=(7.2, 4.6))
-    for m in reversed(agg):  # the legend in the board's order, best first
-        ax.plot(taus, stats.performance_profile(episodes[m.name], taus), color=colors[m.name], ls=_TRACK_STYLE[m.track],
-                lw=1.6, label=f"{m.name} ({m.runs} run{'s' if m.runs > 1 else ''})")
-    ax.set_xlim(taus[0], taus[-1])
-    ax.set_xlabel("oracle-normalised score τ of an episode")
-    ax.set_ylabel("fraction of test episodes with score > τ")
-    ax.set_title(f"Performance profile, ranked tasks of {suite.name} (line style: track)", fontsize=10)
-    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig = profile_figure(payload)
     with atomic_path(out / "performance_profile.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
@@ -356,6 +341,41 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
     with atomic_path(out / "per_task_J.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
+
+
+def profile_figure(payload: dict[str, Any]) -> Any:
+    """The performance profile of the ranked entries of ``payload`` (leaderboard.json's content), a matplotlib figure.
+
+    One line per entry, in the board's order (``site.rank_order``: the legend reads as the table), styled by
+    track; each curve pools the episodes of every run (so the curves compare like with like), each task weighted
+    equally; τ runs from −1 to the best episode's score, so that every curve, the oracle's too, ends at 0.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    zero, one, means, ranked = (payload["score"]["zero"], payload["score"]["one"], payload["reference_means"],
+                                payload["ranked_tasks"])
+    rows = [m for m in rank_order(payload["methods"]) if m["ranked"]]
+    episodes = {m["name"]: [stats.normalised([r["J_hard"] for r in payload["episodes"]["entries"][m["name"]]
+                                              if r["task"] == t], means[t][zero], means[t][one]) for t in ranked]
+                for m in rows}
+    top = max(float(e.max()) for eps in episodes.values() for e in eps)
+    taus = np.linspace(-1.0, np.ceil(top * 10) / 10, 201)
+    fig, ax = plt.subplots(figsize=(7.2, 4.6))
+    for m in rows:
+        ax.plot(taus, stats.performance_profile(episodes[m["name"]], taus), color=colour(m["name"], m["track"]),
+                ls=_TRACK_STYLE.get(m["track"], ":"), lw=1.6,
+                label=f"{m['name']} ({m['runs']} run{'s' if m['runs'] > 1 else ''})")
+    ax.set_xlim(taus[0], taus[-1])
+    ax.set_xlabel(f"{one}-normalised score τ of an episode")
+    ax.set_ylabel("fraction of test episodes with score > τ")
+    ax.set_title(f"Performance profile, ranked tasks of {payload['suite']} (line style: track)", fontsize=10)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
 
 
 FIGURES = ("interval_estimates.png", "performance_profile.png", "per_task_J.png")
@@ -475,7 +495,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
     figures = board / "figures"
     write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked,
                                                    Path(os.path.relpath(figures, out)).as_posix()))
-    _figures(methods, suite, means, ranked, figures)
+    _figures(methods, suite, means, ranked, figures, payload)
     if readme is not None:
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).

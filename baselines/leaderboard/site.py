@@ -28,8 +28,8 @@ from baselines.leaderboard import axis
 from baselines.leaderboard.entries import teacher_label
 from baselines.leaderboard.palette import colour
 
-__all__ = ["entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name", "task_svg",
-           "write_site"]
+__all__ = ["MIN_BAR", "entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name",
+           "rank_order", "task_svg", "training_svg", "write_site"]
 
 _AGGS = (("IQM", "IQM"), ("mean", "mean"), ("optimality_gap", "optimality gap"))
 _TRACKS = ("learned", "heuristic", "privileged")
@@ -112,7 +112,8 @@ def _swatch(m: dict[str, Any]) -> str:
     return f'<span class="swatch" style="background:{colour(m["name"], m["track"])}"></span>'
 
 
-def _rank_order(methods: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def rank_order(methods: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The board's order: ranked entries by IQM, best first (ties by name), then the unranked by name."""
     ranked = sorted((m for m in methods if m["ranked"]), key=lambda m: (-m["IQM"]["point"], m["name"]))
     return ranked + sorted((m for m in methods if not m["ranked"]), key=lambda m: m["name"])
 
@@ -138,7 +139,7 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
     head = "".join(_th(label, kind, best) for label, kind, best in cols)
     rows = []
     rank = 0
-    for i, m in enumerate(_rank_order(payload["methods"])):
+    for i, m in enumerate(rank_order(payload["methods"])):
         priv = "yes" if m["method"]["uses_privileged_info"] else "no"
         if m["ranked"]:
             rank += 1
@@ -190,7 +191,7 @@ def _intro(payload: dict[str, Any]) -> str:
         f"stratified percentile bootstrap interval in brackets ({b['reps']} replicates, seed {b['seed']}). "
         "<b>CI unit</b> says what is resampled: training runs (learned methods) or episodes (one-run policies). "
         "P(>X): probability of improvement over X. Click a column's header to sort it, best first; click again to "
-        "reverse. The <a href=\"#glossary\">glossary</a> below says what each column means.</p>\n"
+        "reverse. The <a href=\"index.html#glossary\">glossary</a> says what each column means.</p>\n"
         + _iqm_note(payload)
     )
 
@@ -241,7 +242,7 @@ def interval_svg(payload: dict[str, Any], stacked: bool = False) -> str:
     Each interval is a bar in the entry's colour, drawn at least ``MIN_BAR`` px wide (centred on its point), so
     that a narrow one still shows its colour; the point estimate is a black tick on it.
     """
-    rows = [m for m in _rank_order(payload["methods"]) if m["ranked"]]
+    rows = [m for m in rank_order(payload["methods"]) if m["ranked"]]
     labels = [f'{m["name"]} ({m["ci_unit"]})' for m in rows]
     left = 12 + max((_text_width(s) for s in labels), default=40)
     panel, gap, top, row_h = 280.0, 24.0, 34.0, 26.0
@@ -836,7 +837,7 @@ def _archive_page(payload: dict[str, Any], suite: str, old: dict[str, Any],
     raw_rows = "".join(
         f"<tr><td>{_swatch(m)}{_e(m['name'])}</td>"
         + "".join(f'<td class="num">{_num(m["per_task"][t]["J_hard_mean"], 2) if t in m["per_task"] else "–"}</td>'
-                  for t in tasks) + "</tr>" for m in _rank_order(old["methods"]))
+                  for t in tasks) + "</tr>" for m in rank_order(old["methods"]))
     body = (f"<p>The board of the older suite <code>{_e(suite)}</code> (sha256 <code>{_e(old['suite_sha256'][:16])}"
             f"…</code>, env v{_e(old['env_version'])}), frozen when it was replaced; its scores use that suite's "
             f"references and are not comparable with <a href=\"index.html\">{_e(payload['suite'])}</a>'s.</p>\n"

@@ -1,4 +1,4 @@
-// Sorting of every table.sortable by a click on a column header, and the track / privileged-information
+// Sorting of every table.sortable by a click on a column header (best first, then reversed), and the track / privileged-information
 // filters of the main table. No dependencies; works from file://.
 "use strict";
 (function () {
@@ -11,7 +11,9 @@
   function sortTable(table, col) {
     var th = table.tHead.rows[0].cells[col];
     var numeric = th.getAttribute("data-type") === "num";
-    var dir = th.getAttribute("aria-sort") === "ascending" ? -1 : 1;
+    // The first click sorts best first (data-best: "high" descending, "low" or none ascending); the next reverses.
+    var state = th.getAttribute("aria-sort");
+    var dir = state === "none" ? (th.getAttribute("data-best") === "high" ? -1 : 1) : (state === "ascending" ? -1 : 1);
     var body = table.tBodies[0];
     var rows = Array.prototype.slice.call(body.rows);
     rows.sort(function (a, b) {
