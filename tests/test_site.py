@@ -414,10 +414,13 @@ def test_screenshots_are_not_blank(site, browser, tmp_path):
     edges = browser.execute_script(
         f"var s = {box}.getBoundingClientRect(), h = document.querySelector('table.board').tHead.rows[0].cells;"
         "return [s.left, s.right, h[h.length - 1].getBoundingClientRect().right, h[1].getBoundingClientRect().left,"
-        " h[0].getBoundingClientRect().left];")
-    left, right, last, method, rank = edges
+        " h[0].getBoundingClientRect().left, h[0].getBoundingClientRect().right];")
+    left, right, last, method, rank, rank_end = edges
     assert last <= right + 0.5, edges  # the last column is reached whole: nothing clipped
-    assert abs(rank - left) < 1 and method > rank, edges  # rank and method stayed at the left edge
+    assert abs(rank - left) < 1 and abs(method - rank_end) < 1, edges  # rank, then method, stayed at the left edge
+    widths = browser.execute_script("var h = document.querySelector('table.board').tHead.rows[0].cells[0];"
+                                    "return [h.scrollWidth, h.clientWidth];")
+    assert widths[0] <= widths[1], widths  # "rank" fits its sticky column
 
 
 # --- the entry, task and index pages' content (issue 39)
