@@ -496,7 +496,7 @@ def test_entry_pages_link_their_files_fold_long_hash_tables_and_say_why_a_row_re
     for other in ("small", "random", "large"):
         assert "the same models" not in re.search(rf'<tr><td><a href="task-{other}.html">.*?</tr>', text).group(0)
     task = (site / page_name("task", "paper")).read_text()
-    assert task.count("the same models as") == 2  # each of the two rows names the other
+    assert task.count(">the same models as") == 2  # each of the two rows names the other
 
 
 def test_a_partial_entry_names_only_the_ranked_tasks_it_leaves_out(tmp_path):

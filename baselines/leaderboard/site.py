@@ -819,7 +819,7 @@ def _same_note(payload: dict[str, Any], m: dict[str, Any], task: str) -> str:
     if not same:
         return ""
     links = ", ".join(f'<a href="{page_name("entry", n)}">{_e(n)}</a>' for n in same)
-    return f"the same models as {links} (its runs, entered again), so the same episodes"
+    return f"the same models as {links} (the same runs in two entries), so the same episodes"
 
 
 def _status_note(m: dict[str, Any]) -> str:
