@@ -484,7 +484,7 @@ def test_the_board_says_what_a_learned_entry_was_trained_with(tmp_path):
     assert rows == {"student": "oracle-fast", "student-small": "oracle-fast (small)", "ppo": "none",
                     "greedy": "–"}, rows
     index = (tmp_path / "site" / "index.html").read_text()
-    assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wide wrap">' in index
+    assert '<button type="button">teacher</button>' in index and '<td data-v="oracle-fast" class="wrap">' in index
     # The learned entries by library: one row each (the heuristic greedy has none), its per-task budget and wall time.
     library = md.split("## Learned entries by library")[1].split("\n## ")[0]
     rows = [line.split(" | ") for line in library.splitlines() if line.startswith("| stable-baselines3")]

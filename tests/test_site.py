@@ -558,8 +558,9 @@ def test_an_outside_entry_page_reproduces_as_shown_from_the_board_checkout(tmp_p
     (theirs / "run0").mkdir(parents=True)
     (theirs / "constpolicy.py").write_text(_OUTSIDE_POLICY)
     (theirs / "run0" / "speed.json").write_text('{"v": 0.3}')
-    clone = tmp_path / "clone"
+    clone = tmp_path / "clone"  # a checkout of the board: evaluate.py at its root
     (clone / "leaderboard" / "entries").mkdir(parents=True)
+    (clone / "evaluate.py").symlink_to(ROOT / "evaluate.py")
     shutil.copy(ROOT / ENTRIES / "greedy.json", clone / "leaderboard" / "entries")
 
     def run(*args: str, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -574,19 +575,20 @@ def test_an_outside_entry_page_reproduces_as_shown_from_the_board_checkout(tmp_p
     proc = run(sys.executable, str(ROOT / "evaluate.py"), "--submit", str(theirs / "const.json"), "--entries",
                "leaderboard/entries", "--out", ".", "--workers", "1", cwd=clone, env={"PYTHONPATH": str(theirs)})
     assert proc.returncode == 0, proc.stderr
-    page = (clone / "site" / page_name("entry", "const")).read_text()
+    site = clone / "leaderboard" / "site"
+    page = (site / page_name("entry", "const")).read_text()
     assert "the policy is not trained" not in page and "Not recorded." in page  # a learned entry, trained elsewhere
     rule = re.search(r"<dt>checkpoint rule</dt><dd>(.*?)</dd>", page).group(1)
     assert "best_model.zip" not in rule and "not written by train.py" in rule, rule
     for href in re.findall(r'href="(\.\./[^"#]+)"', page):  # the entry, its models and its kept code
-        assert (clone / "site" / href).exists(), href
-    assert 'href="../leaderboard/policies/const/"' in page
+        assert (site / href).exists(), href
+    assert 'href="../policies/const/"' in page
     cmd = html.unescape(re.search(r'<code class="reproduce">(.*?)</code>', page, re.S).group(1))
     assert cmd.startswith("PYTHONPATH=leaderboard/policies/const python evaluate.py --leaderboard"), cmd
     assert "'\"'\"'" not in cmd and "\"the group's constant speed, its own 'checkpoint'\"" in cmd, cmd
-    # Run as shown, in a shell from the board's root (evaluate.py named by its path here); the policy's own folder
-    # is not on PYTHONPATH.
-    here = cmd.replace("python evaluate.py", f"{shlex.quote(sys.executable)} {shlex.quote(str(ROOT / 'evaluate.py'))}")
+    # Run as shown, in a shell from the checkout's root (python: this interpreter); the policy's own folder is not
+    # on PYTHONPATH.
+    here = cmd.replace("python evaluate.py", f"{shlex.quote(sys.executable)} evaluate.py")
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = subprocess.run(["bash", "-c", here], cwd=clone, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr

@@ -500,8 +500,7 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
     write_site(payload, board / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
-               entries=entries_label(entries_dir, out), figures=figures,
-               site=entries_label(entries_dir, out, board / "site"))
+               entries=entries_label(entries_dir, out), figures=figures)
     return payload
 
 

@@ -867,36 +867,34 @@ def find_archives(root: str | Path, current: str) -> dict[str, dict[str, Any]]:
     return out
 
 
-def entries_label(entries_dir: str | Path, out: str | Path, path: str | Path | None = None) -> str:
-    """``entries_dir`` (or ``path``) as the site's commands and links name it: from the checkout's root (the folder
-    holding evaluate.py above ``entries_dir``), else from ``out``; never from the working directory, so that the
-    pages do not depend on it."""
+def entries_label(entries_dir: str | Path, out: str | Path) -> str:
+    """``entries_dir`` as the site's commands name it: from the checkout's root (the folder holding evaluate.py
+    above it), else from ``out``; never from the working directory, so that the pages do not depend on it."""
     entries_dir = Path(entries_dir).resolve()
     root = next((p for p in entries_dir.parents if (p / "evaluate.py").is_file()), Path(out).resolve())
-    return Path(os.path.relpath(Path(path).resolve() if path is not None else entries_dir, root)).as_posix()
+    return Path(os.path.relpath(entries_dir, root)).as_posix()
 
 
 def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dict[str, Any]] | None = None,
-               entries: str = DEFAULT_ENTRIES, figures: str | Path | None = None,
-               site: str | None = None) -> list[Path]:
+               entries: str = DEFAULT_ENTRIES, figures: str | Path | None = None) -> list[Path]:
     """Write the site for ``payload`` (leaderboard.json's content) into ``out``; stale pages are removed.
 
     Args:
         payload: what ``build`` wrote to leaderboard.json.
         out: the site folder (``leaderboard/site``; an archived board's is ``leaderboard/<suite>/site``).
         archives: suite name -> built payload of each older suite, for its archive page.
-        entries: the entries folder from the repository's root, for the pages' commands and links.
+        entries: the entries folder from the repository's root, for the pages' commands and links (which take
+            the site to be the folder ``site`` beside it, as in a checkout: ``leaderboard/site`` beside
+            ``leaderboard/entries``, so that the pages do not depend on where they are written).
         figures: the folder of the board's PNG figures; its performance profile is copied into the site,
             which then stands alone (None: no profile).
-        site: ``out`` from the repository's root, for the links to the entries' files and the docs (None:
-            ``site`` in the entries folder's parent, ``leaderboard/site`` for ``leaderboard/entries``).
 
     Returns:
         The files written, sorted.
     """
     # As leaderboard.json holds it (sorted keys), so that the site from build() and from the file agree.
     payload = json.loads(json.dumps(payload, sort_keys=True))
-    site = site or posixpath.join(posixpath.dirname(entries) or ".", "site")
+    site = posixpath.join(posixpath.dirname(entries) or ".", "site")  # from the repository's root
     archives = {k: json.loads(json.dumps(v, sort_keys=True)) for k, v in sorted((archives or {}).items())}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
