@@ -8,6 +8,7 @@ shown in raw J.
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 from dataclasses import dataclass, field
@@ -16,16 +17,17 @@ from typing import Any
 
 import numpy as np
 
+from baselines.evaluation.registry import policy_class
 from baselines.files import atomic_path, write_atomic
 from baselines.leaderboard import axis, stats
 from baselines.leaderboard.bases import BASE_BOOTSTRAP, paired_gain, residual_settings_of, rule_settings, same_rule
 from baselines.leaderboard.entries import EntryError, information, load_entry, reference_entry, teacher_label
 from baselines.leaderboard.palette import colour
 from baselines.leaderboard.references import load_references, ranking
-from baselines.leaderboard.site import entries_label, find_archives, fixed, write_site
+from baselines.leaderboard.site import entries_label, find_archives, fixed, rank_order, write_site
 from baselines.leaderboard.suite import DEFAULT_SUITE, Suite, load_suite
 
-__all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_scores", "outputs",
+__all__ = ["BOOTSTRAP", "FIGURES", "Method", "board_folder", "build", "entry_scores", "outputs", "profile_figure",
            "reference_entry_paths", "refuse_existing", "write_reference_entries"]
 
 # Published tables: rliable's default replicate counts; the seed is part of the output.
@@ -33,7 +35,9 @@ BOOTSTRAP = {"seed": 0, "reps": 50_000, "poi_reps": 2_000, "confidence": 0.95}
 TRACKS = ("learned", "heuristic", "planner")
 SHIPPED_PPO = "ppo"
 _METRICS = ("J_hard", "energy", "m_bar", "n_bar")
+_TRACK_STYLE = {"learned": "-", "heuristic": "--", "planner": "-."}  # the profile's lines: track by style
 _README_MARKS = ("<!-- leaderboard:top -->", "<!-- /leaderboard:top -->")
+_ROOT = Path(__file__).resolve().parents[2]  # the repository's root, that the project's code files are named from
 
 
 @dataclass
@@ -312,7 +316,8 @@ def _top_rows(methods: list[Method]) -> str:
     return "\n".join(out)
 
 
-def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str], out: Path) -> None:
+def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str], out: Path,
+             payload: dict[str, Any]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -332,8 +337,11 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
                 ax.axvspan(b0, b1, color="0.95", lw=0, zorder=0)
         for y, m in enumerate(agg):
             a = m.aggregates[name]
-            ax.plot(a["ci"], [y, y], lw=6, color=colors[m.name], alpha=0.6, solid_capstyle="butt")
-            ax.plot([a["point"]], [y], "k|", ms=12)
+            ax.plot(a["ci"], [y, y], lw=7, color=colors[m.name], alpha=0.75, solid_capstyle="butt")
+            # A square of the bar's height under the point: an interval narrower than it shows as the square (its
+            # colour, never a bare tick); the point a black tick on it.
+            ax.plot([a["point"]], [y], "s", ms=7, mfc=colors[m.name], mew=0, alpha=0.75)
+            ax.plot([a["point"]], [y], "|", ms=11, mew=1.5, color="k")
             if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
                 inwards = a["point"] < 0
                 ax.annotate(axis.label(a["point"], a["ci"]), (a["ci"][1] if inwards else a["ci"][0], y),
@@ -348,47 +356,89 @@ def _figures(methods: list[Method], suite: Suite, means: dict, ranked: list[str]
         ax.grid(axis="x", alpha=0.3)
         ax.set_xlabel("oracle-normalised score")
     axes[0].set_yticks(range(len(agg)), [f"{m.name} ({m.unit})" for m in agg])
-    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)}); shaded: the axis "
-                 f"is logarithmic beyond ±{axis.tick_label(axis.LINEAR)}", fontsize=10)
+    fig.suptitle(f"{suite.name}: 95 % bootstrap intervals over ranked tasks ({', '.join(ranked)}), at least a square "
+                 "wide; black tick: the estimate;\nshaded: the axis is logarithmic beyond "
+                 f"±{axis.tick_label(axis.LINEAR)}", fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "interval_estimates.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
-    taus = np.linspace(-1.0, 1.5, 101)
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for m in agg:
-        # Episodes of every run for every method, so the curves compare like with like.
-        episodes = [stats.normalised(m.j[t], *(means[t][a] for a in suite.anchors)).ravel() for t in ranked]
-        ax.plot(taus, stats.performance_profile(episodes, taus), color=colors[m.name],
-                label=f"{m.name} ({m.runs} run{'s' if m.runs > 1 else ''})")
-    ax.set_xlabel("oracle-normalised score τ of an episode")
-    ax.set_ylabel("fraction of test episodes with score > τ")
-    ax.set_title(f"Performance profile, ranked tasks of {suite.name}", fontsize=10)
-    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig = profile_figure(payload)
     with atomic_path(out / "performance_profile.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
 
+    # Raw J spans a decade and more (the oracle near 50, random near 500 to 1900): a logarithmic axis (axis.log_bounds),
+    # so that the best entries are not squeezed into the first bar's width. Each entry: its mean, and ± sd as a line.
     tasks = list(suite.tasks)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 0.32 * len(methods) + 1.8))
-    for ax, t in zip(axes, tasks):
+    cols = 2
+    nrows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(11, nrows * (0.3 * len(methods) + 1.3)), squeeze=False)
+    for ax in axes.flat[len(tasks):]:
+        ax.set_visible(False)
+    for ax, t in zip(axes.flat, tasks):
         rows = sorted((m for m in methods if t in m.j), key=lambda m: -m.aggregates["per_task"][t]["J_hard_mean"])
-        for y, m in enumerate(rows):
-            p = m.aggregates["per_task"][t]
-            ax.barh(y, p["J_hard_mean"], xerr=p["J_hard_sd"], color=colors[m.name], alpha=0.8, ecolor="0.3")
+        ps = [m.aggregates["per_task"][t] for m in rows]
+        lo, hi = axis.log_bounds(min(p["J_hard_mean"] for p in ps) / 1.25,
+                                 max(p["J_hard_mean"] + p["J_hard_sd"] for p in ps))
+        for y, (m, p) in enumerate(zip(rows, ps)):
+            ax.plot([max(p["J_hard_mean"] - p["J_hard_sd"], lo), p["J_hard_mean"] + p["J_hard_sd"]], [y, y],
+                    color="0.35", lw=1.0)
+            ax.plot([p["J_hard_mean"]], [y], "o", ms=6, mfc=colors[m.name], mec="k", mew=0.6)
+        ax.set_xscale("log")
+        ax.set_xlim(lo, hi)
+        ticks = axis.log_ticks(lo, hi)
+        ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_yticks(range(len(rows)), [m.name for m in rows], fontsize=8)
+        ax.set_ylim(-0.7, len(rows) - 0.3)
         for ref, ls in ((suite.anchors[0], "--"), (suite.anchors[1], ":")):
             ax.axvline(means[t][ref], color="k", ls=ls, lw=0.8)
         ax.set_title(f"{t} ({'ranked' if t in ranked else 'not ranked'})", fontsize=10)
-        ax.set_xlabel("hard J")
-    fig.suptitle("Raw J per task, mean ± sd over test episodes (dashed: greedy, dotted: oracle)", fontsize=10)
+        ax.set_xlabel("hard J (log scale)")
+        ax.grid(axis="x", alpha=0.3)
+    fig.suptitle("Raw J per task: mean (dot) ± sd (line) over test episodes (dashed: greedy, dotted: oracle)",
+                 fontsize=10)
     fig.tight_layout()
     with atomic_path(out / "per_task_J.png") as tmp:
         fig.savefig(tmp, bbox_inches="tight", pad_inches=0.1, **save)
     plt.close(fig)
+
+
+def profile_figure(payload: dict[str, Any]) -> Any:
+    """The performance profile of the ranked entries of ``payload`` (leaderboard.json's content), a matplotlib figure.
+
+    One line per entry, in the board's order (``site.rank_order``: the legend reads as the table), styled by
+    track; each curve pools the episodes of every run (so the curves compare like with like), each task weighted
+    equally; τ runs from −1 to the best episode's score, so that every curve, the oracle's too, ends at 0.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    zero, one, means, ranked = (payload["score"]["zero"], payload["score"]["one"], payload["reference_means"],
+                                payload["ranked_tasks"])
+    rows = [m for m in rank_order(payload["methods"]) if m["ranked"]]
+    episodes = {m["name"]: [stats.normalised([r["J_hard"] for r in payload["episodes"]["entries"][m["name"]]
+                                              if r["task"] == t], means[t][zero], means[t][one]) for t in ranked]
+                for m in rows}
+    top = max(float(e.max()) for eps in episodes.values() for e in eps)
+    taus = np.linspace(-1.0, np.ceil(top * 10) / 10, 201)
+    fig, ax = plt.subplots(figsize=(7.2, 4.6))
+    for m in rows:
+        ax.plot(taus, stats.performance_profile(episodes[m["name"]], taus), color=colour(m["name"], m["track"]),
+                ls=_TRACK_STYLE.get(m["track"], ":"), lw=1.6,
+                label=f"{m['name']} ({m['runs']} run{'s' if m['runs'] > 1 else ''})")
+    ax.set_xlim(taus[0], taus[-1])
+    ax.set_xlabel(f"{one}-normalised score τ of an episode")
+    ax.set_ylabel("fraction of test episodes with score > τ")
+    ax.set_title(f"Performance profile, ranked tasks of {payload['suite']} (line style: track)", fontsize=10)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
 
 
 FIGURES = ("interval_estimates.png", "performance_profile.png", "per_task_J.png")
@@ -494,9 +544,11 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
         "score": suite.raw["score"], "bootstrap": BOOTSTRAP, "ranked_tasks": ranked, "unranked_tasks": unranked,
         "test_seeds": {t: [suite.task(t).test.first, suite.task(t).test.last] for t in suite.tasks},
         "reference_means": {t: {p: _r(v) for p, v in d.items()} for t, d in means.items()},
+        "task_definitions": {t: _task_definition(suite, t) for t in suite.tasks},
         "methods": [{"name": m.name, "file": m.file, "track": m.track, "status": m.status, "runs": m.runs,
                      "ranked": m.ranked, "teacher": m.teacher, "method": m.entry["method"],
-                     "training": m.entry["training"],
+                     "training": m.entry["training"], "training_curves": _training_curves(m, Path(entries_dir)),
+                     "code_file": _code_file(m.entry["method"]),
                      "evaluation": m.entry["evaluation"], "artefacts": m.entry["artefacts"], **m.aggregates}
                     for m in methods],
         "episodes": {"entries": {m.name: m.entry["episodes"] for m in methods},
@@ -506,13 +558,48 @@ def build(entries_dir: str | Path, out: str | Path, readme: str | Path | None = 
     figures = board / "figures"
     write_atomic(out / "LEADERBOARD.md", _markdown(suite, methods, means, ranked, unranked,
                                                    Path(os.path.relpath(figures, out)).as_posix()))
-    _figures(methods, suite, means, ranked, figures)
+    _figures(methods, suite, means, ranked, figures, payload)
     if readme is not None:
         _update_readme(Path(readme), _top_rows(methods))
     # Older suites' boards sit beside the entries folder (leaderboard/<suite>/leaderboard.json).
     write_site(payload, board / "site", find_archives(Path(entries_dir).resolve().parent, suite.name),
                entries=entries_label(entries_dir, out), figures=figures)
     return payload
+
+
+# The game's fields a reader needs to tell the tasks apart (the suite file pins every field).
+_GAME_FIELDS = ("n_agents", "n_targets", "n_observers", "workspace_size", "t0", "tf", "dt", "max_speed",
+                "agent_range", "observer_range", "target_model", "initial_positions", "w_energy", "w_missed",
+                "w_detect")
+
+
+def _task_definition(suite: Suite, task: str) -> dict[str, Any]:
+    """What the site shows of a task's game: the suite's description, start and the main ``PEConfig`` fields."""
+    raw = suite.raw["tasks"][task]
+    return {"description": raw["description"], "start": raw["start"],
+            "config": {k: raw["config"][k] for k in _GAME_FIELDS if k in raw["config"]}}
+
+
+def _code_file(method: dict[str, Any]) -> str | None:
+    """The source file of a project policy's class, from the repository's root; None for an outside policy (its
+    code is ``method.code``)."""
+    if method.get("code"):
+        return None
+    cls = policy_class(method["policy"])
+    return Path(inspect.getsourcefile(cls)).resolve().relative_to(_ROOT).as_posix()
+
+
+def _training_curves(m: Method, entries_dir: Path) -> dict[str, list[list[list[float]]]]:
+    """Per task, each run's dev-seed evaluations during training as [agent-steps, mean J] pairs, read from the
+    ``evaluations.json`` that train.py writes in a model folder (hashed with the artefacts); {} without one."""
+    curves: dict[str, list[list[list[float]]]] = {}
+    for art in sorted(m.entry["artefacts"], key=lambda a: (a["run"], a["task"] or "")):
+        if "evaluations.json" not in art["sha256"]:
+            continue
+        ev = json.loads((entries_dir / art["path"] / "evaluations.json").read_text())
+        for task in [art["task"]] if art["task"] else list(m.j):
+            curves.setdefault(task, []).append([[int(h["timesteps"]), _r(h["J_mean"], 3)] for h in ev["history"]])
+    return curves
 
 
 def _update_readme(path: Path, table: str) -> None:

@@ -1,7 +1,7 @@
 """The leaderboard as a static web site, written from the payload ``build`` writes to leaderboard.json.
 
 Pages: ``index.html`` (every entry in one table, sortable by each column and filterable by track and by
-use of privileged information, with the interval plot), ``task-<task>.html`` (raw J, E, m̄, n̄ per
+information (observations or privileged), with the interval plot), ``task-<task>.html`` (raw J, E, m̄, n̄ per
 method), ``entry-<method>.html`` (method, training, evaluation, artefact hashes, the commands that
 reproduce and verify it, per-task numbers) and ``archive-<suite>.html`` for each older suite whose built
 board lies at ``leaderboard/<suite>/leaderboard.json``. Plots are SVG drawn here; the JavaScript is one
@@ -14,10 +14,12 @@ from __future__ import annotations
 import hashlib
 import html
 import json
+import math
 import os
 import posixpath
 import re
 import shlex
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +28,8 @@ from baselines.leaderboard import axis
 from baselines.leaderboard.entries import INFORMATION, information, teacher_label
 from baselines.leaderboard.palette import colour
 
-__all__ = ["entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name", "task_svg",
-           "write_site"]
+__all__ = ["MIN_BAR", "entries_label", "entry_commands", "find_archives", "fixed", "interval_svg", "page_name",
+           "rank_order", "task_svg", "training_svg", "write_site"]
 
 _AGGS = (("IQM", "IQM"), ("mean", "mean"), ("optimality_gap", "optimality gap"))
 _TRACKS = ("learned", "heuristic", "planner")
@@ -110,7 +112,8 @@ def _swatch(m: dict[str, Any]) -> str:
     return f'<span class="swatch" style="background:{colour(m["name"], m["track"])}"></span>'
 
 
-def _rank_order(methods: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def rank_order(methods: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The board's order: ranked entries by IQM, best first (ties by name), then the unranked by name."""
     ranked = sorted((m for m in methods if m["ranked"]), key=lambda m: (-m["IQM"]["point"], m["name"]))
     return ranked + sorted((m for m in methods if not m["ranked"]), key=lambda m: m["name"])
 
@@ -119,18 +122,24 @@ def _episodes_per_run(m: dict[str, Any], tasks: list[str]) -> int:
     return sum(m["per_task"][t]["episodes"] for t in tasks if t in m["per_task"]) // m["runs"]
 
 
+def _th(label: str, kind: str, best: str = "") -> str:
+    """A sortable column's header; ``best`` ("high" or "low") is the direction of its first click."""
+    return (f'<th data-type="{kind}"' + (f' data-best="{best}"' if best else "") + ' aria-sort="none">'
+            f'<button type="button">{_e(label)}</button></th>')
+
+
 def _board_table(payload: dict[str, Any], link: bool) -> str:
     """The main table: one row per entry, ranked by IQM (unranked entries last, without aggregates)."""
-    # The scores first; a phone shows rank, method and IQM with its interval (the "wide" columns are hidden).
-    cols = [("rank", "num", ""), ("method", "text", ""), ("IQM", "num", ""), ("mean", "num", "wide"),
-            ("optimality gap", "num", "wide"), ("CI unit", "text", "wide"), ("track", "text", "wide"),
-            ("information", "text", "wide"), ("P(>greedy)", "num", "wide"), ("P(>ppo)", "num", "wide"),
-            ("runs × episodes", "num", "wide"), ("teacher", "text", "wide"), ("status", "text", "wide")]
-    head = "".join(f'<th data-type="{kind}"' + (f' class="{cls}"' if cls else "") + f' aria-sort="none">'
-                   f'<button type="button">{_e(label)}</button></th>' for label, kind, cls in cols)
+    # The scores first; on a phone the table scrolls sideways under a sticky rank and method. A numeric column's
+    # first click sorts it best first: "high" (IQM, mean, P) descending, "low" (rank, optimality gap) ascending.
+    cols = [("rank", "num", "low"), ("method", "text", ""), ("IQM", "num", "high"), ("mean", "num", "high"),
+            ("optimality gap", "num", "low"), ("CI unit", "text", ""), ("track", "text", ""),
+            ("information", "text", ""), ("P(>greedy)", "num", "high"), ("P(>ppo)", "num", "high"),
+            ("runs × episodes", "num", "high"), ("teacher", "text", ""), ("status", "text", "")]
+    head = "".join(_th(label, kind, best) for label, kind, best in cols)
     rows = []
     rank = 0
-    for i, m in enumerate(_rank_order(payload["methods"])):
+    for i, m in enumerate(rank_order(payload["methods"])):
         priv = information(m["method"])
         if m["ranked"]:
             rank += 1
@@ -138,18 +147,18 @@ def _board_table(payload: dict[str, Any], link: bool) -> str:
         runs_eps = f'{m["runs"]} × {_episodes_per_run(m, payload["ranked_tasks"])}'
         status = m["status"] if m["ranked"] else f'not ranked ({m["status"]})'  # "partial" says why
         cells = [
-            (str(rank) if m["ranked"] else "", str(rank) if m["ranked"] else "–", "num"),
-            (m["name"], _swatch(m) + name, ""),
-            *[(_sortkey(m.get(k)), _interval(m.get(k)), "num" if k == "IQM" else "num wide") for k, _ in _AGGS],
-            (m.get("ci_unit", ""), _e(m.get("ci_unit", "–")), "wide"),
-            (m["track"], _e(m["track"]), "wide"),
-            (priv, priv, "wide"),
-            (_sortkey(m.get("P(>greedy)")), _interval(m.get("P(>greedy)"), 2), "num wide"),
-            (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num wide"),
-            (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num wide"),
+            (str(rank) if m["ranked"] else "", str(rank) if m["ranked"] else "–", "num stick1"),
+            (m["name"], _swatch(m) + name, "stick2"),
+            *[(_sortkey(m.get(k)), _interval(m.get(k)), "num") for k, _ in _AGGS],
+            (m.get("ci_unit", ""), _e(m.get("ci_unit", "–")), ""),
+            (m["track"], _e(m["track"]), ""),
+            (priv, priv, ""),
+            (_sortkey(m.get("P(>greedy)")), _interval(m.get("P(>greedy)"), 2), "num"),
+            (_sortkey(m.get("P(>ppo)")), _interval(m.get("P(>ppo)"), 2), "num"),
+            (str(m["runs"] * 100_000 + _episodes_per_run(m, payload["ranked_tasks"])), runs_eps, "num"),
             # absent from boards built before it; wraps: a teacher of some tasks names them ("oracle-fast (small)")
-            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wide wrap"),
-            (status, _e(status), "wide wrap"),
+            (m.get("teacher") or "", _e(m.get("teacher") or "–"), "wrap"),
+            (status, _e(status), "wrap"),
         ]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
         rows.append(f'<tr data-i="{i}" data-track="{_e(m["track"])}" data-priv="{priv}">{tds}</tr>')
@@ -182,8 +191,32 @@ def _intro(payload: dict[str, Any]) -> str:
         f"<p>IQM, mean and optimality gap (γ = 1) over the ranked tasks, each with its {100 * b['confidence']:.0f} % "
         f"stratified percentile bootstrap interval in brackets ({b['reps']} replicates, seed {b['seed']}). "
         "<b>CI unit</b> says what is resampled: training runs (learned methods) or episodes (one-run policies). "
-        "P(>X): probability of improvement over X. Click a column's header to sort by it.</p>\n"
+        "P(>X): probability of improvement over X. Click a column's header to sort it, best first; click again to "
+        "reverse. The <a href=\"index.html#glossary\">glossary</a> says what each column means.</p>\n"
+        + _iqm_note(payload)
     )
+
+
+def _iqm_note(payload: dict[str, Any]) -> str:
+    """Why the score's "one" (the oracle) has an IQM other than 1 while its s is 1 on every task, in its numbers."""
+    one = payload["score"]["one"]
+    m = next((m for m in payload["methods"] if m["name"] == one and m["ranked"]), None)
+    records = payload.get("episodes", {}).get("entries", {}).get(one)
+    if m is None or not records or m["ci_unit"] != "episodes":
+        return ""
+    zero, means = payload["score"]["zero"], payload["reference_means"]
+    scores = sorted((means[r["task"]][zero] - r["J_hard"]) / (means[r["task"]][zero] - means[r["task"]][one])
+                    for r in records if r["task"] in payload["ranked_tasks"])
+    counts = ", ".join(f"{_e(t)} {m['per_task'][t]['episodes']}" for t in payload["ranked_tasks"])
+    iqm = _num(m["IQM"]["point"])
+    return (f'<details id="iqm-note"><summary>Why {_e(one)}\'s IQM is {iqm} while its s is 1.000 on every task'
+            f"</summary><p>A task's s is the mean score of the entry's test episodes there, and {_e(one)}'s mean is "
+            "the score's 1 by definition. The IQM is not a mean of the per-task s: it pools the units of every "
+            "ranked task (episodes for a one-run policy; for a learned entry, each run's mean s per task), drops the "
+            f"lowest and the highest quarter, and averages the middle half. {_e(one)}'s {len(scores)} pooled "
+            f"episodes ({counts}) are skewed: a few score far below 1 (the lowest {_num(scores[0], 2)}), so its "
+            f"median episode scores {_num(statistics.median(scores))} and the middle half averages {iqm}.</p>"
+            "</details>\n")
 
 
 # --- SVG plots, drawn here so that the bytes depend on the numbers only (no renderer version)
@@ -201,35 +234,47 @@ def _svg(width: float, height: float, body: list[str], label: str) -> str:
             f'<rect width="{width:.0f}" height="{height:.0f}" fill="#ffffff"/>\n' + "\n".join(body) + "\n</svg>\n")
 
 
-def interval_svg(payload: dict[str, Any]) -> str:
-    """The interval estimates of the ranked entries, one panel per aggregate (SVG text)."""
-    rows = [m for m in _rank_order(payload["methods"]) if m["ranked"]]
+MIN_BAR = 6.0  # px: an interval narrower than this is drawn this wide, centred on its point
+
+
+def interval_svg(payload: dict[str, Any], stacked: bool = False) -> str:
+    """The interval estimates of the ranked entries, one panel per aggregate, side by side or ``stacked`` (SVG).
+
+    Each interval is a bar in the entry's colour, drawn at least ``MIN_BAR`` px wide (centred on its point), so
+    that a narrow one still shows its colour; the point estimate is a black tick on it.
+    """
+    rows = [m for m in rank_order(payload["methods"]) if m["ranked"]]
     labels = [f'{m["name"]} ({m["ci_unit"]})' for m in rows]
     left = 12 + max((_text_width(s) for s in labels), default=40)
     panel, gap, top, row_h = 280.0, 24.0, 34.0, 26.0
-    width = left + 3 * panel + 2 * gap + 12
-    height = top + row_h * len(rows) + 58
+    block = top + row_h * len(rows) + 44  # a panel's height with its title and axis
+    width = left + (panel if stacked else 3 * panel + 2 * gap) + 12
+    height = (3 * block if stacked else block) + 28
     out = []
-    for y, s in enumerate(labels):
-        out.append(f'<text x="{left - 8:.1f}" y="{top + row_h * (y + 0.5) + 4:.1f}" text-anchor="end">{_e(s)}</text>')
     for k, (agg, title) in enumerate(_AGGS):
+        x0 = left if stacked else left + k * (panel + gap)
+        y0 = k * block if stacked else 0.0
+        if stacked or k == 0:
+            for y, s in enumerate(labels):
+                out.append(f'<text x="{left - 8:.1f}" y="{y0 + top + row_h * (y + 0.5) + 4:.1f}" '
+                           f'text-anchor="end">{_e(s)}</text>')
         lo, hi = axis.window(agg, [v for m in rows for v in (m[agg]["point"], *(m[agg].get("ci") or ()))])
-        x0 = left + k * (panel + gap)
         a0, a1 = float(axis.squash(lo)), float(axis.squash(hi))
 
         def sx(v: float, x0: float = x0, a0: float = a0, a1: float = a1) -> float:
             return x0 + (float(axis.squash(v)) - a0) / (a1 - a0) * panel
 
-        bottom = top + row_h * len(rows)
-        out.append(f'<text x="{x0 + panel / 2:.1f}" y="20" text-anchor="middle" font-weight="600">{_e(title)}</text>')
+        ytop, bottom = y0 + top, y0 + top + row_h * len(rows)
+        out.append(f'<text x="{x0 + panel / 2:.1f}" y="{y0 + 20:.1f}" text-anchor="middle" font-weight="600">'
+                   f'{_e(title)}</text>')
         for b0, b1 in ((lo, -axis.LINEAR), (axis.LINEAR, hi)):  # the logarithmic parts, shaded
             if b0 < b1:
-                out.append(f'<rect x="{sx(b0):.1f}" y="{top:.1f}" width="{sx(b1) - sx(b0):.1f}" '
-                           f'height="{bottom - top:.1f}" fill="#f2f2f2"/>')
-        out.append(f'<rect x="{x0:.1f}" y="{top:.1f}" width="{panel:.1f}" height="{bottom - top:.1f}" fill="none" '
+                out.append(f'<rect x="{sx(b0):.1f}" y="{ytop:.1f}" width="{sx(b1) - sx(b0):.1f}" '
+                           f'height="{bottom - ytop:.1f}" fill="#f2f2f2"/>')
+        out.append(f'<rect x="{x0:.1f}" y="{ytop:.1f}" width="{panel:.1f}" height="{bottom - ytop:.1f}" fill="none" '
                    'stroke="#888"/>')
         ref = 1.0 if agg == "optimality_gap" else 0.0
-        out.append(f'<line x1="{sx(ref):.1f}" y1="{top:.1f}" x2="{sx(ref):.1f}" y2="{bottom:.1f}" stroke="#aaa" '
+        out.append(f'<line x1="{sx(ref):.1f}" y1="{ytop:.1f}" x2="{sx(ref):.1f}" y2="{bottom:.1f}" stroke="#aaa" '
                    'stroke-dasharray="2 3"/>')
         for t in axis.ticks(lo, hi):
             out.append(f'<line x1="{sx(t):.1f}" y1="{bottom:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" '
@@ -239,87 +284,241 @@ def interval_svg(payload: dict[str, Any]) -> str:
         out.append(f'<text x="{x0 + panel / 2:.1f}" y="{bottom + 32:.1f}" text-anchor="middle" font-size="11">'
                    "oracle-normalised score</text>")
         for y, m in enumerate(rows):
-            a, c, cy = m[agg], colour(m["name"], m["track"]), top + row_h * (y + 0.5)
+            a, c, cy = m[agg], colour(m["name"], m["track"]), ytop + row_h * (y + 0.5)
             ci_lo, ci_hi = a["ci"] if a.get("ci") else (a["point"], a["point"])
-            out.append(f'<line x1="{sx(ci_lo):.1f}" y1="{cy:.1f}" x2="{sx(ci_hi):.1f}" y2="{cy:.1f}" stroke="{c}" '
-                       'stroke-opacity="0.65" stroke-width="9"/>')
-            out.append(f'<line x1="{sx(a["point"]):.1f}" y1="{cy - 8:.1f}" x2="{sx(a["point"]):.1f}" '
-                       f'y2="{cy + 8:.1f}" stroke="#000" stroke-width="1.5"/>')
+            x1, x2, xp = sx(ci_lo), sx(ci_hi), sx(a["point"])
+            if x2 - x1 < MIN_BAR:  # too narrow to see: MIN_BAR wide around the point, inside the panel
+                x1 = min(max(xp - MIN_BAR / 2, x0), x0 + panel - MIN_BAR)
+                x2 = x1 + MIN_BAR
+            out.append(f'<line x1="{x1:.1f}" y1="{cy:.1f}" x2="{x2:.1f}" y2="{cy:.1f}" stroke="{c}" '
+                       'stroke-opacity="0.75" stroke-width="10"/>')
+            out.append(f'<line x1="{xp:.1f}" y1="{cy - 7:.1f}" x2="{xp:.1f}" y2="{cy + 7:.1f}" stroke="#000" '
+                       'stroke-width="1.5"/>')
             if axis.far(a["point"]):  # hard to read off the logarithmic part: the value beside it, inwards
-                anchor, tx = ("start", sx(ci_hi) + 5) if a["point"] < 0 else ("end", sx(ci_lo) - 5)
+                anchor, tx = ("start", x2 + 5) if a["point"] < 0 else ("end", x1 - 5)
                 out.append(f'<text x="{tx:.1f}" y="{cy + 4:.1f}" text-anchor="{anchor}" font-size="10">'
                            f'{_e(axis.label(a["point"], a.get("ci")))}</text>')
+    out.append(f'<text x="{left:.1f}" y="{height - 20:.1f}" font-size="11" fill="#555">Bars: 95 % intervals (at '
+               f"least {MIN_BAR:.0f} px wide); black tick: the estimate.</text>")
     out.append(f'<text x="{left:.1f}" y="{height - 6:.1f}" font-size="11" fill="#555">Shaded: the axis is '
-               f"logarithmic beyond ±{_e(axis.tick_label(axis.LINEAR))} (linear between).</text>")
+               f"logarithmic beyond ±{_e(axis.tick_label(axis.LINEAR))}.</text>")
     return _svg(width, height, out, f"{payload['suite']}: interval estimates over the ranked tasks")
 
 
 def task_svg(payload: dict[str, Any], task: str) -> str:
-    """Raw hard J (mean ± sd over test episodes) of every method on ``task``, with the references (SVG)."""
+    """Raw hard J of every method on ``task`` on a logarithmic axis: the mean (a dot) ± sd over test episodes (a
+    line), with the references as vertical lines and each mean written in a column right of the plot (SVG)."""
     rows = sorted((m for m in payload["methods"] if task in m["per_task"]),
                   key=lambda m: (m["per_task"][task]["J_hard_mean"], m["name"]))
     left = 12 + max((_text_width(m["name"]) for m in rows), default=40)
-    plot, top, row_h = 520.0, 14.0, 24.0
-    width, bottom = left + plot + 70, top + row_h * len(rows)
+    plot, top, row_h, values = 360.0, 22.0, 22.0, 56.0
+    width, bottom = left + plot + values, top + row_h * max(len(rows), 1)
     height = bottom + 40
-    hi = max((m["per_task"][task]["J_hard_mean"] + m["per_task"][task]["J_hard_sd"] for m in rows), default=1.0)
-    step = _nice_step(hi)
-    hi = step * (int(hi / step) + 1)
+    ps = [m["per_task"][task] for m in rows] or [{"J_hard_mean": 1.0, "J_hard_sd": 0.0}]
+    lo, hi = axis.log_bounds(min(p["J_hard_mean"] for p in ps) / 1.25,
+                         max(p["J_hard_mean"] + p["J_hard_sd"] for p in ps))
+    l0, l1 = math.log10(lo), math.log10(hi)
 
     def sx(v: float) -> float:
-        return left + max(v, 0.0) / hi * plot
+        return left + (math.log10(min(max(v, lo), hi)) - l0) / (l1 - l0) * plot
 
     out = [f'<rect x="{left:.1f}" y="{top:.1f}" width="{plot:.1f}" height="{bottom - top:.1f}" fill="none" '
-           'stroke="#888"/>']
-    for i in range(int(round(hi / step)) + 1):
-        t = i * step
-        out.append(f'<line x1="{sx(t):.1f}" y1="{bottom:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" stroke="#888"/>')
+           'stroke="#888"/>',
+           f'<text x="{left + plot + 8:.1f}" y="{top - 8:.1f}" font-size="10" fill="#555">J̄</text>']
+    for t in axis.log_ticks(lo, hi):
+        out.append(f'<line x1="{sx(t):.1f}" y1="{top:.1f}" x2="{sx(t):.1f}" y2="{bottom + 4:.1f}" stroke="#ddd"/>')
         out.append(f'<text x="{sx(t):.1f}" y="{bottom + 16:.1f}" text-anchor="middle" font-size="10">{t:g}</text>')
     out.append(f'<text x="{left + plot / 2:.1f}" y="{bottom + 32:.1f}" text-anchor="middle" font-size="11">'
-               "hard J, mean ± sd over test episodes (dashed: greedy, dotted: oracle)</text>")
-    for y, m in enumerate(rows):
-        p, cy = m["per_task"][task], top + row_h * (y + 0.5)
-        c = colour(m["name"], m["track"])
-        out.append(f'<text x="{left - 8:.1f}" y="{cy + 4:.1f}" text-anchor="end">{_e(m["name"])}</text>')
-        out.append(f'<rect x="{left:.1f}" y="{cy - 8:.1f}" width="{sx(p["J_hard_mean"]) - left:.1f}" height="16" '
-                   f'fill="{c}" fill-opacity="0.8"/>')
-        a, b = sx(p["J_hard_mean"] - p["J_hard_sd"]), sx(p["J_hard_mean"] + p["J_hard_sd"])
-        out.append(f'<line x1="{a:.1f}" y1="{cy:.1f}" x2="{b:.1f}" y2="{cy:.1f}" stroke="#333"/>')
-        out.append(f'<text x="{b + 4:.1f}" y="{cy + 4:.1f}" font-size="10">{p["J_hard_mean"]:.1f}</text>')
+               "hard J (log scale): mean ± sd over test episodes; dashed: greedy, dotted: oracle</text>")
     means = payload["reference_means"][task]
     for ref, dash in (("greedy", "5 3"), ("oracle", "2 3")):
         if ref in means:
             x = sx(means[ref])
             out.append(f'<line x1="{x:.1f}" y1="{top:.1f}" x2="{x:.1f}" y2="{bottom:.1f}" stroke="#000" '
                        f'stroke-dasharray="{dash}"/>')
+    for y, m in enumerate(rows):
+        p, cy = m["per_task"][task], top + row_h * (y + 0.5)
+        out.append(f'<text x="{left - 8:.1f}" y="{cy + 4:.1f}" text-anchor="end">{_e(m["name"])}</text>')
+        a, b = sx(p["J_hard_mean"] - p["J_hard_sd"]), sx(p["J_hard_mean"] + p["J_hard_sd"])
+        out.append(f'<line x1="{a:.1f}" y1="{cy:.1f}" x2="{b:.1f}" y2="{cy:.1f}" stroke="#555" stroke-width="1.5"/>')
+        out.append(f'<circle cx="{sx(p["J_hard_mean"]):.1f}" cy="{cy:.1f}" r="5" '
+                   f'fill="{colour(m["name"], m["track"])}" stroke="#000" stroke-width="0.8"/>')
+        out.append(f'<text class="value" x="{left + plot + 8:.1f}" y="{cy + 4:.1f}" font-size="10">'
+                   f'{p["J_hard_mean"]:.1f}</text>')
     return _svg(width, height, out, f"raw J on task {task}")
 
 
 def _nice_step(hi: float) -> float:
     raw = max(hi, 1e-9) / 5
-    mag = 10 ** int(f"{raw:e}".split("e")[1])
+    mag = 10 ** math.floor(math.log10(raw))
     return next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+
+
+def training_svg(m: dict[str, Any], tasks: list[str]) -> str:
+    """Each run's dev-seed evaluations during training (``m["training_curves"]``), one panel per task in
+    ``tasks``' order, two a row; a dot marks each run's best evaluation, the checkpoint train.py keeps (SVG)."""
+    curves = m["training_curves"]
+    order = [t for t in tasks if t in curves] + sorted(set(curves) - set(tasks))
+    pw, ph, left, top, gap_x, gap_y = 250.0, 140.0, 52.0, 26.0, 40.0, 58.0
+    cols = min(2, len(order))
+    width = left + cols * pw + (cols - 1) * (gap_x + left) + 16
+    height = math.ceil(len(order) / cols) * (top + ph + gap_y) + 4
+    c = colour(m["name"], m["track"])
+    out = []
+    for k, task in enumerate(order):
+        x0 = left + (k % cols) * (pw + gap_x + left)
+        y0 = (k // cols) * (top + ph + gap_y) + top
+        runs = curves[task]
+        steps = max((s for run in runs for s, _ in run), default=1) or 1
+        js = [j for run in runs for _, j in run]
+        xstep, ystep = _nice_step(steps), _nice_step(max(js) - min(js) or 1.0)
+        xhi = float(steps)
+        ylo, yhi = ystep * math.floor(min(js) / ystep), ystep * math.ceil(max(js) / ystep)
+        yhi = yhi if yhi > ylo else ylo + ystep
+
+        def sx(v: float, x0: float = x0, xhi: float = xhi) -> float:
+            return x0 + v / xhi * pw
+
+        def sy(v: float, y0: float = y0, ylo: float = ylo, yhi: float = yhi) -> float:
+            return y0 + ph - (v - ylo) / (yhi - ylo) * ph
+
+        out.append(f'<text x="{x0 + pw / 2:.1f}" y="{y0 - 9:.1f}" text-anchor="middle" font-weight="600">'
+                   f'{_e(task)} ({len(runs)} run{"s" if len(runs) > 1 else ""})</text>')
+        out.append(f'<rect x="{x0:.1f}" y="{y0:.1f}" width="{pw:.1f}" height="{ph:.1f}" fill="none" stroke="#888"/>')
+        for i in range(math.floor(xhi / xstep + 1e-9) + 1):
+            v = i * xstep
+            out.append(f'<text x="{sx(v):.1f}" y="{y0 + ph + 14:.1f}" text-anchor="middle" font-size="10">'
+                       f'{v / 1e6:g}</text>')
+        for i in range(round((yhi - ylo) / ystep) + 1):
+            v = ylo + i * ystep
+            out.append(f'<line x1="{x0:.1f}" y1="{sy(v):.1f}" x2="{x0 + pw:.1f}" y2="{sy(v):.1f}" stroke="#eee"/>')
+            out.append(f'<text x="{x0 - 5:.1f}" y="{sy(v) + 3.5:.1f}" text-anchor="end" font-size="10">{v:g}</text>')
+        out.append(f'<text x="{x0 + pw / 2:.1f}" y="{y0 + ph + 30:.1f}" text-anchor="middle" font-size="11">'
+                   "agent-steps (millions)</text>")
+        out.append(f'<text transform="translate({x0 - 40:.1f} {y0 + ph / 2:.1f}) rotate(-90)" text-anchor="middle" '
+                   'font-size="11">dev mean J</text>')
+        for run in runs:
+            pts = " ".join(f"{sx(s):.1f},{sy(j):.1f}" for s, j in run)
+            out.append(f'<polyline class="run" points="{pts}" fill="none" stroke="{c}" stroke-opacity="0.8" '
+                       'stroke-width="1.5"/>')
+            bs, bj = min(run, key=lambda p: p[1])
+            out.append(f'<circle cx="{sx(bs):.1f}" cy="{sy(bj):.1f}" r="3" fill="{c}" stroke="#000" '
+                       'stroke-width="0.6"/>')
+    return _svg(width, height, out, f"training curves of {m['name']}")
 
 
 # --- pages
 
 
-def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]], profile: bool) -> str:
-    tasks = "".join(f'<li><a href="{page_name("task", t)}">{_e(t)}</a> '
-                    f'({"ranked" if t in payload["ranked_tasks"] else "not ranked"}; test seeds '
-                    f'{payload["test_seeds"][t][0]}–{payload["test_seeds"][t][1]})</li>' for t in _tasks(payload))
+_DOCS = "docs/leaderboard.md"  # the protocol, from the repository's root
+
+
+def _glossary(payload: dict[str, Any]) -> str:
+    one, zero = payload["score"]["one"], payload["score"]["zero"]
+    items = [
+        ("hard J", "the game's cost of an episode (eq. 10 of the paper, with the hard indicators): energy "
+                   "w<sub>E</sub>·E plus w<sub>m</sub>·m̄ for the targets missed plus w<sub>n</sub>·n̄ for the "
+                   "detections by the observers; lower is better. J̄: its mean over a task's test episodes."),
+        ("s", f"a task's score, (J̄<sub>{_e(zero)}</sub> − J̄) / (J̄<sub>{_e(zero)}</sub> − J̄<sub>{_e(one)}</sub>): "
+              f"{_e(zero)} 0, {_e(one)} 1, above 1 allowed."),
+        ("IQM, mean, optimality gap", "over the ranked tasks' units (below): the interquartile mean (the middle "
+                                      "half of the pooled units), the mean of the per-task means, and "
+                                      "1 − mean(min(s, 1)); <a href=\"#iqm-note\">why the IQM is not the mean of s"
+                                      "</a>."),
+        ("CI unit", "what the bootstrap resamples: runs (each training run's mean s per task; learned entries of "
+                    "several runs) or episodes (one-run policies)."),
+        ("status", "<b>reference</b>: one of the suite's references, written by the project from its shipped "
+                   "episodes; <b>self-reported</b>: entered by its authors with <code>--leaderboard</code> and "
+                   "re-run from its artefacts before it joined the board; <b>partial</b>: it leaves out a ranked "
+                   "task and is not ranked; <b>provisional</b>: a learned entry of fewer than 5 runs."),
+        ("teacher", "the policy whose actions trained a learned entry (imitation, from its demonstrations); "
+                    "<b>none</b>: trained without one; a teacher of some tasks only is shown with them "
+                    "(<code>oracle-fast (small)</code>); <b>–</b>: the entry records no training."),
+        ("runs × episodes", "the entry's training runs, and the test episodes each run plays over the ranked "
+                            "tasks."),
+        ("track", "how the policy acts: <b>learned</b> (a trained network), <b>heuristic</b> (hand-written rules) "
+                  "or <b>planner</b> (it optimises the episode as it plays)."),
+        ("information", "what it reads: <b>observations</b>, the agents' observations with memory and the public "
+                        "configuration; <b>privileged</b>, the episode's private information at reset (the targets' "
+                        "laws before any observation shows them, the drawn start). The laws follow from two "
+                        "consecutive observations, so <code>oracle-obs</code> plans on observations one step after "
+                        "the oracle does."),
+        ("base, ΔJ", "a learned entry whose network corrects a hand-written rule names that rule (its base) per "
+                     "task; ΔJ is its J minus the base's, paired on each test seed, with a 95 % interval: what "
+                     "learning adds."),
+    ]
+    return '<h2 id="glossary">Glossary</h2>\n' + _dl(items)
+
+
+def _task_list(payload: dict[str, Any]) -> str:
+    """Each task: its page, whether it is ranked, its test seeds, its definition and its raw-J plot."""
+    out = []
+    for t in _tasks(payload):
+        a, z = payload["test_seeds"][t]
+        d = payload.get("task_definitions", {}).get(t)
+        out.append(f'<figure><figcaption><a href="{page_name("task", t)}"><b>{_e(t)}</b></a> '
+                   f'({"ranked" if t in payload["ranked_tasks"] else "not ranked"}; test seeds {a}–{z})'
+                   + (f": {_e(d['description'])}" if d else "") + "</figcaption>"
+                   f'<a href="{page_name("task", t)}"><img class="plot" src="{_slug(t)}-J.svg" '
+                   f'alt="Raw J per method on {_e(t)}"></a></figure>')
+    return ('<h2>Tasks</h2>\n<p>Raw hard J per task (log scale; each task\'s page has its table and its game\'s '
+            'settings).</p>\n<div class="tasks">' + "".join(out) + "</div>\n")
+
+
+def _submit(site: str) -> str:
+    docs = _e(posixpath.relpath(_DOCS, site))
+    return ('<h2 id="submit">Submit an entry</h2>\n<p>Train (training seeds only; choose models on the dev seeds), '
+            "evaluate on the test seeds, then submit: <code>--submit</code> re-runs every episode from your models, "
+            "copies the entry, its models and an outside policy's code into the board, and rebuilds it. The "
+            f'protocol: <a href="{docs}#submitting-an-entry-outside-groups-included">submitting an entry</a> '
+            f'(and the <a href="{docs}#entries">entry\'s fields</a>); '
+            "from the repository's root:</p>\n"
+            '<pre class="cmd"><code>python evaluate.py --leaderboard --policy NAME_OR_package.module:Class '
+            "--model RUN0 ... --model RUN4 --name NAME --description TEXT --url URL --out my_entry.json\n"
+            "python evaluate.py --submit my_entry.json</code></pre>\n")
+
+
+def _over_base(methods: list[dict[str, Any]], link: bool = False) -> str:
+    """The learned entries that keep a hand-written base: per task the base and the paired gain ΔJ over it."""
+    rows = []
+    for m in sorted((m for m in methods if m.get("base")), key=lambda m: m["name"]):
+        name = f'<a href="{page_name("entry", m["name"])}">{_e(m["name"])}</a>' if link else _e(m["name"])
+        for t, b in m["base"].items():
+            if "delta" not in b:
+                rows.append(f"<tr><td>{name}</td><td>{_e(t)}</td><td>{_e(b['base'] or 'no board entry plays its rule')}"
+                            "</td><td>–</td><td>–</td><td>–</td></tr>")
+                continue
+            lo, hi = b["ci"]
+            held = " (no measurable gain)" if lo <= 0 <= hi else ""
+            rows.append(f"<tr><td>{name}</td><td>{_e(t)}</td><td>{_e(b['base'])}</td><td>{fixed(b['J_hard_mean'], 2)}"
+                        f"</td><td>{fixed(b['base_J_hard_mean'], 2)}</td><td>{b['delta']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+                        f"{held}</td></tr>")
+    if not rows:
+        return ""
+    return ('<h2 id="base">Over a hand-written base</h2>\n<p>The network outputs a correction to a hand-written rule '
+            "(its base): an output of 0 plays the base. ΔJ is what learning adds: the entry's J (mean over its runs) "
+            "minus the base's, paired on each test seed; mean over seeds with a 95 % bootstrap interval; negative: "
+            "the entry is better.</p>\n<div class=\"scroll\"><table><thead><tr><th>method</th><th>task</th>"
+            "<th>base</th><th>J̄</th><th>base J̄</th><th>ΔJ [95 % CI]</th></tr></thead><tbody>"
+            + "".join(rows) + "</tbody></table></div>\n")
+
+
+def _index(payload: dict[str, Any], archives: dict[str, dict[str, Any]], profile: bool, site: str) -> str:
     old = "".join(f'<li><a href="{page_name("archive", s)}">{_e(s)}</a> ({len(p["methods"])} entries)</li>'
                   for s, p in archives.items())
     body = (_intro(payload) + _filters(payload) + _board_table(payload, link=True)
-            + '<h2>Interval estimates</h2>\n<div class="plotbox"><img class="plot" src="intervals.svg" '
-              'alt="Interval estimates of the ranked entries"></div>\n'
-            + ('<h2>Performance profile</h2>\n<p><img class="plot" src="performance_profile.png" '
-               'alt="Performance profile of the ranked entries"></p>\n' if profile else "")
-            + f"<h2>Tasks</h2>\n<ul>{tasks}</ul>\n"
+            + '<h2>Interval estimates</h2>\n<div class="plotbox"><picture><source media="(max-width: 700px)" '
+              'srcset="intervals-stacked.svg"><img class="plot" src="intervals.svg" '
+              'alt="Interval estimates of the ranked entries"></picture></div>\n'
+            + ('<h2>Performance profile</h2>\n<p>For each τ, the fraction of an entry\'s test episodes (every run\'s, '
+               "over the ranked tasks, each task weighted equally) that score above τ; line style: track.</p>\n"
+               '<div class="plotbox"><img class="plot" src="performance_profile.png" '
+               'alt="Performance profile of the ranked entries"></div>\n' if profile else "")
+            + _over_base(payload["methods"], link=True)
+            + _task_list(payload)
+            + _glossary(payload)
             + (f"<h2>Older suite versions</h2>\n<ul>{old}</ul>\n" if old else "")
-            + '<h2>Enter</h2>\n<p>Evaluate, submit, and see your row (the protocol is docs/leaderboard.md in '
-              "the repository):</p>\n<pre><code>python evaluate.py --leaderboard --policy NAME [--model RUN ...] "
-              "--out my_entry.json\npython evaluate.py --submit my_entry.json</code></pre>\n")
+            + _submit(site))
     return _page(f"Leaderboard: {payload['suite']}", body, _nav(payload, archives), _footer(payload))
 
 
@@ -328,9 +527,10 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
     a, z = payload["test_seeds"][task]
     rows = sorted((m for m in payload["methods"] if task in m["per_task"]),
                   key=lambda m: (m["per_task"][task]["J_hard_mean"], m["name"]))
-    head = "".join(f'<th data-type="{k}" aria-sort="none"><button type="button">{_e(h)}</button></th>' for h, k in (
-        ("method", "text"), ("track", "text"), ("information", "text"), ("s", "num"), ("J̄", "num"),
-        ("sd J", "num"), ("E (W·h)", "num"), ("m̄", "num"), ("n̄", "num"), ("episodes", "num")))
+    head = "".join(_th(h, k, best) for h, k, best in (
+        ("method", "text", ""), ("track", "text", ""), ("information", "text", ""), ("s", "num", "high"),
+        ("J̄", "num", "low"), ("sd J", "num", "low"), ("E (W·h)", "num", "low"), ("m̄", "num", "low"),
+        ("n̄", "num", "low"), ("episodes", "num", "high"), ("note", "text", "")))
     body_rows = []
     for i, m in enumerate(rows):
         p = m["per_task"][task]
@@ -343,7 +543,8 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
                  (repr(p["energy_mean"]), _num(p["energy_mean"], 2), "num"),
                  (repr(p["m_bar_mean"]), _num(p["m_bar_mean"]), "num"),
                  (repr(p["n_bar_mean"]), _num(p["n_bar_mean"]), "num"),
-                 (str(p["episodes"]), str(p["episodes"]), "num")]
+                 (str(p["episodes"]), str(p["episodes"]), "num"),
+                 (note := _same_note(payload, m, task), note, "wrap")]
         tds = "".join(f'<td data-v="{_e(v)}"' + (f' class="{c}"' if c else "") + f">{h}</td>" for v, h, c in cells)
         body_rows.append(f'<tr data-i="{i}" data-track="{_e(m["track"])}" data-priv="{priv}">{tds}</tr>')
     means = payload["reference_means"][task]
@@ -353,11 +554,25 @@ def _task_page(payload: dict[str, Any], task: str, archives: dict[str, dict[str,
             "Means over every run's test episodes: the score s (ranked tasks only), hard J̄ and its sd over "
             "episodes, energy E, mean missed targets m̄ and detections n̄.</p>\n"
             f"<p>References' mean hard J: {refs}.</p>\n"
-            '<div class="scroll"><table class="sortable">\n'
+            + _task_definition(payload, task)
+            + '<h2>Methods</h2>\n<div class="scroll"><table class="sortable">\n'
             f"<thead><tr>{head}</tr></thead>\n<tbody>\n" + "\n".join(body_rows) + "\n</tbody>\n</table></div>\n"
             f'<div class="plotbox"><img class="plot" src="{_slug(task)}-J.svg" alt="Raw J per method on {_e(task)}">'
             '</div>\n')
     return _page(f"Task {task} ({payload['suite']})", body, _nav(payload, archives), _footer(payload))
+
+
+def _task_definition(payload: dict[str, Any], task: str) -> str:
+    """The task's game as the suite defines it: its description, start and main settings (boards built before
+    leaderboard.json held them: nothing)."""
+    d = payload.get("task_definitions", {}).get(task)
+    if not d:
+        return ""
+    rows = "".join(f"<tr><td><code>{_e(k)}</code></td><td>{_e(v)}</td></tr>" for k, v in sorted(d["config"].items()))
+    return (f"<h2>Definition</h2>\n<p>{_e(d['description'])} (start: {_e(d['start'])}; the suite file "
+            f"<code>baselines/leaderboard/suites/{_e(payload['suite'])}.json</code> pins every setting).</p>\n"
+            '<div class="scroll"><table><thead><tr><th>PEConfig field</th><th>value</th></tr></thead>'
+            f"<tbody>{rows}</tbody></table></div>\n")
 
 
 def _model_dirs(m: dict[str, Any], entries: str) -> list[str]:
@@ -370,20 +585,38 @@ def _model_dirs(m: dict[str, Any], entries: str) -> list[str]:
     return dirs
 
 
+def _quote(arg: str) -> str:
+    """``arg`` as one shell word: bare when safe, else in single quotes, else (it holds a ') in double quotes when
+    nothing in it is special there, else ``shlex.quote``'s '"'"' splices (the one form for every string)."""
+    if "'" not in arg or re.search(r'["$`\\!]', arg):
+        return shlex.quote(arg)
+    return f'"{arg}"'
+
+
+def code_folder(m: dict[str, Any], entries: str = DEFAULT_ENTRIES) -> str | None:
+    """The folder holding an outside entry's kept code (``method.code.path``) from the repository's root, or None."""
+    rel = m["method"].get("code", {}).get("path")
+    return posixpath.normpath(posixpath.join(entries, rel)) if rel else None
+
+
 def entry_commands(payload: dict[str, Any], m: dict[str, Any], entries: str = DEFAULT_ENTRIES) -> dict[str, str]:
     """The shell commands that reproduce (``reproduce``) and verify (``verify``) the entry ``m`` of ``payload``.
 
-    ``entries`` is the entries folder as seen from where the commands run (the repository's root).
+    ``entries`` is the entries folder as seen from where the commands run (the repository's root). An outside
+    policy's module is imported from its kept code: the reproduce command puts that folder on ``PYTHONPATH``
+    (the verify command finds it through the entry's ``method.code.path``).
     """
     path = posixpath.join(entries, m["file"])
-    q = shlex.quote
+    q = _quote
     verify = f"python evaluate.py --verify {q(path)}"
     if m["method"].get("reference"):
         where = "" if entries == DEFAULT_ENTRIES else f" --entries {q(entries)}"
         return {"reproduce": f"python evaluate.py --build-references --suite {q(payload['suite'])}{where}",
                 "verify": verify}
     ev, meth = m["evaluation"], m["method"]
-    parts = ["python evaluate.py --leaderboard", f"--policy {q(meth['policy'])}"]
+    kept = code_folder(m, entries)
+    parts = [(f"PYTHONPATH={q(kept)} " if kept else "") + "python evaluate.py --leaderboard",
+             f"--policy {q(meth['policy'])}"]
     parts += [f"--model {q(d)}" for d in _model_dirs(m, entries)]
     if set(ev["tasks"]) != set(payload["test_seeds"]):
         parts.append(f"--tasks {q(','.join(ev['tasks']))}")
@@ -472,9 +705,15 @@ def _task_arguments(task_kwargs: dict[str, dict[str, Any]], order: list[str]) ->
             f"{_e(_full_json(task_kwargs, 2))}</code></pre></details>")
 
 
-def _training(tr: dict[str, Any] | None) -> str:
+def _training(m: dict[str, Any], site: str) -> str:
+    tr = m.get("training")
+    if not tr and m["track"] == "learned":
+        return ("<p>Not recorded. <code>--leaderboard</code> reads the training block from the run folders "
+                "<code>train.py</code> writes (<code>args.json</code>, <code>evaluations.json</code>); these models "
+                "were made otherwise and the entry gives none (<a href=\""
+                f'{_e(posixpath.relpath(_DOCS, site))}#entries">how an entrant fills it in</a>).</p>\n')
     if not tr:
-        return "<p>None: the policy is not trained (no training block).</p>\n"
+        return f"<p>None: a {_e(m['track'])} policy, not trained (no training block).</p>\n"
     steps = ", ".join(f"{_e(t)} {n:,}" for t, n in sorted(tr.get("agent_steps_per_run", {}).items()))
     walls = {(w["run"], w["task"]): w["seconds"] for w in tr.get("wall_time_s_per_run", [])}
     wall_tasks = sorted({t for _, t in walls})
@@ -499,21 +738,62 @@ def _training(tr: dict[str, Any] | None) -> str:
                 f"{heads}</tr></thead><tbody>{wall_rows}</tbody></table></div>\n")
     if tr.get("hyperparameters"):
         out += f"<details><summary>Hyperparameters</summary>{_json_block(tr['hyperparameters'])}</details>\n"
+    if m.get("training_curves"):
+        out += ("<h3>Training curves</h3>\n<p>Each run's evaluations during training on the dev seeds (mean hard J, "
+                "lower is better; the checkpoint kept is the best of them), as <code>evaluations.json</code> in each "
+                f'model folder records them.</p>\n<div class="plotbox"><img class="plot" src="{_slug(m["name"])}-'
+                f'training.svg" alt="Training curves of {_e(m["name"])}"></div>\n')
     return out
 
 
+def _files(m: dict[str, Any], entries: str, site: str) -> str:
+    """Links to the entry's JSON, its models' folders and its code, in the repository around the site (the paths
+    from its root: the site is the folder ``site`` there, ``entries`` the entries folder)."""
+    def link(path: str, what: str, folder: bool = False) -> str:
+        slash = "/" if folder else ""
+        return f'<a href="{_e(posixpath.relpath(path, site))}{slash}">{_e(path)}{slash}</a> ({what})'
+
+    out = [link(posixpath.join(entries, m["file"]), "the entry")]
+    dirs = _model_dirs(m, entries)
+    if dirs:
+        top = posixpath.commonpath(dirs) if len(dirs) > 1 else dirs[0]
+        out.append(link(top, f"the models: {len(dirs)} run folder{'s' if len(dirs) > 1 else ''}", folder=True))
+    kept = code_folder(m, entries)
+    if kept:
+        out.append(link(kept, "the policy's code, as submitted", folder=True))
+    elif m.get("code_file"):
+        out.append(link(m["code_file"], "the policy's code in this checkout; the entry was made at its code commit"))
+    return "<br>".join(out)
+
+
+def _same_models(payload: dict[str, Any], m: dict[str, Any], task: str) -> list[str]:
+    """The other entries whose models on ``task`` are the same files as ``m``'s (so their episodes are too)."""
+    def files(x: dict[str, Any]) -> list[list[str]]:
+        return sorted(sorted(a["sha256"].values()) for a in x.get("artefacts", []) if a["task"] == task)
+    mine = files(m)
+    return [o["name"] for o in payload["methods"] if mine and o["name"] != m["name"] and files(o) == mine]
+
+
+_FOLD_ROWS = 12  # a hash table longer than this is folded in a <details>
+
+
 def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, dict[str, Any]],
-                entries: str) -> str:
+                entries: str, site: str) -> str:
     meth, ev = m["method"], m["evaluation"]
     url = meth.get("url") or ""
     yes = {True: "yes", False: "no"}
+    commit = meth["code_commit"]
     items = [("track", _e(m["track"])), ("information", INFORMATION[information(meth)]),
              ("description", _inline(meth.get("description") or "–")),
              ("policy", f"<code>{_e(meth['policy'])}</code>"),
              ("constructor arguments", _arguments(meth.get("policy_kwargs", {}))),
-             ("url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url) else
-              (_e(url) or "–")),
-             ("code commit", f"<code>{_e(meth['code_commit'])}</code>"), ("status", _e(m["status"]))]
+             ("paper or url", f'<a href="{_e(url)}" rel="noopener">{_e(url)}</a>' if re.match(r"https?://", url)
+              else (_e(url) or "– (the entry gives none)")),
+             ("files", _files(m, entries, site)),
+             ("code commit", f"<code>{_e(commit)}</code>" + (
+                 " (made from uncommitted changes: the commit alone does not reproduce it)" if commit.endswith("-dirty")
+                 else f" (<code>git checkout {_e(commit)}</code> in a clone gives the code that made it)")),
+             ("status", _e(m["status"]) + _status_note(m))]
     if meth.get("code"):
         code = meth["code"]
         items.append(("code", f"module <code>{_e(code['module'])}</code>"
@@ -524,43 +804,68 @@ def _entry_page(payload: dict[str, Any], m: dict[str, Any], archives: dict[str, 
         items.append(("per-task arguments", _task_arguments(meth["task_kwargs"], _tasks(payload))))
     aggs = "".join(f"<tr><td>{_e(label)}</td><td class=\"num\">{_interval(m.get(k), nd)}</td></tr>" for k, label, nd in
                    [*((k, label, 3) for k, label in _AGGS), ("P(>greedy)", "P(>greedy)", 2), ("P(>ppo)", "P(>ppo)", 2)])
+    missing = [t for t in payload["ranked_tasks"] if t not in m["per_task"]]
     aggregates = (f"<p>CI unit: {_e(m['ci_unit'])}.</p>\n<div class=\"scroll\"><table><tbody>{aggs}</tbody></table>"
-                  "</div>\n" if m["ranked"] else "<p>Not ranked: the entry leaves out a ranked task (partial).</p>\n")
+                  "</div>\n" if m["ranked"] else
+                  f"<p>Not ranked: the entry leaves out the ranked task{'s' if len(missing) > 1 else ''} "
+                  f"{_e(', '.join(missing))} (partial).</p>\n")
     per_task = "".join(
         f'<tr><td><a href="{page_name("task", t)}">{_e(t)}</a></td><td>{"yes" if p["ranked"] else "no"}</td>'
         f'<td class="num">{_num(p["score"]) if p["ranked"] else "–"}</td><td class="num">{_num(p["J_hard_mean"], 2)}'
         f'</td><td class="num">{_num(p["J_hard_sd"], 2)}</td><td class="num">{_num(p["energy_mean"], 2)}</td>'
         f'<td class="num">{_num(p["m_bar_mean"])}</td><td class="num">{_num(p["n_bar_mean"])}</td>'
-        f'<td class="num">{p["episodes"]}</td></tr>' for t in _tasks(payload) if (p := m["per_task"].get(t)))
+        f'<td class="num">{p["episodes"]}</td><td class="wrap">{_same_note(payload, m, t)}</td></tr>'
+        for t in _tasks(payload) if (p := m["per_task"].get(t)))
     arts = m.get("artefacts", [])
     art_rows = "".join(f"<tr><td>{a['run']}</td><td>{_e(a['task'] or 'all')}</td><td><code>{_e(a['path'])}/{_e(f)}"
                        f"</code></td><td><code class=\"hash\">{_e(h)}</code></td></tr>"
                        for a in arts for f, h in sorted(a["sha256"].items()))
-    artefacts = ('<div class="scroll"><table><thead><tr><th>run</th><th>task</th><th>file (relative to the entry)'
-                 f"</th><th>sha256</th></tr></thead><tbody>{art_rows}</tbody></table></div>\n" if art_rows else
-                 "<p>None: the policy has no model files.</p>\n")
+    n_files = sum(len(a["sha256"]) for a in arts)
+    table = ('<div class="scroll"><table><thead><tr><th>run</th><th>task</th><th>file (relative to the entry)'
+             f"</th><th>sha256</th></tr></thead><tbody>{art_rows}</tbody></table></div>\n")
+    artefacts = ("<p>None: the policy has no model files.</p>\n" if not art_rows else table if n_files <= _FOLD_ROWS
+                 else f"<details><summary>{n_files} files in {len(arts)} model folders (SHA-256)</summary>\n{table}"
+                      "</details>\n")
     cmd = entry_commands(payload, m, entries)
     evaluation = _dl([("suite", f"{_e(ev['suite'])} (sha256 <code>{_e(ev['suite_sha256'])}</code>, env "
                                 f"v{_e(ev['env_version'])})"),
                       ("seed set", _e(ev["seed_set"])), ("tasks", _e(", ".join(ev["tasks"]))),
                       ("runs", str(ev["runs"])), ("deterministic", yes[bool(ev["deterministic"])]),
-                      ("checkpoint rule", _e(ev["checkpoint_rule"])), ("partial", yes[bool(ev["partial"])]),
+                      ("checkpoint rule", _e(ev["checkpoint_rule"])),
+                      ("partial", yes[bool(ev["partial"])]),
                       ("provisional", yes[bool(ev["provisional"])]),
                       ("package versions", _e(", ".join(f"{k} {v}" for k, v in
                                                         sorted(ev["package_versions"].items()))))])
     body = (_dl(items)
             + "<h2>Aggregates over the ranked tasks</h2>\n" + aggregates
             + '<h2>Per task</h2>\n<div class="scroll"><table><thead><tr><th>task</th><th>ranked</th><th>s</th>'
-              "<th>J̄</th><th>sd J</th><th>E (W·h)</th><th>m̄</th><th>n̄</th><th>episodes</th></tr></thead>"
+              "<th>J̄</th><th>sd J</th><th>E (W·h)</th><th>m̄</th><th>n̄</th><th>episodes</th><th>note</th></tr></thead>"
               f"<tbody>{per_task}</tbody></table></div>\n"
-            + "<h2>Training</h2>\n" + _training(m.get("training"))
+            + _over_base([m])
+            + "<h2>Training</h2>\n" + _training(m, site)
             + "<h2>Evaluation</h2>\n" + evaluation
             + "<h2>Reproduce and verify</h2>\n<p>From the repository's root; the verify command re-runs every "
               "episode from the artefacts and exits 0 when each per-episode number matches to 1e-6 relative.</p>\n"
-              f'<pre><code class="reproduce">{_e(cmd["reproduce"])}</code></pre>\n'
-              f'<pre><code class="verify">{_e(cmd["verify"])}</code></pre>\n'
+              f'<pre class="cmd"><code class="reproduce">{_e(cmd["reproduce"])}</code></pre>\n'
+              f'<pre class="cmd"><code class="verify">{_e(cmd["verify"])}</code></pre>\n'
             + "<h2>Artefacts</h2>\n" + artefacts)
     return _page(f"Entry: {m['name']}", body, _nav(payload, archives), _footer(payload))
+
+
+def _same_note(payload: dict[str, Any], m: dict[str, Any], task: str) -> str:
+    same = _same_models(payload, m, task)
+    if not same:
+        return ""
+    links = ", ".join(f'<a href="{page_name("entry", n)}">{_e(n)}</a>' for n in same)
+    return f"the same models as {links} (the same runs in two entries), so the same episodes"
+
+
+def _status_note(m: dict[str, Any]) -> str:
+    notes = {"reference": "a reference of the suite (the score's 0 or 1, or a fixed baseline), played by the "
+                          "project", "self-reported": "entered by its authors and verified from its artefacts",
+             "partial": "leaves out a ranked task: not ranked", "provisional": "a learned entry of fewer than 5 runs"}
+    said = [notes[f] for f in m["status"].split(", ") if f in notes]
+    return f' <span class="note">({"; ".join(said)})</span>' if said else ""
 
 
 def _archive_page(payload: dict[str, Any], suite: str, old: dict[str, Any],
@@ -570,7 +875,7 @@ def _archive_page(payload: dict[str, Any], suite: str, old: dict[str, Any],
     raw_rows = "".join(
         f"<tr><td>{_swatch(m)}{_e(m['name'])}</td>"
         + "".join(f'<td class="num">{_num(m["per_task"][t]["J_hard_mean"], 2) if t in m["per_task"] else "–"}</td>'
-                  for t in tasks) + "</tr>" for m in _rank_order(old["methods"]))
+                  for t in tasks) + "</tr>" for m in rank_order(old["methods"]))
     body = (f"<p>The board of the older suite <code>{_e(suite)}</code> (sha256 <code>{_e(old['suite_sha256'][:16])}"
             f"…</code>, env v{_e(old['env_version'])}), frozen when it was replaced; its scores use that suite's "
             f"references and are not comparable with <a href=\"index.html\">{_e(payload['suite'])}</a>'s.</p>\n"
@@ -616,7 +921,9 @@ def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dic
         payload: what ``build`` wrote to leaderboard.json.
         out: the site folder (``leaderboard/site``; an archived board's is ``leaderboard/<suite>/site``).
         archives: suite name -> built payload of each older suite, for its archive page.
-        entries: the entries folder from the repository's root, for the pages' commands.
+        entries: the entries folder from the repository's root, for the pages' commands and links (which take
+            the site to be the folder ``site`` beside it, as in a checkout: ``leaderboard/site`` beside
+            ``leaderboard/entries``, so that the pages do not depend on where they are written).
         figures: the folder of the board's PNG figures; its performance profile is copied into the site,
             which then stands alone (None: no profile).
 
@@ -625,21 +932,25 @@ def write_site(payload: dict[str, Any], out: str | Path, archives: dict[str, dic
     """
     # As leaderboard.json holds it (sorted keys), so that the site from build() and from the file agree.
     payload = json.loads(json.dumps(payload, sort_keys=True))
+    site = posixpath.join(posixpath.dirname(entries) or ".", "site")  # from the repository's root
     archives = {k: json.loads(json.dumps(v, sort_keys=True)) for k, v in sorted((archives or {}).items())}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     assets = Path(__file__).resolve().parent / "site_assets"
     files: dict[str, str | bytes] = {"style.css": (assets / "style.css").read_text(),
                              "app.js": (assets / "app.js").read_text(),
-                             "index.html": _index(payload, archives, figures is not None),
-                             "intervals.svg": interval_svg(payload)}
+                             "index.html": _index(payload, archives, figures is not None, site),
+                             "intervals.svg": interval_svg(payload),
+                             "intervals-stacked.svg": interval_svg(payload, stacked=True)}
     if figures is not None:
         files["performance_profile.png"] = (Path(figures) / "performance_profile.png").read_bytes()
     for t in _tasks(payload):
         files[page_name("task", t)] = _task_page(payload, t, archives)
         files[f"{_slug(t)}-J.svg"] = task_svg(payload, t)
     for m in payload["methods"]:
-        files[page_name("entry", m["name"])] = _entry_page(payload, m, archives, entries)
+        files[page_name("entry", m["name"])] = _entry_page(payload, m, archives, entries, site)
+        if m.get("training_curves"):
+            files[f"{_slug(m['name'])}-training.svg"] = training_svg(m, _tasks(payload))
     for suite, old in archives.items():
         files[page_name("archive", suite)] = _archive_page(payload, suite, old, archives)
         files[f"{_slug(suite)}-intervals.svg"] = interval_svg(old)
