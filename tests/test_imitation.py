@@ -164,6 +164,17 @@ def test_an_observation_only_teacher_passes_nothing_privileged():
     assert "targets' laws" in _privileged_in_training("oracle-mpc")
 
 
+def test_extra_sets_are_fitted_whole_beside_the_demonstrations(tmp_path):
+    """A DART set goes in with ``extra_demos``: every episode fitted, the held-out ones still the main set's."""
+    run = _train(tmp_path, "bc", {"method": "bc", **FIT, "epochs": 2, "extra_demos": [str(SAMPLE)]})
+    im = json.loads((run / "evaluations.json").read_text())["imitation"]
+    (extra,) = im["extra_demos"]
+    assert extra["episodes"] == 6 and extra["teacher"] == "oracle-fast" and extra["teacher_s"] > 0
+    assert im["demo_episodes"] == 5 and im["bc"]["held_out_mse"] > 0
+    with pytest.raises(ValueError, match="imitation.extra_demos"):
+        ImitationSpec(method="bc", extra_demos="runs/demos/small/oracle-obs-dart0.2")
+
+
 def test_bad_imitation_blocks():
     with pytest.raises(ValueError, match="imitation.method"):
         ImitationSpec(method="gail")

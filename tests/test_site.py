@@ -317,7 +317,7 @@ def test_clicking_a_column_header_re_sorts_the_rows(site, desktop):
     assert [r["method"] for r in _board_rows(desktop)] == start
 
 
-def test_track_and_privileged_filters_keep_only_their_rows(site, browser):
+def test_track_and_information_filters_keep_only_their_rows(site, browser):
     from selenium.webdriver.support.ui import Select
 
     desktop = browser  # at both widths: on a phone the filters stay usable
@@ -335,7 +335,7 @@ def test_track_and_privileged_filters_keep_only_their_rows(site, browser):
         assert all(r["track"] == t for r in rows)
         assert desktop.find_element("id", "shown").text.startswith(f"{len(rows)} of ")
     track.select_by_value("all")
-    for flag, want in (("yes", True), ("no", False)):
+    for flag, want in (("privileged", True), ("observations", False)):
         priv.select_by_value(flag)
         rows = _board_rows(desktop)
         assert sorted(r["method"] for r in rows) == sorted(

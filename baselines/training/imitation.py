@@ -57,6 +57,8 @@ class ImitationSpec:
         episodes: demonstration episodes fitted (the first ones), or "all": every episode of the set but the
             held-out ones.
         held_out: the last episodes of the set, never fitted: the imitation error on teacher states.
+        extra_demos: more ``demos.py`` sets fitted whole besides ``demos`` (``{scenario}`` replaced), e.g. a DART
+            set (``demos.py --noise``): the teacher's clean labels on the states of its noise-injected executions.
         epochs, batch_size, learning_rate, vf_coef: the fit (``warmstart.BCSpec``).
         labeller: registered policy that labels the student's states (DAgger), with ``labeller_kwargs``.
         rounds: DAgger rounds.
@@ -75,6 +77,7 @@ class ImitationSpec:
     demos: str = "runs/demos/{scenario}/oracle-fast"
     episodes: int | str = 400
     held_out: int = 50
+    extra_demos: tuple[str, ...] = ()
     epochs: int = 30
     batch_size: int = 1024
     learning_rate: float = 1e-3
@@ -92,6 +95,10 @@ class ImitationSpec:
     bc_steps: int = 10
 
     def __post_init__(self) -> None:
+        if isinstance(self.extra_demos, str) or not all(isinstance(p, str) for p in self.extra_demos):
+            raise ValueError(f"imitation.extra_demos={self.extra_demos!r} is invalid; accepted: a list of demos.py "
+                             "output directories")
+        object.__setattr__(self, "extra_demos", tuple(self.extra_demos))
         if self.method not in METHODS:
             raise ValueError(f"imitation.method={self.method!r} is invalid; accepted: {METHODS}")
         if self.start not in ("bc", "dagger"):
@@ -274,12 +281,22 @@ def imitate(model: Any, env: Any, cfg: PEConfig, features: SlotFeatures, hp: dic
     reward, gamma = str(hp.get("reward", "team")), float(hp.get("gamma", 0.99))
     t0 = time.perf_counter()
     fit = teacher_slots(data.subset(slice(0, n_fit)), features, reward)
+    j_fit, extra = float(fit.j_hard.mean()), []
+    for raw in spec.extra_demos:
+        more_path = Path(raw.format(scenario=cfg.name))
+        more = load_demonstrations(more_path)
+        if more.config.to_dict() | {"name": cfg.name} != cfg.to_dict():
+            raise ValueError(f"imitation.extra_demos: {more_path} was played on another game than {cfg.name!r}")
+        fit = _concat(fit, teacher_slots(more, features, reward))
+        extra.append({"demos": str(more_path), "teacher": more.teacher, "episodes": len(more.seeds),
+                      "teacher_s": more.teacher_s})
     held = teacher_slots(data.subset(slice(len(data.seeds) - spec.held_out, None)), features, reward) \
         if spec.held_out else None
     stats: dict[str, Any] = {"method": spec.method, "teacher": data.teacher, "demos": str(path),
                              "demo_episodes": n_fit, "demo_teacher_s": data.teacher_s,
-                             "teacher_J_fit": float(fit.j_hard.mean()),
-                             "privileged_in_training": _privileged_in_training(data.teacher)}
+                             "teacher_J_fit": j_fit,
+                             "privileged_in_training": _privileged_in_training(data.teacher),
+                             **({"extra_demos": extra} if extra else {})}
     fit_stats = behaviour_clone(model, env, fit, spec.bc(), gamma, seed)
     stats["bc"] = {**fit_stats, "train_mse": imitation_error(model, env, fit),
                    "held_out_mse": imitation_error(model, env, held) if held else None, "dev_J": eval_j(model)}

@@ -91,6 +91,17 @@ recipes:
     target_acc: true
     imitation: {method: dagger, demos: "runs/demos/{scenario}/oracle-obs", episodes: all, labeller: oracle-obs,
                 labeller_kwargs: {every: 1, stages: 8}, rounds: 6, round_episodes: 16, round_epochs: 10}
+  # BC on the set and the DART set (demos.py --noise 0.2, oracle-obs re-planning every 5 steps): the teacher's clean
+  # labels on the states its noisy executions reach, fitted whole beside the set.
+  bc_obs_dart:
+    target_acc: true
+    imitation: {method: bc, demos: "runs/demos/{scenario}/oracle-obs", episodes: all,
+                extra_demos: ["runs/demos/{scenario}/oracle-obs-dart0.2"]}
+  # PPO fine-tuning (kickstart) from the BC student.
+  kickstart_obs_bc:
+    target_acc: true
+    imitation: {method: kickstart, demos: "runs/demos/{scenario}/oracle-obs", episodes: all, start: bc,
+                log_std: -2.0, bc_weight: 1.0, bc_decay_fraction: 0.5}
   # PPO fine-tuning (kickstart) from the DAgger student.
   kickstart_obs:
     target_acc: true
