@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import subprocess
 import sys
 from collections.abc import Callable
@@ -441,3 +442,70 @@ def test_outside_reads_one_tasks_variants_and_falls_back_on_the_shipped_models(t
     with pytest.raises(SystemExit, match="has no evaluations.json"):  # no run, no saved row, no shipped model
         bench_outside.main(["--root", str(root), "--tasks", "small", "--algorithms", "small/mappo_before@3",
                             "--out", str(tmp_path / "out")])
+
+
+DOCS = ROOT / "docs"
+_MARKER = re.compile(r"^<!-- (/?)bench:(\w+) -->$", re.M)
+_RESULTS_LINK = re.compile(r"([\w./-]*?)\b(results|history)\.md#([^)\s\"'`>]+)")
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a heading: its text without markup, lowercased, spaces to '-', other punctuation dropped."""
+    text = re.sub(r"\[([^\]]*)\]\([^)]*\)", r"\1", heading).replace("`", "").replace("*", "")
+    return re.sub(r"[^\w\- ]", "", text.strip().lower()).replace(" ", "-")
+
+
+def _anchors(doc: Path) -> set[str]:
+    """Every heading anchor of a markdown file (a repeated heading gets -1, -2, ... as on GitHub)."""
+    seen: dict[str, int] = {}
+    fenced = False
+    for line in doc.read_text().splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        m = None if fenced else re.match(r"^#{1,6}\s+(.*?)\s*$", line)
+        if m:
+            slug = _slug(m.group(1))
+            seen[slug] = seen.get(slug, -1) + 1
+            if seen[slug]:
+                seen[f"{slug}-{seen[slug]}"] = 0
+    return set(seen)
+
+
+def test_every_docs_block_is_once_on_the_results_page() -> None:
+    """Each ``<!-- bench:X -->`` block opens and closes once across docs/*.md, on the page the scripts write."""
+    from collections import Counter
+
+    sys.path.insert(0, str(BENCH))
+    from report import DOC
+
+    where: dict[tuple[str, str], list[str]] = {}
+    for doc in sorted(DOCS.glob("*.md")):
+        for close, name in _MARKER.findall(doc.read_text()):
+            where.setdefault((name, close), []).append(doc.name)
+    names = {name for name, _ in where}
+    assert "bench_env" in names and "bench_imitation" in names, sorted(names)
+    for name in sorted(names):
+        opened, closed = where.get((name, ""), []), where.get((name, "/"), [])
+        assert opened == closed == [DOC.name], (name, Counter(opened), Counter(closed))
+
+
+def test_links_to_the_results_pages_resolve() -> None:
+    """Every link to results.md#x or history.md#x (docs, READMEs, changelog, code strings) names a heading there."""
+    anchors = {name: _anchors(DOCS / f"{name}.md") for name in ("results", "history")}
+    files = [*ROOT.glob("*.md"), *DOCS.glob("*.md"), *(ROOT / "leaderboard").glob("*.md"),
+             *(ROOT / "baselines").rglob("*.py"), *BENCH.glob("*.py")]
+    bad, checked = [], 0
+    for path in files:
+        text = path.read_text()
+        for prefix, name, anchor in _RESULTS_LINK.findall(text):
+            checked += 1
+            if anchor not in anchors[name]:
+                bad.append(f"{path.relative_to(ROOT)}: {name}.md#{anchor}")
+            elif path.suffix == ".md" and (path.parent / prefix / f"{name}.md").resolve() != DOCS / f"{name}.md":
+                bad.append(f"{path.relative_to(ROOT)}: {prefix}{name}.md is not docs/{name}.md")
+        if path.parent == DOCS and path.stem in anchors:  # the page's own #x links
+            for anchor in re.findall(r"\]\(#([^)\s]+)\)", text):
+                checked += 1
+                if anchor not in anchors[path.stem]:
+                    bad.append(f"{path.relative_to(ROOT)}: #{anchor}")
+    assert checked > 20 and not bad, bad

@@ -102,7 +102,7 @@ class GreedyObsPolicy(Policy):
     acceleration, so the quadratic law (33) is known from the second step on (the first step assumes none).
     By default the assignment keeps no hysteresis (the rule is then stateless beyond the previous observation;
     the shipped entry plays it so); ``hysteresis`` > 0 keeps the assignment as ``greedy`` does. It uses no
-    privileged information; on the dev seeds it plays as ``greedy`` does (docs/results.md).
+    privileged information; on the dev seeds it plays as ``greedy`` does (docs/history.md).
     """
 
     name = "greedy-obs"
