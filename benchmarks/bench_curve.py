@@ -1,7 +1,7 @@
 """The learning curve of the observation-only student (issue 38): dev J and imitation error against demonstrations.
 
 Run: ``python benchmarks/bench_curve.py --task small [--counts 125,500,1000,1900] [--learners bc_obs,dagger_obs]
-[--seeds 0,1,2] [--root runs/curve] [--quick] [--out DIR]``.
+[--at-max bc_obs_dart,kickstart_obs_bc] [--seeds 0,1,2] [--root runs/curve] [--quick] [--out DIR]``.
 
 Each learner is a recipe of ``hyperparams/ppo.yml`` (``bc_obs``, ``dagger_obs``: the ``oracle-obs`` teacher, whose
 laws the student reads back from the same observations, and the student's ``target_acc`` input). For every count N
@@ -12,7 +12,10 @@ last ones of the set) are the same for every N. Read back from each run's evalua
 fitted and held-out teacher states (MSE of the actor's mean against the teacher's action), its dev J (the dev seeds
 select: nothing here is played on test seeds), DAgger's dev J by round, and the fit's and the labels' seconds.
 References on the same dev seeds: ``greedy-avoid-obs`` (the best hand-written rule without privileged information)
-and the teacher. Figure: ``docs/img/learning_curve_<task>.png``. ``--quick`` (CI): the six-episode sample set,
+and the teacher. ``--at-max`` recipes are trained at the largest count only (a DART set beside the demonstrations,
+a PPO fine-tune with ``--ppo-steps`` agent-steps and a dev evaluation every ``--eval-freq``): their dev J is the
+best evaluation's, the clone's before PPO beside it. Figure: ``docs/img/learning_curve_<task>.png``.
+``--quick`` (CI): the six-episode sample set,
 counts 2 and 5, tiny fits, one seed.
 """
 
@@ -58,7 +61,9 @@ def run_stats(run: Path) -> dict[str, Any]:
     im = ev["imitation"]
     rec = {"train_mse": im["bc"]["train_mse"], "held_out_mse": im["bc"]["held_out_mse"], "bc_dev_J": im["bc"]["dev_J"],
            "dev_J": im["bc"]["dev_J"], "fit_s": im["fit_s"], "label_s": im["label_s"],
-           "demo_episodes": im["demo_episodes"], "teacher_J_held_out": im.get("teacher_J_held_out")}
+           "demo_episodes": im["demo_episodes"], "teacher_J_held_out": im.get("teacher_J_held_out"),
+           "extra_episodes": sum(x["episodes"] for x in im.get("extra_demos", [])),
+           "ppo_steps": ev["total_timesteps"], "train_s": ev["train_seconds"]}
     if "dagger" in im:
         rounds = im["dagger"]["rounds"]
         kept = im["dagger"]["kept_round"]
@@ -67,6 +72,8 @@ def run_stats(run: Path) -> dict[str, Any]:
         rec["kept_round"] = kept
         rec["dev_J"] = rec["bc_dev_J"] if kept == 0 else rounds[kept - 1]["dev_J"]
         rec["held_out_mse"] = im["bc"]["held_out_mse"] if kept == 0 else rounds[kept - 1]["held_out_mse"]
+    if ev["total_timesteps"] > 0:  # a PPO fine-tune: the best dev evaluation is the model kept
+        rec["dev_J"] = min(h["J_mean"] for h in ev["history"])
     return rec
 
 
@@ -174,6 +181,16 @@ def _render_task(results: dict[str, Any]) -> str:
             lines.append(f"| `{name}` | {r['episodes']} | {r['dev_J'][0]:.2f} ± {r['dev_J'][1]:.2f} | "
                          f"{r['held_out_mse'][0]:.4f} | {r['train_mse'][0]:.4f} | {rounds} | {r['fit_s']:.0f} | "
                          f"{r['label_s']:.0f} |")
+    if results.get("at_max"):
+        lines += ["", f"At the largest count ({max(results['counts'])} fitted), learners beside the curve: the dev J "
+                      "is the best dev evaluation's (after PPO for a fine-tune), the clone's before it beside it.", "",
+                  "| learner | fitted + extra | PPO agent-steps | dev J (mean ± sd) | clone's dev J | held-out MSE | "
+                  "train s |", "|---|---|---|---|---|---|---|"]
+        for name, r in results["at_max"].items():
+            lines.append(f"| `{name}` | {r['episodes']} + {r['extra_episodes']} | {r['ppo_steps']:,} | "
+                         f"{r['dev_J'][0]:.2f} ± {r['dev_J'][1]:.2f} | "
+                         f"{r['bc_dev_J'][0]:.2f} ± {r['bc_dev_J'][1]:.2f} | "
+                         f"{r['held_out_mse'][0]:.4f} | {r['train_s']:.0f} |")
     lines += ["", f"![learning curve on {results['task']}](img/learning_curve_{results['task']}.png)"]
     return "\n".join(lines)
 
@@ -187,6 +204,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--task", default="small", help="a task of the suite (default: small)")
     parser.add_argument("--counts", default="125,500,1000,1900", help="numbers of fitted demonstrations")
     parser.add_argument("--learners", default="bc_obs,dagger_obs", help="imitation recipes of ppo.yml")
+    parser.add_argument("--at-max", default="", help="recipes trained at the largest count only (DART, fine-tunes)")
+    parser.add_argument("--ppo-steps", type=int, default=1_000_000, help="agent-steps of an --at-max PPO fine-tune")
+    parser.add_argument("--eval-freq", type=int, default=100_000, help="dev evaluation interval of a fine-tune")
     parser.add_argument("--seeds", default="0,1,2", help="training seeds")
     parser.add_argument("--dev-episodes", type=int, default=50, help="dev seeds each run selects and is scored on")
     parser.add_argument("--root", default="runs/curve", help="where the runs live (resumable)")
@@ -203,7 +223,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--dev-episodes={a.dev_episodes} is invalid; accepted: an integer >= 1")
     table = yaml.safe_load(HYPERPARAMS.read_text())
     learners = [x for x in a.learners.split(",") if x]
-    if not learners or any(x not in table["recipes"] for x in learners):
+    at_max = [x for x in a.at_max.split(",") if x]
+    if not learners or any(x not in table["recipes"] for x in learners + at_max):
         parser.error(f"--learners={a.learners!r} is invalid; accepted: a comma-separated subset of "
                      f"{sorted(k for k, v in table['recipes'].items() if 'imitation' in v)}")
     root = Path(a.root)
@@ -212,12 +233,15 @@ def main(argv: list[str] | None = None) -> None:
         root = Path(tempfile.mkdtemp(prefix="bench_curve_")) / "runs"
         fit = {"demos": str(ROOT / "tests" / "data" / "demos_small"), "held_out": 1, "epochs": 3, "rounds": 1,
                "round_episodes": 1}
-        for name in learners:
+        for name in learners + at_max:
             table["recipes"][name]["imitation"].update(fit)
+            if table["recipes"][name]["imitation"].get("extra_demos"):
+                table["recipes"][name]["imitation"]["extra_demos"] = [fit["demos"]]
             if table["recipes"][name]["imitation"]["method"] in ("dagger", "kickstart"):
                 table["recipes"][name]["imitation"]["labeller_kwargs"] = {"every": 10, "stages": 1}
     try:
         hp_table = curve_hyperparams(table, learners, counts)
+        hp_table["recipes"].update(curve_hyperparams(table, at_max, counts[-1:])["recipes"])
     except ValueError as err:
         parser.error(str(err))
     hp_dir = root / "hp"
@@ -227,9 +251,12 @@ def main(argv: list[str] | None = None) -> None:
     from tqdm import tqdm
 
     jobs = [(name, n, s) for name in learners for n in counts for s in seeds]
+    jobs += [(name, counts[-1], s) for name in at_max for s in seeds]
     for name, n, s in tqdm(jobs, desc=f"learning curve on {a.task}"):
-        train_one(run_dir(root, a.task, f"{name}_n{n}", s), a.task, f"{name}_n{n}", s, 1, 0, 2 if a.quick else None,
-                  a.dev_episodes, str(hp_path))
+        ppo = name in at_max and hp_table["recipes"][f"{name}_n{n}"]["imitation"]["method"] == "kickstart"
+        steps, freq = (a.ppo_steps if not a.quick else 960, a.eval_freq if not a.quick else 480) if ppo else (1, 0)
+        train_one(run_dir(root, a.task, f"{name}_n{n}", s), a.task, f"{name}_n{n}", s, steps, freq,
+                  2 if a.quick else None, a.dev_episodes, str(hp_path))
     results: dict[str, Any] = {**provenance("bench_curve.py", argv_used), "quick": a.quick, "task": a.task,
                                "seeds": seeds, "counts": counts, "dev_episodes": a.dev_episodes, "learners": {}}
     demos_path = Path(table["recipes"][learners[0]]["imitation"]["demos"].format(scenario=a.task))
@@ -250,6 +277,14 @@ def main(argv: list[str] | None = None) -> None:
                 row["dagger_dev_J"] = np.mean([x["dagger_dev_J"] for x in stats], axis=0).tolist()
             rows.append(row)
         results["learners"][name] = rows
+    results["at_max"] = {}
+    for name in at_max:
+        stats = [run_stats(run_dir(root, a.task, f"{name}_n{counts[-1]}", s)) for s in seeds]
+        row = {"episodes": counts[-1], "runs": stats, "extra_episodes": stats[0]["extra_episodes"],
+               "ppo_steps": stats[0]["ppo_steps"], "train_s": float(np.mean([x["train_s"] for x in stats]))}
+        for key in ("dev_J", "bc_dev_J", "held_out_mse", "train_mse"):
+            row[key] = _mean_sd([x[key] for x in stats])
+        results["at_max"][name] = row
     results["references"] = dev_references(a.task, a.dev_episodes, REFERENCES[:1] if a.quick else REFERENCES)
     # one results file for every task: a run on one task keeps the others' saved results
     saved = HERE / "results" / "bench_curve.json"

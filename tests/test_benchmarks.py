@@ -143,6 +143,9 @@ def _check_curve(r: dict) -> None:
         assert all(row["runs"][0]["demo_episodes"] == row["episodes"] and row["held_out_mse"][0] > 0 for row in rows)
     assert all(len(row["runs"][0]["dagger_dev_J"]) == 1 for row in small["learners"]["dagger_obs"])
     assert small["references"]["greedy-avoid-obs"] > 0
+    dart, ks = small["at_max"]["bc_obs_dart"], small["at_max"]["kickstart_obs_bc"]
+    assert dart["extra_episodes"] == 6 and dart["ppo_steps"] == 0 and dart["episodes"] == 5
+    assert ks["ppo_steps"] >= 960 and ks["dev_J"][0] <= ks["bc_dev_J"][0] + 1e-9  # the best evaluation is kept
 
 
 # script, extra arguments, the results file it writes under --out, the sections it must hold, a closer look.
@@ -173,7 +176,7 @@ QUICK = [
     # Scored with the references of the archived suite (pe-bench-v2 has none shipped yet).
     ("bench_imitation.py", ("--suite", "pe-bench-v1"), "bench_imitation.json", ("mpc", "learners"), _check_imitation),
     ("bench_outside.py", (), "bench_outside.json", ("runs",), _check_outside),
-    ("bench_curve.py", (), "bench_curve.json", ("tasks",), _check_curve),
+    ("bench_curve.py", ("--at-max", "bc_obs_dart,kickstart_obs_bc"), "bench_curve.json", ("tasks",), _check_curve),
 ]
 # Scripts in benchmarks/ that this file does not run, and why.
 NOT_HERE = {"report.py": "the library every script saves through",
