@@ -20,10 +20,96 @@ from pe_env.env import check_actions, reset_options, step_info
 from pe_env.observation import encode_observations, encode_state, observation_slots, slot_bounds
 from pe_env.privileged import PrivilegedInfo
 
-__all__ = ["BatchedPursuitEvasion"]
+__all__ = ["BatchedCopies", "BatchedPursuitEvasion"]
 
 
-class BatchedPursuitEvasion:
+class BatchedCopies:
+    """What the numpy and the torch batched envs share: the game, B, each copy's generator and clock, and resets' draws.
+
+    Copy i has its own ``numpy.random.Generator``; ``seed(s)`` (or ``reset(seed=s)``) gives copy i the generator
+    ``numpy.random.default_rng(s + i)``, so both envs draw copy i's episodes as ``PursuitEvasionEnv.reset(seed=s + i)``
+    does, on the CPU. The clocks are host-side integers (the step index of each copy), so no device is read to
+    know the time.
+
+    Args:
+        config: the game.
+        num_envs: B, an integer in [1, 1e6].
+        smooth_infos: also integrate the smooth-indicator parts for the infos (always, with the smooth indicator).
+        agent_parts: also split each step's hard parts by agent (``core.step_integrals``).
+    """
+
+    def __init__(self, config: PEConfig, num_envs: int, smooth_infos: bool = True, agent_parts: bool = False) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 1_000_000:
+            raise ValueError(f"num_envs={num_envs!r} is invalid; accepted: an integer in [1, 1e6]")
+        self.config = config
+        self.num_envs = int(num_envs)
+        self.smooth_infos = bool(smooth_infos) or config.indicator == "smooth"
+        self.agent_parts = bool(agent_parts)
+        self.obs_low, self.obs_high = slot_bounds(observation_slots(config))
+        self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
+        self._k = np.zeros(self.num_envs, dtype=np.int64)
+        self._started = False
+
+    def _step_index(self) -> int | np.ndarray:
+        """The copies' step index: an int while every copy is at the same step (the usual case), else (B,) ints."""
+        return int(self._k[0]) if (self._k == self._k[0]).all() else self._k
+
+    def seed(self, seed: int | Sequence[int] | None = None) -> None:
+        """Give copy i a new generator: seed + i for an int, seed[i] for B ints, fresh entropy for None.
+
+        The generators draw each copy's next episodes; nothing else changes until the next reset.
+        """
+        self._rngs = [np.random.default_rng(s) for s in self._seeds(seed)]
+
+    def _seeds(self, seed: int | Sequence[int] | None) -> list[int | None]:
+        """Copy i's seed: seed + i, seed[i], or None (fresh entropy); ValueError for a wrong count."""
+        b = self.num_envs
+        if seed is None:
+            return [None] * b
+        seeds = [int(seed) + i for i in range(b)] if np.isscalar(seed) else [int(s) for s in seed]
+        if len(seeds) != b:
+            raise ValueError(f"seed must be an int or {b} ints, got {len(seeds)}")
+        return seeds
+
+    def _draw(
+        self, seed: int | Sequence[int] | None, options: Sequence[dict[str, Any] | None] | None,
+        mask: np.ndarray | None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The copies a reset restarts and their new episodes, drawn from their generators; their clocks restart.
+
+        Arguments as ``BatchedPursuitEvasion.reset``. Returns (the restarted copies' indices (K,), their
+        (x0 (K, N, 2), a, b, c (K, M, 2)) stacked, or None for K = 0).
+        """
+        b = self.num_envs
+        if mask is None:
+            idx = np.arange(b)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (b,) or mask.dtype != bool:
+                raise ValueError(f"mask must be None or a ({b},) bool array, got {mask.dtype} {mask.shape}")
+            idx = np.flatnonzero(mask)
+            if not self._started and idx.size < b:
+                raise RuntimeError("reset(mask=...) before the first reset of every copy; call reset() first")
+        if options is not None and len(options) != b:
+            raise ValueError(f"options must be None or {b} dicts, got {len(options)}")
+        if seed is not None:
+            seeds = self._seeds(seed)
+            for i in idx:  # B generators, one per copy (numpy has no batched Generator)
+                self._rngs[i] = np.random.default_rng(seeds[i])
+        draws = [reset_options(self.config, self._rngs[i], None if options is None else options[i]) for i in idx]
+        self._k[idx] = 0
+        self._started = True
+        return idx, (tuple(np.stack(d) for d in zip(*draws)) if draws else None)
+
+    def _check_steppable(self) -> None:
+        """RuntimeError if a copy has not started or is at tf."""
+        done = self._k >= self.config.n_steps
+        if not self._started or done.any():
+            raise RuntimeError(f"step() called on finished or unstarted episodes (copies "
+                               f"{np.flatnonzero(done).tolist()[:10]} at tf); call reset() first")
+
+
+class BatchedPursuitEvasion(BatchedCopies):
     """B copies of ``PursuitEvasionEnv`` with array-in, array-out steps.
 
     Copy i has its own ``numpy.random.Generator``; ``reset(seed=s)`` (or ``seed(s)`` before a reset)
@@ -52,15 +138,7 @@ class BatchedPursuitEvasion:
     """
 
     def __init__(self, config: PEConfig, num_envs: int, smooth_infos: bool = True, agent_parts: bool = False) -> None:
-        if not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 1_000_000:
-            raise ValueError(f"num_envs={num_envs!r} is invalid; accepted: an integer in [1, 1e6]")
-        self.config = config
-        self.num_envs = int(num_envs)
-        self.smooth_infos = bool(smooth_infos) or config.indicator == "smooth"
-        self.agent_parts = bool(agent_parts)
-        self.obs_low, self.obs_high = slot_bounds(observation_slots(config))
-        self._rngs = [np.random.default_rng() for _ in range(self.num_envs)]
-        self._k = np.zeros(self.num_envs, dtype=np.int64)
+        super().__init__(config, num_envs, smooth_infos, agent_parts)
         self._x = np.zeros((self.num_envs, config.n_agents, 2))
         self._a: np.ndarray | None = None
         self._world_now: tuple[np.ndarray, ...] | None = None  # the world at the copies' time, until they move on
@@ -75,10 +153,9 @@ class BatchedPursuitEvasion:
         """(B,) bool: copy i has reached tf (its episode is over until it is reset)."""
         return self._k >= self.config.n_steps
 
-    def _now(self) -> np.ndarray:
+    def _now(self) -> float | np.ndarray:
         """The copies' time in h: a scalar while every copy is at the same step (the usual case), else (B,)."""
-        k = self._k[0] if (self._k == self._k[0]).all() else self._k
-        return self.config.t0 + k * self.config.dt
+        return self.config.t0 + self._step_index() * self.config.dt
 
     def _world(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         """(ξ (B, M, 2), dξ/dt (B, M, 2), s (..., P, 2), b (..., P, 2)) at time t (a scalar or (B,))."""
@@ -94,23 +171,6 @@ class BatchedPursuitEvasion:
     def privileged(self, i: int) -> PrivilegedInfo:
         """Copy i's privileged information (see ``PursuitEvasionEnv.privileged``)."""
         return PrivilegedInfo(self.config, self._a[i], self._b[i], self._c[i], self._x0[i])
-
-    def seed(self, seed: int | Sequence[int] | None = None) -> None:
-        """Give copy i a new generator: seed + i for an int, seed[i] for B ints, fresh entropy for None.
-
-        The generators draw each copy's next episodes; nothing else changes until the next reset.
-        """
-        self._rngs = [np.random.default_rng(s) for s in self._seeds(seed)]
-
-    def _seeds(self, seed: int | Sequence[int] | None) -> list[int | None]:
-        """Copy i's seed: seed + i, seed[i], or None (fresh entropy); ValueError for a wrong count."""
-        b = self.num_envs
-        if seed is None:
-            return [None] * b
-        seeds = [int(seed) + i for i in range(b)] if np.isscalar(seed) else [int(s) for s in seed]
-        if len(seeds) != b:
-            raise ValueError(f"seed must be an int or {b} ints, got {len(seeds)}")
-        return seeds
 
     def reset(
         self, seed: int | Sequence[int] | None = None, options: Sequence[dict[str, Any] | None] | None = None,
@@ -129,32 +189,15 @@ class BatchedPursuitEvasion:
         Returns:
             (B, N, D) float32 observations of every copy.
         """
-        b = self.num_envs
-        if mask is None:
-            idx = np.arange(b)
-        else:
-            mask = np.asarray(mask)
-            if mask.shape != (b,) or mask.dtype != bool:
-                raise ValueError(f"mask must be None or a ({b},) bool array, got {mask.dtype} {mask.shape}")
-            idx = np.flatnonzero(mask)
-            if self._a is None and idx.size < b:
-                raise RuntimeError("reset(mask=...) before the first reset of every copy; call reset() first")
-        if options is not None and len(options) != b:
-            raise ValueError(f"options must be None or {b} dicts, got {len(options)}")
-        if seed is not None:
-            seeds = self._seeds(seed)
-            for i in idx:  # B generators, one per copy (numpy has no batched Generator)
-                self._rngs[i] = np.random.default_rng(seeds[i])
-        draws = [reset_options(self.config, self._rngs[i], None if options is None else options[i]) for i in idx]
-        if not draws:
+        idx, drawn = self._draw(seed, options, mask)
+        if drawn is None:
             return self.observe()
-        x0, a, b_, c = (np.stack(d) for d in zip(*draws))
-        if idx.size == b:
-            self._x0, self._a, self._b, self._c = x0, a, b_, c
+        x0, a, b, c = drawn
+        if idx.size == self.num_envs:
+            self._x0, self._a, self._b, self._c = x0, a, b, c
             self._x = x0.copy()
         else:
-            self._x0[idx], self._a[idx], self._b[idx], self._c[idx], self._x[idx] = x0, a, b_, c, x0
-        self._k[idx] = 0
+            self._x0[idx], self._a[idx], self._b[idx], self._c[idx], self._x[idx] = x0, a, b, c, x0
         self._world_now = None
         return self.observe()
 
@@ -184,9 +227,7 @@ class BatchedPursuitEvasion:
             now at tf), infos: the step's cost parts as (B,) arrays, as in the ParallelEnv's infos, plus
             the (B, N) per-agent parts with ``agent_parts``).
         """
-        if self._a is None or self.truncated.any():
-            raise RuntimeError(f"step() called on finished or unstarted episodes (copies "
-                               f"{np.flatnonzero(self.truncated).tolist()[:10]} at tf); call reset() first")
+        self._check_steppable()
         act = check_actions(actions, self.config.n_agents)
         if act.shape[0] != self.num_envs:
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.config.n_agents}, 2), got {act.shape}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import sys
 from typing import Any
 
 import gymnasium
@@ -28,14 +30,21 @@ _OPTION_KEYS = ("initial_positions", "target_a", "target_b", "target_c")
 _NO_STEP = StepParts(energy=0.0, missed_hard=0.0, detect_hard=0.0, missed_smooth=0.0, detect_smooth=0.0)
 
 
-def check_actions(actions: np.ndarray, n_agents: int) -> np.ndarray:
-    """Validate an (..., N, 2) action array: finite and inside [-1, 1]; raise ValueError otherwise."""
-    arr = np.asarray(actions, dtype=float)
-    if arr.shape[-2:] != (n_agents, 2):
-        raise ValueError(f"actions must have shape (..., {n_agents}, 2), got {arr.shape}")
-    largest = np.abs(arr).max()
-    if not largest <= 1.0 + 1e-6:  # also catches NaN
-        if not np.all(np.isfinite(arr)):
+def check_actions(actions: Any, n_agents: int) -> Any:
+    """Validate an (..., N, 2) action array: finite and inside [-1, 1]; raise ValueError otherwise.
+
+    Returns a float64 numpy array, or a torch tensor as it is (a floating one; integers become float64).
+    """
+    torch = sys.modules.get("torch")  # not imported: actions cannot be a tensor
+    if torch is not None and isinstance(actions, torch.Tensor):
+        arr = actions if actions.is_floating_point() else actions.double()
+    else:
+        arr = np.asarray(actions, dtype=float)
+    if tuple(arr.shape[-2:]) != (n_agents, 2):
+        raise ValueError(f"actions must have shape (..., {n_agents}, 2), got {tuple(arr.shape)}")
+    largest = float(abs(arr).max())  # NaN if any is NaN (numpy and torch both propagate it)
+    if not largest <= 1.0 + 1e-6:
+        if not math.isfinite(largest):
             raise ValueError(f"actions must be finite; got NaN or inf in {arr.tolist()}")
         raise ValueError(f"actions must lie in [-1, 1]; got max |a| = {largest:.6g}")
     return arr

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+import sys
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from pe_env.config import PEConfig
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "Slot", "encode_observations", "encode_state", "observation_slots", "slot_bounds", "slot_slice", "state_slots",
@@ -16,6 +21,12 @@ __all__ = [
 
 # float32 rounding of a difference can overshoot an exact bound by an ulp.
 _SLACK = 1e-5
+
+
+def _torch_of(u: object) -> ModuleType | None:
+    """The torch module if u is a torch tensor, else None (torch is not imported for numpy inputs)."""
+    torch = sys.modules.get("torch")
+    return torch if torch is not None and isinstance(u, torch.Tensor) else None
 
 
 class Slot(NamedTuple):
@@ -84,13 +95,17 @@ def to_unit_box(values: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.nda
     """The affine map of the box [low, high] onto [-1, 1], entry by entry (``slot_bounds``' vectors); float32.
 
     Args:
-        values: (..., K) values in their physical units.
-        low, high: (K,) the box's bounds (low < high).
+        values: (..., K) values in their physical units, a numpy array or a torch tensor.
+        low, high: (K,) numpy arrays, the box's bounds (low < high).
 
     Returns:
-        (..., K) float32 values, in [-1, 1] for values inside the box.
+        (..., K) float32 values of ``values``' backend (and device), in [-1, 1] for values inside the box.
     """
     mid, half = 0.5 * (high.astype(np.float64) + low), 0.5 * (high.astype(np.float64) - low)
+    torch = _torch_of(values)
+    if torch is not None:
+        mid, half = (torch.as_tensor(u, device=values.device) for u in (mid, half))
+        return ((values - mid) / half).to(torch.float32)
     return ((values - mid) / half).astype(np.float32)
 
 
@@ -132,10 +147,16 @@ def encode_observations(
         xi, xi_dot: (..., M, 2) targets' positions (km) and velocities (km/h).
         s, bk: (..., P, 2) observers' positions (km) and boresights; leading axes may be absent.
 
+    All numpy arrays, or all torch tensors (t may then be a Python number): the torch path builds the same
+    layout out of place (autograd follows it), on the inputs' device.
+
     Returns:
-        (..., N, D) float32 observations.
+        (..., N, D) float32 observations (a numpy array, or a tensor).
     """
     n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
+    torch = _torch_of(x)
+    if torch is not None:
+        return _encode_observations_torch(torch, cfg, t, x, xi, xi_dot, s, bk)
     lead = x.shape[:-2]
     if s.shape[:-2] != lead:  # the batched env shares one observer array between copies
         s = np.broadcast_to(s, lead + (p, 2))
@@ -154,6 +175,29 @@ def encode_observations(
     return out
 
 
+@functools.cache
+def _relative_index_on(n: int, m: int, p: int, device: torch.device) -> torch.Tensor:
+    """``_relative_index`` as a long tensor on ``device``."""
+    import torch
+
+    return torch.as_tensor(_relative_index(n, m, p), device=device)
+
+
+def _encode_observations_torch(
+    torch: ModuleType, cfg: PEConfig, t: Any, x: torch.Tensor, xi: torch.Tensor, xi_dot: torch.Tensor,
+    s: torch.Tensor, bk: torch.Tensor,
+) -> torch.Tensor:
+    """``encode_observations`` on tensors: the same gather and differences, joined by concatenation."""
+    n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
+    lead = tuple(x.shape[:-2])
+    world = torch.cat([xi.expand(lead + (m, 2)), x, s.expand(lead + (p, 2))], -2)
+    rel = world[..., _relative_index_on(n, m, p, x.device), :] - x[..., :, None, :]  # (..., N, M + N−1 + P, 2)
+    left = cfg.tf - torch.as_tensor(t, dtype=x.dtype, device=x.device)
+    return torch.cat([x, left[..., None, None].expand(lead + (n, 1)), rel.reshape(lead + (n, -1)),
+                      xi_dot.reshape(lead + (1, 2 * m)).expand(lead + (n, 2 * m)),
+                      bk.reshape(tuple(bk.shape[:-2]) + (1, 2 * p)).expand(lead + (n, 2 * p))], -1).to(torch.float32)
+
+
 def _fill(out: np.ndarray, slots: list[Slot], values: list[np.ndarray]) -> np.ndarray:
     """Write each (..., K, 2) value, flattened to (..., 2K) and broadcast over out's leading axes, into its slot."""
     start = 0
@@ -169,9 +213,16 @@ def encode_state(
 ) -> np.ndarray:
     """Global state laid out as ``state_slots``; (..., S) float32.
 
-    Arguments as ``encode_observations``, plus ``xi_ddot`` (..., M, 2): the targets' accelerations
-    2 a_j in km/h² (second derivative of eq. 33), constant over an episode.
+    Arguments as ``encode_observations`` (numpy arrays or torch tensors), plus ``xi_ddot`` (..., M, 2): the
+    targets' accelerations 2 a_j in km/h² (second derivative of eq. 33), constant over an episode.
     """
     slots = state_slots(cfg)
+    torch = _torch_of(x)
+    if torch is not None:  # the same layout, out of place
+        lead = tuple(x.shape[:-2])
+        t = torch.as_tensor(t, dtype=x.dtype, device=x.device)[..., None].expand(lead + (1,))
+        blocks = [t] + [v.reshape(tuple(v.shape[:-2]) + (-1,)).expand(lead + (sl.size,))
+                        for sl, v in zip(slots[1:], (x, xi, xi_dot, xi_ddot, s, bk))]
+        return torch.cat(blocks, -1).to(torch.float32)
     out = np.empty(x.shape[:-2] + (sum(sl.size for sl in slots),), dtype=np.float32)
     return _fill(out, slots, [np.asarray(t, dtype=float)[..., None, None], x, xi, xi_dot, xi_ddot, s, bk])
