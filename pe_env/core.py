@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -79,6 +80,11 @@ class _NumpyOps:
                                                                           np.ones_like))
     # The ufuncs' own reduce: ndarray.sum adds a Python wrapper that costs more than the work at env sizes.
     sum, prod, all = (staticmethod(f) for f in (np.add.reduce, np.multiply.reduce, np.logical_and.reduce))
+
+    @classmethod
+    def tanh_step(cls, u: np.ndarray) -> np.ndarray:
+        """(1 + tanh u) / 2, in place on the fresh tanh."""
+        return cls.imul(cls.iadd(np.tanh(u), 1.0), 0.5)
 
     @staticmethod
     def iadd(u: np.ndarray, w: Any) -> np.ndarray:
@@ -143,7 +149,26 @@ class _TorchOps:
 
         self.torch = torch
         self.tanh, self.sqrt, self.cos, self.sin = torch.tanh, torch.sqrt, torch.cos, torch.sin
-        self.moveaxis, self.all, self.cumprod, self.ones_like = torch.movedim, torch.all, torch.cumprod, torch.ones_like
+        self.moveaxis, self.cumprod, self.ones_like = torch.movedim, torch.cumprod, torch.ones_like
+
+    # Reductions over an axis this short (agents, targets, observers, quadrature points) add (multiply, and)
+    # its slices: torch's reduction kernels run 2-3× slower over a few entries.
+    _SHORT = 16
+
+    def _fold(self, u: torch.Tensor, axis: int | tuple[int, ...], op: Any, reduce: Any,
+              keepdims: bool = False) -> torch.Tensor:
+        """u reduced along ``axis`` by the binary ``op`` (short axes) or ``reduce(u, axis, keepdims)`` (long ones)."""
+        for a in sorted((ax % u.ndim for ax in ((axis,) if isinstance(axis, int) else axis)), reverse=True):
+            if 0 < u.shape[a] <= self._SHORT:
+                u = functools.reduce(op, u.unbind(a))
+                u = u.unsqueeze(a) if keepdims else u
+            else:
+                u = reduce(u, a, keepdims)
+        return u
+
+    def tanh_step(self, u: torch.Tensor) -> torch.Tensor:
+        """(1 + tanh u) / 2 as the logistic function of 2u, which torch fuses (4× faster than tanh on the CPU)."""
+        return self.torch.sigmoid(2.0 * u)
 
     @staticmethod
     def iadd(u: torch.Tensor, w: Any) -> torch.Tensor:
@@ -160,6 +185,7 @@ class _TorchOps:
     def flip(self, u: torch.Tensor, axis: int) -> torch.Tensor:
         return self.torch.flip(u, (axis,))
 
+
     def stack(self, us: Sequence[torch.Tensor], axis: int) -> torch.Tensor:
         return self.torch.stack(list(us), dim=axis)
 
@@ -167,13 +193,18 @@ class _TorchOps:
         return self.torch.cat(list(us), dim=axis)
 
     def sum(self, u: torch.Tensor, axis: int | tuple[int, ...], keepdims: bool = False) -> torch.Tensor:
-        return self.torch.sum(u, dim=axis, keepdim=keepdims)
+        """Sum along ``axis`` (of bools: an int64 count, as torch.sum)."""
+        u = u.long() if u.dtype == self.torch.bool else u
+        return self._fold(u, axis, operator.add, self.torch.sum, keepdims)
 
     def prod(self, u: torch.Tensor, axis: int) -> torch.Tensor:
-        return self.torch.prod(u, dim=axis)
+        return self._fold(u, axis, operator.mul, self.torch.prod)
+
+    def all(self, mask: torch.Tensor, axis: int) -> torch.Tensor:
+        return self._fold(mask, axis, operator.and_, self.torch.all)
 
     def count(self, mask: torch.Tensor, axis: int | tuple[int, ...], like: torch.Tensor) -> torch.Tensor:
-        return self.torch.sum(mask, dim=axis, dtype=self._float(like))
+        return self.sum(mask.to(self._float(like)), axis)
 
     def broadcast_to(self, u: torch.Tensor, shape: tuple[int, ...]) -> torch.Tensor:
         return u.broadcast_to(tuple(shape))
@@ -292,8 +323,7 @@ def boresights(cfg: PEConfig, t: Array | float) -> Array:
 
 def sigmoid(z: Array, alpha: Array | float) -> Array:
     """Smooth Heaviside h(ζ) = 1 / (1 + exp(−αζ)), eq. (27), in the overflow-free tanh form (h = (1 + tanh(αζ/2))/2)."""
-    xp = _ops("z alpha", z, alpha)
-    return xp.imul(xp.iadd(xp.tanh((0.5 * alpha) * z), 1.0), 0.5)
+    return _ops("z alpha", z, alpha).tanh_step((0.5 * alpha) * z)
 
 
 def sigmoid_grad(z: Array, alpha: Array | float) -> Array:
@@ -302,7 +332,7 @@ def sigmoid_grad(z: Array, alpha: Array | float) -> Array:
     return 0.25 * alpha * (1.0 - th * th)
 
 
-# Above this many elements, numpy's pairwise differences are formed in batch-last memory order.
+# Above this many elements, pairwise differences are formed in batch-last memory order.
 _BATCH_LAST_MIN = 256
 
 
@@ -310,17 +340,25 @@ def _pairwise_diff(xp: _NumpyOps | _TorchOps, u: Array, w: Array) -> Array:
     """All differences u_i − w_j: (..., N) and (..., K) → (..., N, K).
 
     Coordinates are passed separately because numpy reductions over a trailing axis of size 2 are
-    slow. For large numpy batches the result is laid out batch-last in memory (a transposed view): the
+    slow. For large batches the result is laid out batch-last in memory (a transposed view): the
     inner loops of this subtraction and of the later products and reductions over N and K then
-    run over the whole batch instead of over N or K elements. The values are identical.
+    run over the whole batch instead of over N or K elements (on numpy and on torch, whose
+    elementwise kernels follow the inputs' memory order). The values are identical.
     """
-    if xp is not _NUMPY or max(u.size, w.size) < _BATCH_LAST_MIN or u.dtype == object or w.dtype == object:
+    if xp is _NUMPY:
+        if max(u.size, w.size) < _BATCH_LAST_MIN or u.dtype == object or w.dtype == object:
+            return u[..., :, None] - w[..., None, :]
+        lead = np.broadcast_shapes(u.shape[:-1], w.shape[:-1])
+        size = math.prod(lead)
+        ut = np.ascontiguousarray(np.broadcast_to(u, lead + u.shape[-1:]).reshape(size, -1).T)
+        wt = np.ascontiguousarray(np.broadcast_to(w, lead + w.shape[-1:]).reshape(size, -1).T)
+        return (ut[:, None, :] - wt[None, :, :]).transpose(2, 0, 1).reshape(lead + (u.shape[-1], w.shape[-1]))
+    if max(u.numel(), w.numel()) < _BATCH_LAST_MIN:
         return u[..., :, None] - w[..., None, :]
-    lead = np.broadcast_shapes(u.shape[:-1], w.shape[:-1])
+    lead = np.broadcast_shapes(tuple(u.shape[:-1]), tuple(w.shape[:-1]))  # torch.broadcast_shapes is slow Python
     size = math.prod(lead)
-    ut = np.ascontiguousarray(np.broadcast_to(u, lead + u.shape[-1:]).reshape(size, -1).T)
-    wt = np.ascontiguousarray(np.broadcast_to(w, lead + w.shape[-1:]).reshape(size, -1).T)
-    return (ut[:, None, :] - wt[None, :, :]).transpose(2, 0, 1).reshape(lead + (u.shape[-1], w.shape[-1]))
+    ut, wt = (v.broadcast_to(lead + v.shape[-1:]).movedim(-1, 0).reshape(-1, size).contiguous() for v in (u, w))
+    return (ut[:, None, :] - wt[None, :, :]).permute(2, 0, 1).reshape(lead + (u.shape[-1], w.shape[-1]))
 
 
 def coverage_margins(x: Array, xi: Array, r: float) -> Array:
