@@ -22,6 +22,7 @@ __all__ = [
     "env",
     "make_config",
     "parallel_env",
+    "torch_batched_env",
     "torchrl_env",
 ]
 __version__ = "0.1.0"
@@ -38,6 +39,22 @@ def parallel_env(scenario: str = "paper", render_mode: str | None = None, **over
         **overrides: ``PEConfig`` fields; unknown keys raise TypeError, bad values ValueError.
     """
     return PursuitEvasionEnv(make_config(scenario, **overrides), render_mode=render_mode)
+
+
+def torch_batched_env(scenario: str = "paper", num_envs: int = 1, device: Any = "cpu", dtype: Any = None,
+                      **overrides: Any):
+    """B copies of the game stepped as torch tensors on ``device`` (``batched_torch.TorchBatchedPursuitEvasion``).
+
+    Needs torch; imported here, on the call, so that ``import pe_env`` never loads it. ``dtype``: None
+    (``torch.float64``, the numpy env's numbers) or ``torch.float32``. With the same seed it plays
+    ``BatchedPursuitEvasion(make_config(scenario, **overrides), num_envs)``'s episodes.
+    """
+    import torch
+
+    from pe_env.batched_torch import TorchBatchedPursuitEvasion
+
+    return TorchBatchedPursuitEvasion(make_config(scenario, **overrides), num_envs, device=device,
+                                      dtype=torch.float64 if dtype is None else dtype)
 
 
 def torchrl_env(scenario: str = "paper", num_envs: int = 1, device: Any = "cpu", seed: int | None = None,

@@ -38,14 +38,15 @@ def check_actions(actions: Any, n_agents: int) -> Any:
     torch = sys.modules.get("torch")  # not imported: actions cannot be a tensor
     if torch is not None and isinstance(actions, torch.Tensor):
         arr = actions if actions.is_floating_point() else actions.double()
+        values = arr.detach()
     else:
-        arr = np.asarray(actions, dtype=float)
+        arr = values = np.asarray(actions, dtype=float)
     if tuple(arr.shape[-2:]) != (n_agents, 2):
         raise ValueError(f"actions must have shape (..., {n_agents}, 2), got {tuple(arr.shape)}")
-    largest = float(abs(arr).max())  # NaN if any is NaN (numpy and torch both propagate it)
+    largest = float(abs(values).max())  # NaN if any is NaN (numpy and torch both propagate it)
     if not largest <= 1.0 + 1e-6:
         if not math.isfinite(largest):
-            raise ValueError(f"actions must be finite; got NaN or inf in {arr.tolist()}")
+            raise ValueError(f"actions must be finite; got NaN or inf in {values.tolist()}")
         raise ValueError(f"actions must lie in [-1, 1]; got max |a| = {largest:.6g}")
     return arr
 
