@@ -58,15 +58,17 @@ def torch_batched_env(scenario: str = "paper", num_envs: int = 1, device: Any = 
 
 
 def torchrl_env(scenario: str = "paper", num_envs: int = 1, device: Any = "cpu", seed: int | None = None,
-                **overrides: Any):
+                backend: str = "numpy", **overrides: Any):
     """The game as a batched TorchRL env, ``batch_size [num_envs]`` (``torchrl_batched.PursuitEvasionTorchRLEnv``).
 
     Needs torchrl (the ``torchrl`` extra); imported here, on the call, so that ``import pe_env`` never loads
     torch. Copy i of ``seed`` s plays ``parallel_env(scenario, **overrides).reset(seed=s + i)``'s episodes.
+    ``backend="torch"`` steps the game as tensors on ``device`` (``torch_batched_env``), "numpy" on the CPU.
     """
     from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
 
-    return PursuitEvasionTorchRLEnv(make_config(scenario, **overrides), num_envs=num_envs, device=device, seed=seed)
+    return PursuitEvasionTorchRLEnv(make_config(scenario, **overrides), num_envs=num_envs, device=device, seed=seed,
+                                    backend=backend)
 
 
 def env(scenario: str = "paper", render_mode: str | None = None, **overrides: Any):

@@ -1,4 +1,6 @@
-"""pe_env as a native batched TorchRL environment: B game copies of ``BatchedPursuitEvasion`` in one ``EnvBase``.
+"""pe_env as a native batched TorchRL environment: B game copies in one ``EnvBase``, stepped by
+``BatchedPursuitEvasion`` (numpy, on the CPU) or by ``TorchBatchedPursuitEvasion`` (torch, on the env's device: no
+numpy round trip).
 
 Needs torchrl (the ``torchrl`` extra, or BenchMARL's pin); ``import pe_env`` does not import it
 (``pe_env.torchrl_env(...)`` does, when called).
@@ -16,12 +18,16 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from pe_env.batched import BatchedPursuitEvasion
+from pe_env.batched_torch import TorchBatchedPursuitEvasion
 from pe_env.config import PEConfig, make_config
 from pe_env.core import StepParts
 from pe_env.env import REWARDS, difference_costs, step_info
 from pe_env.observation import slot_bounds, state_slots, to_unit_box, unit_box_bounds
 
-__all__ = ["DONE_KEYS", "REWARDS", "PursuitEvasionTorchRLEnv"]
+__all__ = ["BACKENDS", "DONE_KEYS", "REWARDS", "PursuitEvasionTorchRLEnv"]
+
+# What steps the game: numpy on the CPU (the tensors copied to the device), or torch on the env's device.
+BACKENDS = ("numpy", "torch")
 
 DONE_KEYS = ("done", "terminated", "truncated")
 # The per-agent (B, N) step parts of BatchedPursuitEvasion(agent_parts=True), which the difference reward reads.
@@ -29,7 +35,7 @@ AGENT_PARTS = ("agent_energy", "agent_sole_coverage", "agent_detect")
 
 
 class PursuitEvasionTorchRLEnv(EnvBase):
-    """B copies of the game as one TorchRL env with ``batch_size [B]``, stepped in one numpy call.
+    """B copies of the game as one TorchRL env with ``batch_size [B]``, stepped in one numpy or torch call.
 
     Keys (B copies, N agents, D observation and S state entries, all float32 unless stated):
 
@@ -51,7 +57,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     Args:
         config: the game (default: the paper's).
         num_envs: B, in [1, 1e6].
-        device: where the tensors live (the game itself runs in numpy on the CPU).
+        device: where the tensors live; with ``backend="torch"`` also where the game runs.
         seed: seeds the copies as ``set_seed`` (None: fresh entropy).
         group: the name of the agents' group.
         smooth_infos: also report the smooth-indicator parts (``BatchedPursuitEvasion``); False halves the
@@ -66,14 +72,21 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             with ``features``.
         reward: "team" (every agent gets the team reward) or "difference" (agent i gets its difference reward
             D_i = G − G_{−i}, ``env.difference_costs``; needs the hard indicator). J is the team's either way.
+        backend: "numpy" (``BatchedPursuitEvasion`` on the CPU; its arrays become the env's tensors, copied to a
+            device other than the CPU) or "torch" (``TorchBatchedPursuitEvasion`` in float64 on ``device``: every
+            key is made there, with no numpy array in between; ``features`` then maps tensors to tensors). The
+            same seeds play the same episodes on both, to 1e-9 in the infos (``tests/test_torchrl_env.py``).
     """
 
     def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
                  seed: int | None = None, group: str = "agents", smooth_infos: bool = True,
                  unit_box: bool = False, infos: bool = True,
                  features: Callable[[np.ndarray], np.ndarray] | None = None,
-                 features_bounds: tuple[np.ndarray, np.ndarray] | None = None, reward: str = "team") -> None:
+                 features_bounds: tuple[np.ndarray, np.ndarray] | None = None, reward: str = "team",
+                 backend: str = "numpy") -> None:
         cfg = config if config is not None else make_config("paper")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend={backend!r} is invalid; accepted: {list(BACKENDS)}")
         if reward not in REWARDS:
             raise ValueError(f"reward={reward!r} is invalid; accepted: {list(REWARDS)}")
         if reward == "difference" and cfg.indicator != "hard":
@@ -88,9 +101,10 @@ class PursuitEvasionTorchRLEnv(EnvBase):
                                                                  and (low <= high).all()):
                 raise ValueError(f"features_bounds of shapes {low.shape} and {high.shape} are invalid; accepted: two "
                                  "finite (D',) arrays with low <= high")
-        self.batched = BatchedPursuitEvasion(cfg, num_envs, smooth_infos=smooth_infos,
-                                             agent_parts=reward == "difference")
-        self.reward_mode = reward
+        parts = {"smooth_infos": smooth_infos, "agent_parts": reward == "difference"}
+        self.batched = (BatchedPursuitEvasion(cfg, num_envs, **parts) if backend == "numpy" else
+                        TorchBatchedPursuitEvasion(cfg, num_envs, device=device, **parts))
+        self.reward_mode, self.backend = reward, backend
         if not isinstance(group, str) or not group or group in DONE_KEYS + ("state", "info", "_reset"):
             raise ValueError(f"group={group!r} is invalid; accepted: a non-empty name other than the root keys "
                              f"{list(DONE_KEYS + ('state', 'info'))}")
@@ -128,12 +142,19 @@ class PursuitEvasionTorchRLEnv(EnvBase):
                                         shape=(b,), device=dev)
         self.set_seed(seed)
 
-    def _zero_info(self) -> dict[str, np.ndarray]:
+    @staticmethod
+    def _tensor(u: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """An array of the numpy backend as a CPU tensor (its memory), a tensor of the torch backend as it is."""
+        return torch.from_numpy(u) if isinstance(u, np.ndarray) else u
+
+    def _zero_info(self) -> dict[str, torch.Tensor]:
         """The infos of a step of length zero at t0 (as the ParallelEnv's reset infos), (B,) float64 each."""
-        zero = np.zeros(self.batched.num_envs)
+        t = self._tensor(self.batched.t).to(torch.float64, copy=True)
+        zero = torch.zeros_like(t)
         smooth = zero if self.batched.smooth_infos else None
         info = step_info(self.config, StepParts(zero, zero, zero, smooth, smooth))
-        return {**{k: np.asarray(v, dtype=np.float64) for k, v in info.items()}, "t": self.batched.t.copy()}
+        return {**{k: torch.as_tensor(v, dtype=torch.float64, device=t.device).broadcast_to(t.shape).clone()
+                   for k, v in info.items()}, "t": t}
 
     @classmethod
     def _complete_done(cls, done_spec: Composite, data: TensorDictBase) -> TensorDictBase:
@@ -144,35 +165,37 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.batched.seed(seed)
 
-    def _output(self, obs: np.ndarray, reward: np.ndarray | None) -> TensorDictBase:
+    def _output(self, obs: np.ndarray | torch.Tensor, reward: np.ndarray | torch.Tensor | None) -> TensorDictBase:
         """The TensorDict of every copy's current observation, state, flags, infos and (after a step) reward."""
         b, n = self.batched.num_envs, self.config.n_agents
         state = self.batched.state()
         if self.features is not None:
-            obs = np.asarray(self.features(obs), dtype=np.float32)
-            if obs.shape != (b, n, self.obs_box[0].size):
-                raise ValueError(f"features returned shape {obs.shape}; accepted: ({b}, {n}, {self.obs_box[0].size}), "
-                                 "the width of features_bounds")
+            obs = self.features(obs)
+            obs = np.asarray(obs, dtype=np.float32) if self.backend == "numpy" else obs.to(torch.float32)
+            if tuple(obs.shape) != (b, n, self.obs_box[0].size):
+                raise ValueError(f"features returned shape {tuple(obs.shape)}; accepted: ({b}, {n}, "
+                                 f"{self.obs_box[0].size}), the width of features_bounds")
         if self.unit_box:
             obs, state = to_unit_box(obs, *self.obs_box), to_unit_box(state, *self.state_box)
-        ended = self.batched.truncated[:, None]  # (B, 1)
-        never = np.zeros_like(ended)
-        flags = dict(zip(DONE_KEYS, (ended, never, ended.copy())))  # no two keys share memory
-        agents = {"observation": obs, **{k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}}
+        ended = self._tensor(self.batched.truncated)[:, None]  # (B, 1)
+        flags = dict(zip(DONE_KEYS, (ended, torch.zeros_like(ended), ended.clone())))  # no two keys share memory
+        agents = {"observation": self._tensor(obs),
+                  **{k: v[:, None].expand(b, n, 1).clone() for k, v in flags.items()}}
         if reward is not None:  # (B,) team rewards for every agent, or (B, N) rewards of their own
-            agents["reward"] = (np.repeat(reward.astype(np.float32)[:, None, None], n, axis=1) if reward.ndim == 1
-                                else reward.astype(np.float32)[..., None])
-        # Every entry is a fresh CPU array of its spec's shape and dtype, so the tree is built without TensorDict's
-        # per-entry validation (_new_unsafe takes the batch sizes as torch.Size, as given). It carries the env's
-        # device: without it, EnvBase.step would copy the whole tree to set it as "next".
-        on_cpu = self.device is None or self.device.type == "cpu"
-        new, dev, size = TensorDict._new_unsafe, self.device if on_cpu else torch.device("cpu"), torch.Size([b])
-        root = {k: torch.from_numpy(v) for k, v in flags.items()}
+            reward = self._tensor(reward).to(torch.float32)
+            agents["reward"] = reward[:, None, None].expand(b, n, 1).clone() if reward.ndim == 1 else reward[..., None]
+        # Every entry is a fresh tensor of its spec's shape and dtype, so the tree is built without TensorDict's
+        # per-entry validation (_new_unsafe takes the batch sizes as torch.Size, as given). It carries the entries'
+        # device, the env's (the numpy backend's CPU tensors are copied to it after): without it, EnvBase.step would
+        # copy the whole tree to set it as "next".
+        dev = ended.device
+        new, size = TensorDict._new_unsafe, torch.Size([b])
+        root = dict(flags)
         if self.infos:
-            root["info"] = new({k: torch.from_numpy(v) for k, v in self._info.items()}, batch_size=size, device=dev)
-        group = new({k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=torch.Size([b, n]), device=dev)
-        out = new({self.group: group, "state": torch.from_numpy(state), **root}, batch_size=size, device=dev)
-        return out if on_cpu else out.to(self.device)
+            root["info"] = new(dict(self._info), batch_size=size, device=dev)
+        group = new(agents, batch_size=torch.Size([b, n]), device=dev)
+        out = new({self.group: group, "state": self._tensor(state), **root}, batch_size=size, device=dev)
+        return out if self.device is None or self.device == dev else out.to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         mask = None
@@ -183,15 +206,18 @@ class PursuitEvasionTorchRLEnv(EnvBase):
                 mask = torch.stack(parts).any(0).cpu().numpy()
         obs = self.batched.reset(mask=None if mask is None or mask.all() else mask)
         fresh = self._zero_info()
-        keep = np.zeros(self.batched.num_envs, bool) if mask is None else ~mask
-        self._info.update({k: np.where(keep, self._info[k], v) for k, v in fresh.items()})
+        if mask is None:
+            self._info.update(fresh)
+        else:
+            keep = torch.as_tensor(~mask, device=fresh["t"].device)
+            self._info.update({k: torch.where(keep, self._info[k], v) for k, v in fresh.items()})
         return self._output(obs, None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get((self.group, "action")).detach().cpu().numpy()
-        obs, reward, _, info = self.batched.step(action)
+        action = tensordict.get((self.group, "action")).detach()
+        obs, reward, _, info = self.batched.step(action.cpu().numpy() if self.backend == "numpy" else action)
         if self.reward_mode == "difference":
             reward = -difference_costs(self.config, info)
             info = {k: v for k, v in info.items() if k not in AGENT_PARTS}  # (B, N): not the infos' (B,)
-        self._info.update(info, t=self.batched.t)
+        self._info.update({k: self._tensor(v) for k, v in info.items()}, t=self._tensor(self.batched.t))
         return self._output(obs, reward)

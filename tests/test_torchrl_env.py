@@ -19,15 +19,18 @@ pytest.importorskip("torchrl")
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 import pe_env  # noqa: E402
+from pe_env.observation import observation_slots, slot_bounds  # noqa: E402
 from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = pe_env.make_config("small")
+BACKENDS = ["numpy", "torch"]
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("smooth_infos", [True, False])
-def test_specs_pass_torchrls_own_check(smooth_infos):
-    env = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=0, smooth_infos=smooth_infos)
+def test_specs_pass_torchrls_own_check(smooth_infos, backend):
+    env = PursuitEvasionTorchRLEnv(SMALL, num_envs=3, seed=0, smooth_infos=smooth_infos, backend=backend)
     check_env_specs(env, seed=0)
     n, d = SMALL.n_agents, env.batched.obs_low.shape[0]
     assert env.batch_size == (3,)
@@ -117,10 +120,11 @@ def test_without_infos_the_rollout_is_the_same_less_the_infos():
         assert torch.equal(without[k], with_infos[k]), k
 
 
-def test_same_seeds_play_the_parallel_envs_episodes_and_infos():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_same_seeds_play_the_parallel_envs_episodes_and_infos(backend):
     """Copy i of seed s is ParallelEnv.reset(seed=s + i), step for step, over a whole episode and into the next."""
     b, seed = 3, 21
-    env = pe_env.torchrl_env("small", num_envs=b, seed=seed)
+    env = pe_env.torchrl_env("small", num_envs=b, seed=seed, backend=backend)
     singles = [pe_env.parallel_env("small") for _ in range(b)]
     refs = [s.reset(seed=seed + i)[0] for i, s in enumerate(singles)]
     td = env.reset()
@@ -169,8 +173,9 @@ def test_episode_J_matches_the_rollout_module():
         assert abs(j[i] - ref) <= 1e-9
 
 
-def test_partial_reset_restarts_only_the_masked_copies():
-    env = pe_env.torchrl_env("small", num_envs=3, seed=0)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_partial_reset_restarts_only_the_masked_copies(backend):
+    env = pe_env.torchrl_env("small", num_envs=3, seed=0, backend=backend)
     td = env.reset()
     for _ in range(4):
         td = env.step(env.rand_action(td))["next"]
@@ -190,9 +195,10 @@ def test_partial_reset_restarts_only_the_masked_copies():
     assert out["info", "t"].tolist() == [SMALL.t0 + 4 * SMALL.dt, SMALL.t0, SMALL.t0]
 
 
-def test_seeding_is_deterministic_and_refuses_bad_actions():
-    a = PursuitEvasionTorchRLEnv(SMALL, num_envs=2)
-    b = PursuitEvasionTorchRLEnv(SMALL, num_envs=2)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_seeding_is_deterministic_and_refuses_bad_actions(backend):
+    a = PursuitEvasionTorchRLEnv(SMALL, num_envs=2, backend=backend)
+    b = PursuitEvasionTorchRLEnv(SMALL, num_envs=2, backend=backend)
     a.set_seed(9)
     b.set_seed(9)
     zero = lambda td: td.set(("agents", "action"), torch.zeros(2, SMALL.n_agents, 2))  # noqa: E731
@@ -210,6 +216,35 @@ def test_seeding_is_deterministic_and_refuses_bad_actions():
         PursuitEvasionTorchRLEnv(SMALL, num_envs=0)
     with pytest.raises(ValueError, match="group='done' is invalid"):
         PursuitEvasionTorchRLEnv(SMALL, num_envs=1, group="done")
+    with pytest.raises(ValueError, match=r"backend='jax' is invalid; accepted: \['numpy', 'torch'\]"):
+        PursuitEvasionTorchRLEnv(SMALL, num_envs=1, backend="jax")
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"unit_box": True, "reward": "difference"}, {"smooth_infos": False},
+                                    {"features": "first three"}], ids=["plain", "unit-difference", "hard", "features"])
+def test_torch_backend_rolls_out_the_numpy_backends_episodes(kwargs):
+    """backend="torch" (the game as tensors, no numpy round trip) gives the numpy backend's rollout, resets at the
+    episode's end included: every key to float32 rounding, the float64 infos to 1e-9."""
+    if kwargs.get("features"):  # indexing: a map of numpy arrays and of tensors alike
+        low, high = slot_bounds(observation_slots(SMALL))
+        kwargs = {"features": lambda obs: obs[..., :3], "features_bounds": (low[:3], high[:3])}
+    b = 3
+    envs = [PursuitEvasionTorchRLEnv(SMALL, num_envs=b, seed=8, backend=be, **kwargs) for be in BACKENDS]
+
+    def rollout(env):  # the same random actions for both, over an episode's end and the next episode's start
+        gen = torch.Generator().manual_seed(2)
+        policy = lambda td: td.set(("agents", "action"), torch.rand(b, SMALL.n_agents, 2, generator=gen) * 2 - 1)
+        return env.rollout(SMALL.n_steps + 4, policy=policy, break_when_any_done=False)
+
+    want, got = (rollout(env) for env in envs)
+    assert set(got.keys(True, True)) == set(want.keys(True, True))
+    for key in want.keys(True, True):
+        w, g = want[key], got[key]
+        assert g.dtype == w.dtype and g.shape == w.shape and g.device == w.device, key
+        if w.dtype == torch.float64:
+            torch.testing.assert_close(g, w, rtol=0, atol=1e-9, msg=str(key))
+        else:
+            torch.testing.assert_close(g, w, rtol=1e-6, atol=1e-6, msg=str(key))
 
 
 def test_importing_pe_env_does_not_load_torch():
