@@ -54,7 +54,13 @@ def _check_env(r: dict) -> None:
     assert set(r["runs"]) == {"glibc defaults", "tuned malloc"} and r["peer"] in r["cases"]
     for run in r["runs"].values():
         assert all(run[c] > 0 for c in r["cases"]) and run["peak_mb"] > 0
-    assert r["versions"]["mpe2"]
+        # Quick: the torch/numpy sweep at B = 16 and 1024; a GPU column only where torch sees a CUDA device.
+        columns = {"numpy", "torch float64 CPU", "torch float32 CPU"}
+        columns |= {"torch float64 GPU", "torch float32 GPU"} if r["gpu"] is None else set()
+        assert set(run["sweep"]) == {"16", "1024"} and all(set(row) == columns for row in run["sweep"].values())
+        assert all(v > 0 for row in run["sweep"].values() for v in row.values())
+    assert r["versions"]["mpe2"] and r["versions"]["torch"]
+    assert r["gpu"] is None or r["gpu"].startswith("skipped: no CUDA device")
 
 
 def _check_train(r: dict) -> None:
@@ -247,6 +253,28 @@ def test_backends_table_pairs_each_round_with_sb3s_and_marks_a_failed_round() ->
     assert "| 0.75 | — |" in lines[SIDES["ippo"]]  # a failed round: no paired ratios
     del results["per_round"]  # results saved before the per-round record
     assert "| 0.75 | — |" in render(results).splitlines()[5]
+
+
+def test_env_sweep_table_gives_each_ratio_to_numpy_and_says_why_no_gpu() -> None:
+    """bench_env's sweep: each torch rate over numpy's in the same process, the skipped GPU with its reason, and the
+    target line from B = 1024; a results file from before the sweep renders its one table."""
+    sys.path.insert(0, str(BENCH))
+    from bench_env import LABELS, render
+
+    saved = json.loads((BENCH / "results" / "bench_env.json").read_text())
+    before = {**saved, "runs": {lab: {k: v for k, v in run.items() if k != "sweep"} for lab, run in saved["runs"].items()}}
+    assert "torch batched env" not in render(before) and "| pe_env ParallelEnv, paper |" in render(before)
+    sweep = {"16": {"numpy": 100.0, "torch float64 CPU": 50.0, "torch float32 CPU": 80.0},
+             "1024": {"numpy": 100.0, "torch float64 CPU": 120.0, "torch float32 CPU": 150.0}}
+    results = {**saved, "gpu": "skipped: no CUDA device (torch.cuda.is_available() is False)",
+               "versions": {**saved["versions"], "torch": "2.13.0"},
+               "runs": {lab: {**run, "sweep": sweep} for lab, run in saved["runs"].items()}}
+    lines = render(results).splitlines()
+    assert f"| 16 | {LABELS[0]} | 100 | 50 | 0.50 | 80 | 0.80 | skipped |" in lines
+    assert f"| 1,024 | {LABELS[1]} | 100 | 120 | 1.20 | 150 | 1.50 | skipped |" in lines
+    assert "- GPU: skipped: no CUDA device (torch.cuda.is_available() is False)." in lines
+    assert f"- {LABELS[0]}: torch float64 on the CPU from B = 1,024 up at 1.20–1.20× the numpy env; target ≥ 1×: met." \
+        in lines
 
 
 def test_outside_summarises_variants_and_keeps_saved_runs(tmp_path: Path, monkeypatch) -> None:
