@@ -262,7 +262,8 @@ def test_env_sweep_table_gives_each_ratio_to_numpy_and_says_why_no_gpu() -> None
     from bench_env import LABELS, render
 
     saved = json.loads((BENCH / "results" / "bench_env.json").read_text())
-    before = {**saved, "runs": {lab: {k: v for k, v in run.items() if k != "sweep"} for lab, run in saved["runs"].items()}}
+    before = {**saved, "runs": {lab: {k: v for k, v in run.items() if k != "sweep"}
+                                for lab, run in saved["runs"].items()}}
     assert "torch batched env" not in render(before) and "| pe_env ParallelEnv, paper |" in render(before)
     sweep = {"16": {"numpy": 100.0, "torch float64 CPU": 50.0, "torch float32 CPU": 80.0},
              "1024": {"numpy": 100.0, "torch float64 CPU": 120.0, "torch float32 CPU": 150.0}}
