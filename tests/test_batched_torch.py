@@ -3,6 +3,11 @@
 
 from __future__ import annotations
 
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -13,6 +18,7 @@ torch = pytest.importorskip("torch")
 
 from pe_env.batched_torch import TorchBatchedPursuitEvasion  # noqa: E402
 
+ROOT = Path(__file__).resolve().parents[1]
 COPIES, STEPS, EPISODES = 4, 45, 3  # copies, steps per episode (capped by the game's), episodes per test
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -138,3 +144,13 @@ def test_the_factory_builds_the_scenario_on_the_device():
     env = pe_env.torch_batched_env("small", num_envs=2, device="cpu", dtype=torch.float32, tf=0.1)
     assert isinstance(env, TorchBatchedPursuitEvasion) and env.config.tf == 0.1 and env.dtype == torch.float32
     assert pe_env.torch_batched_env("small").dtype == torch.float64
+
+
+def test_the_documented_example_runs_verbatim():
+    """docs/environment.md's torch batched env block, as written."""
+    text = (ROOT / "docs" / "environment.md").read_text().split("**The torch batched env.**", 1)[1]
+    code = re.findall(r"```python\n(.*?)```", text, re.S)[0]
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip() == "torch.Size([64]) True", proc.stdout
