@@ -81,28 +81,17 @@ class _NumpyOps:
     # The ufuncs' own reduce: ndarray.sum adds a Python wrapper that costs more than the work at env sizes.
     sum, prod, all = (staticmethod(f) for f in (np.add.reduce, np.multiply.reduce, np.logical_and.reduce))
 
-    @classmethod
-    def tanh_step(cls, u: np.ndarray) -> np.ndarray:
+    # u + w, u − w, u · w in place: u is always a fresh temporary here (fewer megabyte-sized ones at large B).
+    # operator's in-place functions run them without a Python frame of their own (a step makes dozens).
+    iadd, isub, imul = (staticmethod(f) for f in (operator.iadd, operator.isub, operator.imul))
+
+    @staticmethod
+    def tanh_step(u: np.ndarray) -> np.ndarray:
         """(1 + tanh u) / 2, in place on the fresh tanh."""
-        return cls.imul(cls.iadd(np.tanh(u), 1.0), 0.5)
-
-    @staticmethod
-    def iadd(u: np.ndarray, w: Any) -> np.ndarray:
-        """u + w, in place: u is always a fresh temporary here (fewer megabyte-sized ones at large B)."""
-        u += w
-        return u
-
-    @staticmethod
-    def isub(u: np.ndarray, w: Any) -> np.ndarray:
-        """u − w, in place on the fresh u (as ``iadd``)."""
-        u -= w
-        return u
-
-    @staticmethod
-    def imul(u: np.ndarray, w: Any) -> np.ndarray:
-        """u · w, in place on the fresh u (as ``iadd``)."""
-        u *= w
-        return u
+        h = np.tanh(u)
+        h += 1.0
+        h *= 0.5
+        return h
 
     @staticmethod
     def count(mask: np.ndarray, axis: int | tuple[int, ...], like: np.ndarray) -> np.ndarray:
@@ -170,17 +159,8 @@ class _TorchOps:
         """(1 + tanh u) / 2 as the logistic function of 2u, which torch fuses (4× faster than tanh on the CPU)."""
         return self.torch.sigmoid(2.0 * u)
 
-    @staticmethod
-    def iadd(u: torch.Tensor, w: Any) -> torch.Tensor:
-        return u + w
-
-    @staticmethod
-    def isub(u: torch.Tensor, w: Any) -> torch.Tensor:
-        return u - w
-
-    @staticmethod
-    def imul(u: torch.Tensor, w: Any) -> torch.Tensor:
-        return u * w
+    # Out of place: u + w, u − w, u · w.
+    iadd, isub, imul = (staticmethod(f) for f in (operator.add, operator.sub, operator.mul))
 
     def flip(self, u: torch.Tensor, axis: int) -> torch.Tensor:
         return self.torch.flip(u, (axis,))
@@ -239,6 +219,10 @@ def _torch_ops() -> _TorchOps:
     return _TorchOps()
 
 
+# Types that are never tensors: numpy arrays and scalars, Python numbers.
+_PLAIN = frozenset({np.ndarray, np.float64, float, int})
+
+
 def _ops(names: str, *arrays: Any) -> _NumpyOps | _TorchOps:
     """The backend of ``arrays`` (named by the space-separated ``names``): torch if any is a tensor, else numpy.
 
@@ -247,11 +231,14 @@ def _ops(names: str, *arrays: Any) -> _NumpyOps | _TorchOps:
     torch = sys.modules.get("torch")  # not imported: no tensor can have been passed
     if torch is None:
         return _NUMPY
-    is_tensor = [isinstance(u, torch.Tensor) for u in arrays]
-    if not any(is_tensor):
+    tensor = torch.Tensor
+    for u in arrays:  # stops at the first tensor; numpy's own types skip the (slower) isinstance check
+        if type(u) not in _PLAIN and isinstance(u, tensor):
+            break
+    else:
         return _NUMPY
-    mixed = [n for n, u, t in zip(names.split(), arrays, is_tensor) if not t and isinstance(u, np.ndarray)]
-    if mixed:
+    if np.ndarray in map(type, arrays):
+        mixed = [n for n, u in zip(names.split(), arrays) if isinstance(u, np.ndarray)]
         raise TypeError(f"{', '.join(mixed)} must be a torch.Tensor like the other arrays (got numpy arrays)")
     return _torch_ops()
 
