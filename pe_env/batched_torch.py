@@ -67,7 +67,10 @@ class TorchBatchedPursuitEvasion(BatchedCopies):
         tk = config.t0 + config.dt * np.arange(config.n_steps + 1)
         self._tk, self._tq = (self._tensor(u) for u in (tk, quadrature_times(config, tk[:-1])))  # (T+1,), (T, Q)
         self._obs_world = (observer_positions(config, self._tk), boresights(config, self._tk))  # (T+1, P, 2) each
-        self._quad_world = (observer_positions(config, self._tq), boresights(config, self._tq))  # (T, Q, P, 2) each
+        # (T, Q, P, 2) each, stored quadrature point fastest: the memory order of core's batch-last pairwise
+        # differences, so that torch iterates their products with the boresights in that one order (2× faster).
+        self._quad_world = tuple(u.permute(0, 2, 3, 1).contiguous().permute(0, 3, 1, 2) for u in
+                                 (observer_positions(config, self._tq), boresights(config, self._tq)))
 
     def _tensor(self, u: np.ndarray) -> torch.Tensor:
         """A numpy array as a tensor of the env's dtype on its device."""
