@@ -140,15 +140,16 @@ class _TorchOps:
         self.tanh, self.sqrt, self.cos, self.sin = torch.tanh, torch.sqrt, torch.cos, torch.sin
         self.moveaxis, self.cumprod, self.ones_like = torch.movedim, torch.cumprod, torch.ones_like
 
-    # Reductions over an axis this short (agents, targets, observers, quadrature points) add (multiply, and)
-    # its slices: torch's reduction kernels run 2-3× slower over a few entries.
-    _SHORT = 16
+    # A reduction over an axis this short (agents, targets, observers, quadrature points) that is not the innermost
+    # in memory, of a tensor this large, adds (multiplies, ands) its slices: torch's reduction kernels run 2-3×
+    # slower there. Smaller tensors and innermost axes keep torch's kernels (the slices' overhead would dominate).
+    _SHORT, _FOLD_MIN = 16, 2**16
 
     def _fold(self, u: torch.Tensor, axis: int | tuple[int, ...], op: Any, reduce: Any,
               keepdims: bool = False) -> torch.Tensor:
         """u reduced along ``axis`` by the binary ``op`` (short axes) or ``reduce(u, axis, keepdims)`` (long ones)."""
         for a in sorted((ax % u.ndim for ax in ((axis,) if isinstance(axis, int) else axis)), reverse=True):
-            if 0 < u.shape[a] <= self._SHORT:
+            if 0 < u.shape[a] <= self._SHORT and u.stride(a) != 1 and u.numel() >= self._FOLD_MIN:
                 u = functools.reduce(op, u.unbind(a))
                 u = u.unsqueeze(a) if keepdims else u
             else:

@@ -187,11 +187,12 @@ def _encode_observations_torch(
     torch: ModuleType, cfg: PEConfig, t: Any, x: torch.Tensor, xi: torch.Tensor, xi_dot: torch.Tensor,
     s: torch.Tensor, bk: torch.Tensor,
 ) -> torch.Tensor:
-    """``encode_observations`` on tensors: the same gather and differences, joined by concatenation."""
+    """``encode_observations`` on tensors: the same gather and differences on complex views, joined by concatenation."""
     n, m, p = cfg.n_agents, cfg.n_targets, cfg.n_observers
     lead = tuple(x.shape[:-2])
-    world = torch.cat([xi.expand(lead + (m, 2)), x, s.expand(lead + (p, 2))], -2)
-    rel = world[..., _relative_index_on(n, m, p, x.device), :] - x[..., :, None, :]  # (..., N, M + N−1 + P, 2)
+    world = torch.view_as_complex(torch.cat([xi.expand(lead + (m, 2)), x, s.expand(lead + (p, 2))], -2))
+    rel = world[..., _relative_index_on(n, m, p, x.device)] - torch.view_as_complex(x.contiguous())[..., None]
+    rel = torch.view_as_real(rel)  # (..., N, M + N−1 + P, 2)
     left = cfg.tf - torch.as_tensor(t, dtype=x.dtype, device=x.device)
     return torch.cat([x, left[..., None, None].expand(lead + (n, 1)), rel.reshape(lead + (n, -1)),
                       xi_dot.reshape(lead + (1, 2 * m)).expand(lead + (n, 2 * m)),
