@@ -29,9 +29,9 @@ class TorchBatchedPursuitEvasion(BatchedCopies):
 
     Seeds, resets and clocks are ``BatchedPursuitEvasion``'s (``BatchedCopies``): copy i draws its episodes from
     ``numpy.random.default_rng(s + i)`` on the CPU, so with the same seed both envs play the same episodes, and
-    copy i reproduces ``PursuitEvasionEnv.reset(seed=s + i)``. An episode's start, targets' coefficients
-    and the observers' and boresights' tables (``config.n_steps`` steps, on ``device`` from the start) are the
-    only host-to-device copies but a step's (B,) truncation flags; a step reads back one number, the largest
+    copy i reproduces ``PursuitEvasionEnv.reset(seed=s + i)``. Host-to-device copies: the tables of the world
+    that does not depend on the copies (times, observers, boresights over ``config.n_steps`` steps, once), each
+    reset's drawn episodes and each step's (B,) truncation flags; a step reads back one number, the largest
     |action| (the range check).
 
     In float64 on the CPU every number equals the numpy env's to 1e-9 (``tests/test_batched_torch.py``);
