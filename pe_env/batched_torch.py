@@ -31,8 +31,8 @@ class TorchBatchedPursuitEvasion(BatchedCopies):
     ``numpy.random.default_rng(s + i)`` on the CPU, so with the same seed both envs play the same episodes, and
     copy i reproduces ``PursuitEvasionEnv.reset(seed=s + i)``. Host-to-device copies: the tables of the world
     that does not depend on the copies (times, observers, boresights over ``config.n_steps`` steps, once), each
-    reset's drawn episodes and each step's (B,) truncation flags; a step reads back one number, the largest
-    |action| (the range check).
+    reset's drawn episodes, and in each step its (B,) truncation flags and the core's quadrature offsets (Q,); a
+    step reads back one number, the largest |action| (the range check).
 
     In float64 on the CPU every number equals the numpy env's to 1e-9 (``tests/test_batched_torch.py``);
     float32 rounds margins near the sensors' edges, so a hard count can differ there.
