@@ -177,20 +177,32 @@ class PursuitEvasionTorchRLEnv(EnvBase):
                                  f"{self.obs_box[0].size}), the width of features_bounds")
         if self.unit_box:
             obs, state = to_unit_box(obs, *self.obs_box), to_unit_box(state, *self.state_box)
-        ended = self._tensor(self.batched.truncated)[:, None]  # (B, 1)
-        flags = dict(zip(DONE_KEYS, (ended, torch.zeros_like(ended), ended.clone())))  # no two keys share memory
-        agents = {"observation": self._tensor(obs),
-                  **{k: v[:, None].expand(b, n, 1).clone() for k, v in flags.items()}}
-        if reward is not None:  # (B,) team rewards for every agent, or (B, N) rewards of their own
-            reward = self._tensor(reward).to(torch.float32)
-            agents["reward"] = reward[:, None, None].expand(b, n, 1).clone() if reward.ndim == 1 else reward[..., None]
+        # Flags and rewards for every agent, each in fresh memory (no two keys share it): (B, 1) → (B, N, 1), and
+        # (B,) team rewards or (B, N) rewards of their own → (B, N, 1); numpy's small operations cost less than
+        # torch's, so the numpy backend's are built there.
+        ended = self.batched.truncated[:, None]
+        if isinstance(ended, np.ndarray):
+            flags = dict(zip(DONE_KEYS, (ended, np.zeros_like(ended), ended.copy())))
+            agents = {k: np.repeat(v[:, None], n, axis=1) for k, v in flags.items()}
+            if reward is not None:
+                reward = reward.astype(np.float32)
+                agents["reward"] = (np.repeat(reward[:, None, None], n, axis=1) if reward.ndim == 1
+                                    else reward[..., None])
+        else:
+            flags = dict(zip(DONE_KEYS, (ended, torch.zeros_like(ended), ended.clone())))
+            agents = {k: v[:, None].expand(b, n, 1).clone() for k, v in flags.items()}
+            if reward is not None:
+                reward = reward.to(torch.float32)
+                agents["reward"] = (reward[:, None, None].expand(b, n, 1).clone() if reward.ndim == 1
+                                    else reward[..., None])
+        agents = {"observation": self._tensor(obs), **{k: self._tensor(v) for k, v in agents.items()}}
         # Every entry is a fresh tensor of its spec's shape and dtype, so the tree is built without TensorDict's
         # per-entry validation (_new_unsafe takes the batch sizes as torch.Size, as given). It carries the entries'
         # device, the env's (the numpy backend's CPU tensors are copied to it after): without it, EnvBase.step would
         # copy the whole tree to set it as "next".
-        dev = ended.device
+        root = {k: self._tensor(v) for k, v in flags.items()}
+        dev = root["done"].device
         new, size = TensorDict._new_unsafe, torch.Size([b])
-        root = dict(flags)
         if self.infos:
             root["info"] = new(dict(self._info), batch_size=size, device=dev)
         group = new(agents, batch_size=torch.Size([b, n]), device=dev)
