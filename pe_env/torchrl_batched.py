@@ -231,5 +231,6 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         if self.reward_mode == "difference":
             reward = -difference_costs(self.config, info)
             info = {k: v for k, v in info.items() if k not in AGENT_PARTS}  # (B, N): not the infos' (B,)
-        self._info.update({k: self._tensor(v) for k, v in info.items()}, t=self._tensor(self.batched.t))
+        if self.infos:  # else never read
+            self._info.update({k: self._tensor(v) for k, v in info.items()}, t=self._tensor(self.batched.t))
         return self._output(obs, reward)
