@@ -10,8 +10,10 @@ one of them is a ``torch.Tensor``, and then returns tensors of the inputs' dtype
 other non-array arguments may be Python numbers; numpy arrays and tensors may not be mixed. The torch
 path has no in-place update, so autograd differentiates every function (the smooth counts and costs are
 smooth in x, v and the actions). The numpy path updates fresh temporaries in place (``_NumpyOps.iadd``
-and friends) and lays large pairwise differences out batch-last (``_pairwise_diff``): the same
-equations, fewer megabyte-sized temporaries at large batches.
+and friends): the same equations, fewer megabyte-sized temporaries at large batches. Both lay large
+pairwise differences out batch-last (``_pairwise_diff``); on torch a large tensor's reduction over a short
+axis adds its slices (``_TorchOps._fold``), which beats torch's reduction kernels there. Neither changes
+a value beyond rounding: numpy's results are the same as before torch was a backend, bit for bit.
 
 The smooth-surrogate functions (``sigmoid``, ``coverage_margins``, ``sector_margins``,
 ``missed_smooth``, ``detections_smooth``) use only arithmetic, ``tanh``, ``sqrt``, ``sum`` and
