@@ -22,6 +22,7 @@ __all__ = [
     "env",
     "make_config",
     "parallel_env",
+    "torch_batched_env",
     "torchrl_env",
 ]
 __version__ = "0.1.0"
@@ -40,16 +41,34 @@ def parallel_env(scenario: str = "paper", render_mode: str | None = None, **over
     return PursuitEvasionEnv(make_config(scenario, **overrides), render_mode=render_mode)
 
 
+def torch_batched_env(scenario: str = "paper", num_envs: int = 1, device: Any = "cpu", dtype: Any = None,
+                      **overrides: Any):
+    """B copies of the game stepped as torch tensors on ``device`` (``batched_torch.TorchBatchedPursuitEvasion``).
+
+    Needs torch; imported here, on the call, so that ``import pe_env`` never loads it. ``dtype``: None
+    (``torch.float64``, the numpy env's numbers) or ``torch.float32``. With the same seed it plays
+    ``BatchedPursuitEvasion(make_config(scenario, **overrides), num_envs)``'s episodes.
+    """
+    import torch
+
+    from pe_env.batched_torch import TorchBatchedPursuitEvasion
+
+    return TorchBatchedPursuitEvasion(make_config(scenario, **overrides), num_envs, device=device,
+                                      dtype=torch.float64 if dtype is None else dtype)
+
+
 def torchrl_env(scenario: str = "paper", num_envs: int = 1, device: Any = "cpu", seed: int | None = None,
-                **overrides: Any):
+                backend: str = "numpy", **overrides: Any):
     """The game as a batched TorchRL env, ``batch_size [num_envs]`` (``torchrl_batched.PursuitEvasionTorchRLEnv``).
 
     Needs torchrl (the ``torchrl`` extra); imported here, on the call, so that ``import pe_env`` never loads
     torch. Copy i of ``seed`` s plays ``parallel_env(scenario, **overrides).reset(seed=s + i)``'s episodes.
+    ``backend="torch"`` steps the game as tensors on ``device`` (``torch_batched_env``), "numpy" on the CPU.
     """
     from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
 
-    return PursuitEvasionTorchRLEnv(make_config(scenario, **overrides), num_envs=num_envs, device=device, seed=seed)
+    return PursuitEvasionTorchRLEnv(make_config(scenario, **overrides), num_envs=num_envs, device=device, seed=seed,
+                                    backend=backend)
 
 
 def env(scenario: str = "paper", render_mode: str | None = None, **overrides: Any):
