@@ -526,6 +526,11 @@ def test_a_residual_entry_names_its_base_and_its_paired_gain(tmp_path):
     assert paired_gain(j, jb)["delta"] == pytest.approx(small["delta"], abs=1e-6)
     md = (tmp_path / "LEADERBOARD.md").read_text()
     assert "| student-residual | small | greedy-avoid-obs | 78.38 | 78.79 |" in md
+    # every learned entry against the best observation-only rule of each task (here greedy-avoid-obs everywhere)
+    vs = by_name["ppo"]["vs_rule"]
+    assert {b["rule"] for b in vs.values()} == {"greedy-avoid-obs"} and all(b["ci"][0] > 0 for b in vs.values())
+    assert by_name["student-residual"]["vs_rule"]["small"]["delta"] == pytest.approx(small["delta"], abs=1e-6)
+    assert "| student-residual | -1.53 [-1.88, -1.16] | -0.22 [" in md
 
 
 def _fake_run(path: Path, task: str, seed: int, teacher: str | None) -> dict:

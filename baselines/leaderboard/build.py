@@ -122,6 +122,26 @@ def _base_gains(methods: list[Method]) -> None:
             out[t] = row
         if out:
             m.aggregates["base"] = out
+    _against_rule(methods, heuristics)
+
+
+def _against_rule(methods: list[Method], heuristics: list[Method]) -> None:
+    """Each learned entry's paired ΔJ per task against the best observation-only heuristic there (``vs_rule``)."""
+    for m in methods:
+        if m.track != "learned":
+            continue
+        out = {}
+        for t in m.j:
+            rules = [h for h in heuristics if t in h.j and h.runs == 1 and h.seeds[t] == m.seeds[t]
+                     and not h.entry["method"]["uses_privileged_info"]]
+            if not rules:
+                continue
+            best = min(rules, key=lambda h: (h.j[t].mean(), h.name))
+            gain = paired_gain(m.j[t], best.j[t][0])
+            out[t] = {"rule": best.name, "J_hard_mean": _r(m.j[t].mean()), "rule_J_hard_mean": _r(best.j[t].mean()),
+                      "delta": _r(gain["delta"]), "ci": [_r(gain["ci"][0]), _r(gain["ci"][1])], "seeds": gain["seeds"]}
+        if out:
+            m.aggregates["vs_rule"] = out
 
 
 def _units(m: Method, tasks: list[str], means: dict[str, dict[str, float]], anchors: tuple[str, str]) -> list:
@@ -229,6 +249,7 @@ def _markdown(suite: Suite, methods: list[Method], means: dict, ranked: list[str
                          f"{m.teacher or '–'} | {m.status} | `{m.entry['method']['code_commit'][:10]}` |")
         lines.append("")
     lines += _over_base(methods)
+    lines += _vs_rule(methods)
     partial = [m for m in methods if not m.ranked]
     if partial:
         lines += ["## Partial entries (not ranked)", "", "| method | track | tasks |", "|---|---|---|"]
@@ -275,6 +296,28 @@ def _over_base(methods: list[Method]) -> list[str]:
         lo, hi = b["ci"]
         lines.append(f"| {m.name} | {t} | {b['base']} | {b['J_hard_mean']:.2f} | {b['base_J_hard_mean']:.2f} | "
                      f"{b['delta']:+.2f} [{lo:+.2f}, {hi:+.2f}] | {b['seeds']} |")
+    return [*lines, ""]
+
+
+def _vs_rule(methods: list[Method]) -> list[str]:
+    """Every learned entry against the best observation-only hand-written rule of each task, paired by seed."""
+    learned = sorted((m for m in methods if m.aggregates.get("vs_rule")), key=lambda m: m.name)
+    if not learned:
+        return []
+    tasks = list(dict.fromkeys(t for m in learned for t in m.aggregates["vs_rule"]))
+    rule = {t: next(m.aggregates["vs_rule"][t]["rule"] for m in learned if t in m.aggregates["vs_rule"]) for t in tasks}
+    lines = ["## Learned entries against the best rule on observations", "",
+             "Per task, ΔJ: the learned entry's J (mean over its runs) minus that of the best heuristic entry reading",
+             "observations only (lowest J̄ on the task, named in the header), paired on each test seed; mean over",
+             "seeds with a 95 % percentile bootstrap interval over seeds; negative: the learned entry is better. Below",
+             "0 with its whole interval is a measurable gain over the best hand-written rule on the same inputs.", "",
+             "| method | " + " | ".join(f"{t} (vs {rule[t]})" for t in tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for m in learned:
+        cells = []
+        for t in tasks:
+            b = m.aggregates["vs_rule"].get(t)
+            cells.append("–" if b is None else f"{b['delta']:+.2f} [{b['ci'][0]:+.2f}, {b['ci'][1]:+.2f}]")
+        lines.append(f"| {m.name} | " + " | ".join(cells) + " |")
     return [*lines, ""]
 
 
