@@ -18,7 +18,7 @@ from torchrl.data import Composite
 from torchrl.envs import ClipTransform, EnvBase, RewardScaling, Transform
 
 import pe_env
-from baselines.policies.features import TARGET_ORDERS, SlotFeatures
+from baselines.policies.features import TARGET_ORDERS, ObservationReader, SlotFeatures
 from pe_env.observation import observation_slots, slot_bounds, to_unit_box
 from pe_env.torchrl_batched import REWARDS, PursuitEvasionTorchRLEnv
 
@@ -27,21 +27,24 @@ __all__ = ["FEATURE_KEYS", "GROUP", "PursuitEvasionTask", "check_features"]
 # The agents' group (all alike). The name TorchRL's PettingZooWrapper gave it, which the task used before it
 # was batched: the shipped BenchMARL models' weights are stored under it.
 GROUP = "agent"
-# SlotFeatures' inputs that a step's observation alone gives (baselines.policies.features).
-FEATURE_KEYS = ("agent_ids", "sort_targets", "claims")
+# SlotFeatures' inputs (baselines.policies.features) that the observations alone give: a step's (agent_ids,
+# sort_targets, claims) and, read with the one before it by ObservationReader, the targets' accelerations
+# (target_acc). Not the history of the team's own actions (prev_action) nor the residual's base (residual).
+FEATURE_KEYS = ("agent_ids", "sort_targets", "claims", "target_acc")
+_BOOL_KEYS = ("agent_ids", "claims", "target_acc")
 
 
 def check_features(features: Any) -> dict[str, Any]:
     """``features`` as a dict of ``FEATURE_KEYS``; ValueError naming what is wrong (the accepted values) otherwise."""
-    accepted = (f"a mapping of {list(FEATURE_KEYS)}: agent_ids and claims booleans, sort_targets one of "
+    accepted = (f"a mapping of {list(FEATURE_KEYS)}: agent_ids, claims and target_acc booleans, sort_targets one of "
                 f"{list(TARGET_ORDERS)}")
     if features is None:
         return {}
     if not isinstance(features, dict):
         raise ValueError(f"features={features!r} is invalid; accepted: {accepted}")
-    # The others (previous action, accelerations, residual) need a step's history.
+    # The others (previous action, residual) need the team's own history.
     unknown = sorted(set(features) - set(FEATURE_KEYS))
-    bad = [k for k in ("agent_ids", "claims") if k in features and not isinstance(features[k], bool)]
+    bad = [k for k in _BOOL_KEYS if k in features and not isinstance(features[k], bool)]
     if unknown or bad or features.get("sort_targets", "index") not in TARGET_ORDERS:
         raise ValueError(f"features has unknown keys {unknown}" if unknown else f"features={features!r} is invalid"
                          f"; accepted: {accepted}")
@@ -61,10 +64,13 @@ class PursuitEvasionTask(TaskClass):
         reward_scale: the factor on the team reward the learner sees (> 0; 1 keeps the env's reward).
         unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes
             (``PursuitEvasionTorchRLEnv(unit_box=True)``); ``policy_input`` applies the same map for evaluation.
-        features: what the policy sees besides the observation, from the observation alone: a mapping of
-            ``SlotFeatures``' history-free keys (``FEATURE_KEYS``: ``agent_ids``, ``sort_targets``, ``claims``),
-            each off unless given; None or {} is the observation as the env gives it. Applied before ``unit_box``,
-            in training and in ``policy_input`` alike.
+        features: what the policy sees besides the observation, from the observations alone: a mapping of
+            ``SlotFeatures``' keys ``FEATURE_KEYS`` (``agent_ids``, ``sort_targets``, ``claims``, and ``target_acc``:
+            the targets' accelerations, read from each copy's observation and the one before it by an
+            ``ObservationReader``, 0 at a copy's first step), each off unless given; None or {} is the observation as
+            the env gives it. Applied before ``unit_box``, in training (each env keeps its own reader, restarted
+            per copy where a copy restarts) and in ``policy_input`` alike (given the previous observation, which
+            the player's own reader keeps: ``reader``).
         reward: what each agent is paid: "team" (the team reward) or "difference" (its difference reward, as SB3's
             ``reward: difference``; ``PursuitEvasionTorchRLEnv``). J is scored on the team's cost either way.
 
@@ -76,7 +82,7 @@ class PursuitEvasionTask(TaskClass):
 
     Raises:
         TypeError, ValueError: ``config`` is not a valid scenario and overrides, ``reward_scale`` is not
-            positive, or ``features`` holds a key outside ``FEATURE_KEYS`` (checked at once).
+            positive, or ``features`` holds a key outside ``FEATURE_KEYS`` or a bad value (checked at once).
     """
 
     def __init__(self, name: str, config: dict[str, Any], reward_scale: float = 1.0, unit_box: bool = False,
@@ -104,14 +110,23 @@ class PursuitEvasionTask(TaskClass):
         box = None if slots is None else self._obs_box
         # BenchMARL trains on no infos (it drops the root "info" from its batches; only its csv logs showed their
         # means): none are reported, and the smooth-indicator parts, which double the cost of a step, not computed.
+        # A reader per env built (the train and the evaluation envs step copies of their own).
+        history = slots is not None and slots.target_acc
         return lambda: PursuitEvasionTorchRLEnv(game, num_envs=num_envs, device=device, seed=seed, group=GROUP,
                                                 smooth_infos=False, unit_box=unit_box, infos=False,
-                                                features=slots, features_bounds=box, reward=reward)
+                                                features=slots, features_bounds=box, reward=reward,
+                                                reader=ObservationReader(game) if history else None)
 
-    def policy_input(self, obs: np.ndarray) -> np.ndarray:
-        """The policy's input for (..., N, D) float32 observations of the game: as the env hands them to it."""
+    def reader(self) -> ObservationReader | None:
+        """A fresh reader of the observation stream when the policy's input reads two frames (``target_acc``),
+        else None: the env's at training, the player's at play (reset at every episode's start)."""
+        return ObservationReader(self.game) if self._slots is not None and self._slots.target_acc else None
+
+    def policy_input(self, obs: np.ndarray, prev_obs: np.ndarray | None = None) -> np.ndarray:
+        """The policy's input for (..., N, D) float32 observations of the game and those a step before (None at the
+        first step; read only with ``target_acc``, from a ``reader``): as the env hands them to it."""
         if self._slots is not None:
-            obs = self._slots(obs)
+            obs = self._slots(obs, prev_obs=prev_obs)
         return to_unit_box(obs, *self._obs_box) if self.unit_box else obs
 
     def get_env_transforms(self, env: EnvBase) -> list[Transform]:

@@ -68,6 +68,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             that never reads them, such as BenchMARL, then does not carry them through its collector).
         features: maps each step's (B, N, D) observations to (B, N, D') policy inputs (no state of its own: the same
             observations give the same inputs), applied before ``unit_box``; the key keeps its name, "observation".
+            With ``reader``, called as ``features(obs, prev_obs)``.
         features_bounds: the (D',) low and high bounds of those inputs, for the spec and ``unit_box``; required
             with ``features``.
         reward: "team" (every agent gets the team reward) or "difference" (agent i gets its difference reward
@@ -76,6 +77,12 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             device other than the CPU) or "torch" (``TorchBatchedPursuitEvasion`` in float64 on ``device``: every
             key is made there, with no numpy array in between; ``features`` then maps tensors to tensors). The
             same seeds play the same episodes on both, to 1e-9 in the infos (``tests/test_torchrl_env.py``).
+        reader: the keeper of each copy's previous observation, for ``features`` that read two frames (the targets'
+            accelerations): ``baselines.policies.features.ObservationReader(config)``, or an object with its ``read``
+            and ``restart``. ``features`` then gets each step's observations with the ones a step before, and a
+            reset restarts the reader's copies where it restarts the game's: None after a reset of every copy, a
+            restarted copy's own first observation after a partial one (accelerations 0), the others' unchanged.
+            Needs ``features`` and the numpy backend; one reader per env (it holds the env's copies).
     """
 
     def __init__(self, config: PEConfig | None = None, num_envs: int = 1, device: Any = "cpu",
@@ -83,7 +90,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
                  unit_box: bool = False, infos: bool = True,
                  features: Callable[[np.ndarray], np.ndarray] | None = None,
                  features_bounds: tuple[np.ndarray, np.ndarray] | None = None, reward: str = "team",
-                 backend: str = "numpy") -> None:
+                 backend: str = "numpy", reader: Any = None) -> None:
         cfg = config if config is not None else make_config("paper")
         if backend not in BACKENDS:
             raise ValueError(f"backend={backend!r} is invalid; accepted: {list(BACKENDS)}")
@@ -95,6 +102,9 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         if (features is None) != (features_bounds is None):
             raise ValueError("features and features_bounds go together; accepted: both (a map of the (B, N, D) "
                              "observations and its (D',) low and high bounds) or neither")
+        if reader is not None and (features is None or backend != "numpy"):
+            raise ValueError("reader needs features and backend='numpy' (it keeps numpy observations); accepted: "
+                             "reader=None, or features, features_bounds and the numpy backend with it")
         if features_bounds is not None:
             low, high = (np.asarray(v, dtype=np.float32) for v in features_bounds)
             if low.ndim != 1 or low.shape != high.shape or not (np.isfinite(low).all() and np.isfinite(high).all()
@@ -112,7 +122,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         self.config, self.group, self.unit_box, self.infos = cfg, group, bool(unit_box), bool(infos)
         b, n = self.batched.num_envs, cfg.n_agents
         self._info = self._zero_info()  # updated in place: EnvBase's (nn.Module's) __setattr__ is slow per step
-        self.features = features
+        self.features, self.reader = features, reader
         self.obs_box = (self.batched.obs_low, self.batched.obs_high) if features_bounds is None else (low, high)
         self.state_box = slot_bounds(state_slots(cfg))
         boxes = [self.obs_box, self.state_box]
@@ -165,12 +175,14 @@ class PursuitEvasionTorchRLEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.batched.seed(seed)
 
-    def _output(self, obs: np.ndarray | torch.Tensor, reward: np.ndarray | torch.Tensor | None) -> TensorDictBase:
-        """The TensorDict of every copy's current observation, state, flags, infos and (after a step) reward."""
+    def _output(self, obs: np.ndarray | torch.Tensor, reward: np.ndarray | torch.Tensor | None,
+                prev_obs: np.ndarray | None = None) -> TensorDictBase:
+        """The TensorDict of every copy's current observation, state, flags, infos and (after a step) reward;
+        ``prev_obs``: the observations a step before, the reader's (None without one, or at a first step)."""
         b, n = self.batched.num_envs, self.config.n_agents
         state = self.batched.state()
         if self.features is not None:
-            obs = self.features(obs)
+            obs = self.features(obs) if self.reader is None else self.features(obs, prev_obs)
             obs = np.asarray(obs, dtype=np.float32) if self.backend == "numpy" else obs.to(torch.float32)
             if tuple(obs.shape) != (b, n, self.obs_box[0].size):
                 raise ValueError(f"features returned shape {tuple(obs.shape)}; accepted: ({b}, {n}, "
@@ -223,7 +235,8 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         else:
             keep = torch.as_tensor(~mask, device=fresh["t"].device)
             self._info.update({k: torch.where(keep, self._info[k], v) for k, v in fresh.items()})
-        return self._output(obs, None)
+        prev = None if self.reader is None else self.reader.restart(obs, mask)
+        return self._output(obs, None, prev)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get((self.group, "action")).detach()
@@ -233,4 +246,4 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             info = {k: v for k, v in info.items() if k not in AGENT_PARTS}  # (B, N): not the infos' (B,)
         if self.infos:  # else never read
             self._info.update({k: self._tensor(v) for k, v in info.items()}, t=self._tensor(self.batched.t))
-        return self._output(obs, reward)
+        return self._output(obs, reward, None if self.reader is None else self.reader.read(obs))

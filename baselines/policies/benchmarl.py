@@ -87,10 +87,19 @@ class BenchmarlActor:
         group: the agent group (pe_env's agents are one group).
         policy_input: maps the game's observations to the policy's input, as the task's env does
             (``PursuitEvasionTask.policy_input``); None passes them unchanged.
+        reader: the actor's own ``ObservationReader`` when the input reads two frames (``PursuitEvasionTask.reader``,
+            ``target_acc``): ``policy_input`` then gets each call's observations with the ones a call before, and
+            ``reset`` (an episode's start) forgets them. None: each call's observations alone.
     """
 
-    def __init__(self, policy, group: str, policy_input: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
-        self.policy, self.group, self.policy_input = policy, group, policy_input
+    def __init__(self, policy, group: str, policy_input: Callable[..., np.ndarray] | None = None,
+                 reader=None) -> None:
+        self.policy, self.group, self.policy_input, self.reader = policy, group, policy_input, reader
+
+    def reset(self) -> None:
+        """A new episode starts for every team: forget the previous observations (the reader's)."""
+        if self.reader is not None:
+            self.reader.reset()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions (B, N, 2) in [-1, 1] for observations (B, N, D) float32."""
@@ -99,7 +108,9 @@ class BenchmarlActor:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
         b = obs.shape[0]
-        if self.policy_input is not None:
+        if self.reader is not None:
+            obs = self.policy_input(obs, self.reader.read(obs))
+        elif self.policy_input is not None:
             obs = self.policy_input(obs)
         td = TensorDict({self.group: TensorDict({"observation": torch.as_tensor(obs, dtype=torch.float32)},
                                                 batch_size=obs.shape[:2])}, batch_size=[b])
@@ -148,13 +159,15 @@ class BenchmarlPolicy(Policy):
         run_config = Path(model) / "config.json"
         if run_config.is_file():  # a train.py run: its config.json is the game it trained on, as for ppo and rllib
             self._cfg = PEConfig(**json.loads(run_config.read_text()))
-        self._actor = BenchmarlActor(experiment.policy, GROUP, experiment.task.policy_input)
+        # With target_acc the actor keeps its own reader of the episode's observations, reset with the episode.
+        self._actor = BenchmarlActor(experiment.policy, GROUP, experiment.task.policy_input, experiment.task.reader())
 
     def check_config(self, config: PEConfig) -> None:
         check_trained_game(self._cfg, config, self._run, shape_only=True)
 
     def reset(self, info: PublicInfo, seed: int | None = None) -> None:
         check_trained_game(self._cfg, info.config, self._run)
+        self._actor.reset()
 
     def act(self, obs: np.ndarray, t: float) -> np.ndarray:
         return self._actor(np.asarray(obs, dtype=np.float32)[None])[0]

@@ -25,8 +25,8 @@ from pe_env.observation import observation_slots, slot_slice, state_slots
 
 TARGET_ORDERS = ("index", "nearest", "assigned")
 
-__all__ = ["RESIDUAL_KEYS", "TARGET_ORDERS", "SlotFeatures", "add_agent_ids", "assigned_target", "claims_bound",
-           "residual_settings", "sort_targets", "target_accelerations", "target_claims", "target_order"]
+__all__ = ["RESIDUAL_KEYS", "TARGET_ORDERS", "ObservationReader", "SlotFeatures", "add_agent_ids", "assigned_target",
+           "claims_bound", "residual_settings", "sort_targets", "target_accelerations", "target_claims", "target_order"]
 
 # The residual base's settings (``greedy_actions``'s): look-ahead h, hold fraction of r, hysteresis km, leash; and
 # avoid: play greedy-avoid's rule on them (``avoid_actions``) instead of greedy's.
@@ -188,7 +188,8 @@ class ObservationReader:
     with the frame before it: the targets' accelerations (``target_accelerations``, 2a of eq. 33 exactly up to
     the float32 of the observations) follow from the two, and are 0 at an episode's first step. It keeps
     nothing of the team's own actions, so a clone cannot learn to copy itself through it. ``SlotFeatures``
-    turns (observation, previous observation) into a policy's input.
+    turns (observation, previous observation) into a policy's input. Teams that restart on their own (a
+    batched env's partial reset) go through ``restart``.
 
     Args:
         cfg: the game.
@@ -197,15 +198,39 @@ class ObservationReader:
     def __init__(self, cfg: PEConfig) -> None:
         self.cfg = cfg
         self._prev: np.ndarray | None = None
+        self._before: np.ndarray | None = None  # what the last read returned with _prev (None: a first step)
 
     def reset(self) -> None:
         """A new episode starts for every team: forget the previous observation."""
-        self._prev = None
+        self._prev = self._before = None
 
     def read(self, obs: np.ndarray) -> np.ndarray | None:
         """Take the teams' observations (..., N, D) now; return the ones a step before (None at the first step)."""
         prev, self._prev = self._prev, np.array(obs, dtype=np.float32)  # a copy: the caller may reuse its array
+        self._before = prev
         return prev
+
+    def restart(self, obs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray | None:
+        """Teams restart: every one (``mask`` None or all true), or those of a (B,) bool ``mask`` while the others
+        play on, as a batched env's partial reset does.
+
+        ``obs`` (B, N, D) holds the restarted teams' first observations and the others' current ones, handed again
+        unchanged. Returns the previous observations to pair with ``obs``: None when every team restarts (as
+        ``reset`` then ``read``); else the restarted teams' own observations (no change: accelerations 0, as at a
+        first step) and, for the others, the frame that came before their current one (what the last ``read``
+        returned with it), so their inputs are the ones they had. The next ``read`` pairs each team's next
+        observation with ``obs``.
+        """
+        obs = np.array(obs, dtype=np.float32)
+        if mask is None or np.all(mask):
+            self._prev, self._before = obs, None
+            return None
+        mask = np.asarray(mask, dtype=bool).reshape(obs.shape[0])
+        # Without a frame before (the others at their own first step, or nothing read yet) no change either.
+        before = obs.copy() if self._before is None else self._before.copy()
+        before[mask] = obs[mask]
+        self._prev, self._before = obs, before
+        return before
 
     def accelerations(self, obs: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
         """(..., N, M, 2) targets' accelerations in km/h² seen between ``prev`` and ``obs`` (zeros without ``prev``)."""

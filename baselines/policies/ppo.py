@@ -121,7 +121,7 @@ def batched_hard_j(actor: Callable[[np.ndarray], np.ndarray], cfg: PEConfig, see
     """
     env = BatchedPursuitEvasion(cfg, episodes, smooth_infos=False)
     obs = env.reset(seed=seed)
-    if isinstance(actor, TeamActor):
+    if isinstance(actor, TeamActor) or callable(getattr(actor, "reset", None)):  # an actor with memory
         actor.reset()
     j = np.zeros(episodes)
     for _ in range(cfg.n_steps):

@@ -170,7 +170,8 @@ class Diagnostics(Callback):
         import torch
 
         self.experiment.policy.eval()
-        actor = BenchmarlActor(self.experiment.policy, GROUP, self.experiment.task.policy_input)
+        task = self.experiment.task
+        actor = BenchmarlActor(self.experiment.policy, GROUP, task.policy_input, task.reader())
         j = batched_hard_j(actor, self.cfg, EVAL_SEED, self.eval_episodes)
         self.experiment.policy.train()
         self.history.append({"timesteps": steps, "wall_s": time.perf_counter() - self._t0, "J_mean": float(j.mean()),

@@ -4,7 +4,8 @@ The env reaches RLlib through ``ParallelPettingZooEnv`` (``SeededCopyEnv``). See
 copy i of the run (over every env runner) starts from seed S + i and continues its own generator; the
 evaluation plays the dev seeds with the deterministic policy (``batched_hard_j``). Hyperparameters come
 from the same YAML block as SB3's where RLlib has the same knob (``rllib_settings``); VecNormalize becomes
-fixed maps (the observation box onto [-1, 1], a constant reward factor), and the SB3-only features
+fixed maps (the observation box onto [-1, 1], a constant reward factor), the block's ``target_acc`` gives the
+module the targets' accelerations read from two frames (``ObservationReader``), and the other SB3-only features
 (observation features, per-agent credit, warm start) are not applied and ``hyperparams.json`` lists them.
 Needs the ``rllib`` extra, in its own virtual env (ray[rllib] pins an older gymnasium).
 """
@@ -32,17 +33,16 @@ except ImportError as err:  # train.py imports this module only for --backend rl
                      "the rllib extra (python -m venv .venv-rllib && . .venv-rllib/bin/activate && pip install "
                      "torch==2.13.0 && pip install -e \".[rllib]\")") from None
 from baselines.policies.ppo import batched_hard_j
-from baselines.policies.rllib import MODULE_ID, ModuleActor, module_dir, policy_input
+from baselines.policies.rllib import MODULE_ID, ModuleActor, input_bounds, module_dir, policy_input, reader
 from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run, resumed_args
 from pe_env.config import PEConfig
 from pe_env.env import PursuitEvasionEnv
-from pe_env.observation import observation_slots, slot_bounds, unit_box_bounds
 
 __all__ = ["SeededCopyEnv", "build_algo", "rllib_settings", "train_rllib"]
 
 # Keys of an SB3 hyperparameter block that rllib_settings maps; any other is listed as not applied.
 _APPLIED = ("n_envs", "n_timesteps", "policy", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda",
-            "learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "normalize")
+            "learning_rate", "clip_range", "ent_coef", "vf_coef", "max_grad_norm", "normalize", "target_acc")
 _APPLIED_POLICY_KWARGS = ("net_arch", "activation_fn", "log_std_init")
 # The learner's per-iteration statistics kept in evaluations.json's train_returns (RLlib's names).
 _LEARNER_STATS = ("policy_loss", "vf_loss", "entropy", "vf_explained_var", "gradients_default_optimizer_global_norm",
@@ -63,7 +63,9 @@ class SeededCopyEnv(ParallelPettingZooEnv):
     """pe_env as RLlib steps it: one game copy, whose first reset uses the run's seed for that copy.
 
     ``env_config``: ``config`` (a PEConfig dict), ``seed`` (S), ``copies_per_runner`` (B/K) and, optionally,
-    ``unit_box`` (the learner sees the observations mapped onto [-1, 1] from their box, ``policy_input``) and
+    ``unit_box`` (the learner sees the observations mapped onto [-1, 1] from their box, ``policy_input``),
+    ``target_acc`` (it sees each observation with the targets' accelerations, read from it and the copy's previous
+    one by the env's own ``ObservationReader``, forgotten at every reset: 0 at an episode's first step) and
     ``reward_scale`` (the factor on the rewards it sees; J is scored on the env's own cost). RLlib would
     seed env runner w's copy i with S + w + i, which overlap across runners; copy (w − 1)·B/K + i of the
     run takes S + (w − 1)·B/K + i instead, as SB3's copies do.
@@ -84,11 +86,13 @@ class SeededCopyEnv(ParallelPettingZooEnv):
         # Worker 0 is the local runner: it samples only when there are no remote ones.
         copy = (max(env_config.worker_index, 1) - 1) * env_config["copies_per_runner"] + env_config.vector_index
         self._first_seed: int | None = env_config["seed"] + copy
-        self._input = policy_input(cfg, bool(env_config.get("unit_box", False)))
+        unit_box, target_acc = bool(env_config.get("unit_box", False)), bool(env_config.get("target_acc", False))
+        self._input = policy_input(cfg, unit_box, target_acc)
+        self._reader = reader(cfg, target_acc)  # this copy's previous observation (target_acc)
         self._scale = float(env_config.get("reward_scale", 1.0))
         box = self.par_env.observation_space(self._names[0])
         if self._input is not None:
-            box = gym.spaces.Box(*unit_box_bounds(*slot_bounds(observation_slots(cfg))), dtype=np.float32)
+            box = gym.spaces.Box(*input_bounds(cfg, unit_box, target_acc), dtype=np.float32)
         self.observation_spaces = {i: box for i in ids}
         self.action_spaces = {i: self.par_env.action_space(name) for i, name in enumerate(self._names)}
         self.observation_space = gym.spaces.Dict(self.observation_spaces)
@@ -101,11 +105,15 @@ class SeededCopyEnv(ParallelPettingZooEnv):
         if self._input is None or not obs:
             return self._indexed(obs)
         names = [n for n in self._names if n in obs]
-        mapped = self._input(np.stack([obs[n] for n in names]))  # one call for the team
+        team = np.stack([obs[n] for n in names])
+        # One call for the team; with a reader every agent is in every step's observations (pe_env's are).
+        mapped = self._input(team) if self._reader is None else self._input(team, self._reader.read(team))
         return {self._index[n]: row for n, row in zip(names, mapped, strict=True)}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         first, self._first_seed = self._first_seed, None
+        if self._reader is not None:
+            self._reader.reset()
         obs, info = self.par_env.reset(seed=first if first is not None else seed, options=options)
         return self._seen(obs), self._indexed(info or {})
 
@@ -163,6 +171,9 @@ def rllib_settings(hp: dict[str, Any], n_agents: int, total_timesteps: int, num_
         # VecNormalize's running statistics become fixed maps: the observation box onto [-1, 1], a reward factor.
         "unit_box": bool(norm.get("norm_obs", False)),
         "reward_scale": NORM_REWARD_SCALE if norm.get("norm_reward", False) else 1.0,
+        # The targets' accelerations read from two frames (SlotFeatures' target_acc): only when on, so the settings
+        # of a run without them read as before the key existed (hyperparams.json, --resume).
+        **({"target_acc": True} if hp.get("target_acc", False) else {}),
         "not_applied": sorted([k for k in hp if k not in _APPLIED and k != "policy_kwargs"]
                               + [f"policy_kwargs.{k}" for k in policy_kwargs if k not in _APPLIED_POLICY_KWARGS]),
     }
@@ -185,7 +196,8 @@ def build_algo(cfg: PEConfig, settings: dict[str, Any], seed: int, num_env_runne
         # normalize_actions (RLlib's default) maps the Gaussian's sample into the Box and clips it there.
         .environment(SeededCopyEnv, env_config={"config": cfg.to_dict(), "seed": seed,
                                                 "copies_per_runner": s["copies_per_runner"],
-                                                "unit_box": s["unit_box"], "reward_scale": s["reward_scale"]},
+                                                "unit_box": s["unit_box"], "reward_scale": s["reward_scale"],
+                                                **({"target_acc": True} if s.get("target_acc") else {})},
                      normalize_actions=True)
         .framework("torch")
         .env_runners(num_env_runners=num_env_runners, num_envs_per_env_runner=s["copies_per_runner"],
@@ -364,7 +376,9 @@ def train_rllib(args: TrainArgs) -> Path:
         t0 -= resume["train_seconds"]
 
     def evaluate(steps: int) -> None:
-        actor = ModuleActor(algo.get_module(MODULE_ID), policy_input(cfg, settings["unit_box"]))
+        target_acc = settings.get("target_acc", False)
+        actor = ModuleActor(algo.get_module(MODULE_ID), policy_input(cfg, settings["unit_box"], target_acc),
+                            reader(cfg, target_acc))
         j = batched_hard_j(actor, cfg, EVAL_SEED, args.eval_episodes)
         history.append({"timesteps": steps, "wall_s": time.perf_counter() - t0, "J_mean": float(j.mean()),
                         "J_std": float(j.std()), "J": j.tolist()})
