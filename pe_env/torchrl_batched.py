@@ -68,7 +68,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
             that never reads them, such as BenchMARL, then does not carry them through its collector).
         features: maps each step's (B, N, D) observations to (B, N, D') policy inputs (no state of its own: the same
             observations give the same inputs), applied before ``unit_box``; the key keeps its name, "observation".
-            With ``reader``, called as ``features(obs, prev_obs)``.
+            With ``reader``, called as ``features(obs, prev_obs=...)``.
         features_bounds: the (D',) low and high bounds of those inputs, for the spec and ``unit_box``; required
             with ``features``.
         reward: "team" (every agent gets the team reward) or "difference" (agent i gets its difference reward
@@ -182,7 +182,7 @@ class PursuitEvasionTorchRLEnv(EnvBase):
         b, n = self.batched.num_envs, self.config.n_agents
         state = self.batched.state()
         if self.features is not None:
-            obs = self.features(obs) if self.reader is None else self.features(obs, prev_obs)
+            obs = self.features(obs) if self.reader is None else self.features(obs, prev_obs=prev_obs)
             obs = np.asarray(obs, dtype=np.float32) if self.backend == "numpy" else obs.to(torch.float32)
             if tuple(obs.shape) != (b, n, self.obs_box[0].size):
                 raise ValueError(f"features returned shape {tuple(obs.shape)}; accepted: ({b}, {n}, "

@@ -262,3 +262,70 @@ def test_the_documented_collector_example_runs_verbatim():
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith("batch (8, 30)") for line in lines), lines
+
+
+def _twice_a(env: PursuitEvasionTorchRLEnv) -> np.ndarray:
+    """(B, M, 2) every copy's privileged 2a, its targets' accelerations in its current episode (eq. 33)."""
+    return np.stack([2.0 * env.batched.privileged(i).target_a for i in range(env.batched.num_envs)])
+
+
+@pytest.mark.parametrize("order", ["index", "assigned"])
+def test_a_reader_gives_each_copy_its_previous_observation_through_resets(order):
+    """With a reader (``ObservationReader``), ``SlotFeatures(target_acc=True)`` gets each copy's previous frame: the
+    input's accelerations are the privileged 2a (to 1e-4 of |2a|) in the slot order of the target blocks from the
+    copy's second step on, and 0 at its first step, after the env's reset and after its own (partial) resets at an
+    episode's end or mid-episode; a copy a partial reset leaves keeps its input, and the observation part is the
+    history-free input's bit for bit."""
+    from baselines.policies.features import ObservationReader, SlotFeatures, target_order
+
+    b, n, m = 3, SMALL.n_agents, SMALL.n_targets
+    feats = SlotFeatures(SMALL, agent_ids=False, sort_targets=order, target_acc=True)
+    plain_feats = SlotFeatures(SMALL, agent_ids=False, sort_targets=order)
+    box = feats.bounds(*slot_bounds(observation_slots(SMALL)))
+    make = lambda: PursuitEvasionTorchRLEnv(SMALL, num_envs=b, seed=5, features=feats, features_bounds=box,  # noqa: E731
+                                            reader=ObservationReader(SMALL))
+    check_env_specs(make(), seed=5)
+    env, raw_env = make(), PursuitEvasionTorchRLEnv(SMALL, num_envs=b, seed=5)
+    d = raw_env.obs_box[0].size
+    gen = torch.Generator().manual_seed(1)
+
+    def check(x, raw, first):
+        x, raw = x["agents", "observation"].numpy(), raw["agents", "observation"].numpy()
+        np.testing.assert_array_equal(x[..., :d], plain_feats(raw))
+        acc = x[..., d:].reshape(b, n, m, 2)
+        want = np.broadcast_to(_twice_a(env)[:, None], acc.shape)
+        if order != "index":
+            want = np.take_along_axis(want, target_order(SMALL, raw, order)[..., None], axis=-2)
+        assert np.array_equal(acc[first], np.zeros_like(acc[first]))
+        assert np.abs(acc[~first] - want[~first]).max(initial=0.0) <= 1e-4 * np.abs(want).max()
+
+    td, raw = env.reset(), raw_env.reset()
+    first = np.ones(b, bool)
+    check(td, raw, first)
+    restarts = 0
+    for step in range(SMALL.n_steps + 8):  # copy 1 restarts mid-episode; every copy at its episode's end
+        act = torch.rand(b, n, 2, generator=gen) * 2 - 1
+        td = env.step(td.set(("agents", "action"), act))["next"]
+        raw = raw_env.step(raw.set(("agents", "action"), act))["next"]
+        first[:] = False
+        check(td, raw, first)
+        mask = td["done"].reshape(b).numpy().copy()
+        mask[1] |= step == 5
+        if mask.any():
+            before = td["agents", "observation"].clone()
+            reset = torch.as_tensor(mask)[:, None]
+            td, raw = env.reset(td.set("_reset", reset)), raw_env.reset(raw.set("_reset", reset))
+            first, restarts = mask.copy(), restarts + 1
+            check(td, raw, first)
+            torch.testing.assert_close(td["agents", "observation"][~reset[:, 0]], before[~reset[:, 0]], rtol=0, atol=0)
+    assert restarts == 3  # copy 1 at step 5, copies 0 and 2 at their episode's end, copy 1 at its own
+
+
+def test_a_reader_needs_features_on_the_numpy_backend():
+    from baselines.policies.features import ObservationReader
+
+    for kwargs in ({}, {"backend": "torch", "features": lambda obs: obs,
+                        "features_bounds": slot_bounds(observation_slots(SMALL))}):
+        with pytest.raises(ValueError, match="reader needs features and backend='numpy'"):
+            PursuitEvasionTorchRLEnv(SMALL, num_envs=2, reader=ObservationReader(SMALL), **kwargs)
+    assert PursuitEvasionTorchRLEnv(SMALL, num_envs=2).reader is None  # the default: no history, as before
