@@ -142,6 +142,124 @@ def test_features_are_the_slot_features_of_the_observation_in_training_and_evalu
         benchmarl_settings({**load_hyperparams(DEFAULT_HYPERPARAMS, "random"), "features": {"ids": True}}, 4, 4800)
 
 
+def _inputs(td) -> np.ndarray:
+    return td[GROUP, "observation"].numpy()
+
+
+def test_target_acc_reads_each_copys_previous_observation_in_the_task_env():
+    """``features: {target_acc: true}``: each env the task builds keeps its own ``ObservationReader``, and the input
+    carries the targets' accelerations after the observation (``SlotFeatures``' order: the assigned order of the
+    blocks, before the agent ids): the privileged 2a (to 1e-4 of |2a|) from a copy's second step on, 0 at its first
+    and right after its own reset. Without target_acc the input is the history-free one, bit for bit."""
+    import pickle
+
+    from baselines.policies.features import ObservationReader, SlotFeatures, target_order
+    from pe_env.observation import observation_slots, slot_bounds, to_unit_box
+    from pe_env.torchrl_batched import PursuitEvasionTorchRLEnv
+
+    game = pe_env.make_config("small")
+    b, n, m = 3, game.n_agents, game.n_targets
+    feats = {"agent_ids": True, "sort_targets": "assigned", "target_acc": True}
+    task = PursuitEvasionTask("small", {"scenario": "small"}, features=feats)
+    make = task.get_env_fun(b, True, 7, "cpu")
+    check_env_specs(make(), seed=7)
+    env, other, raw_env = make(), make(), PursuitEvasionTorchRLEnv(game, num_envs=b, seed=7, group=GROUP)
+    assert isinstance(env.reader, ObservationReader) and other.reader is not env.reader
+    d = raw_env.obs_box[0].size
+    history_free = SlotFeatures(game, agent_ids=True, sort_targets="assigned")
+    gen = torch.Generator().manual_seed(3)
+
+    def check(td, raw, first):
+        x, r = _inputs(td), _inputs(raw)
+        assert x.shape == (b, n, d + 2 * m + n)
+        np.testing.assert_array_equal(np.concatenate([x[..., :d], x[..., d + 2 * m:]], -1), history_free(r))
+        acc = x[..., d:d + 2 * m].reshape(b, n, m, 2)
+        want = np.stack([2.0 * env.batched.privileged(i).target_a for i in range(b)])
+        want = np.take_along_axis(np.broadcast_to(want[:, None], acc.shape),
+                                  target_order(game, r, "assigned")[..., None], axis=-2)
+        assert np.array_equal(acc[first], np.zeros_like(acc[first]))
+        assert np.abs(acc[~first] - want[~first]).max(initial=0.0) <= 1e-4 * np.abs(want).max()
+
+    td, raw = env.reset(), raw_env.reset()
+    first = np.ones(b, bool)
+    check(td, raw, first)
+    for step in range(game.n_steps + 4):  # copy 2 restarts mid-episode, copies 0 and 1 at the episode's end
+        act = torch.rand(b, n, 2, generator=gen) * 2 - 1
+        td = env.step(td.set((GROUP, "action"), act))["next"]
+        raw = raw_env.step(raw.set((GROUP, "action"), act))["next"]
+        first[:] = False
+        check(td, raw, first)
+        mask = td["done"].reshape(b).numpy().copy()
+        mask[2] |= step == 3
+        if mask.any():
+            reset = torch.as_tensor(mask)[:, None]
+            td, raw = env.reset(td.set("_reset", reset)), raw_env.reset(raw.set("_reset", reset))
+            first = mask.copy()
+            check(td, raw, first)
+    again = pickle.loads(pickle.dumps(task))
+    assert again.features == feats and isinstance(again.reader(), ObservationReader)
+    # Off by default: no reader anywhere, and the history-free input bit for bit (the shipped configs' pickles
+    # carry no target_acc).
+    for old in ({}, {"agent_ids": True, "sort_targets": "assigned"}):
+        plain = PursuitEvasionTask("small", {"scenario": "small"}, 0.05, True, old)
+        plain_env = plain.get_env_fun(b, True, 7, "cpu")()
+        assert plain.reader() is None and plain_env.reader is None
+        raw_env.set_seed(7)
+        r = _inputs(raw_env.reset())
+        slots = SlotFeatures(game, **{"agent_ids": False, **old})
+        expected = to_unit_box(slots(r), *slots.bounds(*slot_bounds(observation_slots(game))))
+        np.testing.assert_array_equal(_inputs(plain_env.reset()), expected)
+        np.testing.assert_array_equal(plain.policy_input(r), expected)
+    for bad in ({"target_acc": 1}, {"target_acc": "yes"}):
+        with pytest.raises(ValueError, match="features=.* is invalid; accepted: a mapping"):
+            PursuitEvasionTask("small", {"scenario": "small"}, features=bad)
+
+
+class _Recorder:
+    """A stand-in for a BenchMARL policy: a fixed linear map of its input, recording every input it gets."""
+
+    def __init__(self, width: int) -> None:
+        self.w = torch.as_tensor(np.random.default_rng(0).normal(0.0, 0.5, (width, 2)), dtype=torch.float32)
+        self.seen: list[np.ndarray] = []
+
+    def __call__(self, td):
+        x = td[GROUP, "observation"]
+        self.seen.append(x.numpy().copy())
+        return td.set((GROUP, "action"), torch.tanh(x @ self.w))
+
+
+def test_the_play_adapter_keeps_its_own_reader_and_sees_what_the_training_env_showed(tmp_path, monkeypatch):
+    """``BenchmarlPolicy`` of a target_acc task plays each episode with the input its training env gave the same
+    episode (the reader reset at each episode's start), through the evaluation harness."""
+    from types import SimpleNamespace
+
+    import baselines.policies.benchmarl as adapter
+    from baselines.evaluation.rollout import run_episode
+
+    game = pe_env.make_config("small")
+    task = PursuitEvasionTask("small", {"scenario": "small"}, 0.05, True,
+                              {"agent_ids": True, "sort_targets": "assigned", "target_acc": True})
+    width = task.observation_spec(task.get_env_fun(1, True, 0, "cpu")())[GROUP, "observation"].shape[-1]
+    trained, played = _Recorder(width), _Recorder(width)
+    seed = 11
+    env = task.get_env_fun(2, True, seed, "cpu")()  # copies 0 and 1: the episodes of seeds 11 and 12
+    env.rollout(game.n_steps, policy=trained)
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "config.pkl").write_bytes(b"")
+    (tmp_path / "checkpoints" / "best.pt").write_bytes(b"")
+    monkeypatch.setattr(adapter, "load_experiment", lambda checkpoint: SimpleNamespace(task=task, policy=played))
+    policy = adapter.BenchmarlPolicy(model=str(tmp_path))
+    for k in range(2):  # two episodes in a row: the second starts with a fresh reader
+        played.seen.clear()
+        run_episode(game, policy, seed + k)
+        want = np.stack([x[k] for x in trained.seen])
+        got = np.concatenate(played.seen)
+        assert got.shape == want.shape == (game.n_steps, game.n_agents, width)
+        np.testing.assert_array_equal(got, want)  # the batched env and the harness's env agree bit for bit
+        d, m = width - 2 * game.n_targets - game.n_agents, game.n_targets
+        assert not got[0, :, d:d + 2 * m].any() and np.abs(got[1:, :, d:d + 2 * m]).min() > 0
+
+
 def test_the_clip_keeps_the_sample_and_a_nan_action_never_passes():
     task = PursuitEvasionTask("small", {"scenario": "small"})
     env = TransformedEnv(task.get_env_fun(1, True, 0, "cpu")(), task.get_env_transforms(None)[0])
