@@ -34,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # s
 from tamper import kill_when  # noqa: E402
 
 EVAL_EPISODES = 2
+SMALL_D = pe_env.parallel_env("small").observation_space("agent_0").shape[0]
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -111,6 +112,138 @@ def test_the_learner_sees_the_unit_box_and_the_scaled_reward():
     assert policy_input(cfg, unit_box=False) is None
 
 
+def _team(obs: dict) -> np.ndarray:
+    return np.stack([obs[i] for i in range(len(obs))])
+
+
+def test_target_acc_reads_the_copys_previous_observation_and_forgets_it_at_each_reset():
+    """``target_acc`` in SeededCopyEnv's config: the observation comes with the targets' accelerations (index order,
+    ``SlotFeatures(target_acc=True)``), read by the env's own ``ObservationReader``: the privileged 2a from an
+    episode's second step on (to 1e-4 of |2a|), 0 at its first, over two episodes; the observation part unchanged."""
+    cfg = pe_env.make_config("small")
+    ctx = EnvContext({"config": cfg.to_dict(), "seed": 4, "copies_per_runner": 1, "target_acc": True},
+                     worker_index=0, vector_index=0)
+    env, ref = SeededCopyEnv(ctx), pe_env.parallel_env("small")
+    (obs, _), (raw, _) = env.reset(), ref.reset(seed=4)
+    names, d, m = list(raw), ref.observation_space(ref.possible_agents[0]).shape[0], cfg.n_targets
+    rng = np.random.default_rng(1)
+    for episode in range(2):
+        for step in range(cfg.n_steps):
+            x = _team(obs)
+            assert x.shape == (len(names), d + 2 * m) and all(env.observation_space[i].contains(obs[i])
+                                                              for i in range(len(names)))
+            np.testing.assert_array_equal(x[:, :d], np.stack([raw[a] for a in names]))
+            acc = x[:, d:].reshape(len(names), m, 2)
+            want = np.broadcast_to(2.0 * env.par_env.privileged.target_a, acc.shape)
+            if step == 0:
+                assert not acc.any(), episode
+            else:
+                assert np.abs(acc - want).max() <= 1e-4 * np.abs(want).max()
+            act = {i: rng.uniform(-1, 1, 2).astype(np.float32) for i in range(len(names))}
+            obs, _, _, trunc, _ = env.step(act)
+            raw, *_ = ref.step({a: act[i] for i, a in enumerate(names)})
+        assert trunc["__all__"]
+        (obs, _), (raw, _) = env.reset(), ref.reset()  # both continue their generators: the copy's next episode
+
+
+class _Dist:
+    def __init__(self, logits):
+        self.logits = logits
+
+    @classmethod
+    def from_logits(cls, logits):
+        return cls(logits)
+
+    def to_deterministic(self):
+        return self
+
+    def sample(self):
+        return self.logits
+
+
+class _Recorder:
+    """A stand-in for the run's RLModule, recording every input it gets: its action is an elementwise function of
+    the input's first columns, so that one row's action never depends on the batch it comes in."""
+
+    def __init__(self) -> None:
+        self.seen: list[np.ndarray] = []
+
+    def get_inference_action_dist_cls(self):
+        return _Dist
+
+    def forward_inference(self, batch):
+        import torch
+
+        x = batch["obs"]
+        self.seen.append(x.numpy().copy())
+        return {"action_dist_inputs": torch.tanh(0.5 * x[:, :2] - 0.3 * x[:, 2:4])}
+
+
+@pytest.mark.parametrize("target_acc", [True, False])
+def test_the_player_and_the_evaluation_see_what_the_training_env_showed(tmp_path, monkeypatch, target_acc):
+    """``RLlibPolicy`` (its own reader, reset at each episode's start) and the training loop's evaluation
+    (``batched_hard_j``) give the module, episode for episode, the input SeededCopyEnv gave it, bit for bit; without
+    target_acc (every run before the key) the player has no reader and the input is the unit box of the observation."""
+    import torch
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    from baselines.policies.ppo import batched_hard_j
+    from baselines.policies.rllib import ModuleActor, reader
+    from pe_env.observation import observation_unit_map
+
+    cfg = pe_env.make_config("small")
+    extra = {"target_acc": True} if target_acc else {}
+    trained, played, evaluated = _Recorder(), _Recorder(), _Recorder()
+    seed, want = 21, []
+    for k in range(2):  # the episodes of seeds 21 and 22, each a copy's first
+        env = SeededCopyEnv(EnvContext({"config": cfg.to_dict(), "seed": seed + k, "copies_per_runner": 1,
+                                        "unit_box": True, **extra}, worker_index=0, vector_index=0))
+        obs, _ = env.reset()
+        for _ in range(cfg.n_steps):
+            out = trained.forward_inference({"obs": torch.as_tensor(_team(obs))})["action_dist_inputs"]
+            obs, *_ = env.step(dict(enumerate(np.clip(out.numpy(), -1.0, 1.0))))
+        want.append(np.stack(trained.seen[-cfg.n_steps:]))
+    width = want[0].shape[-1]
+    assert width == env.observation_space[0].shape[0] == SMALL_D + 2 * cfg.n_targets * bool(target_acc)
+    (tmp_path / "best_module").mkdir()
+    (tmp_path / "config.json").write_text(cfg.to_json())
+    (tmp_path / "hyperparams.json").write_text(json.dumps({"unit_box": True, **extra}))
+    monkeypatch.setattr(RLModule, "from_checkpoint", lambda path, **kwargs: played)
+    policy = make_policy("rllib", model=str(tmp_path))
+    assert (policy._actor.reader is None) == (not target_acc)
+    for k in range(2):
+        played.seen.clear()
+        run_episode(cfg, policy, seed + k)
+        np.testing.assert_array_equal(np.stack(played.seen), want[k])
+    actor = ModuleActor(evaluated, policy_input(cfg, True, target_acc), reader(cfg, target_acc))
+    for _ in range(2):  # the actor is reset at each evaluation's start
+        evaluated.seen.clear()
+        batched_hard_j(actor, cfg, seed, 2)
+        got = np.stack(evaluated.seen).reshape(cfg.n_steps, 2, cfg.n_agents, width)
+        for k in range(2):
+            np.testing.assert_array_equal(got[:, k], want[k])
+    if target_acc:
+        m = cfg.n_targets
+        assert not want[0][0, :, -2 * m:].any() and np.abs(want[0][1:, :, -2 * m:]).min() > 0
+    else:
+        first, _ = pe_env.parallel_env("small").reset(seed=seed)
+        np.testing.assert_array_equal(want[0][0], observation_unit_map(cfg)(np.stack(list(first.values()))))
+
+
+def test_target_acc_is_a_setting_only_when_the_block_asks_for_it():
+    """The block's ``target_acc`` is applied (not listed as not applied) and reaches the env's config; a block
+    without it (every shipped one) gives the settings as before the key existed."""
+    for name in ("random", "small", "paper", "large"):
+        from baselines.training.rundir import load_hyperparams
+
+        hp = load_hyperparams(None, name)
+        assert "target_acc" not in rllib_settings(hp, 2, 4800, 0)
+    for off in ({}, {"target_acc": False}):
+        assert "target_acc" not in rllib_settings({"n_envs": 4, **off}, 2, 4800, 2)
+    s = rllib_settings({"n_envs": 4, "target_acc": True, "reward": "difference"}, 2, 4800, 2)
+    assert s["target_acc"] is True and s["not_applied"] == ["reward"]
+
+
 def test_the_module_has_two_networks_and_sb3s_start_scale():
     """As SB3's block: no encoder shared by policy and value, a state-independent log σ from log_std_init."""
     import ray
@@ -124,6 +257,11 @@ def test_the_module_has_two_networks_and_sb3s_start_scale():
         names = [n for n, _ in module.named_parameters()]
         assert any("critic_encoder" in n for n in names) and any("actor_encoder" in n for n in names)
         np.testing.assert_allclose(module.pi.log_std.detach().numpy(), -1.2)  # the env runner's copy too
+        assert module.observation_space.shape == (SMALL_D,)
+        algo.stop()
+        # The block's target_acc reaches the env runners' envs: the module's input carries the accelerations.
+        algo = build_algo(cfg, {**s, "target_acc": True}, seed=0, num_env_runners=0)
+        assert algo.get_module(MODULE_ID).observation_space.shape == (SMALL_D + 2 * cfg.n_targets,)
         algo.stop()
     finally:
         ray.shutdown()
