@@ -5,8 +5,9 @@
 # unit_box: the learner sees the observation and the state mapped onto [-1, 1] from their boxes (the role of
 # SB3's VecNormalize of the observations; the physical units reach 64 km/h on `small`);
 # reward: what each agent is paid, team (the shipped blocks) or difference (its difference reward);
-# features: what the policy sees besides the observation (PursuitEvasionTask's, from the observation alone:
-# agent_ids, sort_targets, claims as SlotFeatures'); none in the shipped blocks;
+# features: what the policy sees besides the observation (PursuitEvasionTask's, from the observations alone:
+# agent_ids, sort_targets, claims, target_acc as SlotFeatures'; target_acc read from two frames by an
+# ObservationReader); none in the shipped blocks;
 # normalize_advantage: standardise each minibatch's advantages, as SB3 does (BenchMARL's MAPPO and IPPO do not);
 # lr_schedule: constant (BenchMARL's) or linear (lr decays to 0 over the run, as SB3's lin_ schedules);
 # experiment / algorithm / model: BenchMARL's ExperimentConfig, Mappo/IppoConfig and MlpConfig fields, over
