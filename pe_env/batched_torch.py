@@ -96,6 +96,11 @@ class TorchBatchedPursuitEvasion(BatchedCopies):
         """(B, N, 2) agents' positions in km (a copy)."""
         return self._x.clone()
 
+    def detach(self) -> None:
+        """Cut the autograd graph at the current state: what the env returns from now on is differentiable only
+        through the actions it gets from now on (truncated backpropagation through time, e.g. short windows)."""
+        self._x = self._x.detach()
+
     def privileged(self, i: int) -> PrivilegedInfo:
         """Copy i's privileged information as numpy arrays (see ``PursuitEvasionEnv.privileged``)."""
         a, b, c, x0 = (u[i].detach().cpu().numpy().astype(float) for u in (self._a, self._b, self._c, self._x0))

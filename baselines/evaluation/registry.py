@@ -30,6 +30,7 @@ POLICIES: dict[str, str] = {
     "ppo-residual": "baselines.policies.ppo:ResidualPPOPolicy",
     "student-residual": "baselines.policies.ppo:ResidualStudentPolicy",
     "rllib": "baselines.policies.rllib:RLlibPolicy",
+    "apg": "baselines.policies.apg:APGPolicy",
     "benchmarl": "baselines.policies.benchmarl:BenchmarlPolicy",
     "greedy": "baselines.policies.heuristics:GreedyPolicy",
     "greedy-avoid": "baselines.policies.heuristics:GreedyAvoidPolicy",

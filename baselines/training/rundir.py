@@ -35,7 +35,7 @@ RECIPES_KEY = "recipes"
 # Flags --resume accepts besides itself: how the run is shown, not what it computes.
 RESUME_FLAGS = ("resume", "progress_bar", "verbose")
 # The backends whose runs --resume continues, each from its own resume point.
-RESUMABLE = ("sb3", "rllib")
+RESUMABLE = ("sb3", "rllib", "apg")
 
 
 def recipe_names(path: str | Path | None = None) -> list[str]:
@@ -74,10 +74,10 @@ class TrainArgs:
         "help": f"evaluation episodes (seeds {EVAL_SEED} upward)", "min": 1})
     checkpoint_freq: int = field(default=5_000_000, metadata={
         "help": "checkpoint every this many timesteps (SB3: checkpoints/ppo_*_steps.zip and the resume point "
-                "checkpoints/resume.pt; RLlib: checkpoints/iter_* and checkpoints/resume.pkl), which --resume "
-                "continues from", "min": 1})
+                "checkpoints/resume.pt; RLlib: checkpoints/iter_* and checkpoints/resume.pkl; APG: "
+                "checkpoints/resume.pt, rounded to whole iterations), which --resume continues from", "min": 1})
     resume: str | None = field(default=None, metadata={
-        "help": "RUN_DIR of a killed sb3 or rllib run: continue it from its last resume point (model, optimiser, "
+        "help": "RUN_DIR of a killed sb3, rllib or apg run: continue it from its last resume point (model, optimiser, "
                 "normalisation, the env copies, RNG states, curriculum, evaluations), ending as if never killed; "
                 "the other flags, and the backend, come from RUN_DIR/args.json"})
     config: str | None = field(default=None, metadata={"help": "JSON object of PEConfig overrides"})
@@ -91,8 +91,11 @@ class TrainArgs:
     backend: str = field(default="sb3", metadata={
         "help": "sb3: Stable-Baselines3 on this machine; rllib: RLlib PPO with one shared policy, on Ray "
                 "(needs the rllib extra, in its own virtual env: baselines.training.rllib); benchmarl: BenchMARL's "
-                "--algorithm (needs the benchmarl extra, in its own virtual env: baselines.training.benchmarl)",
-        "choices": ["sb3", "rllib", "benchmarl"]})
+                "--algorithm (needs the benchmarl extra, in its own virtual env: baselines.training.benchmarl); apg: "
+                "a deterministic shared MLP trained by backpropagating the smooth cost through the torch env "
+                "(baselines.training.apg, hyperparams/apg.yml; --total-timesteps in agent-steps, rounded up to "
+                "whole iterations)",
+        "choices": ["sb3", "rllib", "benchmarl", "apg"]})
     algorithm: str = field(default="mappo", metadata={
         "help": "benchmarl: mappo (centralised critic on the global state) or ippo (each agent's own critic)",
         "choices": ["mappo", "ippo"]})
@@ -259,8 +262,8 @@ def finish_run(run_dir: str | Path, references: list[str]) -> None:
     cfg = PEConfig(**json.loads((run_dir / "config.json").read_text()))
     ev["references"] = reference_scores(cfg, references, args["eval_episodes"])
     write_atomic(run_dir / "evaluations.json", json.dumps(ev, indent=2))
-    learner = {"rllib": "RLlib PPO", "benchmarl": f"BenchMARL {str(args.get('algorithm', '')).upper()}"}.get(
-        args.get("backend", "sb3"), "PPO")
+    learners = {"rllib": "RLlib PPO", "apg": "APG", "benchmarl": f"BenchMARL {str(args.get('algorithm', '')).upper()}"}
+    learner = learners.get(args.get("backend", "sb3"), "PPO")
     plot_curve(ev["history"], ev["references"], run_dir / "training_curve.png",
                f"{learner} ({args['mode']}) on '{args['scenario']}', {args['eval_episodes']} evaluation seeds from "
                f"{EVAL_SEED}", learner)

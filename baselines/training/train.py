@@ -1,7 +1,8 @@
 """``train.py``: picks the training backend (``--backend``); each one writes the same run directory.
 
 The backends are siblings: ``baselines.training.sb3`` (Stable-Baselines3 PPO, the default),
-``baselines.training.rllib`` (RLlib PPO) and ``baselines.training.benchmarl`` (BenchMARL's MAPPO or IPPO).
+``baselines.training.rllib`` (RLlib PPO), ``baselines.training.benchmarl`` (BenchMARL's MAPPO or IPPO) and
+``baselines.training.apg`` (a policy trained through the game, on the torch env).
 They share ``baselines.training.rundir``: the arguments (``TrainArgs``), their checks, the seed sets, the
 hyperparameter files and the finish (reference scores, the training curve). RLlib and BenchMARL need
 their own virtual envs, so their modules are imported only when picked.
@@ -35,6 +36,10 @@ def train(args: TrainArgs) -> Path:
         from baselines.training.benchmarl import train_benchmarl
 
         return train_benchmarl(args)
+    if backend == "apg":
+        from baselines.training.apg import train_apg
+
+        return train_apg(args)
     return train_sb3(args)
 
 
