@@ -394,7 +394,9 @@ def _warm_from_run(path: Path, cfg: PEConfig, spec: APGSpec) -> tuple[APGSpec, A
     actor (its policy net and action net) copied layer by layer where the shapes match, its observation
     normalisation (VecNormalize's mean, variance and clip) as the input's shift, scale and clip.
 
-    The run's feature settings replace the block's, so that each input means what it meant to the run.
+    The run's feature settings replace the block's, so that each input means what it meant to the run, and so do
+    its hidden layers' width and depth when they are all alike. The SB3 actor's mean is clipped into [−1, 1] where
+    this one's is squashed by tanh, so the start plays tanh of the run's mean.
 
     Raises:
         ValueError: not a shared-mode run on this game's shapes, or one whose input the APG actor cannot read
@@ -424,9 +426,12 @@ def _warm_from_run(path: Path, cfg: PEConfig, spec: APGSpec) -> tuple[APGSpec, A
 
     feats = {"agent_ids": bool(run_args.get("agent_ids", False)), "sort_targets": run_args.get("sort_targets", False),
              "claims": bool(run_args.get("claims", False)), "target_acc": bool(run_args.get("target_acc", False))}
-    spec = replace(spec, features=feats)
-    _check_obs_grad(spec)
     sd = PPO.load(path / "best_model.zip", device="cpu").policy.state_dict()
+    hidden = [v.shape[0] for k, v in sd.items() if k.startswith("mlp_extractor.policy_net.") and k.endswith("weight")]
+    # The run's hidden layers when they are alike (an ActorNet's are), so that every layer can be copied.
+    spec = replace(spec, features=feats, **({"width": hidden[0], "depth": len(hidden)} if len(set(hidden)) == 1
+                                            else {}))
+    _check_obs_grad(spec)
     net = _actor_net(cfg, make_features(cfg, feats), spec)
     norm = path / "best_vecnormalize.pkl"
     if norm.is_file():
