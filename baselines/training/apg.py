@@ -617,6 +617,7 @@ def train_apg(args: TrainArgs) -> Path:
                              f"<= {EVAL_SEED}")
         run_dir = prepare_run(replace(args, n_envs=spec.n_envs))  # last check: it may clear --out
     features = make_features(cfg, spec.features)
+    torch.manual_seed(args.seed)  # the nets' initialisation (a resumed run restores its generator's state)
     if net is None:
         net = _actor_net(cfg, features, spec)
     if resume is None and "clone" in (spec.warm_start or {}):
