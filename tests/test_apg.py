@@ -109,7 +109,7 @@ def test_one_gradient_step_lowers_the_smooth_cost_of_a_fixed_batch(obs_grad):
         for p, g in zip(params, grads):
             p -= 0.05 * g / norm  # a short step down the gradient
         after = apg.episode_smooth_cost(net, features, seed=0, num_envs=4, alpha=10.0, obs_grad=obs_grad).mean()
-    assert float(after) < float(before.detach()) - 1e-3
+    assert float(after) < float(before.detach()) - 1.0  # measured: 121.7 -> 116.4
 
 
 def test_the_observation_gradient_follows_sorted_target_blocks():
