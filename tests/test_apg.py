@@ -16,7 +16,7 @@ import torch
 import pe_env
 from baselines.cli import UsageError
 from baselines.evaluation.rollout import run_episode
-from baselines.policies.apg import APGPolicy, ActorNet, load_apg_run, make_features
+from baselines.policies.apg import ActorNet, APGPolicy, load_apg_run, make_features
 from baselines.training import apg
 from baselines.training.rundir import EVAL_SEED, TrainArgs
 from baselines.training.train import train
@@ -168,7 +168,7 @@ def test_resume_continues_the_iteration_count_and_ends_as_if_never_killed(tmp_pa
     ({"alpha": {"start": 10.0, "end": 1.0}}, r"alpha.end=1.0 is invalid; accepted: a number in \[10, "),
     ({"alpha": {"ramp": 0}}, r"alpha.ramp=0 is invalid; accepted: a number in \(0, 1\]"),
     ({"learning_rate": -1}, r"learning_rate=-1 is invalid; accepted: a number in \(0, 1\]"),
-    ({"window": 31}, r"window=31 is invalid; accepted: an integer in \[1, 30\]"),
+    ({"window": 0}, r"window=0 is invalid; accepted: an integer in \[1, "),
     ({"gamma": 1.5}, r"gamma=1.5 is invalid; accepted: a number in \(0, 1\]"),
     ({"critic": {"epochs": 0}}, r"critic.epochs=0 is invalid; accepted: an integer in \[1, "),
     ({"features": {"sort_targets": "far"}}, r"features.sort_targets='far' is invalid; accepted:"),
@@ -191,3 +191,41 @@ def test_bad_flags_are_refused(tmp_path):
         train(_args(tmp_path, "bad", mode="centralised"))
     with pytest.raises(UsageError, match="--recipe='nope'"):
         train(_args(tmp_path, "bad", recipe="nope"))
+
+
+@pytest.mark.parametrize("scenario", ["small", "random", "paper", "large"])
+def test_the_shipped_blocks_and_every_recipe_are_accepted(scenario):
+    from baselines.training.rundir import load_hyperparams, recipe_names
+
+    cfg = pe_env.make_config(scenario)
+    for recipe in [None, *recipe_names(apg.DEFAULT_HYPERPARAMS)]:
+        spec = apg.apg_spec(load_hyperparams(apg.DEFAULT_HYPERPARAMS, scenario, recipe), cfg)
+        assert 1 <= spec.window_steps(cfg) <= cfg.n_steps
+
+
+def test_a_warm_start_from_the_student_plays_tanh_of_its_actor():
+    """Every layer of the shipped student's actor is copied, with its observation normalisation and its features."""
+    pytest.importorskip("stable_baselines3")
+    from baselines.policies.apg import APGActor
+    from baselines.policies.ppo import load_run, shipped_model_dir
+
+    run = shipped_model_dir("small", "student")
+    spec, net, stats = apg._warm_from_run(run, SMALL, replace(apg.APGSpec(), obs_grad=False))
+    assert stats["skipped"] == [] and len(stats["copied"]) == 2 * (spec.depth + 1)
+    student, _, args = load_run(run)
+    assert spec.features["sort_targets"] == args["sort_targets"]
+    env = pe_env.BatchedPursuitEvasion(SMALL, 4)
+    obs = env.reset(seed=3)
+    mine, theirs = APGActor(net, make_features(SMALL, spec.features))(obs), student(obs)
+    inside = np.abs(theirs) < 1.0  # the student clips its mean there; elsewhere tanh keeps it inside
+    np.testing.assert_allclose(mine[inside], np.tanh(theirs[inside]), atol=1e-5)
+
+
+def test_a_clone_of_greedy_starts_near_greedy(tmp_path):
+    block = {**TINY, "iterations": 1, "warm_start": {"clone": "greedy", "episodes": 4, "epochs": 200}}
+    run = train(replace(_args(tmp_path, "clone", block), references="greedy"))
+    ev = json.loads((run / "evaluations.json").read_text())
+    stats = ev["warm_start"]
+    assert stats["warm_start"] == "clone of greedy" and stats["clone_mse"] < 0.2
+    # On the same 3 dev seeds, before any APG step (measured: the clone 75.9, greedy 53.7; with 20 epochs 123).
+    assert ev["history"][0]["J_mean"] < 1.6 * ev["references"]["greedy"]["J_mean"]

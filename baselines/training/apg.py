@@ -73,7 +73,8 @@ class APGSpec:
         alpha_ramp: share of the iterations over which α rises geometrically (the oracle's continuation), in (0, 1].
         learning_rate: the actor's Adam step size.
         max_grad_norm: the bound of the actor gradient's norm (clipped to it).
-        window: h, steps per window (SHAC) in [1, T]; None: whole episodes, no critic.
+        window: h ≥ 1, steps per window (SHAC); a window ends at the latest at its episode's end, so h ≥ T plays
+            whole episodes (with a critic that never bootstraps); None: whole episodes, no critic.
         gamma: discount of the window's costs and of its bootstrap, in (0, 1]; 1 is the game's own objective (10).
         critic: the value net of the windows: width, depth, learning_rate, epochs (full-batch fits per window).
         obs_grad: follow the gradient through the policy's input (the observation block; claims are then refused).
@@ -107,8 +108,8 @@ class APGSpec:
         return float(CurriculumSpec(self.alpha_start, self.alpha_end, 1.0).alpha_at(progress))
 
     def window_steps(self, cfg: PEConfig) -> int:
-        """Steps of a full window: h, or T without windows."""
-        return cfg.n_steps if self.window is None else self.window
+        """Steps of a full window: min(h, T), or T without windows."""
+        return cfg.n_steps if self.window is None else min(self.window, cfg.n_steps)
 
 
 def _integer(hp: dict[str, Any], key: str, low: int, high: int, name: str | None = None) -> int:
@@ -168,7 +169,7 @@ def apg_spec(hp: dict[str, Any], cfg: PEConfig) -> APGSpec:
                alpha_end=_number({"a": alpha.get("end", d.alpha_end)}, "a", start, 1e6, "alpha.end", low_open=False),
                alpha_ramp=_number({"a": alpha.get("ramp", d.alpha_ramp)}, "a", 0.0, 1.0, "alpha.ramp"))
     window = full["window"]
-    out["window"] = None if window is None else _integer(full, "window", 1, cfg.n_steps)
+    out["window"] = None if window is None else _integer(full, "window", 1, 1_000_000)
     out["critic"] = {"width": _integer(critic, "width", 1, 4096, "critic.width"),
                      "depth": _integer(critic, "depth", 1, 16, "critic.depth"),
                      "learning_rate": _number(critic, "learning_rate", 0.0, 1.0, "critic.learning_rate"),
