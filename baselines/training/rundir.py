@@ -119,6 +119,7 @@ class TrainArgs:
           python train.py --scenario random --recipe mappo --out runs/random_mappo
           python train.py --scenario random --seed 0 --ship   # replaces the packaged baselines/models/random
           python train.py --resume runs/small   # continues a killed run from its last resume point
+          python train.py --backend apg --scenario small --out runs/small_apg   # trained through the game
           python train.py --backend rllib --scenario small --total-timesteps 200000 --num-env-runners 2 \\
               --out runs/small_rllib   # in the RLlib virtual env
         """
