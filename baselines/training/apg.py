@@ -43,7 +43,15 @@ from baselines.policies.apg import FEATURE_KEYS, MODEL_FILES, ActorNet, APGActor
 from baselines.policies.features import SlotFeatures, target_order
 from baselines.policies.ppo import batched_hard_j
 from baselines.training.curriculum import CurriculumSpec
-from baselines.training.rundir import EVAL_SEED, TrainArgs, finish_run, load_hyperparams, prepare_run, resumed_args
+from baselines.training.rundir import (
+    EVAL_SEED,
+    TrainArgs,
+    check_device,
+    finish_run,
+    load_hyperparams,
+    prepare_run,
+    resumed_args,
+)
 from pe_env.batched_torch import TorchBatchedPursuitEvasion
 from pe_env.config import PEConfig
 from pe_env.observation import observation_slots, slot_bounds, slot_slice, state_slots
@@ -594,6 +602,7 @@ def train_apg(args: TrainArgs) -> Path:
     resume = None
     if args.resume:
         args = resumed_args(args, RESUME_FILE)
+        check_device(args.device)
         run_dir = Path(args.out)
         resume = torch.load(run_dir / RESUME_FILE, weights_only=False)
     _check(args)
