@@ -437,8 +437,11 @@ def test_task_plots_are_logarithmic_with_their_values_right_of_the_plot():
         assert len(values) == len(dots) == len(rows) and len(refs) == 2
         # No written value can overlap a reference line: they sit in a column right of the plot.
         assert min(values) > x0 + width >= max(refs), (task, values, refs)
-        # Not squeezed: the best eight rows' dots spread over a tenth of the plot or more (linear to 600: 6 %).
-        assert sorted(dots)[7] - sorted(dots)[0] >= 0.1 * width, task
+        # Not squeezed: the best eight rows' dots spread further than a linear axis from 0 to the largest J would
+        # put them (the defect: linear to 600, the top 8 in 6 % of the plot).
+        j = sorted(m["per_task"][task]["J_hard_mean"] for m in rows)
+        linear = (j[7] - j[0]) / j[-1] * width
+        assert sorted(dots)[7] - sorted(dots)[0] > linear, (task, sorted(dots)[:8], linear)
         ticks = np.array([(float(x), float(t)) for x, t in re.findall(
             r'<text x="([\d.]+)" y="[\d.]+" text-anchor="middle" font-size="10">([\d.]+)</text>', svg)])
         assert len(ticks) >= 4 and ticks[-1, 1] / ticks[0, 1] >= 10, ticks  # a decade or more
