@@ -105,6 +105,7 @@ def plot(results: dict[str, Any], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, (ax_j, ax_e) = plt.subplots(1, 2, figsize=(10, 4))
     colours = ("#0072b2", "#d55e00", "#009e73", "#cc79a7")
@@ -116,10 +117,15 @@ def plot(results: dict[str, Any], path: Path) -> None:
         ax_e.errorbar(n, e[:, 0], yerr=e[:, 1], marker="o", capsize=3, color=colour, label=f"{name}, held out")
         tr = np.array([r["train_mse"] for r in rows])
         ax_e.plot(n, tr[:, 0], ls="--", marker=".", color=colour, label=f"{name}, fitted")
+    for (name, r), marker, colour in zip(results.get("at_max", {}).items(), ("D", "*", "s"), colours[1:]):
+        ax_j.errorbar([r["episodes"]], [r["dev_J"][0]], yerr=[r["dev_J"][1]], marker=marker, ms=9, capsize=3,
+                      color=colour, ls="none", label=f"{name} (at {r['episodes']})")
     for (name, j), ls in zip(results["references"].items(), (":", "-.")):
         ax_j.axhline(j, color="0.3", ls=ls, lw=1, label=f"{name} (dev J {j:.1f})")
     for ax in (ax_j, ax_e):
         ax.set_xscale("log")
+        ax.set_xticks(results["counts"], [str(n) for n in results["counts"]])
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_xlabel("demonstrations fitted (episodes)")
         ax.grid(alpha=0.3)
     ax_j.set_ylabel(f"dev J, mean of {results['dev_episodes']} dev seeds (lower is better)")
