@@ -17,15 +17,22 @@ __all__ = ["TRACK_PALETTES", "colour"]
 # fall on hold colours at least 25 apart in CIELAB (ΔE*76) from every other shipped entry's, on any track
 # (tests/test_site.py checks both). The slot comments name the entry whose hash picks it.
 TRACK_PALETTES: dict[str, tuple[str, ...]] = {
-    "learned": ("#00897b",  # rllib-ppo
-                "#1f77b4",  # ppo
-                "#b39ddb",  # student-residual
-                "#08306b",  # benchmarl-mappo
+    "learned": ("#b39ddb",  # student-residual
                 "#3949ab",
                 "#17becf",  # benchmarl-ippo
                 "#9ecae1",  # ppo-residual
+                "#304ffe",  # student-obs
+                "#1f77b4",  # ppo
+                "#80cbc4",
+                "#006064",
                 "#5e35b1",  # student
-                "#80cbc4"),
+                "#0d47a1",
+                "#283593",
+                "#00897b",  # rllib-ppo
+                "#9575cd",
+                "#004d40",
+                "#aa00ff",
+                "#08306b"),  # benchmarl-mappo
     "heuristic": ("#7f7f7f",  # random
                   "#e6ab02",
                   "#5d4037",
